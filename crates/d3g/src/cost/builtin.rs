@@ -1,0 +1,204 @@
+//! The cost terms d3g ships. Formulas: `docs/cost-terms.md`.
+
+use super::{barrier, Agent, CostTerm, Coupling, TermContext};
+use crate::scalar::{smooth_sqrt, Scalar};
+
+fn sq_dist<D: Scalar>(a: [D; 2], b: [D; 2]) -> D {
+    let dx = a[0] - b[0];
+    let dy = a[1] - b[1];
+    dx * dx + dy * dy
+}
+
+/// Smoothing length inside square roots of distances (m); keeps `||·||` C² at 0.
+pub const DISTANCE_SMOOTHING: f64 = 1e-3;
+
+/// `||p_i − g_i||²`.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Goal;
+impl CostTerm for Goal {
+    fn name(&self) -> &str {
+        "goal"
+    }
+    fn feature<D: Scalar>(&self, c: &TermContext, me: &Agent<D>, _: Option<&Agent<D>>, _: &[D]) -> D {
+        sq_dist(me.kin.pos, [D::from(c.goal[0]), D::from(c.goal[1])])
+    }
+}
+
+/// `||u_i − u_ref||²` (running only). `u_ref` is fixed data (e.g. hover thrust), default 0.
+#[derive(Debug, Clone, Default)]
+pub struct Control {
+    /// Reference control; empty means zero.
+    pub reference: Vec<f64>,
+}
+impl CostTerm for Control {
+    fn name(&self) -> &str {
+        "control"
+    }
+    fn uses_control(&self) -> bool {
+        true
+    }
+    fn has_terminal(&self) -> bool {
+        false
+    }
+    fn feature<D: Scalar>(&self, _: &TermContext, me: &Agent<D>, _: Option<&Agent<D>>, _: &[D]) -> D {
+        me.u.iter().enumerate().fold(D::from(0.0), |acc, (k, &u)| {
+            let e = u - self.reference.get(k).copied().unwrap_or(0.0);
+            acc + e * e
+        })
+    }
+}
+
+/// `(v_i − v_ref)²` with `v_ref` a parameter.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Speed;
+impl CostTerm for Speed {
+    fn name(&self) -> &str {
+        "speed"
+    }
+    fn param_names(&self) -> &[&'static str] {
+        &["v_ref"]
+    }
+    fn default_params(&self) -> Vec<f64> {
+        vec![0.0]
+    }
+    fn feature<D: Scalar>(&self, _: &TermContext, me: &Agent<D>, _: Option<&Agent<D>>, p: &[D]) -> D {
+        let e = me.kin.speed - p[0];
+        e * e
+    }
+}
+
+/// `||(p_i − p_j) − (s_i − s_j)||²` per neighbour.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Formation;
+impl CostTerm for Formation {
+    fn name(&self) -> &str {
+        "formation"
+    }
+    fn coupling(&self) -> Coupling {
+        Coupling::Neighbours
+    }
+    fn feature<D: Scalar>(&self, c: &TermContext, me: &Agent<D>, o: Option<&Agent<D>>, _: &[D]) -> D {
+        let o = o.expect("pairwise term");
+        let ex = me.kin.pos[0] - o.kin.pos[0] - (c.slot[0] - c.other_slot[0]);
+        let ey = me.kin.pos[1] - o.kin.pos[1] - (c.slot[1] - c.other_slot[1]);
+        ex * ex + ey * ey
+    }
+}
+
+/// `(||p_i − p_j||_ε − d)²` per neighbour, with the smooth norm `sqrt(|·|² + ε²) − ε`.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct FormationDistance;
+impl CostTerm for FormationDistance {
+    fn name(&self) -> &str {
+        "formation_distance"
+    }
+    fn coupling(&self) -> Coupling {
+        Coupling::Neighbours
+    }
+    fn param_names(&self) -> &[&'static str] {
+        &["distance"]
+    }
+    fn default_params(&self) -> Vec<f64> {
+        vec![1.0]
+    }
+    fn feature<D: Scalar>(&self, _: &TermContext, me: &Agent<D>, o: Option<&Agent<D>>, p: &[D]) -> D {
+        let o = o.expect("pairwise term");
+        let e = smooth_sqrt(sq_dist(me.kin.pos, o.kin.pos), DISTANCE_SMOOTHING) - p[0];
+        e * e
+    }
+}
+
+/// `||v_i − v_j||²` per neighbour (velocity vectors).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct VelocityConsensus;
+impl CostTerm for VelocityConsensus {
+    fn name(&self) -> &str {
+        "velocity_consensus"
+    }
+    fn coupling(&self) -> Coupling {
+        Coupling::Neighbours
+    }
+    fn feature<D: Scalar>(&self, _: &TermContext, me: &Agent<D>, o: Option<&Agent<D>>, _: &[D]) -> D {
+        let o = o.expect("pairwise term");
+        sq_dist(me.kin.vel, o.kin.vel)
+    }
+}
+
+/// `b(||p_i − p_j||)` per neighbour, `b` the compact-support barrier with radius `R`:
+/// `R = radius` or, with `from_footprint`, `R = r_i + r_j + radius` (radius is a margin).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Collision {
+    /// Add the two robots' footprint radii to the `radius` parameter.
+    pub from_footprint: bool,
+}
+impl CostTerm for Collision {
+    fn name(&self) -> &str {
+        "collision"
+    }
+    fn coupling(&self) -> Coupling {
+        Coupling::Neighbours
+    }
+    fn param_names(&self) -> &[&'static str] {
+        &["radius"]
+    }
+    fn default_params(&self) -> Vec<f64> {
+        vec![0.5]
+    }
+    fn feature<D: Scalar>(&self, c: &TermContext, me: &Agent<D>, o: Option<&Agent<D>>, p: &[D]) -> D {
+        let o = o.expect("pairwise term");
+        let d = smooth_sqrt(sq_dist(me.kin.pos, o.kin.pos), DISTANCE_SMOOTHING);
+        let r = if self.from_footprint {
+            p[0] + c.radius + c.other_radius
+        } else {
+            p[0]
+        };
+        barrier(d, r)
+    }
+}
+
+/// `Σ_obstacles b(||p_i − c_k|| − r_k − r_i)`: the barrier on the distance from the robot's
+/// footprint to each obstacle's rim, support `radius` (a parameter).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Obstacle;
+impl CostTerm for Obstacle {
+    fn name(&self) -> &str {
+        "obstacle"
+    }
+    fn param_names(&self) -> &[&'static str] {
+        &["radius"]
+    }
+    fn default_params(&self) -> Vec<f64> {
+        vec![0.5]
+    }
+    fn feature<D: Scalar>(&self, c: &TermContext, me: &Agent<D>, _: Option<&Agent<D>>, p: &[D]) -> D {
+        c.obstacles.iter().fold(D::from(0.0), |acc, ob| {
+            let centre = [D::from(ob.center[0]), D::from(ob.center[1])];
+            let d = smooth_sqrt(sq_dist(me.kin.pos, centre), DISTANCE_SMOOTHING)
+                - (ob.radius + c.radius);
+            acc + barrier(d, p[0])
+        })
+    }
+}
+
+/// `||p_i^{t_k} − q_k||²` at the listed time steps `t_k` (zero elsewhere).
+#[derive(Debug, Clone, Default)]
+pub struct Waypoint {
+    /// `(t_k, q_k)` pairs.
+    pub points: Vec<(usize, [f64; 2])>,
+}
+impl CostTerm for Waypoint {
+    fn name(&self) -> &str {
+        "waypoint"
+    }
+    fn active(&self, c: &TermContext) -> bool {
+        self.points.iter().any(|(t, _)| *t == c.t)
+    }
+    fn feature<D: Scalar>(&self, c: &TermContext, me: &Agent<D>, _: Option<&Agent<D>>, _: &[D]) -> D {
+        self.points
+            .iter()
+            .filter(|(t, _)| *t == c.t)
+            .fold(D::from(0.0), |acc, (_, q)| {
+                acc + sq_dist(me.kin.pos, [D::from(q[0]), D::from(q[1])])
+            })
+    }
+}

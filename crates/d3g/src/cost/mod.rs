@@ -1,0 +1,207 @@
+//! Cost terms: each term is a weighted feature `w·φ`, evaluated at every running step
+//! `t = 0..T-1` (weight `w`) and at the terminal step `T` (weight `terminal_weight`).
+//!
+//! A term is written once, generic over [`Scalar`]; pairwise terms are summed by the library
+//! over the robot's neighbours. Exact formulas are in `docs/cost-terms.md`.
+
+mod builtin;
+
+pub use builtin::{
+    Collision, Control, Formation, FormationDistance, Goal, Obstacle as ObstacleTerm, Speed,
+    VelocityConsensus, Waypoint,
+};
+
+use crate::model::Kinematics;
+use crate::scalar::{Dual64, HyperDual64, Scalar};
+
+/// A circular obstacle.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Obstacle {
+    /// Centre (m).
+    pub center: [f64; 2],
+    /// Radius (m).
+    pub radius: f64,
+}
+
+/// Data a term may read besides the trajectories: time, goals, slots, obstacles, radii.
+#[derive(Debug, Clone, Copy)]
+pub struct TermContext<'a> {
+    /// Time step (0..=T).
+    pub t: usize,
+    /// Horizon T.
+    pub horizon: usize,
+    /// Whether this is the terminal cost at t = T.
+    pub terminal: bool,
+    /// Step length (s).
+    pub dt: f64,
+    /// This robot's goal position.
+    pub goal: [f64; 2],
+    /// This robot's formation slot.
+    pub slot: [f64; 2],
+    /// The neighbour's formation slot (pairwise terms; else zero).
+    pub other_slot: [f64; 2],
+    /// This robot's footprint radius.
+    pub radius: f64,
+    /// The neighbour's footprint radius (pairwise terms; else zero).
+    pub other_radius: f64,
+    /// The obstacles of the scene.
+    pub obstacles: &'a [Obstacle],
+}
+
+/// One robot's state (and control, for running costs) as a term sees it.
+#[derive(Debug, Clone, Copy)]
+pub struct Agent<'a, D> {
+    /// State.
+    pub x: &'a [D],
+    /// Control (empty at the terminal step and for terms that do not use controls).
+    pub u: &'a [D],
+    /// Position, velocity and speed.
+    pub kin: Kinematics<D>,
+}
+
+/// Whether a term reads only the robot itself or each neighbour in turn.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Coupling {
+    /// `φ(x_i, u_i)`.
+    Own,
+    /// `Σ_{j∈N_i} φ(x_i, u_i, x_j)`.
+    Neighbours,
+}
+
+/// A cost feature φ; the library multiplies it by the term's weight.
+pub trait CostTerm: Send + Sync + 'static {
+    /// Term name as used in scenario files.
+    fn name(&self) -> &str;
+    /// Names of the term's numeric parameters besides the weight (each may be learnable).
+    fn param_names(&self) -> &[&'static str] {
+        &[]
+    }
+    /// Default values of those parameters.
+    fn default_params(&self) -> Vec<f64> {
+        Vec::new()
+    }
+    /// Own or pairwise.
+    fn coupling(&self) -> Coupling {
+        Coupling::Own
+    }
+    /// Whether φ reads the control (running steps only).
+    fn uses_control(&self) -> bool {
+        false
+    }
+    /// Whether the term has a terminal part at t = T.
+    fn has_terminal(&self) -> bool {
+        true
+    }
+    /// Whether the term is evaluated at this step. Must depend on time only, never on the
+    /// state, so that the KKT sparsity pattern is fixed.
+    fn active(&self, _ctx: &TermContext) -> bool {
+        true
+    }
+    /// The feature φ. `other` is the neighbour for pairwise terms.
+    fn feature<D: Scalar>(
+        &self,
+        ctx: &TermContext,
+        me: &Agent<D>,
+        other: Option<&Agent<D>>,
+        params: &[D],
+    ) -> D;
+}
+
+/// Object-safe view of a [`CostTerm`] at the three scalar types the library uses.
+#[allow(missing_docs)]
+pub trait DynTerm: Send + Sync {
+    fn name(&self) -> &str;
+    fn param_names(&self) -> &[&'static str];
+    fn default_params(&self) -> Vec<f64>;
+    fn coupling(&self) -> Coupling;
+    fn uses_control(&self) -> bool;
+    fn has_terminal(&self) -> bool;
+    fn active(&self, ctx: &TermContext) -> bool;
+    fn feature_f64(
+        &self,
+        ctx: &TermContext,
+        me: &Agent<f64>,
+        other: Option<&Agent<f64>>,
+        p: &[f64],
+    ) -> f64;
+    fn feature_dual(
+        &self,
+        ctx: &TermContext,
+        me: &Agent<Dual64>,
+        other: Option<&Agent<Dual64>>,
+        p: &[Dual64],
+    ) -> Dual64;
+    fn feature_hyper(
+        &self,
+        ctx: &TermContext,
+        me: &Agent<HyperDual64>,
+        other: Option<&Agent<HyperDual64>>,
+        p: &[HyperDual64],
+    ) -> HyperDual64;
+}
+
+impl<T: CostTerm> DynTerm for T {
+    fn name(&self) -> &str {
+        CostTerm::name(self)
+    }
+    fn param_names(&self) -> &[&'static str] {
+        CostTerm::param_names(self)
+    }
+    fn default_params(&self) -> Vec<f64> {
+        CostTerm::default_params(self)
+    }
+    fn coupling(&self) -> Coupling {
+        CostTerm::coupling(self)
+    }
+    fn uses_control(&self) -> bool {
+        CostTerm::uses_control(self)
+    }
+    fn has_terminal(&self) -> bool {
+        CostTerm::has_terminal(self)
+    }
+    fn active(&self, ctx: &TermContext) -> bool {
+        CostTerm::active(self, ctx)
+    }
+    fn feature_f64(
+        &self,
+        ctx: &TermContext,
+        me: &Agent<f64>,
+        other: Option<&Agent<f64>>,
+        p: &[f64],
+    ) -> f64 {
+        self.feature(ctx, me, other, p)
+    }
+    fn feature_dual(
+        &self,
+        ctx: &TermContext,
+        me: &Agent<Dual64>,
+        other: Option<&Agent<Dual64>>,
+        p: &[Dual64],
+    ) -> Dual64 {
+        self.feature(ctx, me, other, p)
+    }
+    fn feature_hyper(
+        &self,
+        ctx: &TermContext,
+        me: &Agent<HyperDual64>,
+        other: Option<&Agent<HyperDual64>>,
+        p: &[HyperDual64],
+    ) -> HyperDual64 {
+        self.feature(ctx, me, other, p)
+    }
+}
+
+/// Reciprocal barrier with compact support, C² everywhere on `d > 0`:
+/// `b(d) = max(0, 1/d − 1/R)³`. Infinite for `d ≤ 0` (inside), so that a solver's line
+/// search rejects such points.
+pub fn barrier<D: Scalar>(d: D, radius: D) -> D {
+    if d.re() <= 0.0 {
+        return D::from(f64::INFINITY);
+    }
+    let s = d.recip() - radius.recip();
+    if s.re() <= 0.0 {
+        D::from(0.0)
+    } else {
+        s * s * s
+    }
+}

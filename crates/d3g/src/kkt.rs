@@ -1,0 +1,490 @@
+//! The KKT system of the open-loop Nash equilibrium (DESIGN.md §1).
+//!
+//! Robot i's rows are `K_i = ∇_{z_i} H_i` with `H_i = J_i + Σ_t (λ^{t+1})ᵀ(f(x^t, u^t) − x^{t+1})`,
+//! ordered like `z_i = (x^{1..T}, u^{0..T-1}, λ^{1..T})`. Hence `A_ii = ∇²_{z_i} H_i` is
+//! symmetric, `A_ij` (j a neighbour) holds `∂²c_i/∂(x_i,u_i)∂x_j` at equal time steps, and
+//! `C_i = ∂K_i/∂θ_i`. Robot i evaluates its blocks from its own and its neighbours' data only.
+
+use crate::cost::{Agent, Coupling, DynTerm, TermContext};
+use crate::game::{Game, Layout, Robot};
+use crate::model::{DynModel, Kinematics};
+use crate::scalar::{gradient, jacobian, second_derivatives, Dual64, HyperDual64, LocalDerivatives, Scalar};
+
+/// Sparse entries `(row, col, value)`, duplicates summed. The emission order is fixed for a
+/// game, so the pattern (and a symbolic factorisation) can be reused.
+#[derive(Debug, Clone, Default)]
+pub struct Triplets {
+    /// Row indices.
+    pub rows: Vec<u32>,
+    /// Column indices.
+    pub cols: Vec<u32>,
+    /// Values.
+    pub vals: Vec<f64>,
+}
+
+impl Triplets {
+    fn clear(&mut self) {
+        self.rows.clear();
+        self.cols.clear();
+        self.vals.clear();
+    }
+    #[inline]
+    fn push(&mut self, r: usize, c: usize, v: f64) {
+        self.rows.push(r as u32);
+        self.cols.push(c as u32);
+        self.vals.push(v);
+    }
+    /// `out += M y`.
+    pub fn mul_add(&self, y: &[f64], out: &mut [f64]) {
+        for k in 0..self.vals.len() {
+            out[self.rows[k] as usize] += self.vals[k] * y[self.cols[k] as usize];
+        }
+    }
+    /// `out += Mᵀ y`.
+    pub fn mul_t_add(&self, y: &[f64], out: &mut [f64]) {
+        for k in 0..self.vals.len() {
+            out[self.cols[k] as usize] += self.vals[k] * y[self.rows[k] as usize];
+        }
+    }
+    /// Number of stored entries.
+    pub fn len(&self) -> usize {
+        self.vals.len()
+    }
+    /// Whether no entry is stored.
+    pub fn is_empty(&self) -> bool {
+        self.vals.is_empty()
+    }
+}
+
+/// What to compute.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Order {
+    /// Residual and cost only (first derivatives).
+    Residual,
+    /// Residual, cost, `A_ii`, `A_ij` and `C_i` (second derivatives).
+    Full,
+}
+
+/// Robot i's part of the KKT system at a point.
+#[derive(Debug, Clone, Default)]
+pub struct RobotKkt {
+    /// `K_i`.
+    pub residual: Vec<f64>,
+    /// `J_i` (running plus terminal cost).
+    pub cost: f64,
+    /// `A_ii` (local indices).
+    pub a_own: Triplets,
+    /// `A_ij` for each neighbour j, in the graph's neighbour order (local row, neighbour col).
+    pub a_nbr: Vec<Triplets>,
+    /// `C_i`, `size_i × r_i`, column-major.
+    pub c: Vec<f64>,
+    /// Number of parameters r_i.
+    pub n_params: usize,
+}
+
+#[derive(Debug, Clone, Copy)]
+enum Target {
+    Fixed,
+    Own(usize),
+    Neighbour(usize, usize),
+    Param(usize),
+}
+
+/// Dispatch from a concrete AD scalar to the object-safe model and term methods.
+pub(crate) trait Ad: Scalar {
+    fn kin(m: &dyn DynModel, x: &[Self]) -> Kinematics<Self>;
+    fn step(m: &dyn DynModel, x: &[Self], u: &[Self], p: &[Self], dt: f64, out: &mut [Self]);
+    fn feature(
+        t: &dyn DynTerm,
+        c: &TermContext,
+        me: &Agent<Self>,
+        o: Option<&Agent<Self>>,
+        p: &[Self],
+    ) -> Self;
+}
+
+macro_rules! impl_ad {
+    ($t:ty, $kin:ident, $step:ident, $feat:ident) => {
+        impl Ad for $t {
+            fn kin(m: &dyn DynModel, x: &[Self]) -> Kinematics<Self> {
+                m.$kin(x)
+            }
+            fn step(m: &dyn DynModel, x: &[Self], u: &[Self], p: &[Self], dt: f64, out: &mut [Self]) {
+                m.$step(x, u, p, dt, out)
+            }
+            fn feature(
+                t: &dyn DynTerm,
+                c: &TermContext,
+                me: &Agent<Self>,
+                o: Option<&Agent<Self>>,
+                p: &[Self],
+            ) -> Self {
+                t.$feat(c, me, o, p)
+            }
+        }
+    };
+}
+impl_ad!(f64, kin_f64, step_f64, feature_f64);
+impl_ad!(Dual64, kin_dual, step_dual, feature_dual);
+impl_ad!(HyperDual64, kin_hyper, step_hyper, feature_hyper);
+
+/// Sizes of the blocks of a term's variable vector `[x_i | u_i | x_j | w | params]`.
+#[derive(Clone, Copy)]
+struct TermShape {
+    n: usize,
+    mu: usize,
+    nj: usize,
+}
+
+fn term_value<D: Ad>(
+    term: &dyn DynTerm,
+    ctx: &TermContext,
+    mi: &dyn DynModel,
+    mj: Option<&dyn DynModel>,
+    s: TermShape,
+    v: &[D],
+) -> D {
+    let xi = &v[..s.n];
+    let ui = &v[s.n..s.n + s.mu];
+    let me = Agent {
+        x: xi,
+        u: ui,
+        kin: D::kin(mi, xi),
+    };
+    let w = v[s.n + s.mu + s.nj];
+    let p = &v[s.n + s.mu + s.nj + 1..];
+    match mj {
+        Some(mj) => {
+            let xj = &v[s.n + s.mu..s.n + s.mu + s.nj];
+            let other = Agent {
+                x: xj,
+                u: &[],
+                kin: D::kin(mj, xj),
+            };
+            w * D::feature(term, ctx, &me, Some(&other), p)
+        }
+        None => w * D::feature(term, ctx, &me, None, p),
+    }
+}
+
+fn lagrange_dynamics<D: Ad>(m: &dyn DynModel, n: usize, nu: usize, dt: f64, lam: &[f64], v: &[D], out: &mut [D]) -> D {
+    D::step(m, &v[..n], &v[n..n + nu], &v[n + nu..], dt, out);
+    out.iter().zip(lam).fold(D::from(0.0), |acc, (&f, &l)| acc + f * l)
+}
+
+/// Reusable buffers for one robot's evaluation.
+#[derive(Default)]
+pub struct Scratch {
+    at: Vec<f64>,
+    targets: Vec<Target>,
+    dual: Vec<Dual64>,
+    dual_out: Vec<Dual64>,
+    hyper: Vec<HyperDual64>,
+    hyper_out: Vec<HyperDual64>,
+    f64_out: Vec<f64>,
+    local: LocalDerivatives,
+}
+
+/// State x_j^t of robot j from its unknowns (t = 0 gives x_j^0).
+pub fn state<'a>(game: &'a Game, layout: &Layout, j: usize, zj: &'a [f64], t: usize) -> &'a [f64] {
+    if t == 0 {
+        &game.robots[j].x0
+    } else {
+        let o = layout.x(j, t);
+        &zj[o..o + layout.n[j]]
+    }
+}
+
+fn context<'a>(game: &'a Game, robot: &Robot, t: usize, other: Option<&Robot>) -> TermContext<'a> {
+    TermContext {
+        t,
+        horizon: game.horizon,
+        terminal: t == game.horizon,
+        dt: game.dt,
+        goal: robot.goal,
+        slot: robot.slot,
+        other_slot: other.map_or([0.0; 2], |o| o.slot),
+        radius: robot.radius(),
+        other_radius: other.map_or(0.0, Robot::radius),
+        obstacles: &game.obstacles,
+    }
+}
+
+/// Evaluates robot i's KKT rows (and, for [`Order::Full`], its blocks) at the unknowns `z`
+/// (one vector per robot; only robot i's and its neighbours' are read).
+pub fn evaluate_robot(
+    game: &Game,
+    layout: &Layout,
+    i: usize,
+    z: &[Vec<f64>],
+    order: Order,
+    scratch: &mut Scratch,
+    out: &mut RobotKkt,
+) {
+    let robot = &game.robots[i];
+    let nbrs = game.graph.neighbours(i);
+    let (n, m, tt) = (layout.n[i], layout.m[i], game.horizon);
+    let size = layout.size(i);
+    let r = robot.params.len();
+    let theta = robot.theta();
+    let zi = &z[i];
+    out.residual.clear();
+    out.residual.resize(size, 0.0);
+    out.cost = 0.0;
+    out.n_params = r;
+    out.a_own.clear();
+    out.a_nbr.resize_with(nbrs.len(), Triplets::default);
+    out.a_nbr.iter_mut().for_each(Triplets::clear);
+    out.c.clear();
+    if order == Order::Full {
+        out.c.resize(size * r, 0.0);
+    }
+
+    for t in 0..=tt {
+        let terminal = t == tt;
+        let xi = state(game, layout, i, zi, t);
+        let ui: &[f64] = if terminal { &[] } else { &zi[layout.u(i, t)..layout.u(i, t) + m] };
+        let own_x = |k: usize| if t == 0 { Target::Fixed } else { Target::Own(layout.x(i, t) + k) };
+
+        for term in &robot.terms {
+            let tr = term.term.as_ref();
+            if terminal && !tr.has_terminal() {
+                continue;
+            }
+            let ctx0 = context(game, robot, t, None);
+            if !tr.active(&ctx0) {
+                continue;
+            }
+            let w_idx = if terminal { term.terminal_weight } else { term.weight };
+            let mu = if tr.uses_control() && !terminal { m } else { 0 };
+            let partners: Vec<Option<(usize, usize)>> = match tr.coupling() {
+                Coupling::Own => vec![None],
+                Coupling::Neighbours => nbrs.iter().enumerate().map(|(s, &j)| Some((s, j))).collect(),
+            };
+            for partner in partners {
+                let (nj, mj, ctx) = match partner {
+                    Some((_, j)) => (
+                        layout.n[j],
+                        Some(game.robots[j].model.as_ref()),
+                        context(game, robot, t, Some(&game.robots[j])),
+                    ),
+                    None => (0, None, ctx0),
+                };
+                scratch.at.clear();
+                scratch.targets.clear();
+                scratch.at.extend_from_slice(xi);
+                scratch.targets.extend((0..n).map(own_x));
+                scratch.at.extend_from_slice(&ui[..mu]);
+                scratch.targets.extend((0..mu).map(|k| Target::Own(layout.u(i, t) + k)));
+                if let Some((s, j)) = partner {
+                    scratch.at.extend_from_slice(state(game, layout, j, &z[j], t));
+                    scratch.targets.extend((0..nj).map(|k| {
+                        if t == 0 {
+                            Target::Fixed
+                        } else {
+                            Target::Neighbour(s, layout.x(j, t) + k)
+                        }
+                    }));
+                }
+                scratch.at.push(theta[w_idx]);
+                scratch.targets.push(Target::Param(w_idx));
+                for &p in &term.params {
+                    scratch.at.push(theta[p]);
+                    scratch.targets.push(Target::Param(p));
+                }
+                let shape = TermShape { n, mu, nj };
+                let mi = robot.model.as_ref();
+                let rows = n + mu;
+                match order {
+                    Order::Residual => {
+                        let (v, g) = gradient(&scratch.at, rows, &mut scratch.dual, |v| {
+                            term_value::<Dual64>(tr, &ctx, mi, mj, shape, v)
+                        });
+                        out.cost += v;
+                        scatter_grad(&g, &scratch.targets, out);
+                    }
+                    Order::Full => {
+                        second_derivatives(&scratch.at, rows, &mut scratch.hyper, &mut scratch.local, |v| {
+                            term_value::<HyperDual64>(tr, &ctx, mi, mj, shape, v)
+                        });
+                        out.cost += scratch.local.value;
+                        scatter_full(&scratch.local, &scratch.targets, rows, size, out);
+                    }
+                }
+            }
+        }
+
+        if terminal {
+            break;
+        }
+        // Dynamics: (λ^{t+1})ᵀ f(x^t, u^t; θ_dyn) and the constraint rows λ^{t+1}.
+        let lam = &zi[layout.lambda(i, t + 1)..layout.lambda(i, t + 1) + n];
+        let x_next = &zi[layout.x(i, t + 1)..layout.x(i, t + 1) + n];
+        scratch.at.clear();
+        scratch.targets.clear();
+        scratch.at.extend_from_slice(xi);
+        scratch.targets.extend((0..n).map(own_x));
+        scratch.at.extend_from_slice(ui);
+        scratch.targets.extend((0..m).map(|k| Target::Own(layout.u(i, t) + k)));
+        for &p in &robot.model_params {
+            scratch.at.push(theta[p]);
+            scratch.targets.push(Target::Param(p));
+        }
+        let model = robot.model.as_ref();
+        let dt = game.dt;
+        let rows = n + m;
+        let lrow = layout.lambda(i, t + 1);
+        let xrow = layout.x(i, t + 1);
+        match order {
+            Order::Residual => {
+                scratch.dual_out.clear();
+                scratch.dual_out.resize(n, Dual64::from(0.0));
+                let buf = std::cell::RefCell::new(std::mem::take(&mut scratch.dual_out));
+                let (_, g) = gradient(&scratch.at, rows, &mut scratch.dual, |v| {
+                    lagrange_dynamics::<Dual64>(model, n, m, dt, lam, v, &mut buf.borrow_mut())
+                });
+                scratch.dual_out = buf.into_inner();
+                scatter_grad(&g, &scratch.targets, out);
+                scratch.f64_out.clear();
+                scratch.f64_out.resize(n, 0.0);
+                let at = &scratch.at;
+                model.step_f64(&at[..n], &at[n..n + m], &at[n + m..], dt, &mut scratch.f64_out);
+                for k in 0..n {
+                    out.residual[lrow + k] += scratch.f64_out[k] - x_next[k];
+                }
+            }
+            Order::Full => {
+                scratch.hyper_out.clear();
+                scratch.hyper_out.resize(n, HyperDual64::from(0.0));
+                let hyper_out = std::cell::RefCell::new(std::mem::take(&mut scratch.hyper_out));
+                second_derivatives(&scratch.at, rows, &mut scratch.hyper, &mut scratch.local, |v| {
+                    lagrange_dynamics::<HyperDual64>(model, n, m, dt, lam, v, &mut hyper_out.borrow_mut())
+                });
+                scratch.hyper_out = hyper_out.into_inner();
+                scatter_full(&scratch.local, &scratch.targets, rows, size, out);
+                let (f, jac) = jacobian(&scratch.at, n, &mut scratch.dual, &mut scratch.dual_out, |v, o| {
+                    model.step_dual(&v[..n], &v[n..n + m], &v[n + m..], dt, o)
+                });
+                for k in 0..n {
+                    out.residual[lrow + k] += f[k] - x_next[k];
+                    for (b, tgt) in scratch.targets.iter().enumerate() {
+                        let d = jac[b * n + k];
+                        match *tgt {
+                            Target::Own(c) => {
+                                out.a_own.push(lrow + k, c, d);
+                                out.a_own.push(c, lrow + k, d);
+                            }
+                            Target::Param(p) => out.c[p * size + lrow + k] += d,
+                            _ => {}
+                        }
+                    }
+                    out.a_own.push(lrow + k, xrow + k, -1.0);
+                    out.a_own.push(xrow + k, lrow + k, -1.0);
+                }
+            }
+        }
+        for k in 0..n {
+            out.residual[xrow + k] -= lam[k];
+        }
+    }
+}
+
+fn scatter_grad(g: &[f64], targets: &[Target], out: &mut RobotKkt) {
+    for (a, &ga) in g.iter().enumerate() {
+        if let Target::Own(r) = targets[a] {
+            out.residual[r] += ga;
+        }
+    }
+}
+
+fn scatter_full(d: &LocalDerivatives, targets: &[Target], rows: usize, size: usize, out: &mut RobotKkt) {
+    let nv = targets.len();
+    for a in 0..rows {
+        let Target::Own(r) = targets[a] else { continue };
+        out.residual[r] += d.grad[a];
+        for (b, tgt) in targets.iter().enumerate() {
+            let h = d.hess[a * nv + b];
+            match *tgt {
+                Target::Own(c) => out.a_own.push(r, c, h),
+                Target::Neighbour(s, c) => out.a_nbr[s].push(r, c, h),
+                Target::Param(p) => out.c[p * size + r] += h,
+                Target::Fixed => {}
+            }
+        }
+    }
+}
+
+/// The whole game's KKT system at a point: every robot's part.
+#[derive(Default)]
+pub struct Kkt {
+    /// One entry per robot.
+    pub robots: Vec<RobotKkt>,
+    scratch: Vec<Scratch>,
+}
+
+impl Kkt {
+    /// Evaluates every robot at `z`.
+    pub fn evaluate(&mut self, game: &Game, layout: &Layout, z: &[Vec<f64>], order: Order) {
+        let m = game.robots.len();
+        self.robots.resize_with(m, RobotKkt::default);
+        self.scratch.resize_with(m, Scratch::default);
+        for i in 0..m {
+            evaluate_robot(game, layout, i, z, order, &mut self.scratch[i], &mut self.robots[i]);
+        }
+    }
+
+    /// `max_i ||K_i||∞` (NaN if any entry is not finite).
+    pub fn residual_inf(&self) -> f64 {
+        let mut r: f64 = 0.0;
+        for k in self.robots.iter().flat_map(|rk| rk.residual.iter()) {
+            if !k.is_finite() {
+                return f64::NAN;
+            }
+            r = r.max(k.abs());
+        }
+        r
+    }
+
+    /// `||K||₂`.
+    pub fn residual_norm(&self) -> f64 {
+        self.robots.iter().flat_map(|rk| rk.residual.iter()).map(|k| k * k).sum::<f64>().sqrt()
+    }
+
+    /// Global sparsity pattern of `A` (rows, cols) in value order.
+    pub fn pattern(&self, game: &Game, layout: &Layout) -> (Vec<usize>, Vec<usize>) {
+        let mut rows = Vec::new();
+        let mut cols = Vec::new();
+        for (i, rk) in self.robots.iter().enumerate() {
+            let oi = layout.offset[i];
+            rows.extend(rk.a_own.rows.iter().map(|&r| r as usize + oi));
+            cols.extend(rk.a_own.cols.iter().map(|&c| c as usize + oi));
+            for (s, &j) in game.graph.neighbours(i).iter().enumerate() {
+                let oj = layout.offset[j];
+                rows.extend(rk.a_nbr[s].rows.iter().map(|&r| r as usize + oi));
+                cols.extend(rk.a_nbr[s].cols.iter().map(|&c| c as usize + oj));
+            }
+        }
+        (rows, cols)
+    }
+
+    /// Values of `A` in the order of [`Kkt::pattern`].
+    pub fn values(&self, out: &mut Vec<f64>) {
+        out.clear();
+        for rk in &self.robots {
+            out.extend_from_slice(&rk.a_own.vals);
+            for t in &rk.a_nbr {
+                out.extend_from_slice(&t.vals);
+            }
+        }
+    }
+
+    /// Stacked residual `K`.
+    pub fn residual(&self) -> Vec<f64> {
+        self.robots.iter().flat_map(|rk| rk.residual.iter().copied()).collect()
+    }
+
+    /// Per-robot costs `J_i`.
+    pub fn costs(&self) -> Vec<f64> {
+        self.robots.iter().map(|rk| rk.cost).collect()
+    }
+}

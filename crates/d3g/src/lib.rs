@@ -1,0 +1,18 @@
+//! d3g: distributed differentiable dynamic games.
+//!
+//! Model multi-robot coordination as the open-loop Nash equilibrium of a parameterised
+//! dynamic game, solve it forward, and (in later modules) learn the parameters from
+//! demonstrations. See `DESIGN.md` for the maths and conventions.
+#![warn(missing_docs)]
+
+pub mod cost;
+pub mod error;
+pub mod game;
+pub mod graph;
+pub mod kkt;
+pub mod model;
+pub mod scalar;
+
+pub use error::GameError;
+pub use game::{Game, Layout, Param, Robot, TermInstance};
+pub use graph::{Graph, GraphKind};

@@ -1,0 +1,163 @@
+//! Robot dynamics `x⁺ = f(x, u; θ_dyn)`.
+//!
+//! A model is written once, generic over [`Scalar`]; the library differentiates it
+//! automatically. Implement [`Model`] for your own type and wrap it in an `Arc` to use it in a
+//! [`crate::Game`] (every `Model` is a [`DynModel`]).
+
+mod builtin;
+
+pub use builtin::{DoubleIntegrator, PlanarQuadrotor, Unicycle};
+
+use crate::scalar::{Dual64, HyperDual64, Scalar};
+use std::sync::Arc;
+
+/// Position, planar velocity and forward speed of a robot, derived from its state.
+#[derive(Debug, Clone, Copy)]
+pub struct Kinematics<D> {
+    /// Position in the plane (metres).
+    pub pos: [D; 2],
+    /// Velocity vector in the plane (m/s).
+    pub vel: [D; 2],
+    /// Forward speed (m/s): the model's own notion (e.g. a unicycle's saturated `v`).
+    pub speed: D,
+}
+
+/// A robot's rectangular footprint, for collision radii and drawing.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Footprint {
+    /// Length along the heading (m).
+    pub length: f64,
+    /// Width across the heading (m).
+    pub width: f64,
+}
+
+impl Footprint {
+    /// Radius of the smallest circle around the footprint (half its diagonal).
+    pub fn radius(&self) -> f64 {
+        0.5 * self.length.hypot(self.width)
+    }
+}
+
+/// Discrete-time dynamics of one robot, generic over the AD scalar.
+pub trait Model: Send + Sync + 'static {
+    /// Model name as used in scenario files.
+    fn name(&self) -> &str;
+    /// Names of the state components (CSV column names).
+    fn state_names(&self) -> &[&'static str];
+    /// Names of the control components (CSV column names).
+    fn control_names(&self) -> &[&'static str];
+    /// Names of the dynamics parameters θ_dyn (may be empty).
+    fn param_names(&self) -> &[&'static str] {
+        &[]
+    }
+    /// Default values of the dynamics parameters.
+    fn default_params(&self) -> Vec<f64> {
+        Vec::new()
+    }
+    /// One step: writes `f(x, u; p)` into `out` (same length as `x`).
+    fn step<D: Scalar>(&self, x: &[D], u: &[D], p: &[D], dt: f64, out: &mut [D]);
+    /// Position, velocity and speed of state `x`.
+    fn kinematics<D: Scalar>(&self, x: &[D]) -> Kinematics<D>;
+    /// Heading angle of state `x` for drawing (radians); `None` if the model has none.
+    fn heading(&self, _x: &[f64]) -> Option<f64> {
+        None
+    }
+    /// Footprint used for collision radii and plots.
+    fn footprint(&self) -> Footprint;
+}
+
+/// Object-safe view of a [`Model`]: the generic methods at the three scalar types the
+/// library differentiates with. Implemented for every `Model`.
+#[allow(missing_docs)]
+pub trait DynModel: Send + Sync {
+    fn name(&self) -> &str;
+    fn state_names(&self) -> &[&'static str];
+    fn control_names(&self) -> &[&'static str];
+    fn param_names(&self) -> &[&'static str];
+    fn default_params(&self) -> Vec<f64>;
+    fn heading(&self, x: &[f64]) -> Option<f64>;
+    fn footprint(&self) -> Footprint;
+    fn step_f64(&self, x: &[f64], u: &[f64], p: &[f64], dt: f64, out: &mut [f64]);
+    fn step_dual(&self, x: &[Dual64], u: &[Dual64], p: &[Dual64], dt: f64, out: &mut [Dual64]);
+    fn step_hyper(
+        &self,
+        x: &[HyperDual64],
+        u: &[HyperDual64],
+        p: &[HyperDual64],
+        dt: f64,
+        out: &mut [HyperDual64],
+    );
+    fn kin_f64(&self, x: &[f64]) -> Kinematics<f64>;
+    fn kin_dual(&self, x: &[Dual64]) -> Kinematics<Dual64>;
+    fn kin_hyper(&self, x: &[HyperDual64]) -> Kinematics<HyperDual64>;
+}
+
+impl<M: Model> DynModel for M {
+    fn name(&self) -> &str {
+        Model::name(self)
+    }
+    fn state_names(&self) -> &[&'static str] {
+        Model::state_names(self)
+    }
+    fn control_names(&self) -> &[&'static str] {
+        Model::control_names(self)
+    }
+    fn param_names(&self) -> &[&'static str] {
+        Model::param_names(self)
+    }
+    fn default_params(&self) -> Vec<f64> {
+        Model::default_params(self)
+    }
+    fn heading(&self, x: &[f64]) -> Option<f64> {
+        Model::heading(self, x)
+    }
+    fn footprint(&self) -> Footprint {
+        Model::footprint(self)
+    }
+    fn step_f64(&self, x: &[f64], u: &[f64], p: &[f64], dt: f64, out: &mut [f64]) {
+        self.step(x, u, p, dt, out)
+    }
+    fn step_dual(&self, x: &[Dual64], u: &[Dual64], p: &[Dual64], dt: f64, out: &mut [Dual64]) {
+        self.step(x, u, p, dt, out)
+    }
+    fn step_hyper(
+        &self,
+        x: &[HyperDual64],
+        u: &[HyperDual64],
+        p: &[HyperDual64],
+        dt: f64,
+        out: &mut [HyperDual64],
+    ) {
+        self.step(x, u, p, dt, out)
+    }
+    fn kin_f64(&self, x: &[f64]) -> Kinematics<f64> {
+        self.kinematics(x)
+    }
+    fn kin_dual(&self, x: &[Dual64]) -> Kinematics<Dual64> {
+        self.kinematics(x)
+    }
+    fn kin_hyper(&self, x: &[HyperDual64]) -> Kinematics<HyperDual64> {
+        self.kinematics(x)
+    }
+}
+
+/// The built-in model of a given scenario name, or `None`.
+pub fn builtin(name: &str) -> Option<Arc<dyn DynModel>> {
+    Some(match name {
+        "double_integrator" => Arc::new(DoubleIntegrator),
+        "unicycle" => Arc::new(Unicycle::generic()),
+        "burger" => Arc::new(Unicycle::burger()),
+        "waffle" => Arc::new(Unicycle::waffle()),
+        "planar_quadrotor" => Arc::new(PlanarQuadrotor::default()),
+        _ => return None,
+    })
+}
+
+/// Names of the built-in models.
+pub const BUILTIN_MODELS: &[&str] = &[
+    "double_integrator",
+    "unicycle",
+    "burger",
+    "waffle",
+    "planar_quadrotor",
+];
