@@ -10,7 +10,11 @@ pub mod error;
 pub mod game;
 pub mod graph;
 pub mod kkt;
+pub mod linalg;
+pub mod forward;
 pub mod model;
+pub mod runtime;
+pub mod scenario;
 pub mod scalar;
 
 pub use error::GameError;
