@@ -1,1 +1,87 @@
-fn main() {}
+//! `d3g`: solve, learn and plot multi-robot dynamic games from the command line.
+//!
+//! Commands and output files are documented in `docs/cli.md`. Exit codes: 0 success,
+//! 1 error (bad usage, bad scenario, I/O), 2 the solver did not converge (files still
+//! written).
+
+mod io;
+mod load;
+mod output;
+mod plot;
+mod solve;
+
+use clap::{Parser, Subcommand};
+use std::process::ExitCode;
+
+/// Learn multi-robot coordination as open-loop Nash equilibria of dynamic games.
+#[derive(Parser)]
+#[command(name = "d3g", version, about, long_about = None)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Solve a scenario forward (its open-loop Nash equilibrium) and write the trajectory,
+    /// a solution summary and plots.
+    Solve(solve::SolveArgs),
+    /// List the built-in scenarios.
+    Scenarios,
+}
+
+/// Exit code when a solver stopped without converging.
+const NOT_CONVERGED: u8 = 2;
+
+fn run(cli: Cli) -> anyhow::Result<ExitCode> {
+    match cli.command {
+        Command::Solve(args) => {
+            let converged = solve::run(&args)?;
+            Ok(if converged {
+                ExitCode::SUCCESS
+            } else {
+                ExitCode::from(NOT_CONVERGED)
+            })
+        }
+        Command::Scenarios => {
+            list_scenarios();
+            Ok(ExitCode::SUCCESS)
+        }
+    }
+}
+
+fn list_scenarios() {
+    let all = d3g::scenario::builtins();
+    let width = all.iter().map(|(n, _)| n.len()).max().unwrap_or(0);
+    for (name, _) in &all {
+        let about = match d3g::scenario::builtin(name) {
+            Some(Ok(s)) => load::first_line(&s.description).to_string(),
+            Some(Err(e)) => format!("(does not parse: {:#})", load::scenario_error(e)),
+            None => String::new(),
+        };
+        println!("{name:width$}  {about}");
+    }
+}
+
+fn main() -> ExitCode {
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        Err(e) => {
+            let _ = e.print();
+            // Help and version requests are not errors; bad usage exits with 1 (2 means
+            // "did not converge").
+            return if e.use_stderr() {
+                ExitCode::from(1)
+            } else {
+                ExitCode::SUCCESS
+            };
+        }
+    };
+    match run(cli) {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::from(1)
+        }
+    }
+}

@@ -1,0 +1,143 @@
+//! `d3g solve`: the forward solve of a scenario and its output files.
+
+use crate::io::{ensure_dir, write_csv, write_json};
+use crate::load::load;
+use crate::output::{solution_scene, trajectories, trajectory_table, SolutionRecord};
+use crate::plot::plot_trajectories;
+use anyhow::{anyhow, Context, Result};
+use clap::{Args, ValueEnum};
+use d3g::forward::{solve, ForwardSettings, SolverKind};
+use std::path::PathBuf;
+
+/// Forward solver names on the command line.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum SolverArg {
+    /// Paper Algorithm 3: distributed gradient play on the reduced costs.
+    GradientPlay,
+    /// Distributed: per-robot Newton with neighbours fixed, Jacobi rounds.
+    BestResponse,
+    /// Centralised Newton on the joint KKT system.
+    Newton,
+}
+
+impl From<SolverArg> for SolverKind {
+    fn from(s: SolverArg) -> Self {
+        match s {
+            SolverArg::GradientPlay => SolverKind::GradientPlay,
+            SolverArg::BestResponse => SolverKind::BestResponse,
+            SolverArg::Newton => SolverKind::Newton,
+        }
+    }
+}
+
+fn positive_finite(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(v) if v.is_finite() && v > 0.0 => Ok(v),
+        Ok(_) => Err("must be a positive finite number".into()),
+        Err(e) => Err(e.to_string()),
+    }
+}
+
+fn at_least_one(s: &str) -> Result<usize, String> {
+    match s.parse::<usize>() {
+        Ok(0) => Err("must be at least 1".into()),
+        Ok(v) => Ok(v),
+        Err(e) => Err(e.to_string()),
+    }
+}
+
+/// Options of `d3g solve`.
+#[derive(Debug, Args)]
+pub struct SolveArgs {
+    /// Built-in scenario name (see `d3g scenarios`) or path to a scenario TOML file.
+    #[arg(default_value = "lq-formation")]
+    pub scenario: String,
+    /// Forward solver.
+    #[arg(long, value_enum, default_value_t = SolverArg::Newton)]
+    pub solver: SolverArg,
+    /// Output directory [default: out/<scenario name>].
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+    /// Iteration (newton) or round (distributed solvers) limit [default: per solver].
+    #[arg(long, value_name = "N", value_parser = at_least_one)]
+    pub max_iters: Option<usize>,
+    /// Stop when the KKT residual ||K||∞ is at most this [default: 1e-9].
+    #[arg(long, value_name = "X", value_parser = positive_finite)]
+    pub tol: Option<f64>,
+}
+
+/// Runs `d3g solve`; returns whether the solver converged.
+pub fn run(args: &SolveArgs) -> Result<bool> {
+    let loaded = load(&args.scenario)?;
+    let (sc, origin) = (&loaded.scenario, loaded.origin.as_str());
+    let game = &sc.game;
+    let mut settings = ForwardSettings::for_solver(args.solver.into());
+    if let Some(n) = args.max_iters {
+        settings.max_iters = n;
+    }
+    if let Some(t) = args.tol {
+        settings.tol = t;
+    }
+    let sol = solve(game, &settings, None).map_err(|e| anyhow!("{origin}: {e}"))?;
+
+    let out = args
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from("out").join(&sc.name));
+    ensure_dir(&out)?;
+    let trajs = trajectories(game, &sol);
+    let (header, rows) = trajectory_table(game, &trajs);
+    let files = [
+        out.join("trajectory.csv"),
+        out.join("solution.json"),
+        out.join("trajectories.png"),
+        out.join("trajectories.svg"),
+    ];
+    write_csv(&files[0], &header, &rows)?;
+    write_json(
+        &files[1],
+        &SolutionRecord::new(&sc.name, origin, game, &settings, &sol),
+    )?;
+    let title = format!("{} — {} ({})", sc.name, sol.solver, sol.status);
+    let scene = solution_scene(game, &trajs, title);
+    for f in &files[2..] {
+        plot_trajectories(f, &scene).with_context(|| format!("plotting {}", f.display()))?;
+    }
+
+    let unit = match (sol.solver.is_distributed(), sol.iterations == 1) {
+        (true, true) => "round",
+        (true, false) => "rounds",
+        (false, true) => "iteration",
+        (false, false) => "iterations",
+    };
+    println!("{} ({origin}), solver {}", sc.name, sol.solver);
+    println!(
+        "  status: {} ({} {unit}), ||K||∞ = {:.3e} (tol {:.1e}), {:.3} s",
+        sol.status, sol.iterations, sol.residual, settings.tol, sol.seconds
+    );
+    let costs: Vec<String> = sol.costs.iter().map(|c| format!("{c:.6}")).collect();
+    println!("  costs: {}", costs.join(", "));
+    if sol.solver.is_distributed() {
+        let t = &sol.traffic;
+        println!(
+            "  traffic: {} messages, {} bytes ({} consensus messages), {} rounds",
+            t.messages, t.bytes, t.consensus_messages, t.rounds
+        );
+    }
+    let names: Vec<String> = files
+        .iter()
+        .map(|f| {
+            f.file_name()
+                .map(|n| n.to_string_lossy().into_owned())
+                .unwrap_or_default()
+        })
+        .collect();
+    println!("  wrote: {} in {}", names.join(", "), out.display());
+    if !sol.status.is_converged() {
+        eprintln!(
+            "warning: {origin}: {} did not converge ({}; ||K||∞ = {:.3e} > tol {:.1e}); files written anyway",
+            sol.solver, sol.status, sol.residual, settings.tol
+        );
+    }
+    Ok(sol.status.is_converged())
+}

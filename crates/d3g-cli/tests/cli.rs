@@ -1,0 +1,278 @@
+//! End-to-end tests of the `d3g` binary: commands, output files, error lines, exit codes.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn d3g(args: &[&str], cwd: &Path) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_d3g"))
+        .args(args)
+        .current_dir(cwd)
+        .output()
+        .expect("run d3g")
+}
+
+/// A fresh, empty scratch directory for one test.
+fn scratch(name: &str) -> PathBuf {
+    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("d3g-cli-{name}"));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+fn text(bytes: &[u8]) -> String {
+    String::from_utf8_lossy(bytes).into_owned()
+}
+
+#[test]
+fn scenarios_lists_the_default_builtin() {
+    let out = d3g(&["scenarios"], &scratch("scenarios"));
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let stdout = text(&out.stdout);
+    assert!(
+        stdout.lines().any(|l| l.starts_with("lq-formation ")),
+        "{stdout}"
+    );
+    // Every line: a name, then a one-line description.
+    assert!(
+        stdout.lines().all(|l| l.split_whitespace().count() > 1),
+        "{stdout}"
+    );
+}
+
+#[test]
+fn solve_writes_trajectory_solution_and_plots() {
+    let dir = scratch("solve");
+    let out_dir = dir.join("result");
+    let out = d3g(
+        &["solve", "lq-formation", "--out", out_dir.to_str().unwrap()],
+        &dir,
+    );
+    assert_eq!(
+        out.status.code(),
+        Some(0),
+        "stdout: {}\nstderr: {}",
+        text(&out.stdout),
+        text(&out.stderr)
+    );
+    assert!(
+        text(&out.stdout).contains("converged"),
+        "{}",
+        text(&out.stdout)
+    );
+
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out_dir.join("solution.json")).unwrap())
+            .unwrap();
+    assert_eq!(json["scenario"], "lq-formation");
+    assert_eq!(json["solver"], "newton");
+    assert_eq!(json["status"], "converged");
+    assert!(json["residual"].as_f64().unwrap() <= 1e-9);
+    let horizon = json["horizon"].as_u64().unwrap() as usize;
+    let robots = json["robots"].as_array().unwrap();
+    assert_eq!(json["costs"].as_array().unwrap().len(), robots.len());
+    assert!(robots.iter().all(|r| r["model"] == "double_integrator"));
+    for key in ["messages", "bytes", "consensus_messages", "rounds"] {
+        assert!(json["traffic"][key].is_u64(), "traffic.{key}");
+    }
+
+    let csv = std::fs::read_to_string(out_dir.join("trajectory.csv")).unwrap();
+    let mut lines = csv.lines();
+    assert_eq!(lines.next(), Some("robot,t,px,py,vx,vy,ax,ay"));
+    let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
+    assert_eq!(rows.len(), robots.len() * (horizon + 1));
+    for row in &rows {
+        assert_eq!(row.len(), 8);
+        let t: usize = row[1].parse().unwrap();
+        // States always present; controls empty exactly at t = T.
+        assert!(row[2..6]
+            .iter()
+            .all(|c| c.parse::<f64>().unwrap().is_finite()));
+        assert_eq!(row[6].is_empty(), t == horizon, "{row:?}");
+        assert_eq!(row[7].is_empty(), t == horizon, "{row:?}");
+    }
+    // Robot 0 starts at its x0.
+    assert_eq!(rows[0][..2], ["0", "0"]);
+
+    let png = std::fs::read(out_dir.join("trajectories.png")).unwrap();
+    assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
+    let svg = std::fs::read_to_string(out_dir.join("trajectories.svg")).unwrap();
+    assert!(svg.contains("<svg") && svg.contains("robot 3"));
+    // Atomic writes leave no temporary files behind.
+    let names: Vec<String> = std::fs::read_dir(&out_dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    assert_eq!(names.len(), 4, "{names:?}");
+}
+
+#[test]
+fn solve_defaults_to_lq_formation_in_out_dir() {
+    let dir = scratch("default");
+    let out = d3g(&["solve", "--solver", "best-response"], &dir);
+    assert_eq!(out.status.code(), Some(0), "{}", text(&out.stderr));
+    let json = std::fs::read_to_string(dir.join("out/lq-formation/solution.json")).unwrap();
+    assert!(json.contains("\"best-response\""));
+    assert!(text(&out.stdout).contains("traffic"));
+}
+
+#[test]
+fn iteration_limit_still_writes_files_and_exits_with_2() {
+    let dir = scratch("maxiter");
+    let out = d3g(
+        &[
+            "solve",
+            "--solver",
+            "gradient-play",
+            "--max-iters",
+            "3",
+            "--out",
+            "o",
+        ],
+        &dir,
+    );
+    assert_eq!(out.status.code(), Some(2), "{}", text(&out.stderr));
+    assert!(
+        text(&out.stderr).contains("did not converge"),
+        "{}",
+        text(&out.stderr)
+    );
+    let json = std::fs::read_to_string(dir.join("o/solution.json")).unwrap();
+    assert!(json.contains("\"max_iterations\""), "{json}");
+    assert!(dir.join("o/trajectories.png").is_file());
+}
+
+/// A small valid scenario; the bad-file tests break one thing in it.
+const GOOD: &str = r#"
+name = "tiny"
+description = "Three double integrators."
+horizon = 10
+dt = 0.1
+
+[graph]
+kind = "path"
+
+[[objective]]
+term = "goal"
+weight = 1.0
+
+[[objective]]
+term = "control"
+weight = 0.1
+
+[[robots]]
+model = "double_integrator"
+x0 = [0.0, 0.0, 0.0, 0.0]
+goal = [0.0, 1.0]
+
+[[robots]]
+model = "double_integrator"
+x0 = [1.0, 0.0, 0.0, 0.0]
+goal = [1.0, 1.0]
+
+[[robots]]
+model = "double_integrator"
+x0 = [2.0, 0.0, 0.0, 0.0]
+goal = [2.0, 1.0]
+"#;
+
+/// Runs `d3g solve FILE` on a scenario file and returns (exit code, stderr).
+fn solve_file(name: &str, contents: &str) -> (Option<i32>, String, PathBuf) {
+    let dir = scratch(&format!("bad-{name}"));
+    let file = dir.join(format!("{name}.toml"));
+    std::fs::write(&file, contents).unwrap();
+    let out = d3g(&["solve", file.to_str().unwrap(), "--out", "o"], &dir);
+    (out.status.code(), text(&out.stderr), file)
+}
+
+#[test]
+fn the_test_scenario_itself_is_good() {
+    let (code, stderr, _) = solve_file("good", GOOD);
+    assert_eq!(code, Some(0), "{stderr}");
+}
+
+fn assert_one_error_line(name: &str, contents: &str, key: &str) {
+    assert_ne!(contents, GOOD, "{name}: the replacement did not apply");
+    let (code, stderr, file) = solve_file(name, contents);
+    assert_eq!(code, Some(1), "{name}: {stderr}");
+    let lines: Vec<&str> = stderr.lines().collect();
+    assert_eq!(lines.len(), 1, "{name}: {stderr}");
+    assert!(lines[0].starts_with("error: "), "{name}: {stderr}");
+    assert!(
+        lines[0].contains(file.to_str().unwrap()),
+        "{name}: does not name the file: {stderr}"
+    );
+    assert!(
+        lines[0].contains(key),
+        "{name}: does not name `{key}`: {stderr}"
+    );
+    assert!(
+        !file.parent().unwrap().join("o").exists(),
+        "{name}: wrote output"
+    );
+}
+
+#[test]
+fn unknown_key_is_one_error_line() {
+    assert_one_error_line(
+        "unknown-key",
+        &GOOD.replace("horizon = 10", "horizon = 10\nhorizn = 3"),
+        "horizn",
+    );
+}
+
+#[test]
+fn non_finite_number_is_one_error_line() {
+    assert_one_error_line(
+        "non-finite",
+        &GOOD.replace("goal = [1.0, 1.0]", "goal = [1.0, nan]"),
+        "goal",
+    );
+    assert_one_error_line("infinite", &GOOD.replace("dt = 0.1", "dt = inf"), "dt");
+}
+
+#[test]
+fn wrong_x0_length_is_one_error_line() {
+    assert_one_error_line(
+        "x0-length",
+        &GOOD.replace("x0 = [1.0, 0.0, 0.0, 0.0]", "x0 = [1.0, 0.0, 0.0]"),
+        "x0",
+    );
+}
+
+#[test]
+fn disconnected_graph_is_one_error_line() {
+    assert_one_error_line(
+        "disconnected",
+        &GOOD.replace("kind = \"path\"", "kind = \"edges\"\nedges = [[0, 1]]"),
+        "graph",
+    );
+}
+
+#[test]
+fn missing_file_and_unknown_builtin_are_errors() {
+    let dir = scratch("missing");
+    for spec in ["nope/missing.toml", "no-such-scenario"] {
+        let out = d3g(&["solve", spec], &dir);
+        assert_eq!(out.status.code(), Some(1), "{spec}");
+        let stderr = text(&out.stderr);
+        assert_eq!(stderr.lines().count(), 1, "{stderr}");
+        assert!(
+            stderr.starts_with("error: ") && stderr.contains(spec),
+            "{stderr}"
+        );
+    }
+}
+
+#[test]
+fn bad_options_exit_with_1() {
+    let dir = scratch("options");
+    for args in [
+        &["solve", "--tol", "0"][..],
+        &["solve", "--solver", "magic"],
+        &["frobnicate"],
+    ] {
+        let out = d3g(args, &dir);
+        assert_eq!(out.status.code(), Some(1), "{args:?}");
+    }
+    assert_eq!(d3g(&["--help"], &dir).status.code(), Some(0));
+}
