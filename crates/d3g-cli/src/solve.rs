@@ -61,7 +61,8 @@ pub struct SolveArgs {
     /// Iteration (newton) or round (distributed solvers) limit [default: per solver].
     #[arg(long, value_name = "N", value_parser = at_least_one)]
     pub max_iters: Option<usize>,
-    /// Stop when the KKT residual ||K||∞ is at most this [default: 1e-9].
+    /// Tolerance [default: 1e-9]: newton and best-response stop when the KKT residual
+    /// ||K||∞ is at most this, gradient-play when its reduced gradient is.
     #[arg(long, value_name = "X", value_parser = positive_finite)]
     pub tol: Option<f64>,
 }
