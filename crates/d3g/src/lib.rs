@@ -5,11 +5,14 @@
 //! demonstrations. See `DESIGN.md` for the maths and conventions.
 #![warn(missing_docs)]
 
+pub mod backward;
 pub mod cost;
 pub mod error;
 pub mod game;
 pub mod graph;
+pub mod demo;
 pub mod kkt;
+pub mod learn;
 pub mod linalg;
 pub mod forward;
 pub mod model;
