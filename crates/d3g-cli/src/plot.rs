@@ -279,6 +279,28 @@ fn footprint_outline(f: Footprint, p: Pose) -> Vec<(f64, f64)> {
     }
 }
 
+fn finite(p: [f64; 2]) -> bool {
+    p[0].is_finite() && p[1].is_finite()
+}
+
+/// The runs of finite points of a path (a diverged solve leaves gaps, not garbage lines).
+fn finite_segments(points: &[[f64; 2]]) -> Vec<Vec<(f64, f64)>> {
+    let mut segs: Vec<Vec<(f64, f64)>> = Vec::new();
+    let mut open = false;
+    for &p in points {
+        if finite(p) {
+            if !open {
+                segs.push(Vec::new());
+                open = true;
+            }
+            segs.last_mut().expect("opened").push((p[0], p[1]));
+        } else {
+            open = false;
+        }
+    }
+    segs
+}
+
 fn closed(mut pts: Vec<(f64, f64)>) -> Vec<(f64, f64)> {
     if let Some(&first) = pts.first() {
         pts.push(first);
@@ -335,7 +357,7 @@ impl Figure for Scene {
         for t in &self.tracks {
             let Some(f) = t.footprint else { continue };
             let alpha = if t.line == LineKind::Faint { 0.5 } else { 1.0 };
-            for &p in &t.poses {
+            for &p in t.poses.iter().filter(|p| finite(p.pos)) {
                 let pts = footprint_outline(f, p);
                 chart.draw_series(std::iter::once(Polygon::new(
                     pts.clone(),
@@ -358,20 +380,22 @@ impl Figure for Scene {
             }
         }
         for t in &self.tracks {
-            let pts: Vec<(f64, f64)> = t.points.iter().map(|p| (p[0], p[1])).collect();
             let style = line_style(t.color, t.line);
-            match t.line {
-                LineKind::Dashed => {
-                    chart.draw_series(DashedLineSeries::new(pts, 10, 6, style))?;
-                }
-                _ => {
-                    chart.draw_series(LineSeries::new(pts, style))?;
+            for seg in finite_segments(&t.points) {
+                match t.line {
+                    LineKind::Dashed => {
+                        chart.draw_series(DashedLineSeries::new(seg, 10, 6, style))?;
+                    }
+                    _ => {
+                        chart.draw_series(LineSeries::new(seg, style))?;
+                    }
                 }
             }
         }
         for t in &self.tracks {
             let alpha = if t.line == LineKind::Faint { 0.5 } else { 1.0 };
-            if let (true, Some(p)) = (t.start_marker, t.points.first()) {
+            let first = t.points.first().filter(|p| finite(**p));
+            if let (true, Some(p)) = (t.start_marker, first) {
                 chart.draw_series(std::iter::once(Circle::new(
                     (p[0], p[1]),
                     6,
@@ -383,7 +407,7 @@ impl Figure for Scene {
                     t.color.mix(alpha).stroke_width(2),
                 )))?;
             }
-            if let Some(g) = t.goal {
+            if let Some(g) = t.goal.filter(|g| finite(*g)) {
                 chart.draw_series(std::iter::once(Cross::new(
                     (g[0], g[1]),
                     7,
@@ -625,6 +649,56 @@ mod tests {
         let sy = (y.end - y.start) / 600.0;
         assert!((sx - sy).abs() < 1e-12);
         assert!(x.start < 0.0 && x.end > 4.0 && y.start < 0.0 && y.end > 1.0);
+    }
+
+    #[test]
+    fn non_finite_points_leave_gaps_and_do_not_panic() {
+        let pts = [
+            [0.0, 0.0],
+            [1.0, 1.0],
+            [f64::NAN, 0.0],
+            [2.0, f64::INFINITY],
+            [3.0, 3.0],
+        ];
+        assert_eq!(
+            finite_segments(&pts),
+            vec![vec![(0.0, 0.0), (1.0, 1.0)], vec![(3.0, 3.0)]]
+        );
+        let track = Track {
+            label: Some("broken".into()),
+            color: color(0),
+            line: LineKind::Solid,
+            points: pts.to_vec(),
+            start_marker: true,
+            goal: Some([f64::NAN, 1.0]),
+            footprint: Some(Footprint {
+                length: 0.2,
+                width: 0.1,
+            }),
+            poses: vec![Pose {
+                pos: [f64::NAN, 0.0],
+                heading: Some(f64::NAN),
+            }],
+        };
+        let dir = std::env::temp_dir().join(format!("d3g-plot-nan-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        for scene in [
+            Scene {
+                tracks: vec![track],
+                ..Default::default()
+            },
+            Scene::default(),
+        ] {
+            plot_trajectories(&dir.join("nan.svg"), &scene).unwrap();
+        }
+        plot_loss(
+            &dir.join("loss.svg"),
+            &[("x".into(), vec![f64::NAN, 0.0])],
+            "empty",
+        )
+        .unwrap();
+        plot_loss(&dir.join("loss.svg"), &[], "none").unwrap();
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]

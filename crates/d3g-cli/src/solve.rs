@@ -116,8 +116,22 @@ pub fn run(args: &SolveArgs) -> Result<bool> {
         "  status: {} ({} {unit}), ||K||∞ = {:.3e} (tol {:.1e}), {:.3} s",
         sol.status, sol.iterations, sol.residual, settings.tol, sol.seconds
     );
-    let costs: Vec<String> = sol.costs.iter().map(|c| format!("{c:.6}")).collect();
-    println!("  costs: {}", costs.join(", "));
+    if sol.costs.len() <= 8 {
+        let costs: Vec<String> = sol.costs.iter().map(|c| format!("{c:.6}")).collect();
+        println!("  costs: {}", costs.join(", "));
+    } else {
+        let (lo, hi) = sol
+            .costs
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), &c| {
+                (l.min(c), h.max(c))
+            });
+        let total: f64 = sol.costs.iter().sum();
+        println!(
+            "  costs: {} robots, total {total:.6}, min {lo:.6}, max {hi:.6} (all in solution.json)",
+            sol.costs.len()
+        );
+    }
     if sol.solver.is_distributed() {
         let t = &sol.traffic;
         println!(
