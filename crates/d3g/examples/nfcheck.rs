@@ -9,7 +9,7 @@ fn main() {
     let m: usize = std::env::args().nth(1).unwrap_or("2".into()).parse().unwrap();
     let t: usize = std::env::args().nth(2).unwrap_or("3".into()).parse().unwrap();
     let rounds: usize = std::env::args().nth(3).unwrap_or("20000".into()).parse().unwrap();
-    let truth = common::lq_game(m, t);
+    let truth = if m == 0 { common::small_lq() } else { common::lq_game(m, t) };
     let demos = generate(&truth, &DemoSpec { count: 1, perturbation: 0.1, noise: 0.01, seed: 1 }, &ForwardSettings::default()).unwrap();
     let theta: Vec<Vec<f64>> = truth.thetas().iter().map(|th| th.iter().map(|v| v * 1.3).collect()).collect();
     for kind in [BackwardKind::NetworkFlow, BackwardKind::NetworkFlowPlain, BackwardKind::Direct] {

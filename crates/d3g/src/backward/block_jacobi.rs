@@ -25,6 +25,7 @@ pub(super) fn solve(
     let mut prev_update = f64::NAN;
     let mut ratios: Vec<f64> = Vec::new();
     let mut status = Status::MaxIterations;
+    let mut last_residual = f64::INFINITY;
     let mut rounds = 0;
     while rounds < s.max_rounds {
         rounds += 1;
@@ -55,15 +56,19 @@ pub(super) fn solve(
         prev_update = update;
         if rounds % s.check_every == 0 || update == 0.0 {
             traffic.max_consensus(&game.graph, diameter);
-            if sys.relative_residual(&x) <= s.tol {
+            let residual = sys.relative_residual(&x);
+            if residual <= s.tol {
                 status = Status::Converged;
                 break;
             }
-            // Not contracting: the geometric mean of the last 10 update ratios is ≥ 1.
-            if ratios.len() >= 20 && contraction(&ratios) >= 1.0 {
+            // Not contracting: the residual grew since the last check and the geometric
+            // mean of the last 10 update ratios is ≥ 1 (rounding noise near the solution
+            // shrinks the residual, so it is not mistaken for divergence).
+            if ratios.len() >= 20 && contraction(&ratios) >= 1.0 && residual > last_residual {
                 status = Status::Diverged;
                 break;
             }
+            last_residual = residual;
         }
     }
     (x, status, rounds, contraction(&ratios))

@@ -62,3 +62,15 @@ pub fn unicycle_game(horizon: usize) -> Game {
         obstacles: vec![Obstacle { center: [1.0, 0.6], radius: 0.2 }],
     }
 }
+
+/// A small, well-conditioned LQ game (2 robots, horizon 2, dt 0.5, unit control weight) on
+/// which the unpreconditioned network flow converges in a reasonable number of rounds.
+pub fn small_lq() -> Game {
+    let mut g = lq_game(2, 1);
+    g.dt = 0.5;
+    for r in &mut g.robots {
+        let k = r.param_index("control.weight").unwrap();
+        r.params[k].value = 1.0;
+    }
+    g
+}
