@@ -2,9 +2,28 @@
 //!
 //! The library does no file I/O: callers pass the text and an `origin` (the file path or
 //! `builtin:NAME`) that every error message names. Schema: `docs/scenario-format.md`.
+//!
+//! The text is parsed into a `toml::Table` and walked by hand, so that every refusal names
+//! the exact key path (`robots[2].x0`, `objective[1].weight`, `graph.kind`) and what was
+//! expected. Indices in key paths count from 0, like robot indices in `graph.edges`.
 
-use crate::game::Game;
+mod params;
+mod values;
+
+use crate::cost::Obstacle;
+use crate::error::GameError;
+use crate::game::{Game, Robot};
+use crate::graph::{Graph, GraphKind};
+use crate::model::{self, DynModel, BUILTIN_MODELS};
+use params::{parse_dynamics, parse_objective_list, DynPartial, TermSpec};
+use std::collections::BTreeMap;
 use std::fmt;
+use std::sync::Arc;
+use toml::{Table, Value};
+use values::{
+    as_array, as_nonnegative, as_numbers, as_positive, as_str, as_table, as_usize, as_usize_min,
+    as_vec2, index, join, Ctx, Res, Tab,
+};
 
 /// A parsed scenario: the game with its true parameters, plus the learning set-up.
 #[derive(Clone)]
@@ -40,7 +59,14 @@ pub struct LearningSpec {
 
 impl Default for LearningSpec {
     fn default() -> Self {
-        LearningSpec { demos: 3, noise: 0.0, seed: 0, perturbation: 0.1, lr: 0.05, iters: 200 }
+        LearningSpec {
+            demos: 3,
+            noise: 0.0,
+            seed: 0,
+            perturbation: 0.1,
+            lr: 0.05,
+            iters: 200,
+        }
     }
 }
 
@@ -49,7 +75,8 @@ impl Default for LearningSpec {
 pub struct ScenarioError {
     /// File path or `builtin:NAME`.
     pub origin: String,
-    /// The offending key, e.g. `robots[2].x0` or `graph.kind`.
+    /// The offending key, e.g. `robots[2].x0` or `graph.kind`; empty for TOML syntax
+    /// errors (the message gives line and column).
     pub key: String,
     /// What was expected.
     pub message: String,
@@ -57,24 +84,487 @@ pub struct ScenarioError {
 
 impl fmt::Display for ScenarioError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(f, "{}: {}: {}", self.origin, self.key, self.message)
+        if self.key.is_empty() {
+            write!(f, "{}: {}", self.origin, self.message)
+        } else {
+            write!(f, "{}: {}: {}", self.origin, self.key, self.message)
+        }
     }
 }
 
 impl std::error::Error for ScenarioError {}
 
-/// Parses and validates a scenario.
-pub fn parse(text: &str, origin: &str) -> Result<Scenario, ScenarioError> {
-    let _ = text;
-    Err(ScenarioError { origin: origin.into(), key: String::new(), message: "not implemented yet".into() })
-}
+/// Names of the cost terms an objective entry's `term` accepts.
+pub const TERM_NAMES: &[&str] = &[
+    "goal",
+    "control",
+    "speed",
+    "formation",
+    "formation_distance",
+    "velocity_consensus",
+    "collision",
+    "obstacle",
+    "waypoint",
+];
+
+/// Default lower bound of weights, `radius`, `distance` and dynamics parameters.
+pub const MIN_POSITIVE: f64 = 1e-6;
+
+/// Built-in scenarios, `(name, TOML text)`, from the repository's `scenarios/` folder.
+const BUILTINS: &[(&str, &str)] = &[
+    (
+        "lq-formation",
+        include_str!("../../../scenarios/lq-formation.toml"),
+    ),
+    (
+        "unicycle-crossing",
+        include_str!("../../../scenarios/unicycle-crossing.toml"),
+    ),
+    ("swap", include_str!("../../../scenarios/swap.toml")),
+];
+
+/// Name of the scenario `d3g solve` uses when given none.
+pub const DEFAULT_SCENARIO: &str = "lq-formation";
 
 /// The built-in scenarios: `(name, TOML text)`.
 pub fn builtins() -> Vec<(&'static str, &'static str)> {
-    Vec::new()
+    BUILTINS.to_vec()
 }
 
 /// Parses the built-in scenario of this name, or `None`.
 pub fn builtin(name: &str) -> Option<Result<Scenario, ScenarioError>> {
-    builtins().into_iter().find(|(n, _)| *n == name).map(|(n, t)| parse(t, &format!("builtin:{n}")))
+    builtins()
+        .into_iter()
+        .find(|(n, _)| *n == name)
+        .map(|(n, t)| parse(t, &format!("builtin:{n}")))
+}
+
+const TOP_KEYS: &[&str] = &[
+    "name",
+    "description",
+    "horizon",
+    "dt",
+    "graph",
+    "obstacles",
+    "dynamics",
+    "robots",
+    "objective",
+    "learning",
+];
+const ROBOT_KEYS: &[&str] = &["model", "x0", "goal", "slot", "dynamics", "objective"];
+
+/// Parses and validates a scenario.
+pub fn parse(text: &str, origin: &str) -> Result<Scenario, ScenarioError> {
+    let ctx = Ctx { origin };
+    let root: Table = text.parse().map_err(|e| ctx.syntax(text, &e))?;
+    let top = Tab {
+        ctx: &ctx,
+        path: "",
+        table: &root,
+    };
+    top.check_keys(TOP_KEYS, " at the top level")?;
+    let name = top.need("name", "a string", as_str)?.to_string();
+    if name.trim().is_empty() {
+        return ctx.err("name", "expected a non-empty string");
+    }
+    let description = top
+        .opt("description", as_str)?
+        .unwrap_or_default()
+        .to_string();
+    let horizon = top.need("horizon", "an integer ≥ 1 (time steps)", |c, k, v| {
+        as_usize_min(c, k, v, 1)
+    })?;
+    let dt = top.need("dt", "a positive number (seconds per step)", as_positive)?;
+
+    let obstacles = parse_obstacles(&ctx, root.get("obstacles"))?;
+    let robot_specs = parse_robots(&ctx, root.get("robots"), horizon)?;
+    let global_dynamics = match root.get("dynamics") {
+        Some(v) => parse_dynamics(&ctx, "dynamics", v, None)?,
+        None => BTreeMap::new(),
+    };
+    for (pname, spec) in &global_dynamics {
+        if !robot_specs
+            .iter()
+            .any(|r| r.model.param_names().contains(&pname.as_str()))
+        {
+            let mut known: Vec<&str> = robot_specs
+                .iter()
+                .flat_map(|r| r.model.param_names().iter().copied())
+                .collect();
+            known.sort_unstable();
+            known.dedup();
+            return ctx.err(
+                &spec.key,
+                format!(
+                    "no robot's model has a dynamics parameter `{pname}`; the models here have: {}",
+                    list_or_none(&known)
+                ),
+            );
+        }
+    }
+    let objective = parse_objective_list(&ctx, "objective", root.get("objective"), horizon)?;
+
+    let mut robots = Vec::with_capacity(robot_specs.len());
+    let mut init = Vec::with_capacity(robot_specs.len());
+    for (i, spec) in robot_specs.iter().enumerate() {
+        let (robot, theta0) = build_robot(&ctx, i, spec, &global_dynamics, &objective)?;
+        robots.push(robot);
+        init.push(theta0);
+    }
+
+    let positions: Vec<[f64; 2]> = robots.iter().map(|r| r.model.kin_f64(&r.x0).pos).collect();
+    let graph = parse_graph(&ctx, root.get("graph"), &positions)?;
+    let learning = match root.get("learning") {
+        Some(v) => parse_learning(&ctx, v)?,
+        None => LearningSpec::default(),
+    };
+
+    let game = Game {
+        horizon,
+        dt,
+        robots,
+        graph,
+        obstacles,
+    };
+    game.validate().map_err(|e| game_error(&ctx, e))?;
+    Ok(Scenario {
+        name,
+        description,
+        game,
+        init,
+        learning,
+    })
+}
+
+fn game_error(ctx: &Ctx, e: GameError) -> ScenarioError {
+    match e {
+        GameError::Graph(m) => ctx.error("graph", m),
+        GameError::Robot { robot, message } => ctx.error(&index("robots", robot), message),
+        GameError::NotStrictlyConvex { robot, .. } => {
+            ctx.error(&index("robots", robot), e.to_string())
+        }
+        GameError::Invalid(m) => ctx.error("", m),
+    }
+}
+
+fn list_or_none(names: &[&str]) -> String {
+    if names.is_empty() {
+        "none".to_string()
+    } else {
+        names.join(", ")
+    }
+}
+
+// ---------------------------------------------------------------------------------------
+// Robots.
+
+struct RobotSpec {
+    path: String,
+    model: Arc<dyn DynModel>,
+    x0: Vec<f64>,
+    goal: [f64; 2],
+    slot: [f64; 2],
+    dynamics: BTreeMap<String, DynPartial>,
+    objective: Vec<TermSpec>,
+}
+
+fn parse_robots(ctx: &Ctx, v: Option<&Value>, horizon: usize) -> Res<Vec<RobotSpec>> {
+    let expected = "an array of tables ([[robots]] entries), at least one";
+    let Some(v) = v else {
+        return ctx.err(
+            "robots",
+            format!("missing required key (expected {expected})"),
+        );
+    };
+    let list = as_array(ctx, "robots", v, expected)?;
+    if list.is_empty() {
+        return ctx.err("robots", format!("expected {expected}, got an empty list"));
+    }
+    let mut out = Vec::with_capacity(list.len());
+    for (i, rv) in list.iter().enumerate() {
+        let path = index("robots", i);
+        let table = as_table(ctx, &path, rv, "a table (a [[robots]] entry)")?;
+        let tab = Tab {
+            ctx,
+            path: &path,
+            table,
+        };
+        tab.check_keys(ROBOT_KEYS, " in a robot")?;
+        let mname = tab.need("model", "a model name", as_str)?;
+        let Some(model) = model::builtin(mname) else {
+            return ctx.err(
+                &tab.key("model"),
+                format!(
+                    "unknown model `{mname}`; expected one of: {}",
+                    BUILTIN_MODELS.join(", ")
+                ),
+            );
+        };
+        let states = model.state_names();
+        let what = format!("model `{}` has states {}", model.name(), states.join(", "));
+        let x0 = tab.need(
+            "x0",
+            &format!("an array of {} numbers ({what})", states.len()),
+            |c, k, v| as_numbers(c, k, v, Some(states.len()), &what),
+        )?;
+        let goal = tab.need("goal", "[x, y] in metres", as_vec2)?;
+        let slot = tab.opt("slot", as_vec2)?.unwrap_or([0.0, 0.0]);
+        let dynamics = match tab.get("dynamics") {
+            Some(d) => parse_dynamics(ctx, &tab.key("dynamics"), d, Some(model.as_ref()))?,
+            None => BTreeMap::new(),
+        };
+        let objective =
+            parse_objective_list(ctx, &tab.key("objective"), tab.get("objective"), horizon)?;
+        out.push(RobotSpec {
+            path,
+            model,
+            x0,
+            goal,
+            slot,
+            dynamics,
+            objective,
+        });
+    }
+    Ok(out)
+}
+
+/// Robot `i` with its dynamics and cost terms, and its initial guess θ_i.
+fn build_robot(
+    ctx: &Ctx,
+    i: usize,
+    spec: &RobotSpec,
+    global_dynamics: &BTreeMap<String, DynPartial>,
+    objective: &[TermSpec],
+) -> Res<(Robot, Vec<f64>)> {
+    let mut robot = Robot::new(spec.model.clone(), spec.x0.clone(), spec.goal);
+    robot.slot = spec.slot;
+    let mut inits = Vec::new();
+
+    let names = spec.model.param_names().to_vec();
+    for (k, pname) in names.iter().enumerate() {
+        let idx = robot.model_params[k];
+        let base = DynPartial::at(join(&join(&spec.path, "dynamics"), pname));
+        let mut d = global_dynamics
+            .get(*pname)
+            .map_or(base.clone(), |g| base.merged(g));
+        if let Some(o) = spec.dynamics.get(*pname) {
+            d = d.merged(o);
+        }
+        let p = d.finish(robot.params[idx].value);
+        p.check(ctx, &format!("robot {i}'s `dynamics.{pname}`"))?;
+        p.apply(&mut robot, idx, &mut inits);
+    }
+
+    // Global entries, each replaced by the robot's entry of the same term; then the
+    // robot's other entries.
+    let mut terms: Vec<&TermSpec> = objective
+        .iter()
+        .map(|g| {
+            spec.objective
+                .iter()
+                .find(|r| r.term == g.term)
+                .unwrap_or(g)
+        })
+        .collect();
+    terms.extend(
+        spec.objective
+            .iter()
+            .filter(|r| !objective.iter().any(|g| g.term == r.term)),
+    );
+    for ts in terms {
+        let term = ts.instantiate(ctx, i, spec.model.as_ref())?;
+        let weight = ts.field("weight").map_or(0.0, |s| s.value);
+        let tw = if ts.has_terminal_weight {
+            ts.field("terminal_weight").map(|s| s.value)
+        } else {
+            None
+        };
+        let ti = robot.add_term(term, weight, tw);
+        let inst = robot.terms[ti].clone();
+        for (f, ps) in &ts.fields {
+            let idx = match f.as_str() {
+                "weight" => Some(inst.weight),
+                "terminal_weight" => Some(inst.terminal_weight),
+                p => inst
+                    .term
+                    .param_names()
+                    .iter()
+                    .position(|n| *n == p)
+                    .and_then(|k| inst.params.get(k).copied()),
+            };
+            if let Some(idx) = idx {
+                ps.apply(&mut robot, idx, &mut inits);
+            }
+        }
+    }
+    let mut theta0 = robot.theta();
+    for (k, v) in inits {
+        theta0[k] = v;
+    }
+    Ok((robot, theta0))
+}
+
+// ---------------------------------------------------------------------------------------
+// Scene, graph and learning.
+
+fn parse_obstacles(ctx: &Ctx, v: Option<&Value>) -> Res<Vec<Obstacle>> {
+    let Some(v) = v else {
+        return Ok(Vec::new());
+    };
+    let list = as_array(
+        ctx,
+        "obstacles",
+        v,
+        "an array of tables ([[obstacles]] entries)",
+    )?;
+    let mut out = Vec::with_capacity(list.len());
+    for (k, o) in list.iter().enumerate() {
+        let path = index("obstacles", k);
+        let table = as_table(ctx, &path, o, "a table { center = [x, y], radius = R }")?;
+        let tab = Tab {
+            ctx,
+            path: &path,
+            table,
+        };
+        tab.check_keys(&["center", "radius"], " in an obstacle")?;
+        let center = tab.need("center", "[x, y] in metres", as_vec2)?;
+        let radius = tab.need("radius", "a positive number (metres)", as_positive)?;
+        out.push(Obstacle { center, radius });
+    }
+    Ok(out)
+}
+
+fn parse_graph(ctx: &Ctx, v: Option<&Value>, positions: &[[f64; 2]]) -> Res<Graph> {
+    let m = positions.len();
+    const KINDS: &str = "complete, ring, path, star, knn, edges";
+    let kind = match v {
+        None => GraphKind::Complete,
+        Some(v) => {
+            let table = as_table(ctx, "graph", v, "a table ([graph] with `kind`)")?;
+            let tab = Tab {
+                ctx,
+                path: "graph",
+                table,
+            };
+            let kname = tab.need("kind", &format!("one of: {KINDS}"), as_str)?;
+            let allowed: &[&str] = match kname {
+                "knn" => &["kind", "k"],
+                "edges" => &["kind", "edges"],
+                _ => &["kind"],
+            };
+            let kind = match kname {
+                "complete" => GraphKind::Complete,
+                "ring" => GraphKind::Ring,
+                "path" => GraphKind::Path,
+                "star" => GraphKind::Star,
+                "knn" | "edges" => GraphKind::Edges(Vec::new()),
+                _ => {
+                    return ctx.err(
+                        "graph.kind",
+                        format!("unknown graph kind `{kname}`; expected one of: {KINDS}"),
+                    )
+                }
+            };
+            tab.check_keys(allowed, &format!(" for kind = \"{kname}\""))?;
+            match kname {
+                "knn" => {
+                    let k =
+                        tab.need("k", "an integer ≥ 1 (neighbours per robot)", |c, k, v| {
+                            as_usize_min(c, k, v, 1)
+                        })?;
+                    if m > 1 && k >= m {
+                        return ctx.err(
+                            "graph.k",
+                            format!(
+                                "expected at most {} neighbours ({m} robots), got {k}",
+                                m - 1
+                            ),
+                        );
+                    }
+                    GraphKind::Knn(k)
+                }
+                "edges" => GraphKind::Edges(parse_edges(ctx, &tab, m)?),
+                _ => kind,
+            }
+        }
+    };
+    Graph::build(&kind, m, positions).map_err(|e| {
+        let msg = match e {
+            GameError::Graph(s) => s,
+            e => e.to_string(),
+        };
+        let key = match kind {
+            GraphKind::Knn(_) => "graph.k",
+            GraphKind::Edges(_) => "graph.edges",
+            _ => "graph",
+        };
+        ctx.error(key, format!("{msg}; expected a connected graph"))
+    })
+}
+
+fn parse_edges(ctx: &Ctx, tab: &Tab, m: usize) -> Res<Vec<[usize; 2]>> {
+    let expected = "an array of robot-index pairs [[a, b], …]";
+    let list = tab.need("edges", expected, |c, k, v| as_array(c, k, v, expected))?;
+    let key = tab.key("edges");
+    let mut out = Vec::with_capacity(list.len());
+    for (k, e) in list.iter().enumerate() {
+        let ek = index(&key, k);
+        let pair = as_array(ctx, &ek, e, "a pair [a, b] of robot indices")?;
+        if pair.len() != 2 {
+            return ctx.err(
+                &ek,
+                format!(
+                    "expected a pair [a, b] of robot indices, got {} element(s)",
+                    pair.len()
+                ),
+            );
+        }
+        let a = as_usize(ctx, &index(&ek, 0), &pair[0])?;
+        let b = as_usize(ctx, &index(&ek, 1), &pair[1])?;
+        for x in [a, b] {
+            if x >= m {
+                return ctx.err(
+                    &ek,
+                    format!(
+                        "robot index {x} is out of range; expected 0..={} ({m} robots)",
+                        m - 1
+                    ),
+                );
+            }
+        }
+        if a == b {
+            return ctx.err(
+                &ek,
+                format!("[{a}, {b}] is a self-loop; expected two different robots"),
+            );
+        }
+        out.push([a, b]);
+    }
+    Ok(out)
+}
+
+fn parse_learning(ctx: &Ctx, v: &Value) -> Res<LearningSpec> {
+    let table = as_table(ctx, "learning", v, "a table ([learning])")?;
+    let tab = Tab {
+        ctx,
+        path: "learning",
+        table,
+    };
+    tab.check_keys(
+        &["demos", "noise", "seed", "perturbation", "lr", "iters"],
+        " in [learning]",
+    )?;
+    let d = LearningSpec::default();
+    Ok(LearningSpec {
+        demos: tab
+            .opt("demos", |c, k, v| as_usize_min(c, k, v, 1))?
+            .unwrap_or(d.demos),
+        noise: tab.opt("noise", as_nonnegative)?.unwrap_or(d.noise),
+        seed: tab.opt("seed", as_usize)?.map_or(d.seed, |s| s as u64),
+        perturbation: tab
+            .opt("perturbation", as_nonnegative)?
+            .unwrap_or(d.perturbation),
+        lr: tab.opt("lr", as_positive)?.unwrap_or(d.lr),
+        iters: tab.opt("iters", as_usize)?.unwrap_or(d.iters),
+    })
 }
