@@ -194,28 +194,33 @@ fn dense_reference(game: &Game, wf_nbrs: &[Vec<usize>]) -> Reference {
     Reference { x, u }
 }
 
+/// `max(a, b)`, with NaN counting as infinitely large (so that it fails every tolerance).
+fn nan_max(a: f64, b: f64) -> f64 {
+    if b.is_nan() {
+        f64::INFINITY
+    } else {
+        a.max(b)
+    }
+}
+
 /// Max abs difference of states and controls between a solution and the reference.
 fn max_diff(game: &Game, sol: &d3g::forward::Solution, reference: &Reference) -> f64 {
     let mut e: f64 = 0.0;
     for i in 0..game.robots.len() {
         for (xs, xr) in sol.states(game, i).iter().zip(&reference.x[i]) {
             for (a, b) in xs.iter().zip(xr) {
-                e = e.max((a - b).abs());
+                e = nan_max(e, (a - b).abs());
             }
         }
         for (us, ur) in sol.controls(game, i).iter().zip(&reference.u[i]) {
             for (a, b) in us.iter().zip(ur) {
-                e = e.max((a - b).abs());
+                e = nan_max(e, (a - b).abs());
             }
         }
         assert_eq!(sol.states(game, i).len(), game.horizon + 1);
         assert_eq!(sol.controls(game, i).len(), game.horizon);
     }
-    if e.is_nan() {
-        f64::INFINITY
-    } else {
-        e
-    }
+    e
 }
 
 fn neighbours(game: &Game) -> Vec<Vec<usize>> {

@@ -174,8 +174,17 @@ fn dot(a: &[f64], b: &[f64]) -> f64 {
     a.iter().zip(b).map(|(x, y)| x * y).sum()
 }
 
+/// `max(a, b)`, with NaN counting as infinitely large (so that it fails every tolerance).
+fn nan_max(a: f64, b: f64) -> f64 {
+    if b.is_nan() {
+        f64::INFINITY
+    } else {
+        a.max(b)
+    }
+}
+
 fn inf_norm(a: &[f64]) -> f64 {
-    a.iter().fold(0.0, |m, x| m.max(x.abs()))
+    a.iter().fold(0.0, |m, x| nan_max(m, x.abs()))
 }
 
 /// BFGS with central-difference gradients and Armijo backtracking; stops when the gradient
@@ -356,7 +365,7 @@ fn newton_equilibrium_is_a_nash_equilibrium() {
                 .iter()
                 .zip(&u_eq)
                 .map(|(a, b)| (a - b).abs())
-                .fold(0.0, f64::max);
+                .fold(0.0, nan_max);
             println!(
                 "robot {i} from {label}: start J {:.6}, best response J {j_br:.9} vs J_eq {j_eq:.9} \
                  (relative improvement {improvement:.2e}) after {iters} BFGS iterations, max |Δu| {du:.2e}",
@@ -402,7 +411,7 @@ fn best_response_solver_agrees_with_newton() {
     for i in 0..game.robots.len() {
         for (a, b) in newton.states(&game, i).iter().zip(br.states(&game, i)) {
             for (p, q) in a.iter().zip(&b) {
-                e = e.max((p - q).abs());
+                e = nan_max(e, (p - q).abs());
             }
         }
     }
@@ -410,5 +419,44 @@ fn best_response_solver_agrees_with_newton() {
     assert!(
         e <= STATE_AGREE,
         "best-response and newton states differ by {e:e} > {STATE_AGREE:e}"
+    );
+}
+
+#[test]
+fn gradient_play_agrees_with_newton_with_a_smaller_step() {
+    let game = lanes_game();
+    let newton = newton_solution(&game);
+    assert_eq!(newton.status, Status::Converged);
+    // The automatic step 1/(1.2 ρ) is estimated at the cold start, where the robots are at
+    // rest and no barrier is active yet; the barriers' curvature along the way is larger,
+    // so take 0.3 of it.
+    let kappa = 0.3 * d3g::forward::estimate_kappa(&game, &d3g::forward::cold_start(&game));
+    let mut s = ForwardSettings::for_solver(SolverKind::GradientPlay);
+    s.kappa = Some(kappa);
+    s.max_iters = 20_000;
+    let gp = solve(&game, &s, None).unwrap();
+    println!(
+        "gradient-play (κ = {kappa:.4}): status {}, {} iterations, residual {:.2e}",
+        gp.status, gp.iterations, gp.residual
+    );
+    assert_eq!(
+        gp.status,
+        Status::Converged,
+        "gradient-play: {} after {} iterations",
+        gp.status,
+        gp.iterations
+    );
+    let mut e: f64 = 0.0;
+    for i in 0..game.robots.len() {
+        for (a, b) in newton.states(&game, i).iter().zip(gp.states(&game, i)) {
+            for (p, q) in a.iter().zip(&b) {
+                e = nan_max(e, (p - q).abs());
+            }
+        }
+    }
+    println!("gradient-play vs newton: max |Δx| = {e:.2e}");
+    assert!(
+        e <= STATE_AGREE,
+        "gradient-play and newton states differ by {e:e} > {STATE_AGREE:e}"
     );
 }
