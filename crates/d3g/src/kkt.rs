@@ -63,6 +63,9 @@ pub enum Order {
     Residual,
     /// Residual, cost, `A_ii`, `A_ij` and `C_i` (second derivatives).
     Full,
+    /// As `Full`, but without the dynamics curvature `λᵀ∇²f` in `A` and `C` (same
+    /// pattern, those values zero): the Gauss–Newton matrix used to globalise Newton.
+    GaussNewton,
 }
 
 /// Robot i's part of the KKT system at a point.
@@ -72,7 +75,7 @@ pub struct RobotKkt {
     pub residual: Vec<f64>,
     /// `J_i` (running plus terminal cost).
     pub cost: f64,
-    /// `A_ii` (local indices).
+    /// `A_ii` (local indices); its first `size_i` entries are the diagonal `(k, k)`.
     pub a_own: Triplets,
     /// `A_ij` for each neighbour j, in the graph's neighbour order (local row, neighbour col).
     pub a_nbr: Vec<Triplets>,
@@ -236,8 +239,13 @@ pub fn evaluate_robot(
     out.a_nbr.resize_with(nbrs.len(), Triplets::default);
     out.a_nbr.iter_mut().for_each(Triplets::clear);
     out.c.clear();
-    if order == Order::Full {
+    if order != Order::Residual {
         out.c.resize(size * r, 0.0);
+        // The whole diagonal is in the pattern (first `size` entries), so that solvers can
+        // regularise `A_ii + μ·D` without changing the symbolic factorisation.
+        for k in 0..size {
+            out.a_own.push(k, k, 0.0);
+        }
     }
 
     for t in 0..=tt {
@@ -303,7 +311,7 @@ pub fn evaluate_robot(
                         out.cost += v;
                         scatter_grad(&g, &scratch.targets, out);
                     }
-                    Order::Full => {
+                    Order::Full | Order::GaussNewton => {
                         second_derivatives(&scratch.at, rows, &mut scratch.hyper, &mut scratch.local, |v| {
                             term_value::<HyperDual64>(tr, &ctx, mi, mj, shape, v)
                         });
@@ -353,7 +361,7 @@ pub fn evaluate_robot(
                     out.residual[lrow + k] += scratch.f64_out[k] - x_next[k];
                 }
             }
-            Order::Full => {
+            Order::Full | Order::GaussNewton => {
                 scratch.hyper_out.clear();
                 scratch.hyper_out.resize(n, HyperDual64::from(0.0));
                 let hyper_out = std::cell::RefCell::new(std::mem::take(&mut scratch.hyper_out));
@@ -361,6 +369,9 @@ pub fn evaluate_robot(
                     lagrange_dynamics::<HyperDual64>(model, n, m, dt, lam, v, &mut hyper_out.borrow_mut())
                 });
                 scratch.hyper_out = hyper_out.into_inner();
+                if order == Order::GaussNewton {
+                    scratch.local.hess.iter_mut().for_each(|h| *h = 0.0);
+                }
                 scatter_full(&scratch.local, &scratch.targets, rows, size, out);
                 let (f, jac) = jacobian(&scratch.at, n, &mut scratch.dual, &mut scratch.dual_out, |v, o| {
                     model.step_dual(&v[..n], &v[n..n + m], &v[n + m..], dt, o)
@@ -486,5 +497,22 @@ impl Kkt {
     /// Per-robot costs `J_i`.
     pub fn costs(&self) -> Vec<f64> {
         self.robots.iter().map(|rk| rk.cost).collect()
+    }
+}
+
+/// Adds the primal-dual regularisation `μ·D` to the diagonal entries of a robot's `A_ii`
+/// values (`vals` in pattern order, diagonal first): `+μ` on the x and u rows, `−μ` on the
+/// λ rows. `μ = 0` leaves them unchanged.
+pub fn regularise(layout: &Layout, i: usize, vals: &mut [f64], mu: f64, primal_only: bool) {
+    if mu == 0.0 {
+        return;
+    }
+    let l0 = layout.lambda(i, 1);
+    for (k, v) in vals.iter_mut().take(layout.size(i)).enumerate() {
+        if k < l0 {
+            *v += mu;
+        } else if !primal_only {
+            *v -= mu;
+        }
     }
 }

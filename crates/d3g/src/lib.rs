@@ -6,6 +6,7 @@
 #![warn(missing_docs)]
 
 pub mod backward;
+pub mod bench;
 pub mod cost;
 pub mod error;
 pub mod game;

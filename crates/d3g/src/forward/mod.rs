@@ -100,7 +100,7 @@ impl ForwardSettings {
     /// Defaults for one solver (iteration limits sized for it).
     pub fn for_solver(solver: SolverKind) -> Self {
         let max_iters = match solver {
-            SolverKind::Newton => 100,
+            SolverKind::Newton => 300,
             SolverKind::BestResponse => 2000,
             SolverKind::GradientPlay => 200_000,
         };

@@ -3,69 +3,148 @@
 
 use super::{finish, ForwardSettings, Solution, SolverKind, Status};
 use crate::game::{Game, Layout};
-use crate::kkt::{Kkt, Order};
+use crate::kkt::{regularise, Kkt, Order};
 use crate::linalg::SparseLu;
 use crate::runtime::Traffic;
 
 /// Backtracking line search on `½||K||²`: accepts the first `α = 2^{-k}` with
 /// `||K(z + αΔz)||² ≤ (1 − 1e-4·α)·||K(z)||²`.
-pub(crate) const MAX_BACKTRACKS: usize = 40;
+pub(crate) const MAX_BACKTRACKS: usize = 30;
 
-pub(super) fn solve(game: &Game, layout: &Layout, s: &ForwardSettings, mut z: Vec<Vec<f64>>) -> Solution {
+pub(super) fn solve(game: &Game, layout: &Layout, s: &ForwardSettings, z: Vec<Vec<f64>>) -> Solution {
     let mut kkt = Kkt::default();
-    let mut trial_kkt = Kkt::default();
     kkt.evaluate(game, layout, &z, Order::Full);
     let (rows, cols) = kkt.pattern(game, layout);
-    let mut lu = match SparseLu::new(layout.total, &rows, &cols) {
+    let lu = match SparseLu::new(layout.total, &rows, &cols) {
         Ok(lu) => lu,
         Err(_) => return finish(game, layout, SolverKind::Newton, Status::Singular, 0, Traffic::default(), z),
     };
-    let mut vals = Vec::new();
-    let mut status = Status::MaxIterations;
-    let mut iters = 0;
-    while iters < s.max_iters {
-        let r = kkt.residual_inf();
-        if !r.is_finite() || r > s.divergence {
-            status = Status::Diverged;
-            break;
-        }
-        if r <= s.tol {
-            status = Status::Converged;
-            break;
-        }
-        kkt.values(&mut vals);
-        let mut dz: Vec<f64> = kkt.residual().iter().map(|k| -k).collect();
-        if lu.factor(&vals).is_err() || lu.solve_in_place(&mut dz).is_err() {
-            status = Status::Singular;
-            break;
-        }
-        iters += 1;
-        let merit0 = kkt.residual_norm().powi(2);
-        let mut alpha = 1.0;
-        let mut accepted = None;
-        for _ in 0..MAX_BACKTRACKS {
-            let trial = step(layout, &z, &dz, alpha);
-            trial_kkt.evaluate(game, layout, &trial, Order::Residual);
-            let merit = trial_kkt.residual_norm().powi(2);
-            if merit.is_finite() && merit <= (1.0 - 1e-4 * alpha) * merit0 {
-                accepted = Some(trial);
+    let mut w = Work { kkt, trial: Kkt::default(), lu, vals: Vec::new(), iters: 0 };
+    // Phase 1: plain Newton with a line search on ||K||.
+    let (mut z, mut status) = w.newton(game, layout, z, None, s.tol, s.max_iters, s.divergence);
+    // Phase 2 (if stalled): proximal-point continuation. Each outer step solves
+    // K(z) + ρP(z − z̄) = 0 from the anchor z̄ (P = 1 on x and u rows, 0 on λ rows), whose
+    // merit ||K_ρ|| may let ||K|| rise on the way out of a stationary point of ||K||²;
+    // ρ shrinks geometrically after each solved subproblem and the last phase is plain
+    // Newton again (ρ = 0), so the final point solves K = 0 itself.
+    let mut rho: f64 = 1.0;
+    while status == Status::Stalled && w.iters < s.max_iters {
+        let anchor = z.clone();
+        let budget = (s.max_iters - w.iters).min(20);
+        let (next, st) = w.newton(game, layout, z, Some((&anchor, rho)), 1e-6, budget, s.divergence);
+        z = next;
+        match st {
+            Status::Converged => {
+                rho *= 0.3;
+                // Try to finish with plain Newton from here.
+                let budget = (s.max_iters - w.iters).min(15);
+                let (next, st) = w.newton(game, layout, z.clone(), None, s.tol, budget, s.divergence);
+                if st == Status::Converged {
+                    z = next;
+                    status = st;
+                } else if w.kkt.residual_inf() < 1e-2 {
+                    z = next;
+                }
+            }
+            Status::Singular | Status::Diverged => {
+                status = st;
                 break;
             }
-            alpha *= 0.5;
+            _ => rho *= 3.0,
         }
-        match accepted {
-            Some(t) => z = t,
-            None => {
-                status = Status::Stalled;
-                break;
-            }
+        if rho > 1e6 {
+            break;
         }
-        kkt.evaluate(game, layout, &z, Order::Full);
     }
-    if status == Status::MaxIterations && kkt.residual_inf() <= s.tol {
-        status = Status::Converged;
+    if status == Status::Stalled && w.iters >= s.max_iters {
+        status = Status::MaxIterations;
     }
+    let iters = w.iters;
     finish(game, layout, SolverKind::Newton, status, iters, Traffic::default(), z)
+}
+
+struct Work {
+    kkt: Kkt,
+    trial: Kkt,
+    lu: SparseLu,
+    vals: Vec<f64>,
+    iters: usize,
+}
+
+impl Work {
+    /// Newton on `K(z) + ρP(z − z̄) = 0` (`prox = Some((z̄, ρ))`) or `K(z) = 0`, line search on
+    /// the norm of that residual. Leaves `self.kkt` evaluated (`Full`) at the returned point.
+    #[allow(clippy::too_many_arguments)]
+    fn newton(&mut self, game: &Game, layout: &Layout, mut z: Vec<Vec<f64>>, prox: Option<(&[Vec<f64>], f64)>, tol: f64, max_iters: usize, divergence: f64) -> (Vec<Vec<f64>>, Status) {
+        self.kkt.evaluate(game, layout, &z, Order::Full);
+        let mut k = 0;
+        loop {
+            let res = prox_residual(&self.kkt, layout, &z, prox);
+            let r = res.iter().fold(0.0f64, |m, v| if v.is_finite() && m.is_finite() { m.max(v.abs()) } else { f64::NAN });
+            if !r.is_finite() || r > divergence {
+                return (z, Status::Diverged);
+            }
+            if r <= tol {
+                return (z, Status::Converged);
+            }
+            if k == max_iters {
+                return (z, Status::MaxIterations);
+            }
+            k += 1;
+            self.iters += 1;
+            regularised_values(&self.kkt, layout, prox.map_or(0.0, |p| p.1), prox.is_some(), &mut self.vals);
+            let mut dz: Vec<f64> = res.iter().map(|v| -v).collect();
+            if self.lu.factor(&self.vals).is_err() || self.lu.solve_in_place(&mut dz).is_err() {
+                return (z, Status::Singular);
+            }
+            let merit0: f64 = res.iter().map(|v| v * v).sum();
+            let mut alpha = 1.0;
+            let mut accepted = false;
+            for _ in 0..MAX_BACKTRACKS {
+                let trial = step(layout, &z, &dz, alpha);
+                self.trial.evaluate(game, layout, &trial, Order::Residual);
+                let merit: f64 = prox_residual(&self.trial, layout, &trial, prox).iter().map(|v| v * v).sum();
+                if merit.is_finite() && merit <= (1.0 - 1e-4 * alpha) * merit0 {
+                    z = trial;
+                    accepted = true;
+                    break;
+                }
+                alpha *= 0.5;
+            }
+            if !accepted {
+                return (z, Status::Stalled);
+            }
+            self.kkt.evaluate(game, layout, &z, Order::Full);
+        }
+    }
+}
+
+/// `K(z) + ρP(z − z̄)` stacked.
+fn prox_residual(kkt: &Kkt, layout: &Layout, z: &[Vec<f64>], prox: Option<(&[Vec<f64>], f64)>) -> Vec<f64> {
+    let mut r = kkt.residual();
+    if let Some((anchor, rho)) = prox {
+        for (i, zi) in z.iter().enumerate() {
+            let o = layout.offset[i];
+            for k in 0..layout.lambda(i, 1) {
+                r[o + k] += rho * (zi[k] - anchor[i][k]);
+            }
+        }
+    }
+    r
+}
+
+/// Values of `A + μD` in pattern order (see [`regularise`]); with `primal_only` the λ rows
+/// are left alone (`A + μP`).
+fn regularised_values(kkt: &Kkt, layout: &Layout, mu: f64, primal_only: bool, vals: &mut Vec<f64>) {
+    vals.clear();
+    for (i, rk) in kkt.robots.iter().enumerate() {
+        let start = vals.len();
+        vals.extend_from_slice(&rk.a_own.vals);
+        regularise(layout, i, &mut vals[start..], mu, primal_only);
+        for t in &rk.a_nbr {
+            vals.extend_from_slice(&t.vals);
+        }
+    }
 }
 
 /// `z + α Δz` with `Δz` stacked.
