@@ -5,7 +5,9 @@ use d3g::{Game, Graph, GraphKind, Robot};
 use std::sync::Arc;
 
 fn main() {
-    let kind = std::env::args().nth(1).unwrap_or("double_integrator".into());
+    let kind = std::env::args()
+        .nth(1)
+        .unwrap_or("double_integrator".into());
     let m = 4;
     let mut robots = Vec::new();
     for i in 0..m {
@@ -28,10 +30,16 @@ fn main() {
         dt: 0.1,
         graph: Graph::build(&GraphKind::Path, m, &pos).unwrap(),
         robots,
-        obstacles: vec![Obstacle { center: [1.5, 1.5], radius: 0.3 }],
+        obstacles: vec![Obstacle {
+            center: [1.5, 1.5],
+            radius: 0.3,
+        }],
     };
     for s in SolverKind::ALL {
         let sol = solve(&game, &ForwardSettings::for_solver(s), None).unwrap();
-        println!("{s}: {} iters {} res {:.3e} t {:.4}s costs {:?} traffic {:?}", sol.status, sol.iterations, sol.residual, sol.seconds, sol.costs, sol.traffic);
+        println!(
+            "{s}: {} iters {} res {:.3e} t {:.4}s costs {:?} traffic {:?}",
+            sol.status, sol.iterations, sol.residual, sol.seconds, sol.costs, sol.traffic
+        );
     }
 }

@@ -43,7 +43,11 @@ pub fn grid_game(model: &str, m: usize, horizon: usize) -> Game {
         robots.push(r);
     }
     let pos: Vec<[f64; 2]> = robots.iter().map(|r| [r.x0[0], r.x0[1]]).collect();
-    let kind = if m <= 5 { GraphKind::Complete } else { GraphKind::Knn(4) };
+    let kind = if m <= 5 {
+        GraphKind::Complete
+    } else {
+        GraphKind::Knn(4)
+    };
     Game {
         horizon,
         dt: 0.1,
@@ -69,8 +73,18 @@ impl Timing {
     pub fn from_samples(mut s: Vec<f64>) -> Self {
         s.sort_by(f64::total_cmp);
         let n = s.len();
-        let median = if n == 0 { f64::NAN } else if n % 2 == 1 { s[n / 2] } else { 0.5 * (s[n / 2 - 1] + s[n / 2]) };
-        Timing { median, min: s.first().copied().unwrap_or(f64::NAN), max: s.last().copied().unwrap_or(f64::NAN) }
+        let median = if n == 0 {
+            f64::NAN
+        } else if n % 2 == 1 {
+            s[n / 2]
+        } else {
+            0.5 * (s[n / 2 - 1] + s[n / 2])
+        };
+        Timing {
+            median,
+            min: s.first().copied().unwrap_or(f64::NAN),
+            max: s.last().copied().unwrap_or(f64::NAN),
+        }
     }
 }
 
@@ -96,9 +110,19 @@ pub struct ForwardRow {
 }
 
 /// Times cold-start forward solves of [`grid_game`] (`repeats` runs, median reported).
-pub fn forward_solve(model: &str, m: usize, horizon: usize, solver: SolverKind, max_iters: usize, repeats: usize) -> ForwardRow {
+pub fn forward_solve(
+    model: &str,
+    m: usize,
+    horizon: usize,
+    solver: SolverKind,
+    max_iters: usize,
+    repeats: usize,
+) -> ForwardRow {
     let game = grid_game(model, m, horizon);
-    let settings = ForwardSettings { max_iters, ..ForwardSettings::for_solver(solver) };
+    let settings = ForwardSettings {
+        max_iters,
+        ..ForwardSettings::for_solver(solver)
+    };
     let mut samples = Vec::new();
     let mut last = None;
     for _ in 0..repeats.max(1) {
@@ -147,12 +171,34 @@ pub struct LearnRow {
 
 /// Times learning iterations on [`grid_game`] with one demonstration: warm-started
 /// `newton` forward solve, then the backward solve; the first (cold) iteration is not timed.
-pub fn learning_iteration(model: &str, m: usize, horizon: usize, backward: BackwardKind, mode: GradientMode, max_rounds: usize, repeats: usize) -> LearnRow {
+pub fn learning_iteration(
+    model: &str,
+    m: usize,
+    horizon: usize,
+    backward: BackwardKind,
+    mode: GradientMode,
+    max_rounds: usize,
+    repeats: usize,
+) -> LearnRow {
     let truth = grid_game(model, m, horizon);
-    let demos = generate(&truth, &DemoSpec { count: 1, perturbation: 0.0, noise: 0.01, seed: 1 }, &ForwardSettings::default()).expect("demos");
+    let demos = generate(
+        &truth,
+        &DemoSpec {
+            count: 1,
+            perturbation: 0.0,
+            noise: 0.01,
+            seed: 1,
+        },
+        &ForwardSettings::default(),
+    )
+    .expect("demos");
     let settings = LearnSettings {
         mode,
-        backward: BackwardSettings { max_rounds, tol: 1e-10, ..BackwardSettings::for_solver(backward) },
+        backward: BackwardSettings {
+            max_rounds,
+            tol: 1e-10,
+            ..BackwardSettings::for_solver(backward)
+        },
         ..Default::default()
     };
     let mut learner = Learner::new(&truth, demos, settings).expect("learner");

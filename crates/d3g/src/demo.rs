@@ -44,7 +44,10 @@ impl Demo {
     pub fn check(&self, game: &Game) -> Result<(), String> {
         let m = game.robots.len();
         if self.states.len() != m || self.controls.len() != m {
-            return Err(format!("has {} robots, the scenario has {m}", self.states.len()));
+            return Err(format!(
+                "has {} robots, the scenario has {m}",
+                self.states.len()
+            ));
         }
         for (i, r) in game.robots.iter().enumerate() {
             if self.states[i].len() != game.horizon + 1 {
@@ -56,22 +59,42 @@ impl Demo {
                 ));
             }
             if self.controls[i].len() != game.horizon {
-                return Err(format!("robot {i} has {} controls, expected {}", self.controls[i].len(), game.horizon));
+                return Err(format!(
+                    "robot {i} has {} controls, expected {}",
+                    self.controls[i].len(),
+                    game.horizon
+                ));
             }
             for (t, x) in self.states[i].iter().enumerate() {
                 if x.len() != r.n() {
-                    return Err(format!("robot {i}, t = {t}: state has {} entries, model `{}` has {}", x.len(), r.model.name(), r.n()));
+                    return Err(format!(
+                        "robot {i}, t = {t}: state has {} entries, model `{}` has {}",
+                        x.len(),
+                        r.model.name(),
+                        r.n()
+                    ));
                 }
                 if let Some(k) = x.iter().position(|v| !v.is_finite()) {
-                    return Err(format!("robot {i}, t = {t}: state `{}` is not finite", r.model.state_names()[k]));
+                    return Err(format!(
+                        "robot {i}, t = {t}: state `{}` is not finite",
+                        r.model.state_names()[k]
+                    ));
                 }
             }
             for (t, u) in self.controls[i].iter().enumerate() {
                 if u.len() != r.m() {
-                    return Err(format!("robot {i}, t = {t}: control has {} entries, model `{}` has {}", u.len(), r.model.name(), r.m()));
+                    return Err(format!(
+                        "robot {i}, t = {t}: control has {} entries, model `{}` has {}",
+                        u.len(),
+                        r.model.name(),
+                        r.m()
+                    ));
                 }
                 if let Some(k) = u.iter().position(|v| !v.is_finite()) {
-                    return Err(format!("robot {i}, t = {t}: control `{}` is not finite", r.model.control_names()[k]));
+                    return Err(format!(
+                        "robot {i}, t = {t}: control `{}` is not finite",
+                        r.model.control_names()[k]
+                    ));
                 }
             }
         }
@@ -95,7 +118,11 @@ pub struct DemoSpec {
 
 /// Generates demonstrations as Nash equilibria of `game` (its current parameters are the
 /// truth) from perturbed initial states, plus noise. Fails if a solve does not converge.
-pub fn generate(game: &Game, spec: &DemoSpec, forward: &ForwardSettings) -> Result<Vec<Demo>, GameError> {
+pub fn generate(
+    game: &Game,
+    spec: &DemoSpec,
+    forward: &ForwardSettings,
+) -> Result<Vec<Demo>, GameError> {
     let mut rng = rand::rngs::StdRng::seed_from_u64(spec.seed);
     let unit = Normal::new(0.0, 1.0).expect("valid normal");
     let mut demos = Vec::with_capacity(spec.count);
@@ -121,10 +148,12 @@ pub fn generate(game: &Game, spec: &DemoSpec, forward: &ForwardSettings) -> Resu
         if spec.noise > 0.0 {
             for i in 0..g.robots.len() {
                 for x in demo.states[i].iter_mut().skip(1) {
-                    x.iter_mut().for_each(|v| *v += spec.noise * unit.sample(&mut rng));
+                    x.iter_mut()
+                        .for_each(|v| *v += spec.noise * unit.sample(&mut rng));
                 }
                 for u in demo.controls[i].iter_mut() {
-                    u.iter_mut().for_each(|v| *v += spec.noise * unit.sample(&mut rng));
+                    u.iter_mut()
+                        .for_each(|v| *v += spec.noise * unit.sample(&mut rng));
                 }
             }
         }

@@ -179,7 +179,10 @@ impl Game {
             return Err(GameError::Invalid("horizon must be at least 1".into()));
         }
         if !(self.dt.is_finite() && self.dt > 0.0) {
-            return Err(GameError::Invalid(format!("dt must be positive, got {}", self.dt)));
+            return Err(GameError::Invalid(format!(
+                "dt must be positive, got {}",
+                self.dt
+            )));
         }
         if self.graph.len() != self.robots.len() {
             return Err(GameError::Graph(format!(
@@ -198,7 +201,12 @@ impl Game {
                     r.n()
                 )));
             }
-            if r.x0.iter().chain(&r.goal).chain(&r.slot).any(|v| !v.is_finite()) {
+            if r.x0
+                .iter()
+                .chain(&r.goal)
+                .chain(&r.slot)
+                .any(|v| !v.is_finite())
+            {
                 return Err(err("x0, goal and slot must be finite".into()));
             }
             for p in &r.params {

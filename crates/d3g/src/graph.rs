@@ -130,7 +130,10 @@ impl Graph {
 
     /// Graph diameter (longest shortest path), the rounds a max-consensus needs.
     pub fn diameter(&self) -> usize {
-        (0..self.len()).map(|s| self.bfs(s).into_iter().max().unwrap_or(0)).max().unwrap_or(0)
+        (0..self.len())
+            .map(|s| self.bfs(s).into_iter().max().unwrap_or(0))
+            .max()
+            .unwrap_or(0)
     }
 
     fn bfs(&self, s: usize) -> Vec<usize> {
@@ -180,10 +183,29 @@ mod tests {
     #[test]
     fn kinds_and_refusals() {
         let pos: Vec<[f64; 2]> = (0..5).map(|i| [i as f64, 0.0]).collect();
-        assert_eq!(Graph::build(&GraphKind::Complete, 5, &pos).unwrap().edge_count(), 10);
-        assert_eq!(Graph::build(&GraphKind::Ring, 5, &pos).unwrap().edge_count(), 5);
-        assert_eq!(Graph::build(&GraphKind::Path, 5, &pos).unwrap().diameter(), 4);
-        assert_eq!(Graph::build(&GraphKind::Star, 5, &pos).unwrap().neighbours(0).len(), 4);
+        assert_eq!(
+            Graph::build(&GraphKind::Complete, 5, &pos)
+                .unwrap()
+                .edge_count(),
+            10
+        );
+        assert_eq!(
+            Graph::build(&GraphKind::Ring, 5, &pos)
+                .unwrap()
+                .edge_count(),
+            5
+        );
+        assert_eq!(
+            Graph::build(&GraphKind::Path, 5, &pos).unwrap().diameter(),
+            4
+        );
+        assert_eq!(
+            Graph::build(&GraphKind::Star, 5, &pos)
+                .unwrap()
+                .neighbours(0)
+                .len(),
+            4
+        );
         let knn = Graph::build(&GraphKind::Knn(1), 5, &pos).unwrap();
         assert_eq!(knn.neighbours(2), &[1, 3]);
         assert!(Graph::from_edges(3, &[[0, 0]]).is_err());

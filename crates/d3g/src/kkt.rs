@@ -8,7 +8,9 @@
 use crate::cost::{Agent, Coupling, DynTerm, TermContext};
 use crate::game::{Game, Layout, Robot};
 use crate::model::{DynModel, Kinematics};
-use crate::scalar::{gradient, jacobian, second_derivatives, Dual64, HyperDual64, LocalDerivatives, Scalar};
+use crate::scalar::{
+    gradient, jacobian, second_derivatives, Dual64, HyperDual64, LocalDerivatives, Scalar,
+};
 
 /// Sparse entries `(row, col, value)`, duplicates summed. The emission order is fixed for a
 /// game, so the pattern (and a symbolic factorisation) can be reused.
@@ -112,7 +114,14 @@ macro_rules! impl_ad {
             fn kin(m: &dyn DynModel, x: &[Self]) -> Kinematics<Self> {
                 m.$kin(x)
             }
-            fn step(m: &dyn DynModel, x: &[Self], u: &[Self], p: &[Self], dt: f64, out: &mut [Self]) {
+            fn step(
+                m: &dyn DynModel,
+                x: &[Self],
+                u: &[Self],
+                p: &[Self],
+                dt: f64,
+                out: &mut [Self],
+            ) {
                 m.$step(x, u, p, dt, out)
             }
             fn feature(
@@ -170,9 +179,19 @@ fn term_value<D: Ad>(
     }
 }
 
-fn lagrange_dynamics<D: Ad>(m: &dyn DynModel, n: usize, nu: usize, dt: f64, lam: &[f64], v: &[D], out: &mut [D]) -> D {
+fn lagrange_dynamics<D: Ad>(
+    m: &dyn DynModel,
+    n: usize,
+    nu: usize,
+    dt: f64,
+    lam: &[f64],
+    v: &[D],
+    out: &mut [D],
+) -> D {
     D::step(m, &v[..n], &v[n..n + nu], &v[n + nu..], dt, out);
-    out.iter().zip(lam).fold(D::from(0.0), |acc, (&f, &l)| acc + f * l)
+    out.iter()
+        .zip(lam)
+        .fold(D::from(0.0), |acc, (&f, &l)| acc + f * l)
 }
 
 /// Reusable buffers for one robot's evaluation.
@@ -251,8 +270,18 @@ pub fn evaluate_robot(
     for t in 0..=tt {
         let terminal = t == tt;
         let xi = state(game, layout, i, zi, t);
-        let ui: &[f64] = if terminal { &[] } else { &zi[layout.u(i, t)..layout.u(i, t) + m] };
-        let own_x = |k: usize| if t == 0 { Target::Fixed } else { Target::Own(layout.x(i, t) + k) };
+        let ui: &[f64] = if terminal {
+            &[]
+        } else {
+            &zi[layout.u(i, t)..layout.u(i, t) + m]
+        };
+        let own_x = |k: usize| {
+            if t == 0 {
+                Target::Fixed
+            } else {
+                Target::Own(layout.x(i, t) + k)
+            }
+        };
 
         for term in &robot.terms {
             let tr = term.term.as_ref();
@@ -263,11 +292,19 @@ pub fn evaluate_robot(
             if !tr.active(&ctx0) {
                 continue;
             }
-            let w_idx = if terminal { term.terminal_weight } else { term.weight };
+            let w_idx = if terminal {
+                term.terminal_weight
+            } else {
+                term.weight
+            };
             let mu = if tr.uses_control() && !terminal { m } else { 0 };
             let partners: Vec<Option<(usize, usize)>> = match tr.coupling() {
                 Coupling::Own => vec![None],
-                Coupling::Neighbours => nbrs.iter().enumerate().map(|(s, &j)| Some((s, j))).collect(),
+                Coupling::Neighbours => nbrs
+                    .iter()
+                    .enumerate()
+                    .map(|(s, &j)| Some((s, j)))
+                    .collect(),
             };
             for partner in partners {
                 let (nj, mj, ctx) = match partner {
@@ -283,9 +320,13 @@ pub fn evaluate_robot(
                 scratch.at.extend_from_slice(xi);
                 scratch.targets.extend((0..n).map(own_x));
                 scratch.at.extend_from_slice(&ui[..mu]);
-                scratch.targets.extend((0..mu).map(|k| Target::Own(layout.u(i, t) + k)));
+                scratch
+                    .targets
+                    .extend((0..mu).map(|k| Target::Own(layout.u(i, t) + k)));
                 if let Some((s, j)) = partner {
-                    scratch.at.extend_from_slice(state(game, layout, j, &z[j], t));
+                    scratch
+                        .at
+                        .extend_from_slice(state(game, layout, j, &z[j], t));
                     scratch.targets.extend((0..nj).map(|k| {
                         if t == 0 {
                             Target::Fixed
@@ -312,9 +353,13 @@ pub fn evaluate_robot(
                         scatter_grad(&g, &scratch.targets, out);
                     }
                     Order::Full | Order::GaussNewton => {
-                        second_derivatives(&scratch.at, rows, &mut scratch.hyper, &mut scratch.local, |v| {
-                            term_value::<HyperDual64>(tr, &ctx, mi, mj, shape, v)
-                        });
+                        second_derivatives(
+                            &scratch.at,
+                            rows,
+                            &mut scratch.hyper,
+                            &mut scratch.local,
+                            |v| term_value::<HyperDual64>(tr, &ctx, mi, mj, shape, v),
+                        );
                         out.cost += scratch.local.value;
                         scatter_full(&scratch.local, &scratch.targets, rows, size, out);
                     }
@@ -333,7 +378,9 @@ pub fn evaluate_robot(
         scratch.at.extend_from_slice(xi);
         scratch.targets.extend((0..n).map(own_x));
         scratch.at.extend_from_slice(ui);
-        scratch.targets.extend((0..m).map(|k| Target::Own(layout.u(i, t) + k)));
+        scratch
+            .targets
+            .extend((0..m).map(|k| Target::Own(layout.u(i, t) + k)));
         for &p in &robot.model_params {
             scratch.at.push(theta[p]);
             scratch.targets.push(Target::Param(p));
@@ -356,7 +403,13 @@ pub fn evaluate_robot(
                 scratch.f64_out.clear();
                 scratch.f64_out.resize(n, 0.0);
                 let at = &scratch.at;
-                model.step_f64(&at[..n], &at[n..n + m], &at[n + m..], dt, &mut scratch.f64_out);
+                model.step_f64(
+                    &at[..n],
+                    &at[n..n + m],
+                    &at[n + m..],
+                    dt,
+                    &mut scratch.f64_out,
+                );
                 for k in 0..n {
                     out.residual[lrow + k] += scratch.f64_out[k] - x_next[k];
                 }
@@ -365,17 +418,35 @@ pub fn evaluate_robot(
                 scratch.hyper_out.clear();
                 scratch.hyper_out.resize(n, HyperDual64::from(0.0));
                 let hyper_out = std::cell::RefCell::new(std::mem::take(&mut scratch.hyper_out));
-                second_derivatives(&scratch.at, rows, &mut scratch.hyper, &mut scratch.local, |v| {
-                    lagrange_dynamics::<HyperDual64>(model, n, m, dt, lam, v, &mut hyper_out.borrow_mut())
-                });
+                second_derivatives(
+                    &scratch.at,
+                    rows,
+                    &mut scratch.hyper,
+                    &mut scratch.local,
+                    |v| {
+                        lagrange_dynamics::<HyperDual64>(
+                            model,
+                            n,
+                            m,
+                            dt,
+                            lam,
+                            v,
+                            &mut hyper_out.borrow_mut(),
+                        )
+                    },
+                );
                 scratch.hyper_out = hyper_out.into_inner();
                 if order == Order::GaussNewton {
                     scratch.local.hess.iter_mut().for_each(|h| *h = 0.0);
                 }
                 scatter_full(&scratch.local, &scratch.targets, rows, size, out);
-                let (f, jac) = jacobian(&scratch.at, n, &mut scratch.dual, &mut scratch.dual_out, |v, o| {
-                    model.step_dual(&v[..n], &v[n..n + m], &v[n + m..], dt, o)
-                });
+                let (f, jac) = jacobian(
+                    &scratch.at,
+                    n,
+                    &mut scratch.dual,
+                    &mut scratch.dual_out,
+                    |v, o| model.step_dual(&v[..n], &v[n..n + m], &v[n + m..], dt, o),
+                );
                 for k in 0..n {
                     out.residual[lrow + k] += f[k] - x_next[k];
                     for (b, tgt) in scratch.targets.iter().enumerate() {
@@ -408,7 +479,13 @@ fn scatter_grad(g: &[f64], targets: &[Target], out: &mut RobotKkt) {
     }
 }
 
-fn scatter_full(d: &LocalDerivatives, targets: &[Target], rows: usize, size: usize, out: &mut RobotKkt) {
+fn scatter_full(
+    d: &LocalDerivatives,
+    targets: &[Target],
+    rows: usize,
+    size: usize,
+    out: &mut RobotKkt,
+) {
     let nv = targets.len();
     for a in 0..rows {
         let Target::Own(r) = targets[a] else { continue };
@@ -440,7 +517,15 @@ impl Kkt {
         self.robots.resize_with(m, RobotKkt::default);
         self.scratch.resize_with(m, Scratch::default);
         for i in 0..m {
-            evaluate_robot(game, layout, i, z, order, &mut self.scratch[i], &mut self.robots[i]);
+            evaluate_robot(
+                game,
+                layout,
+                i,
+                z,
+                order,
+                &mut self.scratch[i],
+                &mut self.robots[i],
+            );
         }
     }
 
@@ -458,7 +543,12 @@ impl Kkt {
 
     /// `||K||₂`.
     pub fn residual_norm(&self) -> f64 {
-        self.robots.iter().flat_map(|rk| rk.residual.iter()).map(|k| k * k).sum::<f64>().sqrt()
+        self.robots
+            .iter()
+            .flat_map(|rk| rk.residual.iter())
+            .map(|k| k * k)
+            .sum::<f64>()
+            .sqrt()
     }
 
     /// Global sparsity pattern of `A` (rows, cols) in value order.
@@ -491,7 +581,10 @@ impl Kkt {
 
     /// Stacked residual `K`.
     pub fn residual(&self) -> Vec<f64> {
-        self.robots.iter().flat_map(|rk| rk.residual.iter().copied()).collect()
+        self.robots
+            .iter()
+            .flat_map(|rk| rk.residual.iter().copied())
+            .collect()
     }
 
     /// Per-robot costs `J_i`.

@@ -32,7 +32,9 @@ impl FromStr for GradientMode {
         match s {
             "local" => Ok(GradientMode::Local),
             "full" => Ok(GradientMode::Full),
-            _ => Err(format!("unknown gradient mode `{s}`; expected local or full")),
+            _ => Err(format!(
+                "unknown gradient mode `{s}`; expected local or full"
+            )),
         }
     }
 }
@@ -90,7 +92,12 @@ pub struct LossWeights {
 
 impl Default for LossWeights {
     fn default() -> Self {
-        LossWeights { state: 1.0, control: 1.0, state_components: Vec::new(), control_components: Vec::new() }
+        LossWeights {
+            state: 1.0,
+            control: 1.0,
+            state_components: Vec::new(),
+            control_components: Vec::new(),
+        }
     }
 }
 
@@ -231,10 +238,13 @@ impl Learner {
     pub fn new(game: &Game, demos: Vec<Demo>, settings: LearnSettings) -> Result<Self, GameError> {
         game.validate()?;
         if demos.is_empty() {
-            return Err(GameError::Invalid("learning needs at least one demonstration".into()));
+            return Err(GameError::Invalid(
+                "learning needs at least one demonstration".into(),
+            ));
         }
         for (d, demo) in demos.iter().enumerate() {
-            demo.check(game).map_err(|e| GameError::Invalid(format!("demonstration {d}: {e}")))?;
+            demo.check(game)
+                .map_err(|e| GameError::Invalid(format!("demonstration {d}: {e}")))?;
         }
         if !(settings.lr > 0.0 && settings.lr.is_finite()) {
             return Err(GameError::Invalid("learning rate must be positive".into()));
@@ -268,13 +278,22 @@ impl Learner {
         self.evaluate_impl(thetas, true)
     }
 
-    fn evaluate_impl(&mut self, thetas: &[Vec<f64>], with_gradient: bool) -> Result<Evaluation, GameError> {
+    fn evaluate_impl(
+        &mut self,
+        thetas: &[Vec<f64>],
+        with_gradient: bool,
+    ) -> Result<Evaluation, GameError> {
         self.game.set_thetas(thetas);
         let layout = self.game.layout();
         let m = self.game.robots.len();
         let mut eval = Evaluation {
             losses: vec![0.0; m],
-            grads: self.game.robots.iter().map(|r| vec![0.0; r.params.len()]).collect(),
+            grads: self
+                .game
+                .robots
+                .iter()
+                .map(|r| vec![0.0; r.params.len()])
+                .collect(),
             forward_status: Status::Converged,
             backward_status: Status::Converged,
             backward_residual: 0.0,
@@ -302,9 +321,23 @@ impl Learner {
                 let mut g = vec![0.0; layout.size(i)];
                 for (k, &tv) in target.iter().enumerate() {
                     let w = if k < nx {
-                        self.settings.weights.state * self.settings.weights.state_components.get(k % n).copied().unwrap_or(1.0)
+                        self.settings.weights.state
+                            * self
+                                .settings
+                                .weights
+                                .state_components
+                                .get(k % n)
+                                .copied()
+                                .unwrap_or(1.0)
                     } else {
-                        self.settings.weights.control * self.settings.weights.control_components.get((k - nx) % mu).copied().unwrap_or(1.0)
+                        self.settings.weights.control
+                            * self
+                                .settings
+                                .weights
+                                .control_components
+                                .get((k - nx) % mu)
+                                .copied()
+                                .unwrap_or(1.0)
                     };
                     let e = sol.z[i][k] - tv;
                     eval.losses[i] += w * e * e;
@@ -319,12 +352,20 @@ impl Learner {
                 eval.backward_seconds += t1.elapsed().as_secs_f64();
                 eval.traffic.add(&report.traffic);
                 eval.backward_rounds += report.rounds;
-                eval.backward_residual = if report.residual.is_nan() { f64::NAN } else { eval.backward_residual.max(report.residual) };
+                eval.backward_residual = if report.residual.is_nan() {
+                    f64::NAN
+                } else {
+                    eval.backward_residual.max(report.residual)
+                };
                 if report.status != Status::Converged {
                     eval.backward_status = report.status;
                 }
             }
-            self.warm[d] = if sol.residual.is_finite() { Some(sol.z) } else { None };
+            self.warm[d] = if sol.residual.is_finite() {
+                Some(sol.z)
+            } else {
+                None
+            };
         }
         // Only learnable parameters receive a gradient.
         for (r, g) in self.game.robots.iter().zip(eval.grads.iter_mut()) {
@@ -338,13 +379,26 @@ impl Learner {
     }
 
     /// Adds demonstration d's gradient contribution to `grads` (KKT blocks in `self.kkt`).
-    fn gradient(&mut self, d: usize, dl: &[Vec<f64>], grads: &mut [Vec<f64>]) -> Result<BackwardReport, GameError> {
+    fn gradient(
+        &mut self,
+        d: usize,
+        dl: &[Vec<f64>],
+        grads: &mut [Vec<f64>],
+    ) -> Result<BackwardReport, GameError> {
         let game = &self.games[d];
         let layout = game.layout();
         let ws = &mut self.workspaces[d];
         match self.settings.mode {
             GradientMode::Full => {
-                let (w, report) = backward::solve(game, &self.kkt, Side::Transposed, dl.to_vec(), 1, &self.settings.backward, ws)?;
+                let (w, report) = backward::solve(
+                    game,
+                    &self.kkt,
+                    Side::Transposed,
+                    dl.to_vec(),
+                    1,
+                    &self.settings.backward,
+                    ws,
+                )?;
                 for (i, rk) in self.kkt.robots.iter().enumerate() {
                     let size = layout.size(i);
                     for (k, g) in grads[i].iter_mut().enumerate() {
@@ -360,7 +414,13 @@ impl Learner {
                     .robots
                     .iter()
                     .enumerate()
-                    .flat_map(|(i, r)| r.params.iter().enumerate().filter(|(_, p)| p.learnable).map(move |(k, _)| (i, k)))
+                    .flat_map(|(i, r)| {
+                        r.params
+                            .iter()
+                            .enumerate()
+                            .filter(|(_, p)| p.learnable)
+                            .map(move |(k, _)| (i, k))
+                    })
                     .collect();
                 let c = cols.len();
                 if c == 0 {
@@ -382,13 +442,24 @@ impl Learner {
                         for (col, &(ri, k)) in cols.iter().enumerate() {
                             if ri == i {
                                 let ck = &self.kkt.robots[i].c[k * size..(k + 1) * size];
-                                r[col * size..(col + 1) * size].iter_mut().zip(ck).for_each(|(a, b)| *a = -b);
+                                r[col * size..(col + 1) * size]
+                                    .iter_mut()
+                                    .zip(ck)
+                                    .for_each(|(a, b)| *a = -b);
                             }
                         }
                         r
                     })
                     .collect();
-                let (y, report) = backward::solve(game, &self.kkt, Side::Forward, rhs, c, &self.settings.backward, ws)?;
+                let (y, report) = backward::solve(
+                    game,
+                    &self.kkt,
+                    Side::Forward,
+                    rhs,
+                    c,
+                    &self.settings.backward,
+                    ws,
+                )?;
                 for (col, &(i, k)) in cols.iter().enumerate() {
                     let size = layout.size(i);
                     let yc = &y[i][col * size..(col + 1) * size];
@@ -401,7 +472,11 @@ impl Learner {
 
     /// Runs Algorithm 1 from `init`. The observer sees every record and may return `false`
     /// to stop.
-    pub fn run(&mut self, init: &[Vec<f64>], observer: &mut dyn FnMut(&IterationRecord) -> bool) -> Result<LearnResult, GameError> {
+    pub fn run(
+        &mut self,
+        init: &[Vec<f64>],
+        observer: &mut dyn FnMut(&IterationRecord) -> bool,
+    ) -> Result<LearnResult, GameError> {
         let s = self.settings.clone();
         let mut theta: Vec<Vec<f64>> = init.to_vec();
         let mut opt = Optimizer::new(s.optimizer, &theta);
@@ -423,7 +498,10 @@ impl Learner {
             };
             let keep_going = observer(&record);
             history.push(record);
-            if !e.total().is_finite() || e.forward_status == Status::Diverged || e.forward_status == Status::Singular {
+            if !e.total().is_finite()
+                || e.forward_status == Status::Diverged
+                || e.forward_status == Status::Singular
+            {
                 stop = StopReason::SolverFailure;
                 break;
             }
@@ -459,7 +537,11 @@ impl Learner {
             }
         }
         let last = history.last().map(|r| r.params.clone()).unwrap_or(theta);
-        Ok(LearnResult { params: last, history, stop })
+        Ok(LearnResult {
+            params: last,
+            history,
+            stop,
+        })
     }
 }
 
@@ -474,7 +556,12 @@ struct Optimizer {
 impl Optimizer {
     fn new(kind: OptimizerKind, theta: &[Vec<f64>]) -> Self {
         let zeros: Vec<Vec<f64>> = theta.iter().map(|t| vec![0.0; t.len()]).collect();
-        Optimizer { kind, m1: zeros.clone(), m2: zeros, t: 0 }
+        Optimizer {
+            kind,
+            m1: zeros.clone(),
+            m2: zeros,
+            t: 0,
+        }
     }
 
     /// Updates θ in place (learnable parameters only, projected onto their bounds);

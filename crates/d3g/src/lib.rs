@@ -4,22 +4,24 @@
 //! dynamic game, solve it forward, and (in later modules) learn the parameters from
 //! demonstrations. See `DESIGN.md` for the maths and conventions.
 #![warn(missing_docs)]
+// Index loops over parallel per-robot and per-step arrays read closer to the maths.
+#![allow(clippy::needless_range_loop)]
 
 pub mod backward;
 pub mod bench;
 pub mod cost;
+pub mod demo;
 pub mod error;
+pub mod forward;
 pub mod game;
 pub mod graph;
-pub mod demo;
 pub mod kkt;
 pub mod learn;
 pub mod linalg;
-pub mod forward;
 pub mod model;
 pub mod runtime;
-pub mod scenario;
 pub mod scalar;
+pub mod scenario;
 
 pub use error::GameError;
 pub use game::{Game, Layout, Param, Robot, TermInstance};

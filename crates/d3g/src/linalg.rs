@@ -28,8 +28,11 @@ impl SparseLu {
     /// Analyses the pattern of an `n × n` matrix given by its entries' rows and columns
     /// (duplicates are summed).
     pub fn new(n: usize, rows: &[usize], cols: &[usize]) -> Result<Self, FactorError> {
-        let idx: Vec<Pair<usize, usize>> =
-            rows.iter().zip(cols).map(|(&r, &c)| Pair { row: r, col: c }).collect();
+        let idx: Vec<Pair<usize, usize>> = rows
+            .iter()
+            .zip(cols)
+            .map(|(&r, &c)| Pair { row: r, col: c })
+            .collect();
         let (symbolic, argsort) = SymbolicSparseColMat::try_new_from_indices(n, n, &idx)
             .map_err(|e| FactorError::Pattern(format!("{e:?}")))?;
         let lu_symbolic = SymbolicLu::try_new(symbolic.as_ref())

@@ -106,7 +106,10 @@ pub fn jacobian(
     let mut value = vec![0.0; k];
     if n == 0 {
         f(buf, out_buf);
-        value.iter_mut().zip(out_buf.iter()).for_each(|(v, o)| *v = o.re);
+        value
+            .iter_mut()
+            .zip(out_buf.iter())
+            .for_each(|(v, o)| *v = o.re);
     }
     for b in 0..n {
         buf[b].eps = 1.0;

@@ -20,15 +20,36 @@ fn all_learnable(mut g: Game) -> Game {
 }
 
 fn tight_forward() -> ForwardSettings {
-    ForwardSettings { tol: 1e-12, ..ForwardSettings::default() }
+    ForwardSettings {
+        tol: 1e-12,
+        ..ForwardSettings::default()
+    }
 }
 
 fn demos(g: &Game) -> Vec<Demo> {
-    generate(g, &DemoSpec { count: 2, perturbation: 0.1, noise: 0.05, seed: 7 }, &tight_forward()).unwrap()
+    generate(
+        g,
+        &DemoSpec {
+            count: 2,
+            perturbation: 0.1,
+            noise: 0.05,
+            seed: 7,
+        },
+        &tight_forward(),
+    )
+    .unwrap()
 }
 
 fn off_truth(g: &Game) -> Vec<Vec<f64>> {
-    g.thetas().iter().map(|th| th.iter().enumerate().map(|(k, v)| v * (1.0 + 0.1 * (k % 3) as f64)).collect()).collect()
+    g.thetas()
+        .iter()
+        .map(|th| {
+            th.iter()
+                .enumerate()
+                .map(|(k, v)| v * (1.0 + 0.1 * (k % 3) as f64))
+                .collect()
+        })
+        .collect()
 }
 
 /// Compares the analytic gradient (every backward solver, both modes) with central FD of
@@ -37,7 +58,15 @@ fn check_gradients(truth: &Game, solvers: &[BackwardKind]) {
     let truth = all_learnable(truth.clone());
     let d = demos(&truth);
     let theta = off_truth(&truth);
-    let mut fd_learner = Learner::new(&truth, d.clone(), LearnSettings { forward: tight_forward(), ..Default::default() }).unwrap();
+    let mut fd_learner = Learner::new(
+        &truth,
+        d.clone(),
+        LearnSettings {
+            forward: tight_forward(),
+            ..Default::default()
+        },
+    )
+    .unwrap();
     let mut fd_full = Vec::new();
     let mut fd_local = Vec::new();
     for (i, th) in theta.iter().enumerate() {
@@ -60,12 +89,29 @@ fn check_gradients(truth: &Game, solvers: &[BackwardKind]) {
     }
     for &kind in solvers {
         for mode in [GradientMode::Full, GradientMode::Local] {
-            let mut s = LearnSettings { mode, forward: tight_forward(), ..Default::default() };
-            s.backward = BackwardSettings { tol: 1e-11, max_rounds: 4_000_000, ..BackwardSettings::for_solver(kind) };
+            let mut s = LearnSettings {
+                mode,
+                forward: tight_forward(),
+                ..Default::default()
+            };
+            s.backward = BackwardSettings {
+                tol: 1e-11,
+                max_rounds: 4_000_000,
+                ..BackwardSettings::for_solver(kind)
+            };
             let mut l = Learner::new(&truth, d.clone(), s).unwrap();
             let e = l.evaluate(&theta).unwrap();
-            assert_eq!(e.backward_status, Status::Converged, "{kind} {mode}: backward did not converge (residual {:.2e})", e.backward_residual);
-            let fd = if mode == GradientMode::Full { &fd_full } else { &fd_local };
+            assert_eq!(
+                e.backward_status,
+                Status::Converged,
+                "{kind} {mode}: backward did not converge (residual {:.2e})",
+                e.backward_residual
+            );
+            let fd = if mode == GradientMode::Full {
+                &fd_full
+            } else {
+                &fd_local
+            };
             for (i, r) in truth.robots.iter().enumerate() {
                 for (k, p) in r.params.iter().enumerate() {
                     let (a, b) = (e.grads[i][k], fd[i][k]);
@@ -79,7 +125,10 @@ fn check_gradients(truth: &Game, solvers: &[BackwardKind]) {
 
 #[test]
 fn lq_gradients_match_finite_differences() {
-    check_gradients(&common::lq_game(3, 10), &[BackwardKind::Direct, BackwardKind::BlockJacobi]);
+    check_gradients(
+        &common::lq_game(3, 10),
+        &[BackwardKind::Direct, BackwardKind::BlockJacobi],
+    );
 }
 
 #[test]
@@ -117,20 +166,67 @@ fn compare_with_direct(game: &Game, kinds: &[BackwardKind], tol: f64) {
             r
         })
         .collect();
-    let g: Vec<Vec<f64>> = (0..game.robots.len()).map(|i| (0..layout.size(i)).map(|k| ((k * 7 + i) % 5) as f64 - 2.0).collect()).collect();
+    let g: Vec<Vec<f64>> = (0..game.robots.len())
+        .map(|i| {
+            (0..layout.size(i))
+                .map(|k| ((k * 7 + i) % 5) as f64 - 2.0)
+                .collect()
+        })
+        .collect();
     let mut ws = BackwardWorkspace::default();
     let direct = BackwardSettings::for_solver(BackwardKind::Direct);
-    let (y_ref, r) = backward::solve(&game, &kkt, Side::Forward, rhs.clone(), c, &direct, &mut ws).unwrap();
+    let (y_ref, r) =
+        backward::solve(&game, &kkt, Side::Forward, rhs.clone(), c, &direct, &mut ws).unwrap();
     assert_eq!(r.status, Status::Converged);
-    let (w_ref, _) = backward::solve(&game, &kkt, Side::Transposed, g.clone(), 1, &direct, &mut ws).unwrap();
+    let (w_ref, _) = backward::solve(
+        &game,
+        &kkt,
+        Side::Transposed,
+        g.clone(),
+        1,
+        &direct,
+        &mut ws,
+    )
+    .unwrap();
     for &kind in kinds {
-        let s = BackwardSettings { tol: 1e-11, max_rounds: 4_000_000, ..BackwardSettings::for_solver(kind) };
-        for (side, b, cols, reference) in [(Side::Forward, &rhs, c, &y_ref), (Side::Transposed, &g, 1, &w_ref)] {
-            let (x, report) = backward::solve(&game, &kkt, side, b.clone(), cols, &s, &mut BackwardWorkspace::default()).unwrap();
-            assert_eq!(report.status, Status::Converged, "{kind} {side:?}: {report:?}");
-            assert!(report.rounds > 0, "{kind}: an iterative solver reports its rounds");
-            let scale = reference.iter().flatten().fold(1.0f64, |m, v| m.max(v.abs()));
-            let err = x.iter().flatten().zip(reference.iter().flatten()).fold(0.0f64, |m, (a, b)| m.max((a - b).abs())) / scale;
+        let s = BackwardSettings {
+            tol: 1e-11,
+            max_rounds: 4_000_000,
+            ..BackwardSettings::for_solver(kind)
+        };
+        for (side, b, cols, reference) in [
+            (Side::Forward, &rhs, c, &y_ref),
+            (Side::Transposed, &g, 1, &w_ref),
+        ] {
+            let (x, report) = backward::solve(
+                &game,
+                &kkt,
+                side,
+                b.clone(),
+                cols,
+                &s,
+                &mut BackwardWorkspace::default(),
+            )
+            .unwrap();
+            assert_eq!(
+                report.status,
+                Status::Converged,
+                "{kind} {side:?}: {report:?}"
+            );
+            assert!(
+                report.rounds > 0,
+                "{kind}: an iterative solver reports its rounds"
+            );
+            let scale = reference
+                .iter()
+                .flatten()
+                .fold(1.0f64, |m, v| m.max(v.abs()));
+            let err = x
+                .iter()
+                .flatten()
+                .zip(reference.iter().flatten())
+                .fold(0.0f64, |m, (a, b)| m.max((a - b).abs()))
+                / scale;
             assert!(err <= tol, "{kind} {side:?}: max relative difference to direct {err:.2e} > {tol:.0e} after {} rounds", report.rounds);
         }
     }
@@ -145,8 +241,16 @@ fn distributed_backward_solvers_agree_with_direct_on_lq() {
 
 #[test]
 fn distributed_backward_solvers_agree_with_direct_on_nonlinear() {
-    compare_with_direct(&common::unicycle_game(10), &[BackwardKind::BlockJacobi], 1e-8);
-    compare_with_direct(&common::unicycle_game(3), &[BackwardKind::NetworkFlow], 1e-8);
+    compare_with_direct(
+        &common::unicycle_game(10),
+        &[BackwardKind::BlockJacobi],
+        1e-8,
+    );
+    compare_with_direct(
+        &common::unicycle_game(3),
+        &[BackwardKind::NetworkFlow],
+        1e-8,
+    );
 }
 
 #[test]
@@ -157,9 +261,25 @@ fn a_run_that_hits_its_round_limit_says_so() {
     let mut kkt = Kkt::default();
     kkt.evaluate(&game, &layout, &sol.z, Order::Full);
     let g: Vec<Vec<f64>> = (0..3).map(|i| vec![1.0; layout.size(i)]).collect();
-    let s = BackwardSettings { max_rounds: 5, ..BackwardSettings::for_solver(BackwardKind::NetworkFlowPlain) };
-    let (_, report) = backward::solve(&game, &kkt, Side::Transposed, g, 1, &s, &mut BackwardWorkspace::default()).unwrap();
+    let s = BackwardSettings {
+        max_rounds: 5,
+        ..BackwardSettings::for_solver(BackwardKind::NetworkFlowPlain)
+    };
+    let (_, report) = backward::solve(
+        &game,
+        &kkt,
+        Side::Transposed,
+        g,
+        1,
+        &s,
+        &mut BackwardWorkspace::default(),
+    )
+    .unwrap();
     assert_eq!(report.status, Status::MaxIterations);
     assert_eq!(report.rounds, 5);
-    assert!(report.residual > 1e-6, "5 rounds cannot have solved it: residual {:.2e}", report.residual);
+    assert!(
+        report.residual > 1e-6,
+        "5 rounds cannot have solved it: residual {:.2e}",
+        report.residual
+    );
 }

@@ -8,32 +8,76 @@ use d3g::learn::{GradientMode, LearnSettings, Learner, OptimizerKind};
 use d3g::Game;
 
 fn init_off(truth: &Game, factor: f64) -> Vec<Vec<f64>> {
-    truth.robots.iter().map(|r| r.params.iter().map(|p| if p.learnable { p.value * factor } else { p.value }).collect()).collect()
+    truth
+        .robots
+        .iter()
+        .map(|r| {
+            r.params
+                .iter()
+                .map(|p| {
+                    if p.learnable {
+                        p.value * factor
+                    } else {
+                        p.value
+                    }
+                })
+                .collect()
+        })
+        .collect()
 }
 
 fn settings(mode: GradientMode, iters: usize) -> LearnSettings {
-    LearnSettings { mode, optimizer: OptimizerKind::Adam, lr: 0.1, max_iters: iters, ..Default::default() }
+    LearnSettings {
+        mode,
+        optimizer: OptimizerKind::Adam,
+        lr: 0.1,
+        max_iters: iters,
+        ..Default::default()
+    }
 }
 
 /// Noise-free demonstrations, init 50% off: loss drops ≥ 1e6× and Θ* is recovered to 1e-3.
 fn recovers(mode: GradientMode) {
     // Identifiable: the control weight is fixed, so the scale of the weights is pinned.
     let truth = common::lq_game(3, 20);
-    let demos = generate(&truth, &DemoSpec { count: 2, perturbation: 0.2, noise: 0.0, seed: 3 }, &ForwardSettings::default()).unwrap();
+    let demos = generate(
+        &truth,
+        &DemoSpec {
+            count: 2,
+            perturbation: 0.2,
+            noise: 0.0,
+            seed: 3,
+        },
+        &ForwardSettings::default(),
+    )
+    .unwrap();
     let mut learner = Learner::new(&truth, demos, settings(mode, 500)).unwrap();
     let res = learner.run(&init_off(&truth, 1.5), &mut |_| true).unwrap();
     let first = res.history[0].total;
     let last = res.history.last().unwrap().total;
-    assert!(first / last >= 1e6, "{mode}: loss dropped only {:.2e}× ({first:.3e} → {last:.3e})", first / last);
+    assert!(
+        first / last >= 1e6,
+        "{mode}: loss dropped only {:.2e}× ({first:.3e} → {last:.3e})",
+        first / last
+    );
     for (i, r) in truth.robots.iter().enumerate() {
         for (k, p) in r.params.iter().enumerate() {
             let err = (res.params[i][k] - p.value).abs() / p.value.abs();
-            assert!(err <= 1e-3, "{mode}: robot {i} {} learned {} vs true {} (rel {err:.2e} > 1e-3)", p.name, res.params[i][k], p.value);
+            assert!(
+                err <= 1e-3,
+                "{mode}: robot {i} {} learned {} vs true {} (rel {err:.2e} > 1e-3)",
+                p.name,
+                res.params[i][k],
+                p.value
+            );
         }
     }
     // The history records every iteration's losses, parameters and timings.
     assert_eq!(res.history.len(), 501);
-    assert!(res.history.iter().all(|h| h.losses.len() == 3 && h.params.len() == 3 && h.forward_seconds > 0.0));
+    assert!(res
+        .history
+        .iter()
+        .all(|h| h.losses.len() == 3 && h.params.len() == 3 && h.forward_seconds > 0.0));
 }
 
 #[test]
@@ -52,7 +96,17 @@ fn local_gradient_recovers_true_parameters_from_noise_free_demonstrations() {
 fn noisy_demonstrations_reach_the_noise_floor() {
     let truth = common::lq_game(3, 20);
     let sigma = 0.02;
-    let demos = generate(&truth, &DemoSpec { count: 2, perturbation: 0.2, noise: sigma, seed: 5 }, &ForwardSettings::default()).unwrap();
+    let demos = generate(
+        &truth,
+        &DemoSpec {
+            count: 2,
+            perturbation: 0.2,
+            noise: sigma,
+            seed: 5,
+        },
+        &ForwardSettings::default(),
+    )
+    .unwrap();
     let layout = truth.layout();
     let entries: usize = (0..3).map(|i| layout.xi_size(i)).sum::<usize>() * demos.len();
     let floor = sigma * sigma * entries as f64;
@@ -63,18 +117,39 @@ fn noisy_demonstrations_reach_the_noise_floor() {
         let res = learner.run(&init_off(&truth, 1.5), &mut |_| true).unwrap();
         let first = res.history[0].total;
         let last = res.history.last().unwrap().total;
-        assert!(last <= 1.01 * at_truth, "{mode}: learned loss {last:.4e} above the true parameters' {at_truth:.4e}");
-        assert!((last - floor).abs() <= 0.3 * floor, "{mode}: learned loss {last:.4e} not within 30% of the noise floor {floor:.4e}");
-        assert!(first > 10.0 * last, "{mode}: loss barely moved ({first:.3e} → {last:.3e})");
+        assert!(
+            last <= 1.01 * at_truth,
+            "{mode}: learned loss {last:.4e} above the true parameters' {at_truth:.4e}"
+        );
+        assert!(
+            (last - floor).abs() <= 0.3 * floor,
+            "{mode}: learned loss {last:.4e} not within 30% of the noise floor {floor:.4e}"
+        );
+        assert!(
+            first > 10.0 * last,
+            "{mode}: loss barely moved ({first:.3e} → {last:.3e})"
+        );
     }
 }
 
 #[test]
 fn observer_can_stop_learning() {
     let truth = common::lq_game(2, 10);
-    let demos = generate(&truth, &DemoSpec { count: 1, perturbation: 0.0, noise: 0.0, seed: 0 }, &ForwardSettings::default()).unwrap();
+    let demos = generate(
+        &truth,
+        &DemoSpec {
+            count: 1,
+            perturbation: 0.0,
+            noise: 0.0,
+            seed: 0,
+        },
+        &ForwardSettings::default(),
+    )
+    .unwrap();
     let mut learner = Learner::new(&truth, demos, settings(GradientMode::Full, 100)).unwrap();
-    let res = learner.run(&init_off(&truth, 1.5), &mut |r| r.iter < 3).unwrap();
+    let res = learner
+        .run(&init_off(&truth, 1.5), &mut |r| r.iter < 3)
+        .unwrap();
     assert_eq!(res.stop, d3g::learn::StopReason::Interrupted);
     assert_eq!(res.history.len(), 4);
 }
@@ -82,11 +157,32 @@ fn observer_can_stop_learning() {
 #[test]
 fn demonstrations_of_the_wrong_shape_are_refused() {
     let truth = common::lq_game(2, 10);
-    let mut demos = generate(&truth, &DemoSpec { count: 1, perturbation: 0.0, noise: 0.0, seed: 0 }, &ForwardSettings::default()).unwrap();
+    let mut demos = generate(
+        &truth,
+        &DemoSpec {
+            count: 1,
+            perturbation: 0.0,
+            noise: 0.0,
+            seed: 0,
+        },
+        &ForwardSettings::default(),
+    )
+    .unwrap();
     demos[0].states[1].pop();
-    let err = Learner::new(&truth, demos.clone(), LearnSettings::default()).err().expect("refused");
-    assert!(err.to_string().contains("robot 1 has 10 time steps, expected 11"), "{err}");
+    let err = Learner::new(&truth, demos.clone(), LearnSettings::default())
+        .err()
+        .expect("refused");
+    assert!(
+        err.to_string()
+            .contains("robot 1 has 10 time steps, expected 11"),
+        "{err}"
+    );
     demos[0].states[1].push(vec![f64::NAN, 0.0, 0.0, 0.0]);
-    let err = Learner::new(&truth, demos, LearnSettings::default()).err().expect("refused");
-    assert!(err.to_string().contains("t = 10: state `px` is not finite"), "{err}");
+    let err = Learner::new(&truth, demos, LearnSettings::default())
+        .err()
+        .expect("refused");
+    assert!(
+        err.to_string().contains("t = 10: state `px` is not finite"),
+        "{err}"
+    );
 }

@@ -41,7 +41,10 @@ pub(super) fn solve(
             if factors.solve(i, &mut r, transpose).is_err() {
                 return (x, Status::Singular, rounds, f64::NAN);
             }
-            update = r.iter().zip(&x[i]).fold(update, |u, (a, b)| u.max((a - b).abs()));
+            update = r
+                .iter()
+                .zip(&x[i])
+                .fold(update, |u, (a, b)| u.max((a - b).abs()));
             next.push(r);
         }
         x = next;

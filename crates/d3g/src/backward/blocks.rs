@@ -54,7 +54,11 @@ impl Block {
 
     /// `out += self · x` (`transpose`: `out += selfᵀ · x`), `c` columns.
     pub fn mul_add(&self, x: &[f64], c: usize, out: &mut [f64], transpose: bool) {
-        let (nr, nc) = if transpose { (self.ncols(), self.nrows()) } else { (self.nrows(), self.ncols()) };
+        let (nr, nc) = if transpose {
+            (self.ncols(), self.nrows())
+        } else {
+            (self.nrows(), self.ncols())
+        };
         match self {
             Block::Identity(_) => out.iter_mut().zip(x).for_each(|(o, v)| *o += v),
             Block::Sparse { t, transposed, .. } => {
@@ -118,7 +122,11 @@ impl Block {
                     *summed.entry((t.rows[k], t.cols[k])).or_insert(0.0) += t.vals[k];
                 }
                 for (&(r, c), v) in &summed {
-                    let (r, c) = if *transposed { (c as usize, r as usize) } else { (r as usize, c as usize) };
+                    let (r, c) = if *transposed {
+                        (c as usize, r as usize)
+                    } else {
+                        (r as usize, c as usize)
+                    };
                     rows[r] += f64::abs(*v);
                     cols[c] += f64::abs(*v);
                 }
@@ -191,7 +199,10 @@ impl DiagonalFactors {
                 let cols: Vec<usize> = rk.a_own.cols.iter().map(|&c| c as usize).collect();
                 self.lus[i] = Some(SparseLu::new(layout.size(i), &rows, &cols)?);
             }
-            self.lus[i].as_mut().expect("set above").factor(&rk.a_own.vals)?;
+            self.lus[i]
+                .as_mut()
+                .expect("set above")
+                .factor(&rk.a_own.vals)?;
         }
         Ok(())
     }
@@ -210,7 +221,15 @@ impl DiagonalFactors {
 impl RowSystem {
     /// Builds the row form of `A` or `Aᵀ` from the KKT blocks. For `Aᵀ`, robot i receives
     /// `A_ji` from each neighbour j once (counted in `traffic`).
-    pub fn new(kkt: &Kkt, graph: &Graph, layout: &Layout, side: Side, rhs: Vec<Vec<f64>>, c: usize, traffic: &mut Traffic) -> Self {
+    pub fn new(
+        kkt: &Kkt,
+        graph: &Graph,
+        layout: &Layout,
+        side: Side,
+        rhs: Vec<Vec<f64>>,
+        c: usize,
+        traffic: &mut Traffic,
+    ) -> Self {
         let m = kkt.robots.len();
         let sizes: Vec<usize> = (0..m).map(|i| layout.size(i)).collect();
         let mut diag = Vec::with_capacity(m);
@@ -218,15 +237,34 @@ impl RowSystem {
         let mut setup = 0u64;
         for i in 0..m {
             let transposed = side == Side::Transposed;
-            diag.push(Block::Sparse { t: kkt.robots[i].a_own.clone(), transposed, nrows: sizes[i], ncols: sizes[i] });
+            diag.push(Block::Sparse {
+                t: kkt.robots[i].a_own.clone(),
+                transposed,
+                nrows: sizes[i],
+                ncols: sizes[i],
+            });
             let mut row = Vec::new();
             for (s, &j) in graph.neighbours(i).iter().enumerate() {
                 let b = match side {
-                    Side::Forward => Block::Sparse { t: kkt.robots[i].a_nbr[s].clone(), transposed: false, nrows: sizes[i], ncols: sizes[j] },
+                    Side::Forward => Block::Sparse {
+                        t: kkt.robots[i].a_nbr[s].clone(),
+                        transposed: false,
+                        nrows: sizes[i],
+                        ncols: sizes[j],
+                    },
                     Side::Transposed => {
                         // B_ij = A_jiᵀ: robot j's block for neighbour i, sent to i.
-                        let sj = graph.neighbours(j).iter().position(|&x| x == i).expect("undirected graph");
-                        let b = Block::Sparse { t: kkt.robots[j].a_nbr[sj].clone(), transposed: true, nrows: sizes[i], ncols: sizes[j] };
+                        let sj = graph
+                            .neighbours(j)
+                            .iter()
+                            .position(|&x| x == i)
+                            .expect("undirected graph");
+                        let b = Block::Sparse {
+                            t: kkt.robots[j].a_nbr[sj].clone(),
+                            transposed: true,
+                            nrows: sizes[i],
+                            ncols: sizes[j],
+                        };
                         setup += b.bytes();
                         traffic.messages += 1;
                         b
@@ -237,18 +275,33 @@ impl RowSystem {
             off.push(row);
         }
         traffic.bytes += setup;
-        RowSystem { sizes, c, diag, off, rhs, preconditioned: false }
+        RowSystem {
+            sizes,
+            c,
+            diag,
+            off,
+            rhs,
+            preconditioned: false,
+        }
     }
 
     /// Multiplies every robot's rows by its diagonal block's inverse (no communication):
     /// `B_ij ← B_ii⁻¹ B_ij` (dense), `R_i ← B_ii⁻¹ R_i`, `B_ii ← I`.
-    pub fn precondition(&mut self, factors: &DiagonalFactors, side: Side) -> Result<(), FactorError> {
+    pub fn precondition(
+        &mut self,
+        factors: &DiagonalFactors,
+        side: Side,
+    ) -> Result<(), FactorError> {
         let transpose = side == Side::Transposed;
         for i in 0..self.sizes.len() {
             for (_, b) in self.off[i].iter_mut() {
                 let mut d = b.to_dense();
                 factors.solve(i, &mut d, transpose)?;
-                *b = Block::Dense { data: d, nrows: self.sizes[i], ncols: b.ncols() };
+                *b = Block::Dense {
+                    data: d,
+                    nrows: self.sizes[i],
+                    ncols: b.ncols(),
+                };
             }
             factors.solve(i, &mut self.rhs[i], transpose)?;
             self.diag[i] = Block::Identity(self.sizes[i]);
@@ -269,10 +322,20 @@ impl RowSystem {
 
     /// `max_i ||B X − R||∞ / max(1, ||R||∞)`.
     pub fn relative_residual(&self, x: &[Vec<f64>]) -> f64 {
-        let scale = self.rhs.iter().flatten().fold(1.0f64, |m, v| m.max(v.abs()));
+        let scale = self
+            .rhs
+            .iter()
+            .flatten()
+            .fold(1.0f64, |m, v| m.max(v.abs()));
         let worst = (0..self.sizes.len())
             .flat_map(|i| self.row_residual(i, x))
-            .fold(0.0f64, |m, v| if v.is_finite() && m.is_finite() { m.max(v.abs()) } else { f64::NAN });
+            .fold(0.0f64, |m, v| {
+                if v.is_finite() && m.is_finite() {
+                    m.max(v.abs())
+                } else {
+                    f64::NAN
+                }
+            });
         worst / scale
     }
 }

@@ -4,8 +4,8 @@
 //! three solvers behind one interface: `network-flow` (paper Algorithm 2, plain or locally
 //! preconditioned), `block-jacobi` and `direct`.
 
-pub mod blocks;
 mod block_jacobi;
+pub mod blocks;
 mod network_flow;
 
 pub use blocks::{Block, DiagonalFactors, RowSystem, Side};
@@ -103,7 +103,10 @@ impl Default for BackwardSettings {
 impl BackwardSettings {
     /// Defaults for one solver.
     pub fn for_solver(solver: BackwardKind) -> Self {
-        BackwardSettings { solver, ..Default::default() }
+        BackwardSettings {
+            solver,
+            ..Default::default()
+        }
     }
 }
 
@@ -152,19 +155,37 @@ pub fn solve(
     let layout = game.layout();
     for (i, r) in rhs.iter().enumerate() {
         if r.len() != layout.size(i) * c {
-            return Err(GameError::Invalid(format!("backward rhs of robot {i} has the wrong size")));
+            return Err(GameError::Invalid(format!(
+                "backward rhs of robot {i} has the wrong size"
+            )));
         }
     }
     let start = Instant::now();
     let mut traffic = Traffic::default();
-    let original = RowSystem::new(kkt, &game.graph, &layout, side, rhs, c, &mut Traffic::default());
+    let original = RowSystem::new(
+        kkt,
+        &game.graph,
+        &layout,
+        side,
+        rhs,
+        c,
+        &mut Traffic::default(),
+    );
     let (x, status, rounds, contraction, delta) = match settings.solver {
         BackwardKind::Direct => {
             let (x, st) = direct(game, kkt, &layout, side, &original, ws);
             (x, st, 0, None, None)
         }
         BackwardKind::BlockJacobi => {
-            let sys = RowSystem::new(kkt, &game.graph, &layout, side, original.rhs.clone(), c, &mut traffic);
+            let sys = RowSystem::new(
+                kkt,
+                &game.graph,
+                &layout,
+                side,
+                original.rhs.clone(),
+                c,
+                &mut traffic,
+            );
             match ws.diag.factor(kkt, &layout) {
                 Ok(()) => {
                     let r = block_jacobi::solve(game, &sys, &ws.diag, side, settings, &mut traffic);
@@ -174,7 +195,15 @@ pub fn solve(
             }
         }
         BackwardKind::NetworkFlow | BackwardKind::NetworkFlowPlain => {
-            let mut sys = RowSystem::new(kkt, &game.graph, &layout, side, original.rhs.clone(), c, &mut traffic);
+            let mut sys = RowSystem::new(
+                kkt,
+                &game.graph,
+                &layout,
+                side,
+                original.rhs.clone(),
+                c,
+                &mut traffic,
+            );
             let ok = if settings.solver == BackwardKind::NetworkFlow {
                 ws.diag.factor(kkt, &layout).is_ok() && sys.precondition(&ws.diag, side).is_ok()
             } else {
@@ -189,7 +218,11 @@ pub fn solve(
         }
     };
     let residual = original.relative_residual(&x);
-    let status = if status == Status::Converged && !residual.is_finite() { Status::Diverged } else { status };
+    let status = if status == Status::Converged && !residual.is_finite() {
+        Status::Diverged
+    } else {
+        status
+    };
     let report = BackwardReport {
         solver: settings.solver.name(),
         status,

@@ -22,19 +22,36 @@ use crate::game::Game;
 use crate::runtime::Traffic;
 
 /// Returns `(Y, status, rounds, δ)`.
-pub(super) fn solve(game: &Game, sys: &RowSystem, s: &BackwardSettings, traffic: &mut Traffic) -> (Vec<Vec<f64>>, Status, usize, f64) {
+pub(super) fn solve(
+    game: &Game,
+    sys: &RowSystem,
+    s: &BackwardSettings,
+    traffic: &mut Traffic,
+) -> (Vec<Vec<f64>>, Status, usize, f64) {
     let m = sys.sizes.len();
     let c = sys.c;
     let graph = &game.graph;
     let diameter = graph.diameter();
-    let offsets: Vec<usize> = sys.sizes.iter().scan(0, |acc, &n| { let o = *acc; *acc += n; Some(o) }).collect();
+    let offsets: Vec<usize> = sys
+        .sizes
+        .iter()
+        .scan(0, |acc, &n| {
+            let o = *acc;
+            *acc += n;
+            Some(o)
+        })
+        .collect();
     let total: usize = sys.sizes.iter().sum();
     // Ψ_i: column block i, entries (row robot ℓ, B_ℓi). Robot i receives B_ℓi from ℓ ∈ N_i.
     let psi: Vec<Vec<(usize, &Block)>> = (0..m)
         .map(|i| {
             let mut col = vec![(i, &sys.diag[i])];
             for &l in graph.neighbours(i) {
-                let b = sys.off[l].iter().find(|(j, _)| *j == i).map(|(_, b)| b).expect("undirected graph");
+                let b = sys.off[l]
+                    .iter()
+                    .find(|(j, _)| *j == i)
+                    .map(|(_, b)| b)
+                    .expect("undirected graph");
                 traffic.messages += 1;
                 traffic.bytes += b.bytes();
                 col.push((l, b));
@@ -76,7 +93,9 @@ pub(super) fn solve(game: &Game, sys: &RowSystem, s: &BackwardSettings, traffic:
         let mut new_y = Vec::with_capacity(m);
         for i in 0..m {
             // v_i = −Σ_ℓ (Z_i − Z_ℓ) + Ψ_i Y_i − R_i (at i's rows)
-            v.iter_mut().zip(&z[i]).for_each(|(vv, zi)| *vv = -(graph.neighbours(i).len() as f64) * zi);
+            v.iter_mut()
+                .zip(&z[i])
+                .for_each(|(vv, zi)| *vv = -(graph.neighbours(i).len() as f64) * zi);
             for &l in graph.neighbours(i) {
                 v.iter_mut().zip(&z[l]).for_each(|(vv, zl)| *vv += zl);
             }
@@ -86,13 +105,17 @@ pub(super) fn solve(game: &Game, sys: &RowSystem, s: &BackwardSettings, traffic:
                 b.mul_add(&y[i], c, &mut part, false);
                 for col in 0..c {
                     let dst = &mut v[col * total + o..col * total + o + n];
-                    dst.iter_mut().zip(&part[col * n..(col + 1) * n]).for_each(|(d, p)| *d += p);
+                    dst.iter_mut()
+                        .zip(&part[col * n..(col + 1) * n])
+                        .for_each(|(d, p)| *d += p);
                 }
             }
             let (oi, ni) = (offsets[i], sys.sizes[i]);
             for col in 0..c {
                 let dst = &mut v[col * total + oi..col * total + oi + ni];
-                dst.iter_mut().zip(&sys.rhs[i][col * ni..(col + 1) * ni]).for_each(|(d, r)| *d -= r);
+                dst.iter_mut()
+                    .zip(&sys.rhs[i][col * ni..(col + 1) * ni])
+                    .for_each(|(d, r)| *d -= r);
             }
             // Y_i ← Y_i − δ Ψ_iᵀ v_i (only the touched rows of v_i matter).
             let mut grad = vec![0.0; ni * c];
@@ -100,14 +123,23 @@ pub(super) fn solve(game: &Game, sys: &RowSystem, s: &BackwardSettings, traffic:
                 let (o, n) = (offsets[l], sys.sizes[l]);
                 let mut vl = vec![0.0; n * c];
                 for col in 0..c {
-                    vl[col * n..(col + 1) * n].copy_from_slice(&v[col * total + o..col * total + o + n]);
+                    vl[col * n..(col + 1) * n]
+                        .copy_from_slice(&v[col * total + o..col * total + o + n]);
                 }
                 b.mul_add(&vl, c, &mut grad, true);
             }
             let yi: Vec<f64> = y[i].iter().zip(&grad).map(|(a, g)| a - delta * g).collect();
-            dy_max = yi.iter().zip(&y[i]).fold(dy_max, |d, (a, b)| d.max((a - b).abs()));
+            dy_max = yi
+                .iter()
+                .zip(&y[i])
+                .fold(dy_max, |d, (a, b)| d.max((a - b).abs()));
             new_y.push(yi);
-            new_z.push(z[i].iter().zip(&v).map(|(a, b)| a + delta * b).collect::<Vec<f64>>());
+            new_z.push(
+                z[i].iter()
+                    .zip(&v)
+                    .map(|(a, b)| a + delta * b)
+                    .collect::<Vec<f64>>(),
+            );
         }
         y = new_y;
         z = new_z;
@@ -130,7 +162,7 @@ pub(super) fn solve(game: &Game, sys: &RowSystem, s: &BackwardSettings, traffic:
                 status = Status::Converged;
                 break;
             }
-            if !(r < 1e12) {
+            if r.is_nan() || r >= 1e12 {
                 status = Status::Diverged;
                 break;
             }

@@ -19,7 +19,13 @@ impl CostTerm for Goal {
     fn name(&self) -> &str {
         "goal"
     }
-    fn feature<D: Scalar>(&self, c: &TermContext, me: &Agent<D>, _: Option<&Agent<D>>, _: &[D]) -> D {
+    fn feature<D: Scalar>(
+        &self,
+        c: &TermContext,
+        me: &Agent<D>,
+        _: Option<&Agent<D>>,
+        _: &[D],
+    ) -> D {
         sq_dist(me.kin.pos, [D::from(c.goal[0]), D::from(c.goal[1])])
     }
 }
@@ -40,7 +46,13 @@ impl CostTerm for Control {
     fn has_terminal(&self) -> bool {
         false
     }
-    fn feature<D: Scalar>(&self, _: &TermContext, me: &Agent<D>, _: Option<&Agent<D>>, _: &[D]) -> D {
+    fn feature<D: Scalar>(
+        &self,
+        _: &TermContext,
+        me: &Agent<D>,
+        _: Option<&Agent<D>>,
+        _: &[D],
+    ) -> D {
         me.u.iter().enumerate().fold(D::from(0.0), |acc, (k, &u)| {
             let e = u - self.reference.get(k).copied().unwrap_or(0.0);
             acc + e * e
@@ -61,7 +73,13 @@ impl CostTerm for Speed {
     fn default_params(&self) -> Vec<f64> {
         vec![0.0]
     }
-    fn feature<D: Scalar>(&self, _: &TermContext, me: &Agent<D>, _: Option<&Agent<D>>, p: &[D]) -> D {
+    fn feature<D: Scalar>(
+        &self,
+        _: &TermContext,
+        me: &Agent<D>,
+        _: Option<&Agent<D>>,
+        p: &[D],
+    ) -> D {
         let e = me.kin.speed - p[0];
         e * e
     }
@@ -77,7 +95,13 @@ impl CostTerm for Formation {
     fn coupling(&self) -> Coupling {
         Coupling::Neighbours
     }
-    fn feature<D: Scalar>(&self, c: &TermContext, me: &Agent<D>, o: Option<&Agent<D>>, _: &[D]) -> D {
+    fn feature<D: Scalar>(
+        &self,
+        c: &TermContext,
+        me: &Agent<D>,
+        o: Option<&Agent<D>>,
+        _: &[D],
+    ) -> D {
         let o = o.expect("pairwise term");
         let ex = me.kin.pos[0] - o.kin.pos[0] - (c.slot[0] - c.other_slot[0]);
         let ey = me.kin.pos[1] - o.kin.pos[1] - (c.slot[1] - c.other_slot[1]);
@@ -101,7 +125,13 @@ impl CostTerm for FormationDistance {
     fn default_params(&self) -> Vec<f64> {
         vec![1.0]
     }
-    fn feature<D: Scalar>(&self, _: &TermContext, me: &Agent<D>, o: Option<&Agent<D>>, p: &[D]) -> D {
+    fn feature<D: Scalar>(
+        &self,
+        _: &TermContext,
+        me: &Agent<D>,
+        o: Option<&Agent<D>>,
+        p: &[D],
+    ) -> D {
         let o = o.expect("pairwise term");
         let e = smooth_sqrt(sq_dist(me.kin.pos, o.kin.pos), DISTANCE_SMOOTHING) - p[0];
         e * e
@@ -118,7 +148,13 @@ impl CostTerm for VelocityConsensus {
     fn coupling(&self) -> Coupling {
         Coupling::Neighbours
     }
-    fn feature<D: Scalar>(&self, _: &TermContext, me: &Agent<D>, o: Option<&Agent<D>>, _: &[D]) -> D {
+    fn feature<D: Scalar>(
+        &self,
+        _: &TermContext,
+        me: &Agent<D>,
+        o: Option<&Agent<D>>,
+        _: &[D],
+    ) -> D {
         let o = o.expect("pairwise term");
         sq_dist(me.kin.vel, o.kin.vel)
     }
@@ -144,7 +180,13 @@ impl CostTerm for Collision {
     fn default_params(&self) -> Vec<f64> {
         vec![0.5]
     }
-    fn feature<D: Scalar>(&self, c: &TermContext, me: &Agent<D>, o: Option<&Agent<D>>, p: &[D]) -> D {
+    fn feature<D: Scalar>(
+        &self,
+        c: &TermContext,
+        me: &Agent<D>,
+        o: Option<&Agent<D>>,
+        p: &[D],
+    ) -> D {
         let o = o.expect("pairwise term");
         let d = smooth_sqrt(sq_dist(me.kin.pos, o.kin.pos), DISTANCE_SMOOTHING);
         let r = if self.from_footprint {
@@ -170,7 +212,13 @@ impl CostTerm for Obstacle {
     fn default_params(&self) -> Vec<f64> {
         vec![0.5]
     }
-    fn feature<D: Scalar>(&self, c: &TermContext, me: &Agent<D>, _: Option<&Agent<D>>, p: &[D]) -> D {
+    fn feature<D: Scalar>(
+        &self,
+        c: &TermContext,
+        me: &Agent<D>,
+        _: Option<&Agent<D>>,
+        p: &[D],
+    ) -> D {
         c.obstacles.iter().fold(D::from(0.0), |acc, ob| {
             let centre = [D::from(ob.center[0]), D::from(ob.center[1])];
             let d = smooth_sqrt(sq_dist(me.kin.pos, centre), DISTANCE_SMOOTHING)
@@ -193,7 +241,13 @@ impl CostTerm for Waypoint {
     fn active(&self, c: &TermContext) -> bool {
         self.points.iter().any(|(t, _)| *t == c.t)
     }
-    fn feature<D: Scalar>(&self, c: &TermContext, me: &Agent<D>, _: Option<&Agent<D>>, _: &[D]) -> D {
+    fn feature<D: Scalar>(
+        &self,
+        c: &TermContext,
+        me: &Agent<D>,
+        _: Option<&Agent<D>>,
+        _: &[D],
+    ) -> D {
         self.points
             .iter()
             .filter(|(t, _)| *t == c.t)

@@ -30,15 +30,43 @@ impl LocalNewton {
     }
 
     /// `||K_i||∞` at `z` with robot i's own unknowns as in `z[i]`.
-    pub(crate) fn residual(&mut self, game: &Game, layout: &Layout, i: usize, z: &[Vec<f64>]) -> f64 {
-        evaluate_robot(game, layout, i, z, Order::Residual, &mut self.scratch, &mut self.kkt);
+    pub(crate) fn residual(
+        &mut self,
+        game: &Game,
+        layout: &Layout,
+        i: usize,
+        z: &[Vec<f64>],
+    ) -> f64 {
+        evaluate_robot(
+            game,
+            layout,
+            i,
+            z,
+            Order::Residual,
+            &mut self.scratch,
+            &mut self.kkt,
+        );
         inf_norm(&self.kkt.residual)
     }
 
     /// One damped Newton step on robot i's rows, neighbours fixed. Updates `z[i]` in place.
     /// Returns `Err(status)` on a singular block or a failed line search.
-    pub(crate) fn step(&mut self, game: &Game, layout: &Layout, i: usize, z: &mut [Vec<f64>]) -> Result<(), Status> {
-        evaluate_robot(game, layout, i, z, Order::Full, &mut self.scratch, &mut self.kkt);
+    pub(crate) fn step(
+        &mut self,
+        game: &Game,
+        layout: &Layout,
+        i: usize,
+        z: &mut [Vec<f64>],
+    ) -> Result<(), Status> {
+        evaluate_robot(
+            game,
+            layout,
+            i,
+            z,
+            Order::Full,
+            &mut self.scratch,
+            &mut self.kkt,
+        );
         let size = layout.size(i);
         if self.lu.is_none() {
             let rows: Vec<usize> = self.kkt.a_own.rows.iter().map(|&r| r as usize).collect();
@@ -58,7 +86,15 @@ impl LocalNewton {
             for (k, v) in z[i].iter_mut().enumerate() {
                 *v = base[k] + alpha * dz[k];
             }
-            evaluate_robot(game, layout, i, z, Order::Residual, &mut self.scratch, &mut self.trial);
+            evaluate_robot(
+                game,
+                layout,
+                i,
+                z,
+                Order::Residual,
+                &mut self.scratch,
+                &mut self.trial,
+            );
             let merit: f64 = self.trial.residual.iter().map(|k| k * k).sum();
             if merit.is_finite() && merit <= (1.0 - 1e-4 * alpha) * merit0 {
                 return Ok(());
@@ -75,10 +111,23 @@ impl LocalNewton {
 }
 
 pub(crate) fn inf_norm(v: &[f64]) -> f64 {
-    v.iter().try_fold(0.0f64, |m, x| if x.is_finite() { Some(m.max(x.abs())) } else { None }).unwrap_or(f64::NAN)
+    v.iter()
+        .try_fold(0.0f64, |m, x| {
+            if x.is_finite() {
+                Some(m.max(x.abs()))
+            } else {
+                None
+            }
+        })
+        .unwrap_or(f64::NAN)
 }
 
-pub(super) fn solve(game: &Game, layout: &Layout, s: &ForwardSettings, mut z: Vec<Vec<f64>>) -> Solution {
+pub(super) fn solve(
+    game: &Game,
+    layout: &Layout,
+    s: &ForwardSettings,
+    mut z: Vec<Vec<f64>>,
+) -> Solution {
     let m = game.robots.len();
     let diameter = game.graph.diameter();
     let mut agents: Vec<LocalNewton> = (0..m).map(|_| LocalNewton::new()).collect();
@@ -91,7 +140,11 @@ pub(super) fn solve(game: &Game, layout: &Layout, s: &ForwardSettings, mut z: Ve
         let mut worst: f64 = 0.0;
         for (i, a) in agents.iter_mut().enumerate() {
             let r = a.residual(game, layout, i, &z);
-            worst = if r.is_finite() { worst.max(r) } else { f64::NAN };
+            worst = if r.is_finite() {
+                worst.max(r)
+            } else {
+                f64::NAN
+            };
         }
         traffic.max_consensus(&game.graph, diameter);
         if !worst.is_finite() || worst > s.divergence {
@@ -128,6 +181,13 @@ pub(super) fn solve(game: &Game, layout: &Layout, s: &ForwardSettings, mut z: Ve
             }
         }
     }
-    finish(game, layout, SolverKind::BestResponse, status, rounds, traffic, z)
+    finish(
+        game,
+        layout,
+        SolverKind::BestResponse,
+        status,
+        rounds,
+        traffic,
+        z,
+    )
 }
-

@@ -19,18 +19,37 @@ struct Agent {
 impl Agent {
     /// Rolls robot i's states out from its controls, sets its co-states by the backward
     /// recursion, and returns `dH̄_i/du_i` (stacked over t), using neighbours' states in `z`.
-    fn reduced_gradient(&mut self, game: &Game, layout: &Layout, i: usize, z: &mut [Vec<f64>]) -> Vec<f64> {
+    fn reduced_gradient(
+        &mut self,
+        game: &Game,
+        layout: &Layout,
+        i: usize,
+        z: &mut [Vec<f64>],
+    ) -> Vec<f64> {
         let (n, m, tt) = (layout.n[i], layout.m[i], game.horizon);
         rollout(game, layout, i, &mut z[i]);
         let l0 = layout.lambda(i, 1);
         z[i][l0..].iter_mut().for_each(|v| *v = 0.0);
         // With λ = 0 the x rows of K_i are ∂c/∂x and the u rows ∂c/∂u.
-        evaluate_robot(game, layout, i, z, Order::Residual, &mut self.scratch, &mut self.kkt);
+        evaluate_robot(
+            game,
+            layout,
+            i,
+            z,
+            Order::Residual,
+            &mut self.scratch,
+            &mut self.kkt,
+        );
         let robot = &game.robots[i];
-        let p: Vec<f64> = robot.model_params.iter().map(|&k| robot.params[k].value).collect();
+        let p: Vec<f64> = robot
+            .model_params
+            .iter()
+            .map(|&k| robot.params[k].value)
+            .collect();
         let mut at = Vec::with_capacity(n + m);
         let (mut b1, mut b2) = (Vec::new(), Vec::new());
-        let mut lam_next: Vec<f64> = self.kkt.residual[layout.x(i, tt)..layout.x(i, tt) + n].to_vec();
+        let mut lam_next: Vec<f64> =
+            self.kkt.residual[layout.x(i, tt)..layout.x(i, tt) + n].to_vec();
         let mut grad = vec![0.0; tt * m];
         for t in (0..tt).rev() {
             // λ^{t+1} is known: store it, then form the u-gradient and λ^t.
@@ -40,7 +59,9 @@ impl Agent {
             at.extend_from_slice(state(game, layout, i, &z[i], t));
             at.extend_from_slice(&z[i][layout.u(i, t)..layout.u(i, t) + m]);
             let (_, jac) = jacobian(&at, n, &mut b1, &mut b2, |v, o| {
-                robot.model.step_dual(&v[..n], &v[n..n + m], &dual_params(&p), game.dt, o)
+                robot
+                    .model
+                    .step_dual(&v[..n], &v[n..n + m], &dual_params(&p), game.dt, o)
             });
             // column b of jac is ∂f/∂v_b; (f_vᵀ λ)_b = Σ_k jac[b n + k] λ_k
             let ft_lam = |b: usize| (0..n).map(|k| jac[b * n + k] * lam_next[k]).sum::<f64>();
@@ -62,12 +83,19 @@ fn dual_params(p: &[f64]) -> Vec<crate::scalar::Dual64> {
 
 /// Stacked reduced gradients of all robots at the controls in `z` (states and co-states of
 /// `z` are overwritten consistently).
-fn all_gradients(game: &Game, layout: &Layout, agents: &mut [Agent], z: &mut [Vec<f64>]) -> Vec<Vec<f64>> {
+fn all_gradients(
+    game: &Game,
+    layout: &Layout,
+    agents: &mut [Agent],
+    z: &mut [Vec<f64>],
+) -> Vec<Vec<f64>> {
     // Roll everyone out first so each robot sees its neighbours' states of these controls.
     for i in 0..z.len() {
         rollout(game, layout, i, &mut z[i]);
     }
-    (0..z.len()).map(|i| agents[i].reduced_gradient(game, layout, i, z)).collect()
+    (0..z.len())
+        .map(|i| agents[i].reduced_gradient(game, layout, i, z))
+        .collect()
 }
 
 fn set_controls(layout: &Layout, z: &mut [Vec<f64>], u: &[Vec<f64>]) {
@@ -94,7 +122,12 @@ pub fn estimate_kappa(game: &Game, z: &[Vec<f64>]) -> f64 {
     let mut v: Vec<Vec<f64>> = u0
         .iter()
         .enumerate()
-        .map(|(i, u)| u.iter().enumerate().map(|(k, _)| 1.0 + 0.1 * ((i * 31 + k * 7) % 11) as f64).collect())
+        .map(|(i, u)| {
+            u.iter()
+                .enumerate()
+                .map(|(k, _)| 1.0 + 0.1 * ((i * 31 + k * 7) % 11) as f64)
+                .collect()
+        })
         .collect();
     let mut rho = 1.0;
     let mut work = z.to_vec();
@@ -106,19 +139,31 @@ pub fn estimate_kappa(game: &Game, z: &[Vec<f64>]) -> f64 {
         v.iter_mut().flatten().for_each(|x| *x /= norm);
         let h = 1e-6;
         let shifted = |sign: f64| -> Vec<Vec<f64>> {
-            u0.iter().zip(&v).map(|(u, d)| u.iter().zip(d).map(|(a, b)| a + sign * h * b).collect()).collect()
+            u0.iter()
+                .zip(&v)
+                .map(|(u, d)| u.iter().zip(d).map(|(a, b)| a + sign * h * b).collect())
+                .collect()
         };
         set_controls(&layout, &mut work, &shifted(1.0));
         let gp = all_gradients(game, &layout, &mut agents, &mut work);
         set_controls(&layout, &mut work, &shifted(-1.0));
         let gm = all_gradients(game, &layout, &mut agents, &mut work);
-        v = gp.iter().zip(&gm).map(|(a, b)| a.iter().zip(b).map(|(x, y)| (x - y) / (2.0 * h)).collect()).collect();
+        v = gp
+            .iter()
+            .zip(&gm)
+            .map(|(a, b)| a.iter().zip(b).map(|(x, y)| (x - y) / (2.0 * h)).collect())
+            .collect();
         rho = v.iter().flatten().map(|x| x * x).sum::<f64>().sqrt();
     }
     1.0 / (1.2 * rho.max(1e-12))
 }
 
-pub(super) fn solve(game: &Game, layout: &Layout, s: &ForwardSettings, mut z: Vec<Vec<f64>>) -> Solution {
+pub(super) fn solve(
+    game: &Game,
+    layout: &Layout,
+    s: &ForwardSettings,
+    mut z: Vec<Vec<f64>>,
+) -> Solution {
     let m = game.robots.len();
     let kappa = s.kappa.unwrap_or_else(|| estimate_kappa(game, &z));
     let eps_u = s.eps_u.unwrap_or(kappa * s.tol);
@@ -134,14 +179,20 @@ pub(super) fn solve(game: &Game, layout: &Layout, s: &ForwardSettings, mut z: Ve
     traffic.exchange(&game.graph, |i| game.horizon * layout.n[i]);
     while iters < s.max_iters {
         // Jacobi: all gradients at the same neighbour states.
-        let grads: Vec<Vec<f64>> = (0..m).map(|i| agents[i].reduced_gradient(game, layout, i, &mut z)).collect();
+        let grads: Vec<Vec<f64>> = (0..m)
+            .map(|i| agents[i].reduced_gradient(game, layout, i, &mut z))
+            .collect();
         let mut du_max: f64 = 0.0;
         for (i, g) in grads.iter().enumerate() {
             let u0 = layout.u(i, 0);
             for (k, gk) in g.iter().enumerate() {
                 let du = kappa * gk;
                 z[i][u0 + k] -= du;
-                du_max = if du.is_finite() { du_max.max(du.abs()) } else { f64::NAN };
+                du_max = if du.is_finite() {
+                    du_max.max(du.abs())
+                } else {
+                    f64::NAN
+                };
             }
         }
         iters += 1;
@@ -163,5 +214,13 @@ pub(super) fn solve(game: &Game, layout: &Layout, s: &ForwardSettings, mut z: Ve
     for i in 0..m {
         agents[i].reduced_gradient(game, layout, i, &mut z);
     }
-    finish(game, layout, SolverKind::GradientPlay, status, iters, traffic, z)
+    finish(
+        game,
+        layout,
+        SolverKind::GradientPlay,
+        status,
+        iters,
+        traffic,
+        z,
+    )
 }

@@ -30,7 +30,11 @@ pub enum SolverKind {
 
 impl SolverKind {
     /// All solvers.
-    pub const ALL: [SolverKind; 3] = [SolverKind::GradientPlay, SolverKind::BestResponse, SolverKind::Newton];
+    pub const ALL: [SolverKind; 3] = [
+        SolverKind::GradientPlay,
+        SolverKind::BestResponse,
+        SolverKind::Newton,
+    ];
     /// CLI name.
     pub fn name(self) -> &'static str {
         match self {
@@ -57,7 +61,11 @@ impl FromStr for SolverKind {
         SolverKind::ALL
             .into_iter()
             .find(|k| k.name() == s)
-            .ok_or_else(|| format!("unknown solver `{s}`; expected one of gradient-play, best-response, newton"))
+            .ok_or_else(|| {
+                format!(
+                    "unknown solver `{s}`; expected one of gradient-play, best-response, newton"
+                )
+            })
     }
 }
 
@@ -114,7 +122,7 @@ impl ForwardSettings {
     /// Refuses settings no solver can use.
     pub fn validate(&self) -> Result<(), GameError> {
         let bad = |m: &str| Err(GameError::Invalid(m.to_string()));
-        if !(self.tol > 0.0) {
+        if self.tol.is_nan() || self.tol <= 0.0 {
             return bad("forward tol must be positive");
         }
         if self.max_iters == 0 || self.inner_iters == 0 {
@@ -189,7 +197,9 @@ impl Solution {
     /// Robot i's states `x^0..x^T`.
     pub fn states(&self, game: &Game, i: usize) -> Vec<Vec<f64>> {
         let layout = game.layout();
-        (0..=game.horizon).map(|t| state(game, &layout, i, &self.z[i], t).to_vec()).collect()
+        (0..=game.horizon)
+            .map(|t| state(game, &layout, i, &self.z[i], t).to_vec())
+            .collect()
     }
     /// Robot i's controls `u^0..u^{T-1}`.
     pub fn controls(&self, game: &Game, i: usize) -> Vec<Vec<f64>> {
@@ -262,8 +272,12 @@ pub fn check_control_convexity(game: &Game, z: &[Vec<f64>]) -> Result<(), GameEr
         for t in 0..game.horizon {
             let h = &block[t * m * m..(t + 1) * m * m];
             let curvature = min_eigen_sym(h, m);
-            if !(curvature > 1e-12) {
-                return Err(GameError::NotStrictlyConvex { robot: i, t, curvature });
+            if curvature.is_nan() || curvature <= 1e-12 {
+                return Err(GameError::NotStrictlyConvex {
+                    robot: i,
+                    t,
+                    curvature,
+                });
             }
         }
     }
@@ -274,19 +288,32 @@ pub fn check_control_convexity(game: &Game, z: &[Vec<f64>]) -> Result<(), GameEr
 fn min_eigen_sym(h: &[f64], m: usize) -> f64 {
     let mat = nalgebra::DMatrix::from_row_slice(m, m, h);
     let mat = (&mat + mat.transpose()) * 0.5;
-    mat.symmetric_eigenvalues().iter().copied().fold(f64::INFINITY, f64::min)
+    mat.symmetric_eigenvalues()
+        .iter()
+        .copied()
+        .fold(f64::INFINITY, f64::min)
 }
 
 /// Solves the game forward. `warm` (unknowns of a previous solution of the same game
 /// shape) starts the solver there; otherwise a cold start.
-pub fn solve(game: &Game, settings: &ForwardSettings, warm: Option<&[Vec<f64>]>) -> Result<Solution, GameError> {
+pub fn solve(
+    game: &Game,
+    settings: &ForwardSettings,
+    warm: Option<&[Vec<f64>]>,
+) -> Result<Solution, GameError> {
     game.validate()?;
     settings.validate()?;
     let layout = game.layout();
     let z = match warm {
         Some(w) => {
-            if w.len() != game.robots.len() || w.iter().enumerate().any(|(i, zi)| zi.len() != layout.size(i)) {
-                return Err(GameError::Invalid("warm start does not match the game's shape".into()));
+            if w.len() != game.robots.len()
+                || w.iter()
+                    .enumerate()
+                    .any(|(i, zi)| zi.len() != layout.size(i))
+            {
+                return Err(GameError::Invalid(
+                    "warm start does not match the game's shape".into(),
+                ));
             }
             w.to_vec()
         }

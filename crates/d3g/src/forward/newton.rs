@@ -11,15 +11,36 @@ use crate::runtime::Traffic;
 /// `||K(z + αΔz)||² ≤ (1 − 1e-4·α)·||K(z)||²`.
 pub(crate) const MAX_BACKTRACKS: usize = 30;
 
-pub(super) fn solve(game: &Game, layout: &Layout, s: &ForwardSettings, z: Vec<Vec<f64>>) -> Solution {
+pub(super) fn solve(
+    game: &Game,
+    layout: &Layout,
+    s: &ForwardSettings,
+    z: Vec<Vec<f64>>,
+) -> Solution {
     let mut kkt = Kkt::default();
     kkt.evaluate(game, layout, &z, Order::Full);
     let (rows, cols) = kkt.pattern(game, layout);
     let lu = match SparseLu::new(layout.total, &rows, &cols) {
         Ok(lu) => lu,
-        Err(_) => return finish(game, layout, SolverKind::Newton, Status::Singular, 0, Traffic::default(), z),
+        Err(_) => {
+            return finish(
+                game,
+                layout,
+                SolverKind::Newton,
+                Status::Singular,
+                0,
+                Traffic::default(),
+                z,
+            )
+        }
     };
-    let mut w = Work { kkt, trial: Kkt::default(), lu, vals: Vec::new(), iters: 0 };
+    let mut w = Work {
+        kkt,
+        trial: Kkt::default(),
+        lu,
+        vals: Vec::new(),
+        iters: 0,
+    };
     // Phase 1: plain Newton with a line search on ||K||.
     let (mut z, mut status) = w.newton(game, layout, z, None, s.tol, s.max_iters, s.divergence);
     // Phase 2 (if stalled): proximal-point continuation. Each outer step solves
@@ -31,14 +52,23 @@ pub(super) fn solve(game: &Game, layout: &Layout, s: &ForwardSettings, z: Vec<Ve
     while status == Status::Stalled && w.iters < s.max_iters {
         let anchor = z.clone();
         let budget = (s.max_iters - w.iters).min(20);
-        let (next, st) = w.newton(game, layout, z, Some((&anchor, rho)), 1e-6, budget, s.divergence);
+        let (next, st) = w.newton(
+            game,
+            layout,
+            z,
+            Some((&anchor, rho)),
+            1e-6,
+            budget,
+            s.divergence,
+        );
         z = next;
         match st {
             Status::Converged => {
                 rho *= 0.3;
                 // Try to finish with plain Newton from here.
                 let budget = (s.max_iters - w.iters).min(15);
-                let (next, st) = w.newton(game, layout, z.clone(), None, s.tol, budget, s.divergence);
+                let (next, st) =
+                    w.newton(game, layout, z.clone(), None, s.tol, budget, s.divergence);
                 if st == Status::Converged {
                     z = next;
                     status = st;
@@ -60,7 +90,15 @@ pub(super) fn solve(game: &Game, layout: &Layout, s: &ForwardSettings, z: Vec<Ve
         status = Status::MaxIterations;
     }
     let iters = w.iters;
-    finish(game, layout, SolverKind::Newton, status, iters, Traffic::default(), z)
+    finish(
+        game,
+        layout,
+        SolverKind::Newton,
+        status,
+        iters,
+        Traffic::default(),
+        z,
+    )
 }
 
 struct Work {
@@ -75,12 +113,27 @@ impl Work {
     /// Newton on `K(z) + ρP(z − z̄) = 0` (`prox = Some((z̄, ρ))`) or `K(z) = 0`, line search on
     /// the norm of that residual. Leaves `self.kkt` evaluated (`Full`) at the returned point.
     #[allow(clippy::too_many_arguments)]
-    fn newton(&mut self, game: &Game, layout: &Layout, mut z: Vec<Vec<f64>>, prox: Option<(&[Vec<f64>], f64)>, tol: f64, max_iters: usize, divergence: f64) -> (Vec<Vec<f64>>, Status) {
+    fn newton(
+        &mut self,
+        game: &Game,
+        layout: &Layout,
+        mut z: Vec<Vec<f64>>,
+        prox: Option<(&[Vec<f64>], f64)>,
+        tol: f64,
+        max_iters: usize,
+        divergence: f64,
+    ) -> (Vec<Vec<f64>>, Status) {
         self.kkt.evaluate(game, layout, &z, Order::Full);
         let mut k = 0;
         loop {
             let res = prox_residual(&self.kkt, layout, &z, prox);
-            let r = res.iter().fold(0.0f64, |m, v| if v.is_finite() && m.is_finite() { m.max(v.abs()) } else { f64::NAN });
+            let r = res.iter().fold(0.0f64, |m, v| {
+                if v.is_finite() && m.is_finite() {
+                    m.max(v.abs())
+                } else {
+                    f64::NAN
+                }
+            });
             if !r.is_finite() || r > divergence {
                 return (z, Status::Diverged);
             }
@@ -92,7 +145,13 @@ impl Work {
             }
             k += 1;
             self.iters += 1;
-            regularised_values(&self.kkt, layout, prox.map_or(0.0, |p| p.1), prox.is_some(), &mut self.vals);
+            regularised_values(
+                &self.kkt,
+                layout,
+                prox.map_or(0.0, |p| p.1),
+                prox.is_some(),
+                &mut self.vals,
+            );
             let mut dz: Vec<f64> = res.iter().map(|v| -v).collect();
             if self.lu.factor(&self.vals).is_err() || self.lu.solve_in_place(&mut dz).is_err() {
                 return (z, Status::Singular);
@@ -103,7 +162,10 @@ impl Work {
             for _ in 0..MAX_BACKTRACKS {
                 let trial = step(layout, &z, &dz, alpha);
                 self.trial.evaluate(game, layout, &trial, Order::Residual);
-                let merit: f64 = prox_residual(&self.trial, layout, &trial, prox).iter().map(|v| v * v).sum();
+                let merit: f64 = prox_residual(&self.trial, layout, &trial, prox)
+                    .iter()
+                    .map(|v| v * v)
+                    .sum();
                 if merit.is_finite() && merit <= (1.0 - 1e-4 * alpha) * merit0 {
                     z = trial;
                     accepted = true;
@@ -120,7 +182,12 @@ impl Work {
 }
 
 /// `K(z) + ρP(z − z̄)` stacked.
-fn prox_residual(kkt: &Kkt, layout: &Layout, z: &[Vec<f64>], prox: Option<(&[Vec<f64>], f64)>) -> Vec<f64> {
+fn prox_residual(
+    kkt: &Kkt,
+    layout: &Layout,
+    z: &[Vec<f64>],
+    prox: Option<(&[Vec<f64>], f64)>,
+) -> Vec<f64> {
     let mut r = kkt.residual();
     if let Some((anchor, rho)) = prox {
         for (i, zi) in z.iter().enumerate() {
@@ -153,7 +220,10 @@ pub(crate) fn step(layout: &Layout, z: &[Vec<f64>], dz: &[f64], alpha: f64) -> V
         .enumerate()
         .map(|(i, zi)| {
             let o = layout.offset[i];
-            zi.iter().zip(&dz[o..o + zi.len()]).map(|(a, d)| a + alpha * d).collect()
+            zi.iter()
+                .zip(&dz[o..o + zi.len()])
+                .map(|(a, d)| a + alpha * d)
+                .collect()
         })
         .collect()
 }

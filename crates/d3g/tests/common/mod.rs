@@ -11,7 +11,11 @@ use std::sync::Arc;
 pub fn lq_game(m: usize, horizon: usize) -> Game {
     let mut robots = Vec::new();
     for i in 0..m {
-        let mut r = Robot::new(builtin("double_integrator").unwrap(), vec![i as f64, 0.1 * i as f64, 0.0, 0.0], [0.8 * i as f64, 3.0]);
+        let mut r = Robot::new(
+            builtin("double_integrator").unwrap(),
+            vec![i as f64, 0.1 * i as f64, 0.0, 0.0],
+            [0.8 * i as f64, 3.0],
+        );
         r.slot = [0.8 * i as f64, 0.0];
         r.add_term(Arc::new(Goal), 1.0 + 0.1 * i as f64, Some(5.0));
         r.add_term(Arc::new(Control::default()), 0.1, None);
@@ -24,13 +28,23 @@ pub fn lq_game(m: usize, horizon: usize) -> Game {
         robots.push(r);
     }
     let pos: Vec<[f64; 2]> = robots.iter().map(|r| [r.x0[0], r.x0[1]]).collect();
-    Game { horizon, dt: 0.1, graph: Graph::build(&GraphKind::Path, m, &pos).unwrap(), robots, obstacles: vec![] }
+    Game {
+        horizon,
+        dt: 0.1,
+        graph: Graph::build(&GraphKind::Path, m, &pos).unwrap(),
+        robots,
+        obstacles: vec![],
+    }
 }
 
 /// Nonlinear game: unicycles crossing with collision and obstacle terms; learnable goal
 /// weight, collision weight and the dynamics parameter `accel_gain`.
 pub fn unicycle_game(horizon: usize) -> Game {
-    let starts = [[0.0, 0.0, 0.3, 0.2], [2.0, 0.1, 2.8, 0.2], [1.0, -1.0, 1.5, 0.2]];
+    let starts = [
+        [0.0, 0.0, 0.3, 0.2],
+        [2.0, 0.1, 2.8, 0.2],
+        [1.0, -1.0, 1.5, 0.2],
+    ];
     let goals = [[2.0, 0.3], [0.0, -0.2], [1.1, 1.2]];
     let mut robots = Vec::new();
     for i in 0..3 {
@@ -59,7 +73,10 @@ pub fn unicycle_game(horizon: usize) -> Game {
         dt: 0.1,
         graph: Graph::build(&GraphKind::Complete, 3, &pos).unwrap(),
         robots,
-        obstacles: vec![Obstacle { center: [1.0, 0.6], radius: 0.2 }],
+        obstacles: vec![Obstacle {
+            center: [1.0, 0.6],
+            radius: 0.2,
+        }],
     }
 }
 
