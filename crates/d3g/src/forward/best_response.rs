@@ -7,7 +7,7 @@ use super::{finish, ForwardSettings, Solution, SolverKind, Status};
 use crate::game::{Game, Layout};
 use crate::kkt::{evaluate_robot, Order, RobotKkt, Scratch};
 use crate::linalg::SparseLu;
-use crate::runtime::Traffic;
+use crate::runtime::{for_each_agent, max_consensus, InProcess, Message, Transport};
 
 /// One robot's agent state: its factorisation (pattern analysed once) and buffers.
 pub(crate) struct LocalNewton {
@@ -122,65 +122,116 @@ pub(crate) fn inf_norm(v: &[f64]) -> f64 {
         .unwrap_or(f64::NAN)
 }
 
+/// One robot's agent: its own unknowns, its copies of its neighbours' states (received in
+/// messages; other robots' entries stay empty) and its local Newton solver.
+struct Agent {
+    z: Vec<Vec<f64>>,
+    newton: LocalNewton,
+}
+
+/// Every robot sends its states `x_i^{1..T}` to each neighbour, who stores them.
+fn share_states(
+    transport: &mut InProcess,
+    layout: &Layout,
+    graph: &crate::graph::Graph,
+    agents: &mut [Agent],
+) -> Result<(), Status> {
+    let outboxes: Vec<Vec<Message>> = (0..agents.len())
+        .map(|i| {
+            let states = agents[i].z[i][..layout.horizon * layout.n[i]].to_vec();
+            graph
+                .neighbours(i)
+                .iter()
+                .map(|&j| Message {
+                    from: i,
+                    to: j,
+                    tag: "states".into(),
+                    data: states.clone(),
+                })
+                .collect()
+        })
+        .collect();
+    let inboxes = transport.exchange(outboxes).map_err(|_| Status::Diverged)?;
+    for (i, inbox) in inboxes.into_iter().enumerate() {
+        for msg in inbox {
+            let copy = &mut agents[i].z[msg.from];
+            copy.resize(layout.size(msg.from), 0.0);
+            copy[..msg.data.len()].copy_from_slice(&msg.data);
+        }
+    }
+    Ok(())
+}
+
 pub(super) fn solve(
     game: &Game,
     layout: &Layout,
     s: &ForwardSettings,
-    mut z: Vec<Vec<f64>>,
+    z: Vec<Vec<f64>>,
 ) -> Solution {
     let m = game.robots.len();
-    let diameter = game.graph.diameter();
-    let mut agents: Vec<LocalNewton> = (0..m).map(|_| LocalNewton::new()).collect();
-    let mut traffic = Traffic::default();
+    let graph = &game.graph;
+    let mut transport = InProcess::new(graph);
+    let mut agents: Vec<Agent> = z
+        .into_iter()
+        .enumerate()
+        .map(|(i, zi)| {
+            let mut own = vec![Vec::new(); m];
+            own[i] = zi;
+            Agent {
+                z: own,
+                newton: LocalNewton::new(),
+            }
+        })
+        .collect();
     let mut status = Status::MaxIterations;
     let mut rounds = 0;
-    loop {
-        // Every robot evaluates its own rows with its neighbours' latest states, then the
-        // network agrees on the largest residual.
-        let mut worst: f64 = 0.0;
-        for (i, a) in agents.iter_mut().enumerate() {
-            let r = a.residual(game, layout, i, &z);
-            worst = if r.is_finite() {
-                worst.max(r)
-            } else {
-                f64::NAN
-            };
-        }
-        traffic.max_consensus(&game.graph, diameter);
-        if !worst.is_finite() || worst > s.divergence {
-            status = Status::Diverged;
-            break;
-        }
-        if worst <= s.tol {
-            status = Status::Converged;
-            break;
-        }
-        if rounds == s.max_iters {
-            break;
-        }
-        rounds += 1;
-        // Jacobi: every robot responds to the same neighbour states.
-        let mut next: Vec<Vec<f64>> = Vec::with_capacity(m);
-        let mut failed = None;
-        for (i, a) in agents.iter_mut().enumerate() {
-            let previous = z[i].clone();
-            for _ in 0..s.inner_iters {
-                if let Err(st) = a.step(game, layout, i, &mut z) {
-                    failed = Some(st);
+    if share_states(&mut transport, layout, graph, &mut agents).is_ok() {
+        loop {
+            // Every robot evaluates its own rows with its neighbours' latest states; the
+            // network agrees on the largest residual by max-consensus.
+            let residuals = for_each_agent(&mut agents, s.execution, |i, a| {
+                a.newton.residual(game, layout, i, &a.z)
+            });
+            let worst = match max_consensus(&mut transport, graph, &residuals) {
+                Ok(w) => w,
+                Err(_) => {
+                    status = Status::Diverged;
+                    break;
                 }
+            };
+            if !worst.is_finite() || worst > s.divergence {
+                status = Status::Diverged;
+                break;
             }
-            next.push(std::mem::replace(&mut z[i], previous));
-        }
-        z = next;
-        traffic.exchange(&game.graph, |i| game.horizon * layout.n[i]);
-        if let Some(st) = failed {
-            // A robot could not improve its own rows: report instead of looping.
-            if st == Status::Singular {
+            if worst <= s.tol {
+                status = Status::Converged;
+                break;
+            }
+            if rounds == s.max_iters {
+                break;
+            }
+            rounds += 1;
+            // Jacobi: every robot responds to the neighbour states of the last round.
+            let failures = for_each_agent(&mut agents, s.execution, |i, a| {
+                (0..s.inner_iters).find_map(|_| a.newton.step(game, layout, i, &mut a.z).err())
+            });
+            if failures.contains(&Some(Status::Singular)) {
+                // A robot's own block is singular: report instead of looping.
+                status = Status::Singular;
+                break;
+            }
+            if let Err(st) = share_states(&mut transport, layout, graph, &mut agents) {
                 status = st;
                 break;
             }
         }
     }
+    let traffic = transport.traffic().clone();
+    let z: Vec<Vec<f64>> = agents
+        .into_iter()
+        .enumerate()
+        .map(|(i, mut a)| std::mem::take(&mut a.z[i]))
+        .collect();
     finish(
         game,
         layout,

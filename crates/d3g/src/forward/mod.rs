@@ -12,7 +12,7 @@ pub use gradient_play::estimate_kappa;
 use crate::error::GameError;
 use crate::game::{Game, Layout};
 use crate::kkt::{state, Kkt, Order};
-use crate::runtime::Traffic;
+use crate::runtime::{Execution, Traffic};
 use std::fmt;
 use std::str::FromStr;
 use std::time::Instant;
@@ -88,6 +88,8 @@ pub struct ForwardSettings {
     pub eps_u: Option<f64>,
     /// Declare divergence when `||K||∞` exceeds this.
     pub divergence: f64,
+    /// How the distributed solvers run their agents within a round.
+    pub execution: Execution,
 }
 
 impl Default for ForwardSettings {
@@ -100,6 +102,7 @@ impl Default for ForwardSettings {
             kappa: None,
             eps_u: None,
             divergence: 1e12,
+            execution: Execution::Sequential,
         }
     }
 }

@@ -17,6 +17,7 @@ pub(super) fn solve(
     s: &ForwardSettings,
     z: Vec<Vec<f64>>,
 ) -> Solution {
+    let start = z.clone();
     let mut kkt = Kkt::default();
     kkt.evaluate(game, layout, &z, Order::Full);
     let (rows, cols) = kkt.pattern(game, layout);
@@ -84,6 +85,23 @@ pub(super) fn solve(
         }
         if rho > 1e6 {
             break;
+        }
+    }
+    // Phase 3 (if still not converged): best-response rounds from the start, whose
+    // per-robot line searches follow each robot's own rows, then Newton to polish.
+    if !matches!(status, Status::Converged | Status::Diverged) {
+        let br_settings = ForwardSettings {
+            max_iters: 500,
+            tol: 1e-4,
+            ..s.clone()
+        };
+        let br = super::best_response::solve(game, layout, &br_settings, start);
+        if br.status == Status::Converged {
+            let (next, st) = w.newton(game, layout, br.z, None, s.tol, s.max_iters, s.divergence);
+            if st == Status::Converged {
+                z = next;
+                status = st;
+            }
         }
     }
     if status == Status::Stalled && w.iters >= s.max_iters {

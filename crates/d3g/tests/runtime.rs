@@ -1,0 +1,48 @@
+//! The per-robot runtime: distributed solvers as agents over the in-process transport.
+
+mod common;
+
+use d3g::forward::{solve, ForwardSettings, SolverKind, Status};
+use d3g::runtime::Execution;
+
+#[test]
+fn best_response_on_threads_equals_sequential_and_counts_messages() {
+    let game = common::unicycle_game(15);
+    let seq = solve(
+        &game,
+        &ForwardSettings::for_solver(SolverKind::BestResponse),
+        None,
+    )
+    .unwrap();
+    let par_settings = ForwardSettings {
+        execution: Execution::Threads(2),
+        ..ForwardSettings::for_solver(SolverKind::BestResponse)
+    };
+    let par = solve(&game, &par_settings, None).unwrap();
+    assert_eq!(seq.status, Status::Converged);
+    assert_eq!(
+        seq.z, par.z,
+        "synchronous rounds make threads bit-identical to sequential"
+    );
+    assert_eq!(seq.traffic, par.traffic);
+    // Complete graph on 3 robots: per round 6 state messages, plus 6 max-consensus messages
+    // per residual check (diameter 1), plus the initial state exchange.
+    let rounds = seq.iterations as u64;
+    assert_eq!(seq.traffic.consensus_messages, 6 * (rounds + 1));
+    assert_eq!(seq.traffic.messages, 6 * (rounds + 1) + 6 * (rounds + 1));
+    let newton = solve(&game, &ForwardSettings::default(), None).unwrap();
+    assert_eq!(
+        newton.status,
+        Status::Converged,
+        "newton: {} res {:.2e}",
+        newton.status,
+        newton.residual
+    );
+    let diff = seq
+        .z
+        .iter()
+        .flatten()
+        .zip(newton.z.iter().flatten())
+        .fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
+    assert!(diff < 1e-6, "best-response vs newton: {diff:.2e}");
+}
