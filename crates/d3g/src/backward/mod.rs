@@ -15,7 +15,7 @@ use crate::forward::Status;
 use crate::game::{Game, Layout};
 use crate::kkt::Kkt;
 use crate::linalg::SparseLu;
-use crate::runtime::Traffic;
+use crate::runtime::{Execution, Traffic};
 use std::fmt;
 use std::str::FromStr;
 use std::time::Instant;
@@ -85,6 +85,8 @@ pub struct BackwardSettings {
     pub delta: Option<f64>,
     /// `network-flow`: the paper's stopping rule `max_i |Y_i^{τ+1} − Y_i^τ| < eps_y` as well.
     pub eps_y: Option<f64>,
+    /// How the distributed solvers run their agents within a round.
+    pub execution: Execution,
 }
 
 impl Default for BackwardSettings {
@@ -96,6 +98,7 @@ impl Default for BackwardSettings {
             check_every: 10,
             delta: None,
             eps_y: None,
+            execution: Execution::Sequential,
         }
     }
 }
