@@ -3,11 +3,12 @@
 //! global stopping rule `max_i ||K_i||∞ ≤ tol` is a max-consensus over the graph.
 
 use super::newton::MAX_BACKTRACKS;
+use super::share_states;
 use super::{finish, ForwardSettings, Solution, SolverKind, Status};
 use crate::game::{Game, Layout};
 use crate::kkt::{evaluate_robot, Order, RobotKkt, Scratch};
 use crate::linalg::SparseLu;
-use crate::runtime::{for_each_agent, max_consensus, InProcess, Message, Transport};
+use crate::runtime::{for_each_agent, max_consensus, InProcess, Transport};
 
 /// One robot's agent state: its factorisation (pattern analysed once) and buffers.
 pub(crate) struct LocalNewton {
@@ -129,39 +130,6 @@ struct Agent {
     newton: LocalNewton,
 }
 
-/// Every robot sends its states `x_i^{1..T}` to each neighbour, who stores them.
-fn share_states(
-    transport: &mut InProcess,
-    layout: &Layout,
-    graph: &crate::graph::Graph,
-    agents: &mut [Agent],
-) -> Result<(), Status> {
-    let outboxes: Vec<Vec<Message>> = (0..agents.len())
-        .map(|i| {
-            let states = agents[i].z[i][..layout.horizon * layout.n[i]].to_vec();
-            graph
-                .neighbours(i)
-                .iter()
-                .map(|&j| Message {
-                    from: i,
-                    to: j,
-                    tag: "states".into(),
-                    data: states.clone(),
-                })
-                .collect()
-        })
-        .collect();
-    let inboxes = transport.exchange(outboxes).map_err(|_| Status::Diverged)?;
-    for (i, inbox) in inboxes.into_iter().enumerate() {
-        for msg in inbox {
-            let copy = &mut agents[i].z[msg.from];
-            copy.resize(layout.size(msg.from), 0.0);
-            copy[..msg.data.len()].copy_from_slice(&msg.data);
-        }
-    }
-    Ok(())
-}
-
 pub(super) fn solve(
     game: &Game,
     layout: &Layout,
@@ -185,7 +153,7 @@ pub(super) fn solve(
         .collect();
     let mut status = Status::MaxIterations;
     let mut rounds = 0;
-    if share_states(&mut transport, layout, graph, &mut agents).is_ok() {
+    if share_states(&mut transport, layout, graph, &mut agents, |a| &mut a.z).is_ok() {
         loop {
             // Every robot evaluates its own rows with its neighbours' latest states; the
             // network agrees on the largest residual by max-consensus.
@@ -220,7 +188,8 @@ pub(super) fn solve(
                 status = Status::Singular;
                 break;
             }
-            if let Err(st) = share_states(&mut transport, layout, graph, &mut agents) {
+            if let Err(st) = share_states(&mut transport, layout, graph, &mut agents, |a| &mut a.z)
+            {
                 status = st;
                 break;
             }

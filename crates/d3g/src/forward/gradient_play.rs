@@ -3,10 +3,11 @@
 //! neighbours' last states (Jacobi). Stops when `max_i max_t |u_i^{τ+1} − u_i^τ| < ε_u`
 //! (a max-consensus over the graph).
 
+use super::share_states;
 use super::{finish, rollout, ForwardSettings, Solution, SolverKind, Status};
 use crate::game::{Game, Layout};
 use crate::kkt::{evaluate_robot, state, Order, RobotKkt, Scratch};
-use crate::runtime::Traffic;
+use crate::runtime::{for_each_agent, max_consensus, InProcess, Transport};
 use crate::scalar::jacobian;
 
 /// One robot's reduced-gradient computation with its buffers.
@@ -158,62 +159,84 @@ pub fn estimate_kappa(game: &Game, z: &[Vec<f64>]) -> f64 {
     1.0 / (1.2 * rho.max(1e-12))
 }
 
+/// Robot i's agent: its copy of the unknowns (own, and neighbours' states as received)
+/// and its reduced-gradient buffers.
+struct PlayAgent {
+    z: Vec<Vec<f64>>,
+    core: Agent,
+}
+
 pub(super) fn solve(
     game: &Game,
     layout: &Layout,
     s: &ForwardSettings,
-    mut z: Vec<Vec<f64>>,
+    z: Vec<Vec<f64>>,
 ) -> Solution {
     let m = game.robots.len();
+    let graph = &game.graph;
+    // κ is a global set-up step (power iteration on the stacked game), reported as such.
     let kappa = s.kappa.unwrap_or_else(|| estimate_kappa(game, &z));
     let eps_u = s.eps_u.unwrap_or(kappa * s.tol);
-    let diameter = game.graph.diameter();
-    let mut agents: Vec<Agent> = (0..m).map(|_| Agent::default()).collect();
-    let mut traffic = Traffic::default();
+    let mut transport = InProcess::new(graph);
+    let mut agents: Vec<PlayAgent> = z
+        .into_iter()
+        .enumerate()
+        .map(|(i, zi)| {
+            let mut own = vec![Vec::new(); m];
+            own[i] = zi;
+            rollout(game, layout, i, &mut own[i]);
+            PlayAgent {
+                z: own,
+                core: Agent::default(),
+            }
+        })
+        .collect();
     let mut status = Status::MaxIterations;
     let mut iters = 0;
-    // Initial rollout: every robot sends its states once.
-    for i in 0..m {
-        rollout(game, layout, i, &mut z[i]);
+    if share_states(&mut transport, layout, graph, &mut agents, |a| &mut a.z).is_err() {
+        status = Status::Diverged;
     }
-    traffic.exchange(&game.graph, |i| game.horizon * layout.n[i]);
-    while iters < s.max_iters {
-        // Jacobi: all gradients at the same neighbour states.
-        let grads: Vec<Vec<f64>> = (0..m)
-            .map(|i| agents[i].reduced_gradient(game, layout, i, &mut z))
-            .collect();
-        let mut du_max: f64 = 0.0;
-        for (i, g) in grads.iter().enumerate() {
+    while status == Status::MaxIterations && iters < s.max_iters {
+        // Jacobi: every robot steps against the neighbour states of the last round.
+        let steps = for_each_agent(&mut agents, s.execution, |i, a| {
+            let g = a.core.reduced_gradient(game, layout, i, &mut a.z);
             let u0 = layout.u(i, 0);
+            let mut du_max: f64 = 0.0;
             for (k, gk) in g.iter().enumerate() {
                 let du = kappa * gk;
-                z[i][u0 + k] -= du;
+                a.z[i][u0 + k] -= du;
                 du_max = if du.is_finite() {
                     du_max.max(du.abs())
                 } else {
                     f64::NAN
                 };
             }
-        }
+            rollout(game, layout, i, &mut a.z[i]);
+            du_max
+        });
         iters += 1;
-        for i in 0..m {
-            rollout(game, layout, i, &mut z[i]);
-        }
-        traffic.exchange(&game.graph, |i| game.horizon * layout.n[i]);
-        traffic.max_consensus(&game.graph, diameter);
-        if !du_max.is_finite() || du_max / kappa > s.divergence {
+        if share_states(&mut transport, layout, graph, &mut agents, |a| &mut a.z).is_err() {
             status = Status::Diverged;
             break;
         }
-        if du_max < eps_u {
+        // The paper's stopping rule max_i max_t |Δu_i| < ε_u, by max-consensus.
+        let du_max = max_consensus(&mut transport, graph, &steps).unwrap_or(f64::NAN);
+        if !du_max.is_finite() || du_max / kappa > s.divergence {
+            status = Status::Diverged;
+        } else if du_max < eps_u {
             status = Status::Converged;
-            break;
         }
     }
     // Make the co-states consistent with the final controls before reporting.
-    for i in 0..m {
-        agents[i].reduced_gradient(game, layout, i, &mut z);
-    }
+    for_each_agent(&mut agents, s.execution, |i, a| {
+        a.core.reduced_gradient(game, layout, i, &mut a.z);
+    });
+    let traffic = transport.traffic().clone();
+    let z: Vec<Vec<f64>> = agents
+        .into_iter()
+        .enumerate()
+        .map(|(i, mut a)| std::mem::take(&mut a.z[i]))
+        .collect();
     finish(
         game,
         layout,

@@ -12,7 +12,7 @@ pub use gradient_play::estimate_kappa;
 use crate::error::GameError;
 use crate::game::{Game, Layout};
 use crate::kkt::{state, Kkt, Order};
-use crate::runtime::{Execution, Traffic};
+use crate::runtime::{Execution, InProcess, Message, Traffic, Transport};
 use std::fmt;
 use std::str::FromStr;
 use std::time::Instant;
@@ -359,4 +359,41 @@ pub(crate) fn finish(
         traffic,
         z,
     }
+}
+
+/// One round in which every robot sends its states `x_i^{1..T}` to each neighbour, who
+/// stores them in its copy of the neighbour's unknowns (`z_of(agent)[j]`; only the state
+/// rows are filled, which is all a robot's KKT rows read of a neighbour).
+pub(crate) fn share_states<A>(
+    transport: &mut InProcess,
+    layout: &Layout,
+    graph: &crate::graph::Graph,
+    agents: &mut [A],
+    z_of: impl Fn(&mut A) -> &mut Vec<Vec<f64>>,
+) -> Result<(), Status> {
+    let outboxes: Vec<Vec<Message>> = (0..agents.len())
+        .map(|i| {
+            let states = z_of(&mut agents[i])[i][..layout.horizon * layout.n[i]].to_vec();
+            graph
+                .neighbours(i)
+                .iter()
+                .map(|&j| Message {
+                    from: i,
+                    to: j,
+                    tag: "states".into(),
+                    data: states.clone(),
+                })
+                .collect()
+        })
+        .collect();
+    let inboxes = transport.exchange(outboxes).map_err(|_| Status::Diverged)?;
+    for (i, inbox) in inboxes.into_iter().enumerate() {
+        let z = z_of(&mut agents[i]);
+        for msg in inbox {
+            let copy = &mut z[msg.from];
+            copy.resize(layout.size(msg.from), 0.0);
+            copy[..msg.data.len()].copy_from_slice(&msg.data);
+        }
+    }
+    Ok(())
 }
