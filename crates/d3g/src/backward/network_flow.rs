@@ -19,7 +19,10 @@ use super::blocks::{Block, RowSystem};
 use super::BackwardSettings;
 use crate::forward::Status;
 use crate::game::Game;
-use crate::runtime::Traffic;
+use crate::graph::Graph;
+use crate::runtime::{
+    for_each_agent, max_consensus, InProcess, Message, Traffic, Transport, TransportError,
+};
 
 /// Returns `(Y, status, rounds, δ)`.
 pub(super) fn solve(
@@ -79,30 +82,37 @@ pub(super) fn solve(
         1.0 / (psi_norm + 2.0 * dmax)
     });
     let eps_y = s.eps_y;
+    let mut transport = InProcess::new(graph);
     // The paper initialises Y, Z randomly; zero is a valid (deterministic) choice.
-    let mut y: Vec<Vec<f64>> = (0..m).map(|i| vec![0.0; sys.sizes[i] * c]).collect();
-    let mut z: Vec<Vec<f64>> = (0..m).map(|_| vec![0.0; total * c]).collect();
-    let mut v = vec![0.0; total * c];
+    let mut agents: Vec<FlowAgent> = (0..m)
+        .map(|i| {
+            let mut z = vec![Vec::new(); m];
+            let mut y = vec![Vec::new(); m];
+            z[i] = vec![0.0; total * c];
+            y[i] = vec![0.0; sys.sizes[i] * c];
+            for &l in graph.neighbours(i) {
+                z[l] = vec![0.0; total * c];
+                y[l] = vec![0.0; sys.sizes[l] * c];
+            }
+            FlowAgent { z, y }
+        })
+        .collect();
     let mut status = Status::MaxIterations;
     let mut rounds = 0;
-    // Rows of the whole system touched by robot i: its own and its neighbours'.
     while rounds < s.max_rounds {
         rounds += 1;
-        let mut dy_max: f64 = 0.0;
-        let mut new_z = Vec::with_capacity(m);
-        let mut new_y = Vec::with_capacity(m);
-        for i in 0..m {
-            // v_i = −Σ_ℓ (Z_i − Z_ℓ) + Ψ_i Y_i − R_i (at i's rows)
-            v.iter_mut()
-                .zip(&z[i])
-                .for_each(|(vv, zi)| *vv = -(graph.neighbours(i).len() as f64) * zi);
+        let changes = for_each_agent(&mut agents, s.execution, |i, a| {
+            let ni = sys.sizes[i];
+            // v_i = −Σ_ℓ (Z_i − Z_ℓ) + Ψ_i Y_i − R (R at i's rows: Ĉ_i = −R_i)
+            let deg = graph.neighbours(i).len() as f64;
+            let mut v: Vec<f64> = a.z[i].iter().map(|zi| -deg * zi).collect();
             for &l in graph.neighbours(i) {
-                v.iter_mut().zip(&z[l]).for_each(|(vv, zl)| *vv += zl);
+                v.iter_mut().zip(&a.z[l]).for_each(|(vv, zl)| *vv += zl);
             }
             for &(l, b) in &psi[i] {
                 let (o, n) = (offsets[l], sys.sizes[l]);
                 let mut part = vec![0.0; n * c];
-                b.mul_add(&y[i], c, &mut part, false);
+                b.mul_add(&a.y[i], c, &mut part, false);
                 for col in 0..c {
                     let dst = &mut v[col * total + o..col * total + o + n];
                     dst.iter_mut()
@@ -110,14 +120,14 @@ pub(super) fn solve(
                         .for_each(|(d, p)| *d += p);
                 }
             }
-            let (oi, ni) = (offsets[i], sys.sizes[i]);
+            let oi = offsets[i];
             for col in 0..c {
                 let dst = &mut v[col * total + oi..col * total + oi + ni];
                 dst.iter_mut()
                     .zip(&sys.rhs[i][col * ni..(col + 1) * ni])
                     .for_each(|(d, r)| *d -= r);
             }
-            // Y_i ← Y_i − δ Ψ_iᵀ v_i (only the touched rows of v_i matter).
+            // Y_i ← Y_i − δ Ψ_iᵀ v_i (only the rows of v_i that Ψ_i touches matter).
             let mut grad = vec![0.0; ni * c];
             for &(l, b) in &psi[i] {
                 let (o, n) = (offsets[l], sys.sizes[l]);
@@ -128,36 +138,64 @@ pub(super) fn solve(
                 }
                 b.mul_add(&vl, c, &mut grad, true);
             }
-            let yi: Vec<f64> = y[i].iter().zip(&grad).map(|(a, g)| a - delta * g).collect();
-            dy_max = yi
-                .iter()
-                .zip(&y[i])
-                .fold(dy_max, |d, (a, b)| d.max((a - b).abs()));
-            new_y.push(yi);
-            new_z.push(
-                z[i].iter()
-                    .zip(&v)
-                    .map(|(a, b)| a + delta * b)
-                    .collect::<Vec<f64>>(),
-            );
+            let mut dy: f64 = 0.0;
+            for (yk, g) in a.y[i].iter_mut().zip(&grad) {
+                let step = delta * g;
+                *yk -= step;
+                dy = if step.is_finite() {
+                    dy.max(step.abs())
+                } else {
+                    f64::NAN
+                };
+            }
+            a.z[i]
+                .iter_mut()
+                .zip(&v)
+                .for_each(|(zk, vk)| *zk += delta * vk);
+            dy
+        });
+        // Exchange Z_i with the neighbours (each message is the size of the whole system).
+        if share(&mut transport, graph, &mut agents, "z", |a| &mut a.z).is_err() {
+            status = Status::Diverged;
+            break;
         }
-        y = new_y;
-        z = new_z;
-        traffic.exchange(graph, |_| total * c);
+        let dy_max = changes.iter().fold(0.0f64, |d, &v| {
+            if v.is_nan() || d.is_nan() {
+                f64::NAN
+            } else {
+                d.max(v)
+            }
+        });
         if !dy_max.is_finite() {
             status = Status::Diverged;
             break;
         }
         if let Some(eps) = eps_y {
-            if dy_max < eps {
-                traffic.max_consensus(graph, diameter);
+            // The paper's rule: max_i |Y_i^{τ+1} − Y_i^τ| < ε_Y, by max-consensus.
+            if max_consensus(&mut transport, graph, &changes).unwrap_or(f64::NAN) < eps {
                 status = Status::Converged;
                 break;
             }
         }
         if rounds % s.check_every == 0 {
-            traffic.max_consensus(graph, diameter);
-            let r = sys.relative_residual(&y);
+            // Residual of each robot's own rows with its neighbours' Y, then max-consensus.
+            if share(&mut transport, graph, &mut agents, "y", |a| &mut a.y).is_err() {
+                status = Status::Diverged;
+                break;
+            }
+            let local: Vec<f64> = (0..m)
+                .map(|i| {
+                    let scale = sys.rhs[i].iter().fold(1.0f64, |a, v| a.max(v.abs()));
+                    sys.row_residual(i, &agents[i].y)
+                        .iter()
+                        .fold(
+                            0.0f64,
+                            |a, v| if v.is_nan() { f64::NAN } else { a.max(v.abs()) },
+                        )
+                        / scale
+                })
+                .collect();
+            let r = max_consensus(&mut transport, graph, &local).unwrap_or(f64::NAN);
             if r <= s.tol {
                 status = Status::Converged;
                 break;
@@ -168,5 +206,48 @@ pub(super) fn solve(
             }
         }
     }
+    traffic.add(transport.traffic());
+    let y = agents
+        .into_iter()
+        .enumerate()
+        .map(|(i, mut a)| std::mem::take(&mut a.y[i]))
+        .collect();
     (y, status, rounds, delta)
+}
+
+/// Robot i's state: its `Y_i` and `Z_i`, and the copies of its neighbours' it last received.
+struct FlowAgent {
+    z: Vec<Vec<f64>>,
+    y: Vec<Vec<f64>>,
+}
+
+/// Every robot sends its own entry of `field` to each neighbour, who stores it.
+fn share(
+    transport: &mut InProcess,
+    graph: &Graph,
+    agents: &mut [FlowAgent],
+    tag: &str,
+    field: impl Fn(&mut FlowAgent) -> &mut Vec<Vec<f64>>,
+) -> Result<(), TransportError> {
+    let outboxes: Vec<Vec<Message>> = (0..agents.len())
+        .map(|i| {
+            let own = field(&mut agents[i])[i].clone();
+            graph
+                .neighbours(i)
+                .iter()
+                .map(|&j| Message {
+                    from: i,
+                    to: j,
+                    tag: tag.into(),
+                    data: own.clone(),
+                })
+                .collect()
+        })
+        .collect();
+    for (i, inbox) in transport.exchange(outboxes)?.into_iter().enumerate() {
+        for msg in inbox {
+            field(&mut agents[i])[msg.from] = msg.data;
+        }
+    }
+    Ok(())
 }
