@@ -25,11 +25,15 @@ fn best_response_on_threads_equals_sequential_and_counts_messages() {
         "synchronous rounds make threads bit-identical to sequential"
     );
     assert_eq!(seq.traffic, par.traffic);
-    // Complete graph on 3 robots: per round 6 state messages, plus 6 max-consensus messages
-    // per residual check (diameter 1), plus the initial state exchange.
+    // Complete graph on 3 robots (diameter 1): 6 state messages per round plus the initial
+    // exchange, and max-consensus rounds of 6 messages each (residual, collision check).
     let rounds = seq.iterations as u64;
-    assert_eq!(seq.traffic.consensus_messages, 6 * (rounds + 1));
-    assert_eq!(seq.traffic.messages, 6 * (rounds + 1) + 6 * (rounds + 1));
+    assert_eq!(
+        seq.traffic.messages - seq.traffic.consensus_messages,
+        6 * (rounds + 1)
+    );
+    assert_eq!(seq.traffic.consensus_messages % 6, 0);
+    assert!(seq.traffic.consensus_messages >= 6 * (rounds + 1));
     let newton = solve(&game, &ForwardSettings::default(), None).unwrap();
     assert_eq!(
         newton.status,

@@ -2,6 +2,7 @@
 //! trajectories fixed (Jacobi rounds), then sends its new states to its neighbours. The
 //! global stopping rule `max_i ||K_i||∞ ≤ tol` is a max-consensus over the graph.
 
+use super::ilqr::LocalIlqr;
 use super::newton::MAX_BACKTRACKS;
 use super::share_states;
 use super::{finish, ForwardSettings, Solution, SolverKind, Status};
@@ -128,7 +129,27 @@ pub(crate) fn inf_norm(v: &[f64]) -> f64 {
 struct Agent {
     z: Vec<Vec<f64>>,
     newton: LocalNewton,
+    ilqr: LocalIlqr,
+    residual: f64,
+    previous: Vec<f64>,
 }
+
+/// Every robot's `||K_i||∞` with its neighbours' latest states (also kept in the agent).
+fn own_residuals(
+    game: &Game,
+    layout: &Layout,
+    s: &ForwardSettings,
+    agents: &mut [Agent],
+) -> Vec<f64> {
+    for_each_agent(agents, s.execution, |i, a| {
+        a.residual = a.newton.residual(game, layout, i, &a.z);
+        a.residual
+    })
+}
+
+/// Below this own-row residual a robot takes Newton steps on its KKT rows (quadratic
+/// convergence); above it, iLQR steps on its own cost (robust far from the solution).
+const NEWTON_ZONE: f64 = 1e-2;
 
 pub(super) fn solve(
     game: &Game,
@@ -148,51 +169,85 @@ pub(super) fn solve(
             Agent {
                 z: own,
                 newton: LocalNewton::new(),
+                ilqr: LocalIlqr::new(),
+                residual: f64::INFINITY,
+                previous: Vec::new(),
             }
         })
         .collect();
     let mut status = Status::MaxIterations;
     let mut rounds = 0;
-    if share_states(&mut transport, layout, graph, &mut agents, |a| &mut a.z).is_ok() {
-        loop {
-            // Every robot evaluates its own rows with its neighbours' latest states; the
-            // network agrees on the largest residual by max-consensus.
-            let residuals = for_each_agent(&mut agents, s.execution, |i, a| {
-                a.newton.residual(game, layout, i, &a.z)
-            });
-            let worst = match max_consensus(&mut transport, graph, &residuals) {
-                Ok(w) => w,
-                Err(_) => {
-                    status = Status::Diverged;
-                    break;
+    let ok = share_states(&mut transport, layout, graph, &mut agents, |a| &mut a.z).is_ok();
+    let mut residuals = if ok {
+        own_residuals(game, layout, s, &mut agents)
+    } else {
+        vec![f64::NAN]
+    };
+    loop {
+        // The network agrees on the largest own-row residual by max-consensus.
+        let worst = max_consensus(&mut transport, graph, &residuals).unwrap_or(f64::NAN);
+        if !worst.is_finite() || worst > s.divergence {
+            status = Status::Diverged;
+            break;
+        }
+        if worst <= s.tol {
+            status = Status::Converged;
+            break;
+        }
+        if rounds == s.max_iters {
+            break;
+        }
+        rounds += 1;
+        // Jacobi: every robot responds to the neighbour states of the last round.
+        let failures = for_each_agent(&mut agents, s.execution, |i, a| {
+            a.previous.clone_from(&a.z[i]);
+            let failure = (0..s.inner_iters).find_map(|_| {
+                if a.residual > NEWTON_ZONE && a.ilqr.step(game, layout, i, &mut a.z) {
+                    return None;
                 }
-            };
-            if !worst.is_finite() || worst > s.divergence {
-                status = Status::Diverged;
-                break;
-            }
-            if worst <= s.tol {
-                status = Status::Converged;
-                break;
-            }
-            if rounds == s.max_iters {
-                break;
-            }
-            rounds += 1;
-            // Jacobi: every robot responds to the neighbour states of the last round.
-            let failures = for_each_agent(&mut agents, s.execution, |i, a| {
-                (0..s.inner_iters).find_map(|_| a.newton.step(game, layout, i, &mut a.z).err())
+                match a.newton.step(game, layout, i, &mut a.z) {
+                    Err(_) if a.ilqr.step(game, layout, i, &mut a.z) => None,
+                    other => other.err(),
+                }
             });
-            if failures.contains(&Some(Status::Singular)) {
-                // A robot's own block is singular: report instead of looping.
-                status = Status::Singular;
-                break;
+            if a.z[i].iter().any(|v| !v.is_finite()) {
+                a.z[i].clone_from(&a.previous);
             }
-            if let Err(st) = share_states(&mut transport, layout, graph, &mut agents, |a| &mut a.z)
+            failure
+        });
+        if failures.contains(&Some(Status::Singular)) {
+            // A robot's own block is singular: report instead of looping.
+            status = Status::Singular;
+            break;
+        }
+        // Damping: simultaneous responses can collide (a barrier becomes infinite for some
+        // robot). Then every robot moves only halfway back towards its previous trajectory,
+        // agreed by max-consensus, up to 20 times.
+        let mut shared = share_states(&mut transport, layout, graph, &mut agents, |a| &mut a.z);
+        residuals = own_residuals(game, layout, s, &mut agents);
+        for _ in 0..20 {
+            let any_bad = residuals
+                .iter()
+                .map(|r| if r.is_finite() { 0.0 } else { 1.0 })
+                .collect::<Vec<f64>>();
+            if shared.is_err()
+                || max_consensus(&mut transport, graph, &any_bad).unwrap_or(1.0) == 0.0
             {
-                status = st;
                 break;
             }
+            for_each_agent(&mut agents, s.execution, |i, a| {
+                let prev = std::mem::take(&mut a.previous);
+                for (v, p) in a.z[i].iter_mut().zip(&prev) {
+                    *v = 0.5 * (*v + p);
+                }
+                a.previous = prev;
+            });
+            shared = share_states(&mut transport, layout, graph, &mut agents, |a| &mut a.z);
+            residuals = own_residuals(game, layout, s, &mut agents);
+        }
+        if let Err(st) = shared {
+            status = st;
+            break;
         }
     }
     let traffic = transport.traffic().clone();

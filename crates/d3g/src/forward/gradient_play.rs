@@ -12,7 +12,7 @@ use crate::scalar::jacobian;
 
 /// One robot's reduced-gradient computation with its buffers.
 #[derive(Default)]
-struct Agent {
+pub(crate) struct Agent {
     kkt: RobotKkt,
     scratch: Scratch,
 }
@@ -20,7 +20,7 @@ struct Agent {
 impl Agent {
     /// Rolls robot i's states out from its controls, sets its co-states by the backward
     /// recursion, and returns `dH̄_i/du_i` (stacked over t), using neighbours' states in `z`.
-    fn reduced_gradient(
+    pub(crate) fn reduced_gradient(
         &mut self,
         game: &Game,
         layout: &Layout,

@@ -5,6 +5,7 @@
 
 mod best_response;
 mod gradient_play;
+mod ilqr;
 mod newton;
 
 pub use gradient_play::estimate_kappa;

@@ -44,15 +44,33 @@ pub(super) fn solve(
     };
     // Phase 1: plain Newton with a line search on ||K||.
     let (mut z, mut status) = w.newton(game, layout, z, None, s.tol, s.max_iters, s.divergence);
-    // Phase 2 (if stalled): proximal-point continuation. Each outer step solves
+    // Phase 2 (if stalled): best-response rounds from the start (each robot improves its
+    // own cost by iLQR, or Newton on its own rows near the solution), then Newton to polish.
+    if status == Status::Stalled {
+        let br_settings = ForwardSettings {
+            max_iters: 300,
+            tol: 1e-6,
+            ..s.clone()
+        };
+        let br = super::best_response::solve(game, layout, &br_settings, start.clone());
+        if br.status == Status::Converged {
+            let (next, st) = w.newton(game, layout, br.z, None, s.tol, s.max_iters, s.divergence);
+            if st == Status::Converged {
+                z = next;
+                status = st;
+            }
+        }
+    }
+    // Phase 3 (if still stalled): proximal-point continuation. Each outer step solves
     // K(z) + ρP(z − z̄) = 0 from the anchor z̄ (P = 1 on x and u rows, 0 on λ rows), whose
     // merit ||K_ρ|| may let ||K|| rise on the way out of a stationary point of ||K||²;
     // ρ shrinks geometrically after each solved subproblem and the last phase is plain
     // Newton again (ρ = 0), so the final point solves K = 0 itself.
     let mut rho: f64 = 1.0;
-    while status == Status::Stalled && w.iters < s.max_iters {
+    let prox_budget = s.max_iters;
+    while status == Status::Stalled && w.iters < prox_budget {
         let anchor = z.clone();
-        let budget = (s.max_iters - w.iters).min(20);
+        let budget = (prox_budget - w.iters).min(20);
         let (next, st) = w.newton(
             game,
             layout,
@@ -67,7 +85,7 @@ pub(super) fn solve(
             Status::Converged => {
                 rho *= 0.3;
                 // Try to finish with plain Newton from here.
-                let budget = (s.max_iters - w.iters).min(15);
+                let budget = (prox_budget.saturating_sub(w.iters)).clamp(1, 15);
                 let (next, st) =
                     w.newton(game, layout, z.clone(), None, s.tol, budget, s.divergence);
                 if st == Status::Converged {
@@ -85,23 +103,6 @@ pub(super) fn solve(
         }
         if rho > 1e6 {
             break;
-        }
-    }
-    // Phase 3 (if still not converged): best-response rounds from the start, whose
-    // per-robot line searches follow each robot's own rows, then Newton to polish.
-    if !matches!(status, Status::Converged | Status::Diverged) {
-        let br_settings = ForwardSettings {
-            max_iters: 500,
-            tol: 1e-4,
-            ..s.clone()
-        };
-        let br = super::best_response::solve(game, layout, &br_settings, start);
-        if br.status == Status::Converged {
-            let (next, st) = w.newton(game, layout, br.z, None, s.tol, s.max_iters, s.divergence);
-            if st == Status::Converged {
-                z = next;
-                status = st;
-            }
         }
     }
     if status == Status::Stalled && w.iters >= s.max_iters {
