@@ -18,7 +18,7 @@ struct Agent {
 
 /// Every robot sends its `X_i` to each neighbour.
 fn share(
-    transport: &mut InProcess,
+    transport: &mut dyn Transport,
     graph: &Graph,
     agents: &mut [Agent],
 ) -> Result<(), TransportError> {

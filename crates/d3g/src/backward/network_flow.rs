@@ -223,7 +223,7 @@ struct FlowAgent {
 
 /// Every robot sends its own entry of `field` to each neighbour, who stores it.
 fn share(
-    transport: &mut InProcess,
+    transport: &mut dyn Transport,
     graph: &Graph,
     agents: &mut [FlowAgent],
     tag: &str,

@@ -13,7 +13,7 @@ pub use gradient_play::estimate_kappa;
 use crate::error::GameError;
 use crate::game::{Game, Layout};
 use crate::kkt::{state, Kkt, Order};
-use crate::runtime::{Execution, InProcess, Message, Traffic, Transport};
+use crate::runtime::{Execution, Message, Traffic, Transport};
 use std::fmt;
 use std::str::FromStr;
 use std::time::Instant;
@@ -366,7 +366,7 @@ pub(crate) fn finish(
 /// stores them in its copy of the neighbour's unknowns (`z_of(agent)[j]`; only the state
 /// rows are filled, which is all a robot's KKT rows read of a neighbour).
 pub(crate) fn share_states<A>(
-    transport: &mut InProcess,
+    transport: &mut dyn Transport,
     layout: &Layout,
     graph: &crate::graph::Graph,
     agents: &mut [A],
