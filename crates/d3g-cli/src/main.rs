@@ -4,7 +4,10 @@
 //! 1 error (bad usage, bad scenario, I/O), 2 the solver did not converge (files still
 //! written).
 
+mod demo_io;
 mod io;
+mod learn_cmd;
+mod learned;
 mod load;
 mod output;
 mod plot;
@@ -28,6 +31,15 @@ enum Command {
     Solve(solve::SolveArgs),
     /// List the built-in scenarios.
     Scenarios,
+    /// Generate demonstrations from a scenario's true parameters and write them to a file
+    /// (.csv, .json, .npy or .npz).
+    Demo(learn_cmd::DemoArgs),
+    /// Learn every robot's parameters from demonstrations (paper Algorithm 1), starting from
+    /// the scenario's `init` values; write the learned values, history and plots.
+    Learn(learn_cmd::LearnArgs),
+    /// The main job in one command: generate demonstrations, learn from them, print true vs
+    /// learned parameters and write everything into out/<scenario>.
+    Run(learn_cmd::RunArgs),
 }
 
 /// Exit code when a solver stopped without converging.
@@ -43,10 +55,25 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 ExitCode::from(NOT_CONVERGED)
             })
         }
+        Command::Demo(args) => {
+            learn_cmd::run_demo(&args)?;
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Learn(args) => Ok(converged(learn_cmd::run_learn(&args)?)),
+        Command::Run(args) => Ok(converged(learn_cmd::run_run(&args)?)),
         Command::Scenarios => {
             list_scenarios();
             Ok(ExitCode::SUCCESS)
         }
+    }
+}
+
+/// Exit code 0 if every solve converged, else [`NOT_CONVERGED`].
+fn converged(ok: bool) -> ExitCode {
+    if ok {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(NOT_CONVERGED)
     }
 }
 

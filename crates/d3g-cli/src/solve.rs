@@ -30,7 +30,7 @@ impl From<SolverArg> for SolverKind {
     }
 }
 
-fn positive_finite(s: &str) -> Result<f64, String> {
+pub(crate) fn positive_finite(s: &str) -> Result<f64, String> {
     match s.parse::<f64>() {
         Ok(v) if v.is_finite() && v > 0.0 => Ok(v),
         Ok(_) => Err("must be a positive finite number".into()),
@@ -38,7 +38,7 @@ fn positive_finite(s: &str) -> Result<f64, String> {
     }
 }
 
-fn at_least_one(s: &str) -> Result<usize, String> {
+pub(crate) fn at_least_one(s: &str) -> Result<usize, String> {
     match s.parse::<usize>() {
         Ok(0) => Err("must be at least 1".into()),
         Ok(v) => Ok(v),
