@@ -540,7 +540,20 @@ fn history_table(game: &Game, history: &[IterationRecord]) -> (Vec<String>, Vec<
 /// At most this many demonstrations are drawn in `fit.png`.
 const FIT_DEMOS: usize = 4;
 
-/// Forward solves of the first `count` demonstrations' games at parameters `thetas`.
+/// Unknowns `z_i = (x^1..x^T, u^0..u^{T-1}, λ = 0)` from a demonstration: a warm start near
+/// the equilibrium when the parameters fit.
+fn warm_from(demo: &Demo, layout: &d3g::game::Layout) -> Vec<Vec<f64>> {
+    (0..demo.states.len())
+        .map(|i| {
+            let mut z = demo.xi(layout, i);
+            z.resize(layout.size(i), 0.0);
+            z
+        })
+        .collect()
+}
+
+/// Forward solves of the first `count` demonstrations' games at parameters `thetas`, each
+/// warm-started from its demonstration, and cold-started if that does not converge.
 fn fit_solutions(
     game: &Game,
     demos: &[Demo],
@@ -550,13 +563,22 @@ fn fit_solutions(
 ) -> Result<Vec<(Vec<Trajectory>, Status)>> {
     let mut g = game.clone();
     g.set_thetas(thetas);
+    let layout = g.layout();
     demos
         .iter()
         .take(count)
         .map(|d| {
             let gd = d.game_for(&g);
-            let sol = forward::solve(&gd, settings, None)
+            let warm = warm_from(d, &layout);
+            let mut sol = forward::solve(&gd, settings, Some(&warm))
                 .map_err(|e| anyhow!("forward solve at the learned parameters: {e}"))?;
+            if !sol.status.is_converged() {
+                if let Ok(cold) = forward::solve(&gd, settings, None) {
+                    if cold.status.is_converged() || cold.residual < sol.residual {
+                        sol = cold;
+                    }
+                }
+            }
             Ok((trajectories(&gd, &sol), sol.status))
         })
         .collect()
