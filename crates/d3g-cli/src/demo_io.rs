@@ -690,6 +690,13 @@ fn npy_array<R: std::io::Read>(
             shape_text(&shape)
         ));
     }
+    let elements = shape.iter().try_fold(1u64, |a, &b| a.checked_mul(b));
+    let Some(elements) = elements.filter(|&e| e <= isize::MAX as u64 / 8) else {
+        return Err(format!(
+            "array `{name}` has shape {}, too large to be read",
+            shape_text(&shape)
+        ));
+    };
     let dtype = npy.dtype().descr();
     let order = npy.order();
     let reader = npy
@@ -698,6 +705,13 @@ fn npy_array<R: std::io::Read>(
     let data: Vec<f64> = reader.collect::<std::io::Result<_>>().map_err(|e| {
         format!("array `{name}`: cannot read the data ({e}); is the file truncated?")
     })?;
+    if data.len() as u64 != elements {
+        return Err(format!(
+            "array `{name}` has {} numbers, its shape {} needs {elements}; is the file truncated?",
+            data.len(),
+            shape_text(&shape)
+        ));
+    }
     let data = if order == npyz::Order::Fortran {
         fortran_to_c(&data, &shape)
     } else {
