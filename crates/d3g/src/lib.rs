@@ -8,6 +8,7 @@
 #![allow(clippy::needless_range_loop)]
 
 pub mod backward;
+pub mod baselines;
 pub mod bench;
 pub mod cost;
 pub mod demo;
