@@ -228,6 +228,7 @@ pub struct Learner {
     games: Vec<Game>,
     warm: Vec<Option<Vec<Vec<f64>>>>,
     workspaces: Vec<BackwardWorkspace>,
+    forward_ws: Vec<forward::ForwardWorkspace>,
     kkt: Kkt,
     /// Settings.
     pub settings: LearnSettings,
@@ -257,6 +258,9 @@ impl Learner {
             games,
             warm: vec![None; n],
             workspaces: (0..n).map(|_| BackwardWorkspace::default()).collect(),
+            forward_ws: (0..n)
+                .map(|_| forward::ForwardWorkspace::default())
+                .collect(),
             kkt: Kkt::default(),
             settings,
         })
@@ -306,7 +310,12 @@ impl Learner {
             self.games[d].set_thetas(thetas);
             let game = &self.games[d];
             let t0 = Instant::now();
-            let sol = forward::solve(game, &self.settings.forward, self.warm[d].as_deref())?;
+            let sol = forward::solve_with(
+                game,
+                &self.settings.forward,
+                self.warm[d].as_deref(),
+                &mut self.forward_ws[d],
+            )?;
             eval.forward_seconds += t0.elapsed().as_secs_f64();
             eval.traffic.add(&sol.traffic);
             if sol.status != Status::Converged {

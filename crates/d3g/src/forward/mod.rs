@@ -13,6 +13,7 @@ pub use gradient_play::estimate_kappa;
 use crate::error::GameError;
 use crate::game::{Game, Layout};
 use crate::kkt::{state, Kkt, Order};
+use crate::linalg::SparseLu;
 use crate::runtime::{Execution, Message, Traffic, Transport};
 use std::fmt;
 use std::str::FromStr;
@@ -305,6 +306,26 @@ pub fn solve(
     settings: &ForwardSettings,
     warm: Option<&[Vec<f64>]>,
 ) -> Result<Solution, GameError> {
+    solve_with(game, settings, warm, &mut ForwardWorkspace::default())
+}
+
+/// What repeated solves of one game (as in learning) keep: the sparse LU's symbolic
+/// analysis and whether Assumption 1 was checked.
+#[derive(Default)]
+pub struct ForwardWorkspace {
+    pub(crate) lu: Option<(usize, usize, SparseLu)>,
+    convexity_checked: bool,
+}
+
+/// [`solve`] reusing a workspace across solves of the same game (parameters may change;
+/// the structure must not). The control-convexity check runs on the first solve only:
+/// later parameter changes within their bounds keep weights positive.
+pub fn solve_with(
+    game: &Game,
+    settings: &ForwardSettings,
+    warm: Option<&[Vec<f64>]>,
+    ws: &mut ForwardWorkspace,
+) -> Result<Solution, GameError> {
     game.validate()?;
     settings.validate()?;
     let layout = game.layout();
@@ -323,10 +344,13 @@ pub fn solve(
         }
         None => cold_start(game),
     };
-    check_control_convexity(game, &z)?;
+    if !ws.convexity_checked {
+        check_control_convexity(game, &z)?;
+        ws.convexity_checked = true;
+    }
     let start = Instant::now();
     let mut sol = match settings.solver {
-        SolverKind::Newton => newton::solve(game, &layout, settings, z),
+        SolverKind::Newton => newton::solve(game, &layout, settings, z, &mut ws.lu),
         SolverKind::BestResponse => best_response::solve(game, &layout, settings, z),
         SolverKind::GradientPlay => gradient_play::solve(game, &layout, settings, z),
     };

@@ -16,12 +16,25 @@ pub(super) fn solve(
     layout: &Layout,
     s: &ForwardSettings,
     z: Vec<Vec<f64>>,
+    cache: &mut Option<(usize, usize, SparseLu)>,
 ) -> Solution {
     let start = z.clone();
     let mut kkt = Kkt::default();
     kkt.evaluate(game, layout, &z, Order::Full);
-    let (rows, cols) = kkt.pattern(game, layout);
-    let lu = match SparseLu::new(layout.total, &rows, &cols) {
+    // Reuse the symbolic analysis when the pattern (size and entry count) is the same.
+    let nnz: usize = kkt
+        .robots
+        .iter()
+        .map(|r| r.a_own.len() + r.a_nbr.iter().map(|t| t.len()).sum::<usize>())
+        .sum();
+    let lu = match cache.take() {
+        Some((n, e, lu)) if n == layout.total && e == nnz => Ok(lu),
+        _ => {
+            let (rows, cols) = kkt.pattern(game, layout);
+            SparseLu::new(layout.total, &rows, &cols)
+        }
+    };
+    let lu = match lu {
         Ok(lu) => lu,
         Err(_) => {
             return finish(
@@ -109,6 +122,7 @@ pub(super) fn solve(
         status = Status::MaxIterations;
     }
     let iters = w.iters;
+    *cache = Some((layout.total, nnz, w.lu));
     finish(
         game,
         layout,
