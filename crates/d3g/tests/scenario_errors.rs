@@ -161,7 +161,7 @@ fn builtin_lq_formation_is_the_specified_lq_game() {
 fn builtin_unicycle_crossing_learns_weights_and_accel_gain() {
     let s = scenario::builtin("unicycle-crossing").unwrap().unwrap();
     let g = &s.game;
-    assert_eq!((g.robots.len(), g.horizon, g.dt), (4, 40, 0.1));
+    assert_eq!((g.robots.len(), g.horizon, g.dt), (4, 60, 0.1));
     assert_eq!(g.graph.edge_count(), 6);
     assert_eq!(g.obstacles.len(), 1);
     let ob = g.obstacles[0];
