@@ -554,8 +554,8 @@ impl Learner {
     }
 }
 
-/// Per-robot projected GD or Adam state.
-struct Optimizer {
+/// Per-robot projected GD or Adam state (shared with the GT-IRL baseline).
+pub(crate) struct Optimizer {
     kind: OptimizerKind,
     m1: Vec<Vec<f64>>,
     m2: Vec<Vec<f64>>,
@@ -563,7 +563,7 @@ struct Optimizer {
 }
 
 impl Optimizer {
-    fn new(kind: OptimizerKind, theta: &[Vec<f64>]) -> Self {
+    pub(crate) fn new(kind: OptimizerKind, theta: &[Vec<f64>]) -> Self {
         let zeros: Vec<Vec<f64>> = theta.iter().map(|t| vec![0.0; t.len()]).collect();
         Optimizer {
             kind,
@@ -575,7 +575,13 @@ impl Optimizer {
 
     /// Updates θ in place (learnable parameters only, projected onto their bounds);
     /// returns the largest relative change.
-    fn step(&mut self, game: &Game, theta: &mut [Vec<f64>], grads: &[Vec<f64>], lr: f64) -> f64 {
+    pub(crate) fn step(
+        &mut self,
+        game: &Game,
+        theta: &mut [Vec<f64>],
+        grads: &[Vec<f64>],
+        lr: f64,
+    ) -> f64 {
         self.t += 1;
         let (b1, b2, eps) = (0.9, 0.999, 1e-8);
         let mut change: f64 = 0.0;

@@ -31,6 +31,7 @@ use crate::error::GameError;
 use crate::forward::{self, ForwardSettings, SolverKind, Status};
 use crate::game::{Game, Layout};
 use crate::kkt::{state, Kkt, Order};
+use crate::learn::Optimizer;
 use crate::learn::{LossWeights, OptimizerKind, StopReason};
 use crate::linalg::SparseLu;
 use crate::scalar::{jacobian, Dual64};
@@ -697,54 +698,4 @@ fn loss_gradient(
             g
         })
         .collect()
-}
-
-/// Projected GD or Adam on every learnable parameter (the rule of [`crate::learn`]).
-struct Optimizer {
-    kind: OptimizerKind,
-    m1: Vec<Vec<f64>>,
-    m2: Vec<Vec<f64>>,
-    t: i32,
-}
-
-impl Optimizer {
-    fn new(kind: OptimizerKind, theta: &[Vec<f64>]) -> Self {
-        let zeros: Vec<Vec<f64>> = theta.iter().map(|t| vec![0.0; t.len()]).collect();
-        Optimizer {
-            kind,
-            m1: zeros.clone(),
-            m2: zeros,
-            t: 0,
-        }
-    }
-
-    /// Updates θ in place; returns the largest relative change.
-    fn step(&mut self, game: &Game, theta: &mut [Vec<f64>], grads: &[Vec<f64>], lr: f64) -> f64 {
-        self.t += 1;
-        let (b1, b2, eps) = (0.9, 0.999, 1e-8);
-        let mut change: f64 = 0.0;
-        for (i, r) in game.robots.iter().enumerate() {
-            for (k, p) in r.params.iter().enumerate() {
-                if !p.learnable {
-                    continue;
-                }
-                let g = grads[i][k];
-                let dir = match self.kind {
-                    OptimizerKind::Gd => g,
-                    OptimizerKind::Adam => {
-                        self.m1[i][k] = b1 * self.m1[i][k] + (1.0 - b1) * g;
-                        self.m2[i][k] = b2 * self.m2[i][k] + (1.0 - b2) * g * g;
-                        let mh = self.m1[i][k] / (1.0 - b1.powi(self.t));
-                        let vh = self.m2[i][k] / (1.0 - b2.powi(self.t));
-                        mh / (vh.sqrt() + eps)
-                    }
-                };
-                let old = theta[i][k];
-                let new = (old - lr * dir).clamp(p.lower, p.upper);
-                change = change.max((new - old).abs() / old.abs().max(1.0));
-                theta[i][k] = new;
-            }
-        }
-        change
-    }
 }
