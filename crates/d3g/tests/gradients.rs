@@ -142,6 +142,8 @@ fn nonlinear_gradients_including_dynamics_parameter_match_finite_differences() {
 #[test]
 fn network_flow_gradients_match_finite_differences_on_a_small_game() {
     check_gradients(&common::lq_game(2, 3), &[BackwardKind::NetworkFlow]);
+    // The nonlinear game (barriers, dynamics parameter) at a short horizon.
+    check_gradients(&common::unicycle_game(3), &[BackwardKind::NetworkFlow]);
     // Unpreconditioned, the flow needs ~1e6 rounds even on this 2-robot, 1-step game.
     check_gradients(&common::small_lq(), &[BackwardKind::NetworkFlowPlain]);
 }
