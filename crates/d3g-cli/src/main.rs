@@ -4,6 +4,7 @@
 //! 1 error (bad usage, bad scenario, I/O), 2 the solver did not converge (files still
 //! written).
 
+mod bench;
 mod demo_io;
 mod io;
 mod learn_cmd;
@@ -40,6 +41,8 @@ enum Command {
     /// The main job in one command: generate demonstrations, learn from them, print true vs
     /// learned parameters and write everything into out/<scenario>.
     Run(learn_cmd::RunArgs),
+    /// Benchmarks: forward-solve and learning-iteration time against the number of robots.
+    Bench(bench::BenchArgs),
 }
 
 /// Exit code when a solver stopped without converging.
@@ -54,6 +57,10 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             } else {
                 ExitCode::from(NOT_CONVERGED)
             })
+        }
+        Command::Bench(args) => {
+            bench::run(&args)?;
+            Ok(ExitCode::SUCCESS)
         }
         Command::Demo(args) => {
             learn_cmd::run_demo(&args)?;

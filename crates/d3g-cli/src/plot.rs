@@ -214,6 +214,145 @@ pub fn plot_loss(path: &Path, series: &[(String, Vec<f64>)], title: &str) -> Res
     render(path, &LossFigure { series, title })
 }
 
+/// A log-log chart: one line with markers per series of `(x, y)` points, legend in the
+/// lower right (where growing timings leave room); ticks on the x axis at the series' x
+/// values. Non-positive or non-finite points are left out. An optional
+/// `reference` draws a dashed horizontal line at `y` with its label in the legend. Writes a
+/// `.png` or `.svg`.
+pub fn plot_loglog(path: &Path, chart: &LogLogChart<'_>) -> Result<()> {
+    render(path, chart)
+}
+
+/// Ticks of a logarithmic axis on `[lo, hi]`: 1, 2 and 5 times the powers of ten (every
+/// integer multiple when that gives fewer than four).
+fn log_ticks(lo: f64, hi: f64) -> Vec<f64> {
+    let ticks = |mults: &[f64]| -> Vec<f64> {
+        let (a, b) = (lo.log10().floor() as i32, hi.log10().ceil() as i32);
+        (a..=b)
+            .flat_map(|k| mults.iter().map(move |m| m * 10f64.powi(k)))
+            .filter(|v| (lo..=hi).contains(v))
+            .collect()
+    };
+    let t = ticks(&[1.0, 2.0, 5.0]);
+    if t.len() >= 4 || !(lo > 0.0 && hi > lo) {
+        t
+    } else {
+        ticks(&[1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 9.0])
+    }
+}
+
+/// A tick label: up to three significant digits, plain between 1e-3 and 1e5, else
+/// scientific.
+fn short_number(v: f64) -> String {
+    if v == 0.0 || !v.is_finite() {
+        return format!("{v}");
+    }
+    if (1e-3..1e5).contains(&v.abs()) {
+        let digits = (2 - v.abs().log10().floor() as i32).max(0) as usize;
+        let s = format!("{v:.digits$}");
+        if s.contains('.') {
+            s.trim_end_matches('0').trim_end_matches('.').to_string()
+        } else {
+            s
+        }
+    } else {
+        format!("{v:.0e}")
+    }
+}
+
+/// What [`plot_loglog`] draws.
+pub struct LogLogChart<'a> {
+    /// Title above the chart.
+    pub title: &'a str,
+    /// x-axis label.
+    pub x_desc: &'a str,
+    /// y-axis label.
+    pub y_desc: &'a str,
+    /// `(label, points)` per line.
+    pub series: &'a [(String, Vec<(f64, f64)>)],
+    /// A dashed horizontal reference line `(y, label)`.
+    pub reference: Option<(f64, &'a str)>,
+}
+
+impl Figure for LogLogChart<'_> {
+    fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> DrawResult<DB> {
+        root.fill(&WHITE)?;
+        let ok = |p: &&(f64, f64)| p.0.is_finite() && p.0 > 0.0 && p.1.is_finite() && p.1 > 0.0;
+        let points = || self.series.iter().flat_map(|(_, v)| v.iter().filter(ok));
+        let span = |vals: Vec<f64>, pad: f64| {
+            let lo = vals.iter().copied().fold(f64::INFINITY, f64::min);
+            let hi = vals.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+            if lo <= hi {
+                (lo / pad, hi * pad)
+            } else {
+                (1.0, 10.0)
+            }
+        };
+        let (x0, x1) = span(points().map(|p| p.0).collect(), 1.15);
+        let mut ys: Vec<f64> = points().map(|p| p.1).collect();
+        if let Some((y, _)) = self.reference {
+            ys.push(y);
+        }
+        let (y0, y1) = span(ys, 2.0);
+        let mut xticks: Vec<f64> = points().map(|p| p.0).collect();
+        xticks.sort_by(f64::total_cmp);
+        xticks.dedup();
+        let mut chart = ChartBuilder::on(root)
+            .caption(self.title, (FONT, 26))
+            .margin(15)
+            .x_label_area_size(50)
+            .y_label_area_size(80)
+            .build_cartesian_2d(
+                (x0..x1).log_scale().with_key_points(xticks),
+                (y0..y1).log_scale().with_key_points(log_ticks(y0, y1)),
+            )?;
+        chart
+            .configure_mesh()
+            .x_desc(self.x_desc)
+            .y_desc(self.y_desc)
+            .axis_desc_style((FONT, 18))
+            .label_style((FONT, 15))
+            .x_labels(20)
+            .y_labels(40)
+            .x_label_formatter(&|v| short_number(*v))
+            .y_label_formatter(&|v| short_number(*v))
+            .light_line_style(RGBColor(238, 238, 238))
+            .bold_line_style(RGBColor(215, 215, 215))
+            .draw()?;
+        if let Some((y, label)) = self.reference {
+            let style = BLACK.mix(0.6).stroke_width(2);
+            chart
+                .draw_series(std::iter::once(DashedPathElement::new(
+                    vec![(x0, y), (x1, y)],
+                    8,
+                    6,
+                    style,
+                )))?
+                .label(label)
+                .legend(move |(x, y)| {
+                    DashedPathElement::new(vec![(x, y), (x + 24, y)], 6, 4, style)
+                });
+        }
+        for (k, (label, values)) in self.series.iter().enumerate() {
+            let style = color(k).stroke_width(2);
+            let pts: Vec<(f64, f64)> = values.iter().filter(ok).copied().collect();
+            chart.draw_series(pts.iter().map(|&p| Circle::new(p, 4, style.filled())))?;
+            chart
+                .draw_series(LineSeries::new(pts, style))?
+                .label(label.as_str())
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], style));
+        }
+        chart
+            .configure_series_labels()
+            .label_font((FONT, 16))
+            .background_style(WHITE.mix(0.85))
+            .border_style(RGBColor(180, 180, 180))
+            .position(SeriesLabelPosition::LowerRight)
+            .draw()?;
+        Ok(())
+    }
+}
+
 /// Axis-aligned bounds of everything in the scene.
 fn scene_bounds(scene: &Scene) -> Option<[f64; 4]> {
     let mut b = [
@@ -634,6 +773,21 @@ impl Figure for LossFigure<'_> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn log_ticks_are_1_2_5() {
+        assert_eq!(log_ticks(0.015, 0.6), vec![0.02, 0.05, 0.1, 0.2, 0.5]);
+        assert_eq!(log_ticks(1.5, 4.5).len(), 3);
+    }
+
+    #[test]
+    fn short_numbers() {
+        assert_eq!(short_number(3.0), "3");
+        assert_eq!(short_number(0.02), "0.02");
+        assert_eq!(short_number(0.125), "0.125");
+        assert_eq!(short_number(48.0), "48");
+        assert_eq!(short_number(2e-5), "2e-5");
+    }
 
     #[test]
     fn footprint_steps_cover_start_thirds_and_end() {

@@ -107,6 +107,12 @@ pub struct ForwardRow {
     pub residual: f64,
     /// Messages per robot (distributed solvers).
     pub messages_per_robot: f64,
+    /// Payload bytes sent per robot (distributed solvers).
+    pub bytes_per_robot: f64,
+    /// Timed runs (fewer than asked for when over the time budget).
+    pub runs: usize,
+    /// Unknowns of the joint KKT system (states, controls, co-states of all robots).
+    pub unknowns: usize,
 }
 
 /// Times cold-start forward solves of [`grid_game`] (`repeats` runs, median reported).
@@ -117,6 +123,21 @@ pub fn forward_solve(
     solver: SolverKind,
     max_iters: usize,
     repeats: usize,
+) -> ForwardRow {
+    forward_solve_within(model, m, horizon, solver, max_iters, repeats, f64::INFINITY)
+}
+
+/// Like [`forward_solve`], but stops repeating once the runs so far took more than
+/// `budget` seconds in total (at least one run is always made; [`ForwardRow::runs`] says
+/// how many were).
+pub fn forward_solve_within(
+    model: &str,
+    m: usize,
+    horizon: usize,
+    solver: SolverKind,
+    max_iters: usize,
+    repeats: usize,
+    budget: f64,
 ) -> ForwardRow {
     let game = grid_game(model, m, horizon);
     let settings = ForwardSettings {
@@ -130,17 +151,23 @@ pub fn forward_solve(
         let sol = solve(&game, &settings, None).expect("valid benchmark game");
         samples.push(t.elapsed().as_secs_f64());
         last = Some(sol);
+        if samples.iter().sum::<f64>() > budget {
+            break;
+        }
     }
     let sol = last.expect("at least one run");
     ForwardRow {
         solver: solver.name(),
         robots: m,
         horizon,
+        runs: samples.len(),
         time: Timing::from_samples(samples),
         iterations: sol.iterations,
         status: sol.status,
         residual: sol.residual,
         messages_per_robot: sol.traffic.messages as f64 / m as f64,
+        bytes_per_robot: sol.traffic.bytes as f64 / m as f64,
+        unknowns: game.layout().total,
     }
 }
 
@@ -161,16 +188,31 @@ pub struct LearnRow {
     pub forward_median: f64,
     /// Backward part incl. KKT evaluation (median, s).
     pub backward_median: f64,
+    /// Forward status of the last iteration.
+    pub forward_status: Status,
     /// Backward status of the last iteration.
     pub backward_status: Status,
     /// Backward rounds of the last iteration.
     pub backward_rounds: usize,
+    /// Backward relative residual `||A X − R||∞ / max(1, ||R||∞)` of the last iteration.
+    pub backward_residual: f64,
     /// Messages per robot per iteration.
     pub messages_per_robot: f64,
+    /// Payload bytes sent per robot per iteration.
+    pub bytes_per_robot: f64,
+    /// Timed iterations (fewer than asked for when over the time budget).
+    pub runs: usize,
+    /// Unknowns of the joint KKT system (rows of `A`).
+    pub unknowns: usize,
+    /// Right-hand sides of the backward solve: 1 for `full` (one adjoint), the number of
+    /// learnable parameters of all robots for `local` (sensitivities `dz/dθ`).
+    pub rhs_columns: usize,
 }
 
-/// Times learning iterations on [`grid_game`] with one demonstration: warm-started
-/// `newton` forward solve, then the backward solve; the first (cold) iteration is not timed.
+/// Times learning iterations on [`grid_game`] with one demonstration (generated from the
+/// true parameters with noise σ = 0.01, evaluated at them, each timed iteration moving the
+/// first parameter slightly): warm-started `newton` forward solve, then the backward solve.
+/// The first (cold) iteration is not timed; for `network-flow` it is a forward solve only.
 pub fn learning_iteration(
     model: &str,
     m: usize,
@@ -179,6 +221,32 @@ pub fn learning_iteration(
     mode: GradientMode,
     max_rounds: usize,
     repeats: usize,
+) -> LearnRow {
+    learning_iteration_within(
+        model,
+        m,
+        horizon,
+        backward,
+        mode,
+        max_rounds,
+        repeats,
+        f64::INFINITY,
+    )
+}
+
+/// Like [`learning_iteration`], but stops repeating once the timed iterations so far took
+/// more than `budget` seconds in total (at least one is always timed; [`LearnRow::runs`]
+/// says how many were).
+#[allow(clippy::too_many_arguments)]
+pub fn learning_iteration_within(
+    model: &str,
+    m: usize,
+    horizon: usize,
+    backward: BackwardKind,
+    mode: GradientMode,
+    max_rounds: usize,
+    repeats: usize,
+    budget: f64,
 ) -> LearnRow {
     let truth = grid_game(model, m, horizon);
     let demos = generate(
@@ -203,7 +271,16 @@ pub fn learning_iteration(
     };
     let mut learner = Learner::new(&truth, demos, settings).expect("learner");
     let mut theta: Vec<Vec<f64>> = truth.thetas();
-    let _ = learner.evaluate(&theta).expect("cold iteration");
+    if matches!(
+        backward,
+        BackwardKind::NetworkFlow | BackwardKind::NetworkFlowPlain
+    ) {
+        // Its cost is all in the rounds (the same in every iteration): warm up only the
+        // forward solve rather than pay for an untimed backward solve as well.
+        let _ = learner.loss(&theta).expect("cold forward solve");
+    } else {
+        let _ = learner.evaluate(&theta).expect("cold iteration");
+    }
     let (mut tot, mut fw, mut bw) = (Vec::new(), Vec::new(), Vec::new());
     let mut last = None;
     for k in 0..repeats.max(1) {
@@ -217,18 +294,35 @@ pub fn learning_iteration(
         fw.push(e.forward_seconds);
         bw.push(e.backward_seconds);
         last = Some(e);
+        if tot.iter().sum::<f64>() > budget {
+            break;
+        }
     }
     let e = last.expect("one run");
+    let learnable: usize = truth
+        .robots
+        .iter()
+        .map(|r| r.params.iter().filter(|p| p.learnable).count())
+        .sum();
     LearnRow {
         backward: backward.name(),
         mode: mode.to_string(),
         robots: m,
         horizon,
+        runs: tot.len(),
         total: Timing::from_samples(tot),
         forward_median: Timing::from_samples(fw).median,
         backward_median: Timing::from_samples(bw).median,
+        forward_status: e.forward_status,
         backward_status: e.backward_status,
         backward_rounds: e.backward_rounds,
+        backward_residual: e.backward_residual,
         messages_per_robot: e.traffic.messages as f64 / m as f64,
+        bytes_per_robot: e.traffic.bytes as f64 / m as f64,
+        unknowns: truth.layout().total,
+        rhs_columns: match mode {
+            GradientMode::Full => 1,
+            GradientMode::Local => learnable,
+        },
     }
 }

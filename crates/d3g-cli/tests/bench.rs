@@ -1,0 +1,301 @@
+//! `d3g bench forward` and `d3g bench learn` on tiny sizes: the files they write, their
+//! headers and row counts. No test here asserts a wall-clock time.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn d3g(args: &[&str], cwd: &Path) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_d3g"))
+        .args(args)
+        .current_dir(cwd)
+        .output()
+        .expect("run d3g")
+}
+
+fn scratch(name: &str) -> PathBuf {
+    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("d3g-bench-{name}"));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+fn text(bytes: &[u8]) -> String {
+    String::from_utf8_lossy(bytes).into_owned()
+}
+
+/// Runs `d3g args…` in `dir` and insists on exit code 0.
+fn run_ok(args: &[&str], dir: &Path) -> String {
+    let out = d3g(args, dir);
+    assert_eq!(
+        out.status.code(),
+        Some(0),
+        "stdout: {}\nstderr: {}",
+        text(&out.stdout),
+        text(&out.stderr)
+    );
+    text(&out.stdout)
+}
+
+/// The header and the data rows of a CSV file.
+fn read_csv(path: &Path) -> (Vec<String>, Vec<Vec<String>>) {
+    let mut r = csv::Reader::from_path(path).unwrap_or_else(|e| panic!("{path:?}: {e}"));
+    let header = r.headers().unwrap().iter().map(String::from).collect();
+    let rows = r
+        .records()
+        .map(|rec| rec.unwrap().iter().map(String::from).collect())
+        .collect();
+    (header, rows)
+}
+
+fn column<'a>(header: &[String], rows: &'a [Vec<String>], name: &str) -> Vec<&'a str> {
+    let k = header
+        .iter()
+        .position(|h| h == name)
+        .unwrap_or_else(|| panic!("no column {name} in {header:?}"));
+    rows.iter().map(|r| r[k].as_str()).collect()
+}
+
+fn assert_nonempty(path: &Path) {
+    let len = std::fs::metadata(path)
+        .unwrap_or_else(|e| panic!("{path:?}: {e}"))
+        .len();
+    assert!(len > 0, "{path:?} is empty");
+}
+
+/// The machine description and the rows in a benchmark JSON file.
+fn check_json(path: &Path, rows: usize) {
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
+    let machine = &v["machine"];
+    assert!(machine["nproc"].as_u64().unwrap() >= 1, "{machine}");
+    assert!(
+        machine["date_utc"].as_str().unwrap().ends_with('Z'),
+        "{machine}"
+    );
+    assert!(machine.get("cpu").is_some(), "{machine}");
+    assert_eq!(v["rows"].as_array().unwrap().len(), rows, "{v}");
+}
+
+#[test]
+fn bench_forward_writes_csv_json_and_plots() {
+    let dir = scratch("forward");
+    let out = dir.join("bench");
+    let stdout = run_ok(
+        &[
+            "bench",
+            "forward",
+            "--robots",
+            "3",
+            "--horizon",
+            "10",
+            "--repeats",
+            "1",
+            "--out",
+            out.to_str().unwrap(),
+        ],
+        &dir,
+    );
+    let (header, rows) = read_csv(&out.join("forward.csv"));
+    assert_eq!(
+        header,
+        [
+            "solver",
+            "robots",
+            "horizon",
+            "median_s",
+            "min_s",
+            "max_s",
+            "iterations",
+            "status",
+            "residual",
+            "messages_per_robot",
+            "runs"
+        ]
+    );
+    // One row per solver at the one size.
+    assert_eq!(rows.len(), 3, "{rows:?}");
+    let mut solvers = column(&header, &rows, "solver");
+    solvers.sort_unstable();
+    assert_eq!(solvers, ["best-response", "gradient-play", "newton"]);
+    assert!(column(&header, &rows, "robots").iter().all(|&r| r == "3"));
+    assert!(column(&header, &rows, "horizon").iter().all(|&h| h == "10"));
+    for t in column(&header, &rows, "median_s") {
+        let t: f64 = t.parse().unwrap();
+        assert!(t.is_finite() && t >= 0.0, "{t}");
+    }
+    let statuses = column(&header, &rows, "status");
+    let k = column(&header, &rows, "solver")
+        .iter()
+        .position(|&s| s == "newton")
+        .unwrap();
+    assert_eq!(statuses[k], "converged", "{rows:?}");
+    check_json(&out.join("forward.json"), 3);
+    assert_nonempty(&out.join("forward.png"));
+    assert_nonempty(&out.join("forward.svg"));
+    for s in ["newton", "best-response", "gradient-play"] {
+        assert!(stdout.contains(s), "{stdout}");
+    }
+    assert!(stdout.contains("machine:"), "{stdout}");
+}
+
+#[test]
+fn bench_learn_writes_csv_json_and_plots() {
+    let dir = scratch("learn");
+    let out = dir.join("bench");
+    let stdout = run_ok(
+        &[
+            "bench",
+            "learn",
+            "--robots",
+            "3",
+            "--horizon",
+            "10",
+            "--out",
+            out.to_str().unwrap(),
+        ],
+        &dir,
+    );
+    let (header, rows) = read_csv(&out.join("learn.csv"));
+    assert_eq!(
+        header,
+        [
+            "backward",
+            "mode",
+            "robots",
+            "horizon",
+            "total_median_s",
+            "total_min_s",
+            "total_max_s",
+            "forward_median_s",
+            "backward_median_s",
+            "forward_status",
+            "backward_status",
+            "backward_rounds",
+            "backward_residual",
+            "backward_per_round_s",
+            "messages_per_robot",
+            "unknowns",
+            "rhs_columns",
+            "runs"
+        ]
+    );
+    // Four backward solvers × two gradient modes at the one size.
+    assert_eq!(rows.len(), 8, "{rows:?}");
+    let backward = column(&header, &rows, "backward");
+    let modes = column(&header, &rows, "mode");
+    for b in [
+        "direct",
+        "block-jacobi",
+        "network-flow",
+        "network-flow-plain",
+    ] {
+        for g in ["local", "full"] {
+            assert!(
+                backward.iter().zip(&modes).any(|(&x, &y)| x == b && y == g),
+                "{b}/{g} missing: {rows:?}"
+            );
+        }
+    }
+    let status = column(&header, &rows, "backward_status");
+    let rounds = column(&header, &rows, "backward_rounds");
+    for (k, b) in backward.iter().enumerate() {
+        if *b == "direct" {
+            assert_eq!(status[k], "converged", "{rows:?}");
+            assert_eq!(rounds[k], "0");
+        }
+    }
+    check_json(&out.join("learn.json"), 8);
+    assert_nonempty(&out.join("learn.png"));
+    assert_nonempty(&out.join("learn.svg"));
+    assert!(stdout.contains("target (DESIGN.md"), "{stdout}");
+}
+
+#[test]
+fn bench_learn_skips_network_flow_above_its_size_limit() {
+    let dir = scratch("learn-skip");
+    let out = dir.join("bench");
+    let stdout = run_ok(
+        &[
+            "bench",
+            "learn",
+            "--robots",
+            "3",
+            "--horizon",
+            "5",
+            "--repeats",
+            "1",
+            "--backward",
+            "network-flow,direct",
+            "--modes",
+            "full",
+            "--network-flow-max-robots",
+            "2",
+            "--out",
+            out.to_str().unwrap(),
+        ],
+        &dir,
+    );
+    let (header, rows) = read_csv(&out.join("learn.csv"));
+    assert_eq!(column(&header, &rows, "backward"), ["direct"]);
+    assert!(
+        stdout.contains("skipped: network-flow only up to 2 robots"),
+        "{stdout}"
+    );
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("learn.json")).unwrap()).unwrap();
+    assert_eq!(v["skipped"].as_array().unwrap().len(), 1, "{v}");
+}
+
+#[test]
+fn bench_refuses_unknown_names() {
+    let dir = scratch("bad");
+    for args in [
+        &["bench", "forward", "--solvers", "simplex"][..],
+        &["bench", "forward", "--model", "tank"][..],
+        &["bench", "learn", "--backward", "cholesky"][..],
+        &["bench", "forward", "--robots", "1"][..],
+    ] {
+        let out = d3g(args, &dir);
+        assert_eq!(out.status.code(), Some(1), "{args:?}");
+        assert!(!text(&out.stderr).is_empty(), "{args:?}");
+    }
+}
+
+#[test]
+fn bench_forward_skips_larger_sizes_over_budget() {
+    let dir = scratch("forward-budget");
+    let out = dir.join("bench");
+    // Any solve takes longer than a nanosecond: every size after the first is skipped.
+    let stdout = run_ok(
+        &[
+            "bench",
+            "forward",
+            "--robots",
+            "4,3",
+            "--horizon",
+            "5",
+            "--repeats",
+            "2",
+            "--solvers",
+            "newton",
+            "--budget",
+            "1e-9",
+            "--out",
+            out.to_str().unwrap(),
+        ],
+        &dir,
+    );
+    let (header, rows) = read_csv(&out.join("forward.csv"));
+    assert_eq!(column(&header, &rows, "robots"), ["3"]);
+    // The repeats stop once over budget too.
+    assert_eq!(column(&header, &rows, "runs"), ["1"]);
+    assert!(
+        stdout
+            .lines()
+            .any(|l| l.starts_with("newton") && l.contains("4 skipped: over budget")),
+        "{stdout}"
+    );
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("forward.json")).unwrap()).unwrap();
+    assert_eq!(v["skipped"][0]["robots"], 4, "{v}");
+}
