@@ -9,7 +9,7 @@ use crate::cost::{Agent, Coupling, DynTerm, TermContext};
 use crate::game::{Game, Layout, Robot};
 use crate::model::{DynModel, Kinematics};
 use crate::scalar::{
-    gradient, jacobian, second_derivatives, Dual64, HyperDual64, LocalDerivatives, Scalar,
+    gradient, jacobian, second_derivatives_cols, Dual64, HyperDual64, LocalDerivatives, Scalar,
 };
 
 /// Sparse entries `(row, col, value)`, duplicates summed. The emission order is fixed for a
@@ -65,8 +65,11 @@ pub enum Order {
     Residual,
     /// Residual, cost, `A_ii`, `A_ij` and `C_i` (second derivatives).
     Full,
-    /// As `Full`, but without the dynamics curvature `λᵀ∇²f` in `A` and `C` (same
-    /// pattern, those values zero): the Gauss–Newton matrix used to globalise Newton.
+    /// As `Full` without `C` (forward solves need only `A`): the parameter columns of the
+    /// local second derivatives are skipped.
+    Jacobian,
+    /// As `Jacobian`, but without the dynamics curvature `λᵀ∇²f` in `A` (same pattern,
+    /// those values zero): the Gauss–Newton matrix of iLQR.
     GaussNewton,
 }
 
@@ -258,8 +261,10 @@ pub fn evaluate_robot(
     out.a_nbr.resize_with(nbrs.len(), Triplets::default);
     out.a_nbr.iter_mut().for_each(Triplets::clear);
     out.c.clear();
-    if order != Order::Residual {
+    if order == Order::Full {
         out.c.resize(size * r, 0.0);
+    }
+    if order != Order::Residual {
         // The whole diagonal is in the pattern (first `size` entries), so that solvers can
         // regularise `A_ii + μ·D` without changing the symbolic factorisation.
         for k in 0..size {
@@ -352,10 +357,16 @@ pub fn evaluate_robot(
                         out.cost += v;
                         scatter_grad(&g, &scratch.targets, out);
                     }
-                    Order::Full | Order::GaussNewton => {
-                        second_derivatives(
+                    Order::Full | Order::Jacobian | Order::GaussNewton => {
+                        let cols = if order == Order::Full {
+                            scratch.at.len()
+                        } else {
+                            scratch.at.len() - 1 - term.params.len()
+                        };
+                        second_derivatives_cols(
                             &scratch.at,
                             rows,
+                            cols,
                             &mut scratch.hyper,
                             &mut scratch.local,
                             |v| term_value::<HyperDual64>(tr, &ctx, mi, mj, shape, v),
@@ -414,13 +425,19 @@ pub fn evaluate_robot(
                     out.residual[lrow + k] += scratch.f64_out[k] - x_next[k];
                 }
             }
-            Order::Full | Order::GaussNewton => {
+            Order::Full | Order::Jacobian | Order::GaussNewton => {
                 scratch.hyper_out.clear();
                 scratch.hyper_out.resize(n, HyperDual64::from(0.0));
                 let hyper_out = std::cell::RefCell::new(std::mem::take(&mut scratch.hyper_out));
-                second_derivatives(
+                let cols = if order == Order::Full {
+                    scratch.at.len()
+                } else {
+                    rows
+                };
+                second_derivatives_cols(
                     &scratch.at,
                     rows,
+                    cols,
                     &mut scratch.hyper,
                     &mut scratch.local,
                     |v| {
@@ -456,7 +473,9 @@ pub fn evaluate_robot(
                                 out.a_own.push(lrow + k, c, d);
                                 out.a_own.push(c, lrow + k, d);
                             }
-                            Target::Param(p) => out.c[p * size + lrow + k] += d,
+                            Target::Param(p) if !out.c.is_empty() => {
+                                out.c[p * size + lrow + k] += d
+                            }
                             _ => {}
                         }
                     }
@@ -495,7 +514,8 @@ fn scatter_full(
             match *tgt {
                 Target::Own(c) => out.a_own.push(r, c, h),
                 Target::Neighbour(s, c) => out.a_nbr[s].push(r, c, h),
-                Target::Param(p) => out.c[p * size + r] += h,
+                Target::Param(p) if !out.c.is_empty() => out.c[p * size + r] += h,
+                Target::Param(_) => {}
                 Target::Fixed => {}
             }
         }

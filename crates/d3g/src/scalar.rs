@@ -57,7 +57,25 @@ pub fn second_derivatives(
     out: &mut LocalDerivatives,
     g: impl Fn(&[HyperDual64]) -> HyperDual64,
 ) {
+    second_derivatives_cols(at, rows, at.len(), buf, out, g)
+}
+
+/// As [`second_derivatives`], but only against the first `cols` variables (the rest are
+/// held constant; their `hess` entries stay zero): skips pairs nobody needs, e.g. the
+/// parameter columns in a forward solve.
+pub fn second_derivatives_cols(
+    at: &[f64],
+    rows: usize,
+    cols: usize,
+    buf: &mut Vec<HyperDual64>,
+    out: &mut LocalDerivatives,
+    g: impl Fn(&[HyperDual64]) -> HyperDual64,
+) {
     let n = at.len();
+    assert!(
+        rows <= cols && cols <= n,
+        "second_derivatives: need rows ≤ cols ≤ variables"
+    );
     buf.clear();
     buf.extend(at.iter().map(|&v| HyperDual64::from(v)));
     out.grad.clear();
@@ -70,7 +88,7 @@ pub fn second_derivatives(
         return;
     }
     for a in 0..rows {
-        for b in a..n {
+        for b in a..cols {
             buf[a].eps1 = 1.0;
             buf[b].eps2 = 1.0;
             let r = g(buf);

@@ -65,7 +65,7 @@ impl LocalNewton {
             layout,
             i,
             z,
-            Order::Full,
+            Order::Jacobian,
             &mut self.scratch,
             &mut self.kkt,
         );

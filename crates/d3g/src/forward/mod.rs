@@ -260,7 +260,7 @@ pub fn check_control_convexity(game: &Game, z: &[Vec<f64>]) -> Result<(), GameEr
             v
         })
         .collect();
-    kkt.evaluate(game, &layout, &z0, Order::Full);
+    kkt.evaluate(game, &layout, &z0, Order::Jacobian);
     for (i, rk) in kkt.robots.iter().enumerate() {
         let m = layout.m[i];
         let mut block = vec![0.0; game.horizon * m * m];

@@ -20,7 +20,7 @@ pub(super) fn solve(
 ) -> Solution {
     let start = z.clone();
     let mut kkt = Kkt::default();
-    kkt.evaluate(game, layout, &z, Order::Full);
+    kkt.evaluate(game, layout, &z, Order::Jacobian);
     // Reuse the symbolic analysis when the pattern (size and entry count) is the same.
     let nnz: usize = kkt
         .robots
@@ -156,7 +156,7 @@ impl Work {
         max_iters: usize,
         divergence: f64,
     ) -> (Vec<Vec<f64>>, Status) {
-        self.kkt.evaluate(game, layout, &z, Order::Full);
+        self.kkt.evaluate(game, layout, &z, Order::Jacobian);
         let mut k = 0;
         loop {
             let res = prox_residual(&self.kkt, layout, &z, prox);
@@ -209,7 +209,7 @@ impl Work {
             if !accepted {
                 return (z, Status::Stalled);
             }
-            self.kkt.evaluate(game, layout, &z, Order::Full);
+            self.kkt.evaluate(game, layout, &z, Order::Jacobian);
         }
     }
 }
