@@ -10,7 +10,7 @@ use crate::backward::{self, BackwardReport, BackwardSettings, BackwardWorkspace,
 use crate::demo::Demo;
 use crate::error::GameError;
 use crate::forward::{self, ForwardSettings, Status};
-use crate::game::Game;
+use crate::game::{Game, Layout};
 use crate::kkt::{Kkt, Order};
 use crate::runtime::Traffic;
 use std::fmt;
@@ -322,38 +322,13 @@ impl Learner {
                 eval.forward_status = sol.status;
             }
             // Loss and ∂L_i/∂z_i.
-            let mut dl: Vec<Vec<f64>> = Vec::with_capacity(m);
-            for i in 0..m {
-                let target = self.demos[d].xi(&layout, i);
-                let (n, mu) = (layout.n[i], layout.m[i]);
-                let nx = layout.horizon * n;
-                let mut g = vec![0.0; layout.size(i)];
-                for (k, &tv) in target.iter().enumerate() {
-                    let w = if k < nx {
-                        self.settings.weights.state
-                            * self
-                                .settings
-                                .weights
-                                .state_components
-                                .get(k % n)
-                                .copied()
-                                .unwrap_or(1.0)
-                    } else {
-                        self.settings.weights.control
-                            * self
-                                .settings
-                                .weights
-                                .control_components
-                                .get((k - nx) % mu)
-                                .copied()
-                                .unwrap_or(1.0)
-                    };
-                    let e = sol.z[i][k] - tv;
-                    eval.losses[i] += w * e * e;
-                    g[k] = 2.0 * w * e;
-                }
-                dl.push(g);
-            }
+            let dl = loss_gradient(
+                &layout,
+                &self.demos[d],
+                &sol.z,
+                &self.settings.weights,
+                &mut eval.losses,
+            );
             if with_gradient {
                 let t1 = Instant::now();
                 self.kkt.evaluate(game, &layout, &sol.z, Order::Full);
@@ -609,4 +584,38 @@ impl Optimizer {
         }
         change
     }
+}
+
+/// Adds demonstration `demo`'s losses to `losses` and returns `∂L/∂z_i` per robot (zero on
+/// the co-state rows).
+pub(crate) fn loss_gradient(
+    layout: &Layout,
+    demo: &Demo,
+    z: &[Vec<f64>],
+    w: &LossWeights,
+    losses: &mut [f64],
+) -> Vec<Vec<f64>> {
+    (0..z.len())
+        .map(|i| {
+            let target = demo.xi(layout, i);
+            let (n, mu) = (layout.n[i], layout.m[i]);
+            let nx = layout.horizon * n;
+            let mut g = vec![0.0; layout.size(i)];
+            for (k, &tv) in target.iter().enumerate() {
+                let wk = if k < nx {
+                    w.state * w.state_components.get(k % n).copied().unwrap_or(1.0)
+                } else {
+                    w.control
+                        * w.control_components
+                            .get((k - nx) % mu)
+                            .copied()
+                            .unwrap_or(1.0)
+                };
+                let e = z[i][k] - tv;
+                losses[i] += wk * e * e;
+                g[k] = 2.0 * wk * e;
+            }
+            g
+        })
+        .collect()
 }

@@ -31,8 +31,7 @@ use crate::error::GameError;
 use crate::forward::{self, ForwardSettings, SolverKind, Status};
 use crate::game::{Game, Layout};
 use crate::kkt::{state, Kkt, Order};
-use crate::learn::Optimizer;
-use crate::learn::{LossWeights, OptimizerKind, StopReason};
+use crate::learn::{loss_gradient, LossWeights, Optimizer, OptimizerKind, StopReason};
 use crate::linalg::SparseLu;
 use crate::scalar::{jacobian, Dual64};
 use faer::linalg::solvers::Solve;
@@ -664,38 +663,4 @@ pub fn gt_irl(
     observer: &mut dyn FnMut(usize, f64) -> bool,
 ) -> Result<GtIrlResult, GameError> {
     GtIrl::new(game, demos, settings)?.run(init, observer)
-}
-
-/// Adds demonstration `demo`'s losses to `losses` and returns `∂L/∂z_i` per robot (zero on
-/// the co-state rows).
-fn loss_gradient(
-    layout: &Layout,
-    demo: &Demo,
-    z: &[Vec<f64>],
-    w: &LossWeights,
-    losses: &mut [f64],
-) -> Vec<Vec<f64>> {
-    (0..z.len())
-        .map(|i| {
-            let target = demo.xi(layout, i);
-            let (n, mu) = (layout.n[i], layout.m[i]);
-            let nx = layout.horizon * n;
-            let mut g = vec![0.0; layout.size(i)];
-            for (k, &tv) in target.iter().enumerate() {
-                let wk = if k < nx {
-                    w.state * w.state_components.get(k % n).copied().unwrap_or(1.0)
-                } else {
-                    w.control
-                        * w.control_components
-                            .get((k - nx) % mu)
-                            .copied()
-                            .unwrap_or(1.0)
-                };
-                let e = z[i][k] - tv;
-                losses[i] += wk * e * e;
-                g[k] = 2.0 * wk * e;
-            }
-            g
-        })
-        .collect()
 }
