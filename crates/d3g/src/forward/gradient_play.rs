@@ -42,10 +42,11 @@ impl Agent {
             &mut self.kkt,
         );
         let robot = &game.robots[i];
-        let p: Vec<f64> = robot
+        // Dynamics parameters as constants of the Jacobian, converted once.
+        let p: Vec<crate::scalar::Dual64> = robot
             .model_params
             .iter()
-            .map(|&k| robot.params[k].value)
+            .map(|&k| crate::scalar::Dual64::from(robot.params[k].value))
             .collect();
         let mut at = Vec::with_capacity(n + m);
         let (mut b1, mut b2) = (Vec::new(), Vec::new());
@@ -60,9 +61,7 @@ impl Agent {
             at.extend_from_slice(state(game, layout, i, &z[i], t));
             at.extend_from_slice(&z[i][layout.u(i, t)..layout.u(i, t) + m]);
             let (_, jac) = jacobian(&at, n, &mut b1, &mut b2, |v, o| {
-                robot
-                    .model
-                    .step_dual(&v[..n], &v[n..n + m], &dual_params(&p), game.dt, o)
+                robot.model.step_dual(&v[..n], &v[n..n + m], &p, game.dt, o)
             });
             // column b of jac is ∂f/∂v_b; (f_vᵀ λ)_b = Σ_k jac[b n + k] λ_k
             let ft_lam = |b: usize| (0..n).map(|k| jac[b * n + k] * lam_next[k]).sum::<f64>();
@@ -76,10 +75,6 @@ impl Agent {
         }
         grad
     }
-}
-
-fn dual_params(p: &[f64]) -> Vec<crate::scalar::Dual64> {
-    p.iter().map(|&v| crate::scalar::Dual64::from(v)).collect()
 }
 
 /// Stacked reduced gradients of all robots at the controls in `z` (states and co-states of
