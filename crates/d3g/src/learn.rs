@@ -271,6 +271,20 @@ impl Learner {
         &self.game
     }
 
+    /// Starts demonstration d's next forward solve at `z` (one vector of unknowns per
+    /// robot, e.g. built from the demonstration itself) instead of the last solution or a
+    /// cold start. Ignored if `d` is out of range or the shapes do not fit the game.
+    pub fn warm_start(&mut self, d: usize, z: Vec<Vec<f64>>) {
+        let layout = self.game.layout();
+        let fits = z.len() == self.game.robots.len()
+            && z.iter()
+                .enumerate()
+                .all(|(i, zi)| zi.len() == layout.size(i));
+        if fits && d < self.warm.len() {
+            self.warm[d] = Some(z);
+        }
+    }
+
     /// Losses only (forward solves, no gradient), at parameters `thetas`.
     pub fn loss(&mut self, thetas: &[Vec<f64>]) -> Result<(Vec<f64>, Status), GameError> {
         let e = self.evaluate_impl(thetas, false)?;

@@ -162,8 +162,101 @@ pub enum Execution {
     Threads(usize),
 }
 
-/// Runs `f(i, agent)` for every agent, sequentially or on threads.
+/// Per-robot compute clock: while started (on the calling thread), [`for_each_agent`]
+/// times every agent's step and adds it to that agent's total, so that a benchmark can
+/// report what one robot's processor spends (the time inside its own steps, excluding
+/// the transport and whatever the caller does between rounds).
+pub mod agent_clock {
+    use std::cell::RefCell;
+
+    thread_local! {
+        static CLOCK: RefCell<Option<AgentTimes>> = const { RefCell::new(None) };
+    }
+
+    /// Accumulated per-agent step time.
+    #[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
+    pub struct AgentTimes {
+        /// Seconds spent in each agent's steps (index = agent; grown as agents appear).
+        pub seconds: Vec<f64>,
+        /// Steps timed per agent.
+        pub steps: Vec<u64>,
+    }
+
+    impl AgentTimes {
+        /// Largest per-agent total (s); 0 when nothing was timed.
+        pub fn max(&self) -> f64 {
+            self.seconds.iter().copied().fold(0.0, f64::max)
+        }
+        /// Mean per-agent total over the agents that ran (s); 0 when nothing was timed.
+        pub fn mean(&self) -> f64 {
+            if self.seconds.is_empty() {
+                0.0
+            } else {
+                self.seconds.iter().sum::<f64>() / self.seconds.len() as f64
+            }
+        }
+        /// Sum over agents (s).
+        pub fn sum(&self) -> f64 {
+            self.seconds.iter().sum()
+        }
+    }
+
+    /// Starts (or restarts from zero) the clock on this thread.
+    pub fn start() {
+        CLOCK.with(|c| *c.borrow_mut() = Some(AgentTimes::default()));
+    }
+
+    /// Stops the clock on this thread and returns what it measured (`None` if it was not
+    /// started).
+    pub fn stop() -> Option<AgentTimes> {
+        CLOCK.with(|c| c.borrow_mut().take())
+    }
+
+    /// Whether the clock runs on this thread.
+    pub fn running() -> bool {
+        CLOCK.with(|c| c.borrow().is_some())
+    }
+
+    /// Adds one step's time per agent, `times[i]` for agent i.
+    pub(crate) fn record(times: &[f64]) {
+        CLOCK.with(|c| {
+            if let Some(t) = c.borrow_mut().as_mut() {
+                if t.seconds.len() < times.len() {
+                    t.seconds.resize(times.len(), 0.0);
+                    t.steps.resize(times.len(), 0);
+                }
+                for (i, &s) in times.iter().enumerate() {
+                    t.seconds[i] += s;
+                    t.steps[i] += 1;
+                }
+            }
+        });
+    }
+}
+
+/// Runs `f(i, agent)` for every agent, sequentially or on threads. While the
+/// [`agent_clock`] runs on the calling thread, each call is timed and added to agent i's
+/// total.
 pub fn for_each_agent<A: Send, R: Send>(
+    agents: &mut [A],
+    exec: Execution,
+    f: impl Fn(usize, &mut A) -> R + Sync,
+) -> Vec<R> {
+    if agent_clock::running() {
+        let timed = run_agents(agents, exec, |i, a| {
+            let t = std::time::Instant::now();
+            let r = f(i, a);
+            (r, t.elapsed().as_secs_f64())
+        });
+        let (results, times): (Vec<R>, Vec<f64>) = timed.into_iter().unzip();
+        agent_clock::record(&times);
+        results
+    } else {
+        run_agents(agents, exec, f)
+    }
+}
+
+fn run_agents<A: Send, R: Send>(
     agents: &mut [A],
     exec: Execution,
     f: impl Fn(usize, &mut A) -> R + Sync,
@@ -296,5 +389,21 @@ mod tests {
         let seq = for_each_agent(&mut a.clone(), Execution::Sequential, |i, v| i * 10 + *v);
         let par = for_each_agent(&mut a, Execution::Threads(3), |i, v| i * 10 + *v);
         assert_eq!(seq, par);
+    }
+
+    #[test]
+    fn agent_clock_times_each_agent_only_while_started() {
+        let mut a: Vec<usize> = (0..4).collect();
+        let _ = for_each_agent(&mut a, Execution::Sequential, |i, v| i + *v);
+        assert!(agent_clock::stop().is_none());
+        agent_clock::start();
+        for _ in 0..3 {
+            let _ = for_each_agent(&mut a, Execution::Threads(2), |i, v| i + *v);
+        }
+        let t = agent_clock::stop().unwrap();
+        assert_eq!(t.steps, vec![3; 4]);
+        assert!(t.seconds.iter().all(|s| *s >= 0.0));
+        assert!(t.max() >= t.mean() && t.sum() >= t.max());
+        assert!(!agent_clock::running());
     }
 }

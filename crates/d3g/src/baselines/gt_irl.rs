@@ -440,6 +440,29 @@ impl GtIrl {
         &self.settings
     }
 
+    /// Replaces the forward solver for the next evaluations (e.g. a fast solver for a first,
+    /// untimed solve, then the faithful one). Refused if invalid.
+    pub fn set_forward(&mut self, forward: CentralForward) -> Result<(), GameError> {
+        let mut s = self.settings.clone();
+        s.forward = forward;
+        s.validate()?;
+        self.settings = s;
+        Ok(())
+    }
+
+    /// Starts demonstration d's next forward solve at `z` (one vector of unknowns per
+    /// robot). Ignored if `d` is out of range or the shapes do not fit the game.
+    pub fn warm_start(&mut self, d: usize, z: Vec<Vec<f64>>) {
+        let layout = self.game.layout();
+        let fits = z.len() == self.game.robots.len()
+            && z.iter()
+                .enumerate()
+                .all(|(i, zi)| zi.len() == layout.size(i));
+        if fits && d < self.warm.len() {
+            self.warm[d] = Some(z);
+        }
+    }
+
     /// Loss and full gradient at `thetas` (one vector per robot, all parameters).
     pub fn evaluate(&mut self, thetas: &[Vec<f64>]) -> Result<GtIrlEvaluation, GameError> {
         check_thetas(&self.game, thetas)?;
