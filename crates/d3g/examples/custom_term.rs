@@ -30,7 +30,7 @@ impl CostTerm for Lane {
         &self,
         _ctx: &TermContext,
         me: &Agent<D>,
-        _other: Option<&Agent<D>>,
+        _others: &[Agent<D>],
         params: &[D],
     ) -> D {
         let e = me.kin.pos[1] - params[0];

@@ -106,7 +106,7 @@ pub(crate) trait Ad: Scalar {
         t: &dyn DynTerm,
         c: &TermContext,
         me: &Agent<Self>,
-        o: Option<&Agent<Self>>,
+        others: &[Agent<Self>],
         p: &[Self],
     ) -> Self;
 }
@@ -131,10 +131,10 @@ macro_rules! impl_ad {
                 t: &dyn DynTerm,
                 c: &TermContext,
                 me: &Agent<Self>,
-                o: Option<&Agent<Self>>,
+                others: &[Agent<Self>],
                 p: &[Self],
             ) -> Self {
-                t.$feat(c, me, o, p)
+                t.$feat(c, me, others, p)
             }
         }
     };
@@ -155,7 +155,7 @@ fn term_value<D: Ad>(
     term: &dyn DynTerm,
     ctx: &TermContext,
     mi: &dyn DynModel,
-    mj: Option<&dyn DynModel>,
+    partners: &[&dyn DynModel],
     s: TermShape,
     v: &[D],
 ) -> D {
@@ -168,17 +168,29 @@ fn term_value<D: Ad>(
     };
     let w = v[s.n + s.mu + s.nj];
     let p = &v[s.n + s.mu + s.nj + 1..];
-    match mj {
-        Some(mj) => {
-            let xj = &v[s.n + s.mu..s.n + s.mu + s.nj];
-            let other = Agent {
-                x: xj,
-                u: &[],
-                kin: D::kin(mj, xj),
-            };
-            w * D::feature(term, ctx, &me, Some(&other), p)
+    let agent = |off: usize, mj: &dyn DynModel| {
+        let xj = &v[off..off + mj.state_names().len()];
+        Agent {
+            x: xj,
+            u: &[],
+            kin: D::kin(mj, xj),
         }
-        None => w * D::feature(term, ctx, &me, None, p),
+    };
+    match partners {
+        [] => w * D::feature(term, ctx, &me, &[], p),
+        [mj] => w * D::feature(term, ctx, &me, &[agent(s.n + s.mu, *mj)], p),
+        _ => {
+            let mut off = s.n + s.mu;
+            let others: Vec<Agent<D>> = partners
+                .iter()
+                .map(|mj| {
+                    let a = agent(off, *mj);
+                    off += mj.state_names().len();
+                    a
+                })
+                .collect();
+            w * D::feature(term, ctx, &me, &others, p)
+        }
     }
 }
 
@@ -303,22 +315,21 @@ pub fn evaluate_robot(
                 term.weight
             };
             let mu = if tr.uses_control() && !terminal { m } else { 0 };
-            let partners: Vec<Option<(usize, usize)>> = match tr.coupling() {
-                Coupling::Own => vec![None],
-                Coupling::Neighbours => nbrs
-                    .iter()
-                    .enumerate()
-                    .map(|(s, &j)| Some((s, j)))
-                    .collect(),
+            // Each evaluation sees a list of neighbours `(slot in nbrs, robot)`.
+            let groups: Vec<Vec<(usize, usize)>> = match tr.coupling() {
+                Coupling::Own => vec![Vec::new()],
+                Coupling::Neighbours => nbrs.iter().copied().enumerate().map(|p| vec![p]).collect(),
+                Coupling::Group => vec![nbrs.iter().copied().enumerate().collect()],
             };
-            for partner in partners {
-                let (nj, mj, ctx) = match partner {
-                    Some((_, j)) => (
-                        layout.n[j],
-                        Some(game.robots[j].model.as_ref()),
-                        context(game, robot, t, Some(&game.robots[j])),
-                    ),
-                    None => (0, None, ctx0),
+            for group in groups {
+                let nj: usize = group.iter().map(|&(_, j)| layout.n[j]).sum();
+                let models: Vec<&dyn DynModel> = group
+                    .iter()
+                    .map(|&(_, j)| game.robots[j].model.as_ref())
+                    .collect();
+                let ctx = match group.as_slice() {
+                    [(_, j)] => context(game, robot, t, Some(&game.robots[*j])),
+                    _ => ctx0,
                 };
                 scratch.at.clear();
                 scratch.targets.clear();
@@ -328,11 +339,11 @@ pub fn evaluate_robot(
                 scratch
                     .targets
                     .extend((0..mu).map(|k| Target::Own(layout.u(i, t) + k)));
-                if let Some((s, j)) = partner {
+                for &(s, j) in &group {
                     scratch
                         .at
                         .extend_from_slice(state(game, layout, j, &z[j], t));
-                    scratch.targets.extend((0..nj).map(|k| {
+                    scratch.targets.extend((0..layout.n[j]).map(|k| {
                         if t == 0 {
                             Target::Fixed
                         } else {
@@ -352,7 +363,7 @@ pub fn evaluate_robot(
                 match order {
                     Order::Residual => {
                         let (v, g) = gradient(&scratch.at, rows, &mut scratch.dual, |v| {
-                            term_value::<Dual64>(tr, &ctx, mi, mj, shape, v)
+                            term_value::<Dual64>(tr, &ctx, mi, &models, shape, v)
                         });
                         out.cost += v;
                         scatter_grad(&g, &scratch.targets, out);
@@ -369,7 +380,7 @@ pub fn evaluate_robot(
                             cols,
                             &mut scratch.hyper,
                             &mut scratch.local,
-                            |v| term_value::<HyperDual64>(tr, &ctx, mi, mj, shape, v),
+                            |v| term_value::<HyperDual64>(tr, &ctx, mi, &models, shape, v),
                         );
                         out.cost += scratch.local.value;
                         scatter_full(&scratch.local, &scratch.targets, rows, size, out);

@@ -105,6 +105,8 @@ pub const TERM_NAMES: &[&str] = &[
     "collision",
     "obstacle",
     "waypoint",
+    "payload_height",
+    "payload_balance",
 ];
 
 /// Default lower bound of weights, `radius`, `distance` and dynamics parameters.

@@ -9,7 +9,7 @@
 
 use d3g::cost::{
     Agent, Collision, Control, Coupling, DynTerm, Formation, FormationDistance, Goal, Obstacle,
-    ObstacleTerm, Speed, TermContext, VelocityConsensus, Waypoint,
+    ObstacleTerm, PayloadBalance, PayloadHeight, Speed, TermContext, VelocityConsensus, Waypoint,
 };
 use d3g::kkt::{Kkt, Order};
 use d3g::model::{builtin, DynModel, BUILTIN_MODELS};
@@ -246,7 +246,8 @@ struct TermCase {
     me_model: Arc<dyn DynModel>,
     me_x: Vec<f64>,
     me_u: Vec<f64>,
-    other: Option<(Arc<dyn DynModel>, Vec<f64>)>,
+    /// Neighbours the term sees: none (own), one (pairwise) or several (group).
+    others: Vec<(Arc<dyn DynModel>, Vec<f64>)>,
     t: usize,
     terminal: bool,
     slot: [f64; 2],
@@ -267,10 +268,10 @@ impl TermCase {
             slot: self.slot,
             other_slot: self.other_slot,
             radius: self.me_model.footprint().radius(),
-            other_radius: self
-                .other
-                .as_ref()
-                .map_or(0.0, |(m, _)| m.footprint().radius()),
+            other_radius: match self.others.as_slice() {
+                [(m, _)] => m.footprint().radius(),
+                _ => 0.0,
+            },
             obstacles: &self.obstacles,
         }
     }
@@ -288,7 +289,7 @@ fn eval_term<D: Copy>(
     s: &Shape,
     v: &[D],
     kin: impl Fn(&dyn DynModel, &[D]) -> d3g::model::Kinematics<D>,
-    feat: impl Fn(&TermContext, &Agent<D>, Option<&Agent<D>>, &[D]) -> D,
+    feat: impl Fn(&TermContext, &Agent<D>, &[Agent<D>], &[D]) -> D,
 ) -> D {
     let ctx = case.ctx();
     let xi = &v[..s.n];
@@ -299,18 +300,21 @@ fn eval_term<D: Copy>(
         kin: kin(case.me_model.as_ref(), xi),
     };
     let p = &v[s.n + s.mu + s.nj..];
-    match &case.other {
-        Some((mj, _)) => {
-            let xj = &v[s.n + s.mu..s.n + s.mu + s.nj];
-            let o = Agent {
+    let mut off = s.n + s.mu;
+    let others: Vec<Agent<D>> = case
+        .others
+        .iter()
+        .map(|(mj, x)| {
+            let xj = &v[off..off + x.len()];
+            off += x.len();
+            Agent {
                 x: xj,
                 u: &[],
                 kin: kin(mj.as_ref(), xj),
-            };
-            feat(&ctx, &me, Some(&o), p)
-        }
-        None => feat(&ctx, &me, None, p),
-    }
+            }
+        })
+        .collect();
+    feat(&ctx, &me, &others, p)
 }
 
 fn check_term_case(case: &TermCase) -> (f64, f64) {
@@ -323,13 +327,13 @@ fn check_term_case(case: &TermCase) -> (f64, f64) {
     let s = Shape {
         n: case.me_x.len(),
         mu: case.me_u.len(),
-        nj: case.other.as_ref().map_or(0, |(_, x)| x.len()),
+        nj: case.others.iter().map(|(_, x)| x.len()).sum(),
     };
     let at: Vec<f64> = case
         .me_x
         .iter()
         .chain(&case.me_u)
-        .chain(case.other.iter().flat_map(|(_, x)| x.iter()))
+        .chain(case.others.iter().flat_map(|(_, x)| x.iter()))
         .chain(&case.params)
         .copied()
         .collect();
@@ -481,7 +485,7 @@ fn term_cases(rng: &mut StdRng) -> Vec<TermCase> {
             me_model: me_model.clone(),
             me_x,
             me_u,
-            other,
+            others: other.into_iter().collect(),
             t: 3,
             terminal: false,
             slot: [rng.gen_range(-1.0..1.0), rng.gen_range(-1.0..1.0)],
@@ -661,6 +665,49 @@ fn term_cases(rng: &mut StdRng) -> Vec<TermCase> {
                 rng,
             ));
         }
+        // Payload (group terms): robot i with two neighbours at about 1.2 m, so that
+        // ρ_i ≈ 0.7 and the payload hangs at h ≈ 0.7 under a 1 m tether.
+        let group = |rng: &mut StdRng| -> Vec<(Arc<dyn DynModel>, Vec<f64>)> {
+            let a = rng.gen_range(-3.0..3.0);
+            vec![
+                (burger.clone(), uni_state(polar(p, 1.2, a), 0.22, rng)),
+                (
+                    waffle.clone(),
+                    uni_state(polar(p, 1.2, a + 1.05), 0.26, rng),
+                ),
+            ]
+        };
+        for (params, expect) in [
+            (vec![1.0, 0.5, 0.4], Expect::Active),
+            (vec![1.0, 0.5, 0.1], Expect::Inactive),
+        ] {
+            let mut c = base(
+                &format!("payload_height {params:?} burger + 2 #{rep}"),
+                Arc::new(PayloadHeight),
+                params,
+                &burger,
+                uni_state(p, 0.22, rng),
+                vec![],
+                None,
+                expect,
+                rng,
+            );
+            c.others = group(rng);
+            cases.push(c);
+        }
+        let mut c = base(
+            &format!("payload_balance burger + 2 #{rep}"),
+            Arc::new(PayloadBalance),
+            vec![rng.gen_range(0.4..0.9)],
+            &burger,
+            uni_state(p, 0.22, rng),
+            vec![],
+            None,
+            Expect::Smooth,
+            rng,
+        );
+        c.others = group(rng);
+        cases.push(c);
         // Collision: distance inside / outside the support radius R.
         for (d, expect) in [
             (0.3, Expect::Active),
@@ -901,7 +948,7 @@ fn term_values_match_documented_formulas() {
         let cases: Vec<(&str, f64, f64)> = vec![
             (
                 "goal",
-                Goal.feature_f64(&ctx, &me, None, &[]),
+                Goal.feature_f64(&ctx, &me, &[], &[]),
                 sq(sub(pi, goal)),
             ),
             (
@@ -909,27 +956,27 @@ fn term_values_match_documented_formulas() {
                 Control {
                     reference: vec![0.2],
                 }
-                .feature_f64(&ctx, &me, None, &[]),
+                .feature_f64(&ctx, &me, &[], &[]),
                 (u[0] - 0.2).powi(2) + u[1].powi(2),
             ),
             (
                 "speed",
-                Speed.feature_f64(&ctx, &me, None, &[v_ref]),
+                Speed.feature_f64(&ctx, &me, &[], &[v_ref]),
                 (si - v_ref).powi(2),
             ),
             (
                 "formation",
-                Formation.feature_f64(&ctx, &me, Some(&other), &[]),
+                Formation.feature_f64(&ctx, &me, std::slice::from_ref(&other), &[]),
                 sq(sub(sub(pi, pj), sub(slot, other_slot))),
             ),
             (
                 "formation_distance",
-                FormationDistance.feature_f64(&ctx, &me, Some(&other), &[d_ref]),
+                FormationDistance.feature_f64(&ctx, &me, std::slice::from_ref(&other), &[d_ref]),
                 (snorm(sub(pi, pj)) - d_ref).powi(2),
             ),
             (
                 "velocity_consensus",
-                VelocityConsensus.feature_f64(&ctx, &me, Some(&other), &[]),
+                VelocityConsensus.feature_f64(&ctx, &me, std::slice::from_ref(&other), &[]),
                 sq(sub(vi, vj)),
             ),
             (
@@ -937,7 +984,7 @@ fn term_values_match_documented_formulas() {
                 Collision {
                     from_footprint: false,
                 }
-                .feature_f64(&ctx, &me, Some(&other), &[rad]),
+                .feature_f64(&ctx, &me, std::slice::from_ref(&other), &[rad]),
                 barrier(snorm(sub(pi, pj)), rad),
             ),
             (
@@ -945,12 +992,12 @@ fn term_values_match_documented_formulas() {
                 Collision {
                     from_footprint: true,
                 }
-                .feature_f64(&ctx, &me, Some(&other), &[margin]),
+                .feature_f64(&ctx, &me, std::slice::from_ref(&other), &[margin]),
                 barrier(snorm(sub(pi, pj)), margin + r_uni + r_waffle),
             ),
             (
                 "obstacle",
-                ObstacleTerm.feature_f64(&ctx, &me, None, &[rad]),
+                ObstacleTerm.feature_f64(&ctx, &me, &[], &[rad]),
                 obstacles
                     .iter()
                     .map(|o| barrier(snorm(sub(pi, o.center)) - o.radius - r_uni, rad))
@@ -961,7 +1008,7 @@ fn term_values_match_documented_formulas() {
                 Waypoint {
                     points: vec![(4, wp_q[0]), (4, wp_q[1]), (6, [9.0, 9.0])],
                 }
-                .feature_f64(&ctx, &me, None, &[]),
+                .feature_f64(&ctx, &me, &[], &[]),
                 sq(sub(pi, wp_q[0])) + sq(sub(pi, wp_q[1])),
             ),
         ];
@@ -1093,7 +1140,7 @@ fn my_cost(game: &Game, i: usize, z: &[Vec<f64>]) -> f64 {
                 Coupling::Own => {
                     let c = ctx(None);
                     if term.active(&c) {
-                        total += w * term.feature_f64(&c, &me, None, &p);
+                        total += w * term.feature_f64(&c, &me, &[], &p);
                     }
                 }
                 Coupling::Neighbours => {
@@ -1109,7 +1156,26 @@ fn my_cost(game: &Game, i: usize, z: &[Vec<f64>]) -> f64 {
                             u: &[],
                             kin: rj.model.kin_f64(xj),
                         };
-                        total += w * term.feature_f64(&c, &me, Some(&other), &p);
+                        total += w * term.feature_f64(&c, &me, std::slice::from_ref(&other), &p);
+                    }
+                }
+                Coupling::Group => {
+                    let c = ctx(None);
+                    if term.active(&c) {
+                        let others: Vec<Agent<f64>> = game
+                            .graph
+                            .neighbours(i)
+                            .iter()
+                            .map(|&j| {
+                                let xj = my_state(game, j, &z[j], t);
+                                Agent {
+                                    x: xj,
+                                    u: &[],
+                                    kin: game.robots[j].model.kin_f64(xj),
+                                }
+                            })
+                            .collect();
+                        total += w * term.feature_f64(&c, &me, &others, &p);
                     }
                 }
             }
@@ -1172,6 +1238,16 @@ fn kkt_game() -> Game {
         let f = r.add_term(Arc::new(FormationDistance), 0.3, Some(0.6));
         let fi = r.terms[f].params[0];
         r.params[fi].value = 0.45 + 0.1 * i as f64;
+        // Group terms (every robot sees both others): payload balance and height; with a
+        // 1 m tether, clearance 0.5 and support 0.6 the height barrier is always active.
+        let b = r.add_term(Arc::new(PayloadBalance), 0.2, Some(0.3));
+        let bi = r.terms[b].params[0];
+        r.params[bi].value = 0.3;
+        let h = r.add_term(Arc::new(PayloadHeight), 0.01, Some(0.02));
+        for (k, v) in [1.0, 0.5, 0.6].into_iter().enumerate() {
+            let pk = r.terms[h].params[k];
+            r.params[pk].value = v;
+        }
         match i {
             0 => {
                 r.add_term(

@@ -131,7 +131,7 @@ fn best_response_cost(game: &Game, i: usize, u: &[f64], others: &[Vec<Vec<f64>>]
                 Coupling::Own => {
                     let c = ctx(None);
                     if term.active(&c) {
-                        total += w * term.feature_f64(&c, &me, None, &tp);
+                        total += w * term.feature_f64(&c, &me, &[], &tp);
                     }
                 }
                 Coupling::Neighbours => {
@@ -145,8 +145,24 @@ fn best_response_cost(game: &Game, i: usize, u: &[f64], others: &[Vec<Vec<f64>>]
                                 u: &[],
                                 kin: rj.model.kin_f64(xj),
                             };
-                            total += w * term.feature_f64(&c, &me, Some(&o), &tp);
+                            total += w * term.feature_f64(&c, &me, std::slice::from_ref(&o), &tp);
                         }
+                    }
+                }
+                Coupling::Group => {
+                    let c = ctx(None);
+                    if term.active(&c) {
+                        let nb: Vec<Agent<f64>> = game
+                            .graph
+                            .neighbours(i)
+                            .iter()
+                            .map(|&j| Agent {
+                                x: &others[j][t],
+                                u: &[],
+                                kin: game.robots[j].model.kin_f64(&others[j][t]),
+                            })
+                            .collect();
+                        total += w * term.feature_f64(&c, &me, &nb, &tp);
                     }
                 }
             }

@@ -19,13 +19,7 @@ impl CostTerm for Goal {
     fn name(&self) -> &str {
         "goal"
     }
-    fn feature<D: Scalar>(
-        &self,
-        c: &TermContext,
-        me: &Agent<D>,
-        _: Option<&Agent<D>>,
-        _: &[D],
-    ) -> D {
+    fn feature<D: Scalar>(&self, c: &TermContext, me: &Agent<D>, _: &[Agent<D>], _: &[D]) -> D {
         sq_dist(me.kin.pos, [D::from(c.goal[0]), D::from(c.goal[1])])
     }
 }
@@ -46,13 +40,7 @@ impl CostTerm for Control {
     fn has_terminal(&self) -> bool {
         false
     }
-    fn feature<D: Scalar>(
-        &self,
-        _: &TermContext,
-        me: &Agent<D>,
-        _: Option<&Agent<D>>,
-        _: &[D],
-    ) -> D {
+    fn feature<D: Scalar>(&self, _: &TermContext, me: &Agent<D>, _: &[Agent<D>], _: &[D]) -> D {
         me.u.iter().enumerate().fold(D::from(0.0), |acc, (k, &u)| {
             let e = u - self.reference.get(k).copied().unwrap_or(0.0);
             acc + e * e
@@ -73,13 +61,7 @@ impl CostTerm for Speed {
     fn default_params(&self) -> Vec<f64> {
         vec![0.0]
     }
-    fn feature<D: Scalar>(
-        &self,
-        _: &TermContext,
-        me: &Agent<D>,
-        _: Option<&Agent<D>>,
-        p: &[D],
-    ) -> D {
+    fn feature<D: Scalar>(&self, _: &TermContext, me: &Agent<D>, _: &[Agent<D>], p: &[D]) -> D {
         let e = me.kin.speed - p[0];
         e * e
     }
@@ -99,10 +81,10 @@ impl CostTerm for Formation {
         &self,
         c: &TermContext,
         me: &Agent<D>,
-        o: Option<&Agent<D>>,
+        others: &[Agent<D>],
         _: &[D],
     ) -> D {
-        let o = o.expect("pairwise term");
+        let o = &others[0];
         let ex = me.kin.pos[0] - o.kin.pos[0] - (c.slot[0] - c.other_slot[0]);
         let ey = me.kin.pos[1] - o.kin.pos[1] - (c.slot[1] - c.other_slot[1]);
         ex * ex + ey * ey
@@ -129,10 +111,10 @@ impl CostTerm for FormationDistance {
         &self,
         _: &TermContext,
         me: &Agent<D>,
-        o: Option<&Agent<D>>,
+        others: &[Agent<D>],
         p: &[D],
     ) -> D {
-        let o = o.expect("pairwise term");
+        let o = &others[0];
         let e = smooth_sqrt(sq_dist(me.kin.pos, o.kin.pos), DISTANCE_SMOOTHING) - p[0];
         e * e
     }
@@ -152,10 +134,10 @@ impl CostTerm for VelocityConsensus {
         &self,
         _: &TermContext,
         me: &Agent<D>,
-        o: Option<&Agent<D>>,
+        others: &[Agent<D>],
         _: &[D],
     ) -> D {
-        let o = o.expect("pairwise term");
+        let o = &others[0];
         sq_dist(me.kin.vel, o.kin.vel)
     }
 }
@@ -184,10 +166,10 @@ impl CostTerm for Collision {
         &self,
         c: &TermContext,
         me: &Agent<D>,
-        o: Option<&Agent<D>>,
+        others: &[Agent<D>],
         p: &[D],
     ) -> D {
-        let o = o.expect("pairwise term");
+        let o = &others[0];
         let d = smooth_sqrt(sq_dist(me.kin.pos, o.kin.pos), DISTANCE_SMOOTHING);
         let r = if self.from_footprint {
             p[0] + c.radius + c.other_radius
@@ -212,13 +194,7 @@ impl CostTerm for Obstacle {
     fn default_params(&self) -> Vec<f64> {
         vec![0.5]
     }
-    fn feature<D: Scalar>(
-        &self,
-        c: &TermContext,
-        me: &Agent<D>,
-        _: Option<&Agent<D>>,
-        p: &[D],
-    ) -> D {
+    fn feature<D: Scalar>(&self, c: &TermContext, me: &Agent<D>, _: &[Agent<D>], p: &[D]) -> D {
         c.obstacles.iter().fold(D::from(0.0), |acc, ob| {
             let centre = [D::from(ob.center[0]), D::from(ob.center[1])];
             let d = smooth_sqrt(sq_dist(me.kin.pos, centre), DISTANCE_SMOOTHING)
@@ -241,18 +217,92 @@ impl CostTerm for Waypoint {
     fn active(&self, c: &TermContext) -> bool {
         self.points.iter().any(|(t, _)| *t == c.t)
     }
-    fn feature<D: Scalar>(
-        &self,
-        c: &TermContext,
-        me: &Agent<D>,
-        _: Option<&Agent<D>>,
-        _: &[D],
-    ) -> D {
+    fn feature<D: Scalar>(&self, c: &TermContext, me: &Agent<D>, _: &[Agent<D>], _: &[D]) -> D {
         self.points
             .iter()
             .filter(|(t, _)| *t == c.t)
             .fold(D::from(0.0), |acc, (_, q)| {
                 acc + sq_dist(me.kin.pos, [D::from(q[0]), D::from(q[1])])
             })
+    }
+}
+
+/// Squared distance from robot i to the centroid of itself and all its neighbours
+/// (the point a payload slung from every robot hangs under).
+fn sq_dist_to_centroid<D: Scalar>(me: &Agent<D>, others: &[Agent<D>]) -> D {
+    let k = D::from((others.len() + 1) as f64);
+    let mut c = me.kin.pos;
+    for o in others {
+        c[0] += o.kin.pos[0];
+        c[1] += o.kin.pos[1];
+    }
+    sq_dist(me.kin.pos, [c[0] / k, c[1] / k])
+}
+
+/// Payload clearance: a payload hangs from every robot of the group by a tether of length
+/// `tether` (ℓ) at the group's centroid; from robot i it hangs at height
+/// `h_i = sqrt(ℓ² − ρ_i²)`, `ρ_i` the distance to the centroid. The feature is the barrier
+/// `b(h_i − clearance)` with support `radius`: zero while the payload is at least
+/// `clearance + radius` high, infinite when it touches the clearance (or the tether cannot
+/// reach, `ρ_i ≥ ℓ`). Group term: robot i reads all its neighbours (use a graph in which
+/// the carrying team is fully connected).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct PayloadHeight;
+impl CostTerm for PayloadHeight {
+    fn name(&self) -> &str {
+        "payload_height"
+    }
+    fn coupling(&self) -> Coupling {
+        Coupling::Group
+    }
+    fn param_names(&self) -> &[&'static str] {
+        &["tether", "clearance", "radius"]
+    }
+    fn default_params(&self) -> Vec<f64> {
+        vec![1.0, 0.5, 0.2]
+    }
+    fn feature<D: Scalar>(
+        &self,
+        _: &TermContext,
+        me: &Agent<D>,
+        others: &[Agent<D>],
+        p: &[D],
+    ) -> D {
+        let h2 = p[0] * p[0] - sq_dist_to_centroid(me, others);
+        if h2.re() <= 0.0 {
+            return D::from(f64::INFINITY);
+        }
+        barrier(h2.sqrt() - p[1], p[2])
+    }
+}
+
+/// Payload balance: `(ρ_i − distance)²`, robot i's distance `ρ_i` to the group's centroid
+/// against a reference. Equal `ρ_i` for all robots (equal tether angles) keep the payload's
+/// equilibrium at the centroid; with `formation_distance` it asks for an equilateral
+/// triangle of side `√3·distance` for three robots. Group term, like [`PayloadHeight`].
+#[derive(Debug, Clone, Copy, Default)]
+pub struct PayloadBalance;
+impl CostTerm for PayloadBalance {
+    fn name(&self) -> &str {
+        "payload_balance"
+    }
+    fn coupling(&self) -> Coupling {
+        Coupling::Group
+    }
+    fn param_names(&self) -> &[&'static str] {
+        &["distance"]
+    }
+    fn default_params(&self) -> Vec<f64> {
+        vec![0.5]
+    }
+    fn feature<D: Scalar>(
+        &self,
+        _: &TermContext,
+        me: &Agent<D>,
+        others: &[Agent<D>],
+        p: &[D],
+    ) -> D {
+        let e = smooth_sqrt(sq_dist_to_centroid(me, others), DISTANCE_SMOOTHING) - p[0];
+        e * e
     }
 }

@@ -7,8 +7,8 @@
 mod builtin;
 
 pub use builtin::{
-    Collision, Control, Formation, FormationDistance, Goal, Obstacle as ObstacleTerm, Speed,
-    VelocityConsensus, Waypoint,
+    Collision, Control, Formation, FormationDistance, Goal, Obstacle as ObstacleTerm,
+    PayloadBalance, PayloadHeight, Speed, VelocityConsensus, Waypoint,
 };
 
 use crate::model::Kinematics;
@@ -64,8 +64,11 @@ pub struct Agent<'a, D> {
 pub enum Coupling {
     /// `φ(x_i, u_i)`.
     Own,
-    /// `Σ_{j∈N_i} φ(x_i, u_i, x_j)`.
+    /// `Σ_{j∈N_i} φ(x_i, u_i, x_j)`: one evaluation per neighbour, `others = [x_j]`.
     Neighbours,
+    /// `φ(x_i, u_i, x_{N_i})`: one evaluation that sees every neighbour at once (`others`
+    /// in the graph's neighbour order), for team quantities such as a centroid.
+    Group,
 }
 
 /// A cost feature φ; the library multiplies it by the term's weight.
@@ -80,7 +83,7 @@ pub trait CostTerm: Send + Sync + 'static {
     fn default_params(&self) -> Vec<f64> {
         Vec::new()
     }
-    /// Own or pairwise.
+    /// Own, pairwise or group.
     fn coupling(&self) -> Coupling {
         Coupling::Own
     }
@@ -97,12 +100,13 @@ pub trait CostTerm: Send + Sync + 'static {
     fn active(&self, _ctx: &TermContext) -> bool {
         true
     }
-    /// The feature φ. `other` is the neighbour for pairwise terms.
+    /// The feature φ. `others` is empty for [`Coupling::Own`], the one neighbour for
+    /// [`Coupling::Neighbours`] and all neighbours for [`Coupling::Group`].
     fn feature<D: Scalar>(
         &self,
         ctx: &TermContext,
         me: &Agent<D>,
-        other: Option<&Agent<D>>,
+        others: &[Agent<D>],
         params: &[D],
     ) -> D;
 }
@@ -121,21 +125,21 @@ pub trait DynTerm: Send + Sync {
         &self,
         ctx: &TermContext,
         me: &Agent<f64>,
-        other: Option<&Agent<f64>>,
+        others: &[Agent<f64>],
         p: &[f64],
     ) -> f64;
     fn feature_dual(
         &self,
         ctx: &TermContext,
         me: &Agent<Dual64>,
-        other: Option<&Agent<Dual64>>,
+        others: &[Agent<Dual64>],
         p: &[Dual64],
     ) -> Dual64;
     fn feature_hyper(
         &self,
         ctx: &TermContext,
         me: &Agent<HyperDual64>,
-        other: Option<&Agent<HyperDual64>>,
+        others: &[Agent<HyperDual64>],
         p: &[HyperDual64],
     ) -> HyperDual64;
 }
@@ -166,28 +170,28 @@ impl<T: CostTerm> DynTerm for T {
         &self,
         ctx: &TermContext,
         me: &Agent<f64>,
-        other: Option<&Agent<f64>>,
+        others: &[Agent<f64>],
         p: &[f64],
     ) -> f64 {
-        self.feature(ctx, me, other, p)
+        self.feature(ctx, me, others, p)
     }
     fn feature_dual(
         &self,
         ctx: &TermContext,
         me: &Agent<Dual64>,
-        other: Option<&Agent<Dual64>>,
+        others: &[Agent<Dual64>],
         p: &[Dual64],
     ) -> Dual64 {
-        self.feature(ctx, me, other, p)
+        self.feature(ctx, me, others, p)
     }
     fn feature_hyper(
         &self,
         ctx: &TermContext,
         me: &Agent<HyperDual64>,
-        other: Option<&Agent<HyperDual64>>,
+        others: &[Agent<HyperDual64>],
         p: &[HyperDual64],
     ) -> HyperDual64 {
-        self.feature(ctx, me, other, p)
+        self.feature(ctx, me, others, p)
     }
 }
 

@@ -7,8 +7,8 @@ use super::values::{
 };
 use super::{list_or_none, MIN_POSITIVE, TERM_NAMES};
 use crate::cost::{
-    Collision, Control, DynTerm, Formation, FormationDistance, Goal, ObstacleTerm, Speed,
-    VelocityConsensus, Waypoint,
+    Collision, Control, DynTerm, Formation, FormationDistance, Goal, ObstacleTerm, PayloadBalance,
+    PayloadHeight, Speed, VelocityConsensus, Waypoint,
 };
 use crate::game::Robot;
 use crate::model::DynModel;
@@ -289,6 +289,8 @@ fn prototype(
         "velocity_consensus" => Arc::new(VelocityConsensus),
         "collision" => Arc::new(Collision { from_footprint }),
         "obstacle" => Arc::new(ObstacleTerm),
+        "payload_height" => Arc::new(PayloadHeight),
+        "payload_balance" => Arc::new(PayloadBalance),
         _ => Arc::new(Waypoint { points }),
     }
 }
