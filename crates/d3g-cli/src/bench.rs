@@ -20,6 +20,10 @@ use std::path::{Path, PathBuf};
 use std::str::FromStr;
 use std::time::Instant;
 
+mod alloc;
+mod loss;
+mod scale;
+
 /// Options of `d3g bench`.
 #[derive(Debug, Args)]
 pub struct BenchArgs {
@@ -37,6 +41,19 @@ pub enum BenchCommand {
     /// against the number of robots, for each backward solver and gradient mode. Writes
     /// DIR/learn.csv, learn.json (rows and machine), learn.png and .svg.
     Learn(LearnArgs),
+    /// The scalability study: one learning iteration of D3G (paper solvers and fast
+    /// solvers), GT-IRL (dense and sparse) and IKKT (time to solution) against the number
+    /// of robots, with the forward/backward split, peak memory, messages and per-robot
+    /// compute. Writes DIR/scale.csv, scale.json, scale.png (+svg), scale-robot.png (per-robot
+    /// compute), scale-complete.png (complete graph).
+    Scale(scale::ScaleArgs),
+    /// One learning iteration of D3G's fast solvers at 1000+ robots (k-NN graph). Writes
+    /// DIR/large.csv and large.json.
+    Large(scale::LargeArgs),
+    /// Learning-loss curves of D3G against IKKT per scenario (paper Fig. 8): D3G's loss per
+    /// iteration, IKKT's learned parameters evaluated by forward solves, parameter errors.
+    /// Writes DIR/loss-<scenario>.png (+svg, csv) and loss.json.
+    Loss(loss::LossArgs),
 }
 
 fn parse_with<T: FromStr<Err = String>>(s: &str) -> Result<T, String> {
@@ -160,6 +177,9 @@ pub fn run(args: &BenchArgs) -> Result<()> {
     match &args.what {
         BenchCommand::Forward(a) => forward(a),
         BenchCommand::Learn(a) => learn(a),
+        BenchCommand::Scale(a) => scale::scale(a),
+        BenchCommand::Large(a) => scale::large(a),
+        BenchCommand::Loss(a) => loss::loss(a),
     }
 }
 

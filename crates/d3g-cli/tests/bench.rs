@@ -299,3 +299,194 @@ fn bench_forward_skips_larger_sizes_over_budget() {
         serde_json::from_str(&std::fs::read_to_string(out.join("forward.json")).unwrap()).unwrap();
     assert_eq!(v["skipped"][0]["robots"], 4, "{v}");
 }
+
+#[test]
+fn bench_scale_writes_csv_json_and_plots_with_every_method() {
+    let dir = scratch("scale");
+    let out = dir.join("bench");
+    let stdout = run_ok(
+        &[
+            "bench",
+            "scale",
+            "--robots",
+            "3",
+            "--horizon",
+            "5",
+            "--repeats",
+            "1",
+            "--complete-max-robots",
+            "3",
+            "--out",
+            out.to_str().unwrap(),
+        ],
+        &dir,
+    );
+    let (header, rows) = read_csv(&out.join("scale.csv"));
+    for col in [
+        "method",
+        "graph",
+        "robots",
+        "total_median_s",
+        "forward_median_s",
+        "backward_median_s",
+        "messages_per_robot",
+        "robot_max_s",
+        "robot_mean_s",
+        "peak_mib",
+        "skipped",
+        "note",
+    ] {
+        assert!(header.iter().any(|h| h == col), "no {col} in {header:?}");
+    }
+    // Six methods on the k-NN and on the complete graph at the one size.
+    assert_eq!(rows.len(), 12, "{rows:?}");
+    let methods = column(&header, &rows, "method");
+    for m in [
+        "d3g-paper",
+        "d3g-fast",
+        "d3g-newton",
+        "gt-irl-dense",
+        "gt-irl-sparse",
+        "ikkt",
+    ] {
+        assert_eq!(
+            methods.iter().filter(|&&x| x == m).count(),
+            2,
+            "{m}: {rows:?}"
+        );
+        assert!(stdout.contains(m), "{stdout}");
+    }
+    let graphs = column(&header, &rows, "graph");
+    assert!(
+        graphs.contains(&"knn4") && graphs.contains(&"complete"),
+        "{graphs:?}"
+    );
+    let msgs = column(&header, &rows, "messages_per_robot");
+    let robot = column(&header, &rows, "robot_max_s");
+    for (k, m) in methods.iter().enumerate() {
+        let t: f64 = rows[k][header.iter().position(|h| h == "total_median_s").unwrap()]
+            .parse()
+            .unwrap();
+        assert!(t.is_finite() && t > 0.0, "{m}: {t}");
+        if m.starts_with("d3g-paper") || *m == "d3g-fast" {
+            assert!(msgs[k].parse::<f64>().unwrap() > 0.0, "{m}: {rows:?}");
+            assert!(robot[k].parse::<f64>().unwrap() > 0.0, "{m}: {rows:?}");
+        } else if *m != "ikkt" {
+            assert_eq!(msgs[k], "", "{m} is centralized: {rows:?}");
+        }
+    }
+    check_json(&out.join("scale.json"), 12);
+    for f in [
+        "scale.png",
+        "scale.svg",
+        "scale-robot.png",
+        "scale-complete.png",
+    ] {
+        assert_nonempty(&out.join(f));
+    }
+    assert!(stdout.contains("machine:"), "{stdout}");
+}
+
+#[test]
+fn bench_scale_says_why_a_configuration_is_skipped() {
+    let dir = scratch("scale-skip");
+    let out = dir.join("bench");
+    let stdout = run_ok(
+        &[
+            "bench",
+            "scale",
+            "--robots",
+            "3",
+            "--horizon",
+            "5",
+            "--repeats",
+            "1",
+            "--complete-max-robots",
+            "0",
+            "--methods",
+            "d3g-paper,gt-irl-dense,ikkt",
+            "--network-flow-memory-gib",
+            "0.000001",
+            "--dense-memory-gib",
+            "0.000001",
+            "--out",
+            out.to_str().unwrap(),
+        ],
+        &dir,
+    );
+    let (header, rows) = read_csv(&out.join("scale.csv"));
+    assert_eq!(rows.len(), 3, "{rows:?}");
+    let skipped = column(&header, &rows, "skipped");
+    let methods = column(&header, &rows, "method");
+    for (m, s) in methods.iter().zip(&skipped) {
+        match *m {
+            "d3g-paper" => assert!(s.contains("Z_i is the size of the whole system"), "{s}"),
+            "gt-irl-dense" => assert!(s.contains("dense A"), "{s}"),
+            _ => assert_eq!(*s, ""),
+        }
+    }
+    assert!(stdout.contains("out of memory estimate"), "{stdout}");
+}
+
+#[test]
+fn bench_scale_refuses_bad_arguments() {
+    let dir = scratch("scale-bad");
+    for args in [
+        &["bench", "scale", "--robots", "1"][..],
+        &["bench", "scale", "--methods", "nope"][..],
+        &["bench", "scale", "--budget", "0"][..],
+        &["bench", "loss", "--backward", "nope"][..],
+    ] {
+        let out = d3g(args, &dir);
+        let err = text(&out.stderr);
+        assert!(
+            matches!(out.status.code(), Some(c) if c != 0),
+            "{args:?}: {err}"
+        );
+        assert!(err.contains("invalid value"), "{args:?}: {err}");
+        assert!(!err.contains("panicked"), "{args:?}: {err}");
+    }
+}
+
+#[test]
+fn bench_loss_skips_unknown_scenarios_with_a_message() {
+    let dir = scratch("loss");
+    let out = dir.join("bench");
+    let stdout = run_ok(
+        &[
+            "bench",
+            "loss",
+            "lq-formation",
+            "no-such-scenario",
+            "--iters",
+            "2",
+            "--out",
+            out.to_str().unwrap(),
+        ],
+        &dir,
+    );
+    assert!(
+        stdout.contains("no-such-scenario: not a built-in scenario"),
+        "{stdout}"
+    );
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("loss.json")).unwrap()).unwrap();
+    assert_eq!(v["scenarios"].as_array().unwrap().len(), 1);
+    assert_eq!(v["skipped"].as_array().unwrap().len(), 1);
+    let s = &v["scenarios"][0];
+    assert_eq!(s["d3g"]["loss"].as_array().unwrap().len(), 3, "{s}");
+    assert!(s["ikkt"]["param_error"].as_f64().unwrap() < 1e-6, "{s}");
+    let (header, rows) = read_csv(&out.join("loss-lq-formation.csv"));
+    assert_eq!(rows.len(), 3);
+    for col in [
+        "iteration",
+        "d3g_loss",
+        "d3g_param_error",
+        "ikkt_loss",
+        "ikkt_param_error",
+    ] {
+        assert!(header.iter().any(|h| h == col), "no {col} in {header:?}");
+    }
+    assert_nonempty(&out.join("loss-lq-formation.png"));
+    assert_nonempty(&out.join("loss-lq-formation.svg"));
+}

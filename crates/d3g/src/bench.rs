@@ -11,11 +11,24 @@ use crate::model::builtin;
 use std::sync::Arc;
 use std::time::Instant;
 
+pub mod scale;
+
 /// `m` robots of `model` on a grid (spacing 1 m), each driving 3 m forward (+y) to a goal
 /// while keeping its grid slot relative to its neighbours and avoiding them; k-nearest-
 /// neighbour graph (k = 4, or complete for m ≤ 5). Goal, control, formation, collision.
 /// Learnable: goal and formation weights.
 pub fn grid_game(model: &str, m: usize, horizon: usize) -> Game {
+    let kind = if m <= 5 {
+        GraphKind::Complete
+    } else {
+        GraphKind::Knn(4)
+    };
+    grid_game_with(model, m, horizon, &kind)
+}
+
+/// [`grid_game`] with another communication graph (e.g. [`GraphKind::Complete`] at every
+/// size, or k-nearest neighbours with another k).
+pub fn grid_game_with(model: &str, m: usize, horizon: usize, kind: &GraphKind) -> Game {
     let cols = (m as f64).sqrt().ceil() as usize;
     let mut robots = Vec::with_capacity(m);
     for i in 0..m {
@@ -43,15 +56,10 @@ pub fn grid_game(model: &str, m: usize, horizon: usize) -> Game {
         robots.push(r);
     }
     let pos: Vec<[f64; 2]> = robots.iter().map(|r| [r.x0[0], r.x0[1]]).collect();
-    let kind = if m <= 5 {
-        GraphKind::Complete
-    } else {
-        GraphKind::Knn(4)
-    };
     Game {
         horizon,
         dt: 0.1,
-        graph: Graph::build(&kind, m, &pos).expect("connected grid graph"),
+        graph: Graph::build(kind, m, &pos).expect("connected grid graph"),
         robots,
         obstacles: Vec::new(),
     }

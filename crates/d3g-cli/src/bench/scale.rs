@@ -1,0 +1,683 @@
+//! `d3g bench scale` and `d3g bench large`: the scalability study of issue 5 (D3G as in the
+//! paper, D3G with the fast solvers, GT-IRL dense and sparse, IKKT) on the grid game, one
+//! learning iteration per method against the number of robots.
+
+use super::alloc;
+use super::{
+    at_least_one, command_line, human_time, load_average, model_arg, peak_rss_mib, positive,
+    robots_arg, sizes, status_key, Machine,
+};
+use crate::io::{cell, ensure_dir, write_csv, write_json};
+use crate::plot::{plot_loglog, LogLogChart};
+use anyhow::{bail, Context, Result};
+use clap::Args;
+use d3g::bench::scale::{measure, skip_reason, Case, Method, ScaleRow, ScaleSettings};
+use d3g::graph::GraphKind;
+use serde::Serialize;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+fn method_arg(s: &str) -> Result<Method, String> {
+    s.parse()
+}
+
+fn nonnegative_usize(s: &str) -> Result<usize, String> {
+    s.parse::<usize>().map_err(|e| e.to_string())
+}
+
+/// Options of `d3g bench scale`.
+#[derive(Debug, Args)]
+pub struct ScaleArgs {
+    /// Robot counts, comma-separated (k-nearest-neighbour graph, k = 4).
+    #[arg(long, value_delimiter = ',', value_parser = robots_arg,
+          default_value = "3,6,12,24,48,96")]
+    pub robots: Vec<usize>,
+    /// Also run the complete graph at the robot counts up to this one (0: never).
+    #[arg(long, value_parser = nonnegative_usize, default_value_t = 24)]
+    pub complete_max_robots: usize,
+    #[command(flatten)]
+    pub common: CommonArgs,
+}
+
+/// Options of `d3g bench large`.
+#[derive(Debug, Args)]
+pub struct LargeArgs {
+    /// Robot counts, comma-separated (k-nearest-neighbour graph, k = 4).
+    #[arg(long, value_delimiter = ',', value_parser = robots_arg, default_value = "1024")]
+    pub robots: Vec<usize>,
+    /// Methods, comma-separated.
+    #[arg(long, value_delimiter = ',', value_parser = method_arg, default_value = "d3g-fast,ikkt")]
+    pub methods: Vec<Method>,
+    /// Robot model (a built-in model name).
+    #[arg(long, value_parser = model_arg, default_value = "unicycle")]
+    pub model: String,
+    /// Horizon T (steps of 0.1 s).
+    #[arg(long, value_parser = at_least_one, default_value_t = 50)]
+    pub horizon: usize,
+    /// Timed learning iterations per configuration (after one untimed warm-up iteration).
+    #[arg(long, value_parser = at_least_one, default_value_t = 1)]
+    pub repeats: usize,
+    /// Output directory.
+    #[arg(long, value_name = "DIR", default_value = "bench")]
+    pub out: PathBuf,
+}
+
+/// Options shared by the study's commands.
+#[derive(Debug, Args)]
+pub struct CommonArgs {
+    /// Methods, comma-separated.
+    #[arg(long, value_delimiter = ',', value_parser = method_arg,
+          default_value = "d3g-paper,d3g-fast,d3g-newton,gt-irl-dense,gt-irl-sparse,ikkt")]
+    pub methods: Vec<Method>,
+    /// Robot model (a built-in model name).
+    #[arg(long, value_parser = model_arg, default_value = "unicycle")]
+    pub model: String,
+    /// Horizon T (steps of 0.1 s).
+    #[arg(long, value_parser = at_least_one, default_value_t = 50)]
+    pub horizon: usize,
+    /// Timed learning iterations per configuration (the median is reported).
+    #[arg(long, value_parser = at_least_one, default_value_t = 3)]
+    pub repeats: usize,
+    /// Time budget (s): repeats stop once their total exceeds it, and a method whose one
+    /// iteration took longer than this at one size is not run at larger sizes.
+    #[arg(long, value_parser = positive, default_value_t = 30.0)]
+    pub budget: f64,
+    /// Iteration cap of gradient-play and of GT-IRL's central gradient descent.
+    #[arg(long, value_parser = at_least_one, default_value_t = 500)]
+    pub gradient_iters: usize,
+    /// Round cap of network-flow (it needs far more than is practical: 20 000 rounds
+    /// still leave a relative residual of 0.04 at 3 robots; see docs/performance.md).
+    #[arg(long, value_parser = at_least_one, default_value_t = 50)]
+    pub network_flow_rounds: usize,
+    /// Skip network-flow when its Z_i copies would need more than this (GiB).
+    #[arg(long, value_parser = positive, default_value_t = 2.0)]
+    pub network_flow_memory_gib: f64,
+    /// Skip the dense GT-IRL backward when the dense A would need more than this (GiB).
+    #[arg(long, value_parser = positive, default_value_t = 2.0)]
+    pub dense_memory_gib: f64,
+    /// Output directory.
+    #[arg(long, value_name = "DIR", default_value = "bench")]
+    pub out: PathBuf,
+}
+
+/// One row of the study's files: a measurement or a skipped configuration.
+#[derive(Debug, Clone, Serialize)]
+pub struct Row {
+    /// Method name.
+    pub method: String,
+    /// Graph name.
+    pub graph: String,
+    /// Robots.
+    pub robots: usize,
+    /// Heap peak of the configuration above what was live before it (MiB).
+    pub peak_mib: Option<f64>,
+    /// Why it was not run.
+    pub skipped: Option<String>,
+    /// The measurement, if it was run.
+    pub measured: Option<ScaleRow>,
+}
+
+/// What setting up one size cost (untimed in the rows).
+#[derive(Debug, Clone, Serialize)]
+struct CaseInfo {
+    graph: String,
+    robots: usize,
+    unknowns: usize,
+    edges: usize,
+    max_degree: usize,
+    demo_seconds: f64,
+    equilibrium_rounds: usize,
+    network_flow_local_gib: f64,
+    network_flow_full_gib: f64,
+    dense_a_gib: f64,
+}
+
+#[derive(Serialize)]
+struct Report<'a> {
+    command: String,
+    machine: &'a Machine,
+    game: String,
+    model: &'a str,
+    horizon: usize,
+    warm_start: &'static str,
+    settings: &'a ScaleSettings,
+    methods: Vec<(&'static str, &'static str)>,
+    cases: &'a [CaseInfo],
+    rows: &'a [Row],
+    total_seconds: f64,
+    load_average_at_end: Option<[f64; 3]>,
+    peak_rss_mib: Option<f64>,
+}
+
+/// Header of `scale.csv` / `large.csv`.
+pub const HEADER: [&str; 25] = [
+    "method",
+    "graph",
+    "robots",
+    "horizon",
+    "max_degree",
+    "unknowns",
+    "total_median_s",
+    "total_min_s",
+    "total_max_s",
+    "forward_median_s",
+    "backward_median_s",
+    "forward_status",
+    "backward_status",
+    "backward_rounds",
+    "backward_residual",
+    "messages_per_robot",
+    "bytes_per_robot",
+    "robot_max_s",
+    "robot_mean_s",
+    "outside_agents_s",
+    "peak_mib",
+    "runs",
+    "skipped",
+    "note",
+    "forward_iterations",
+];
+
+const WARM: &str = "every method starts from the equilibrium at the true parameters (one \
+    cold best-response solve, untimed; the demonstration is that equilibrium plus noise \
+    sigma = 0.01); each timed iteration \
+    moves the parameters by 0.1-0.3 % and warm-starts its forward solve from the previous \
+    iterate";
+
+fn opt(v: Option<f64>) -> String {
+    v.map(cell).unwrap_or_default()
+}
+
+fn csv_rows(rows: &[Row]) -> Vec<Vec<String>> {
+    rows.iter()
+        .map(|r| match &r.measured {
+            Some(x) => vec![
+                x.method.to_string(),
+                x.graph.clone(),
+                x.robots.to_string(),
+                x.horizon.to_string(),
+                x.max_degree.to_string(),
+                x.unknowns.to_string(),
+                cell(x.total.median),
+                cell(x.total.min),
+                cell(x.total.max),
+                opt(x.forward_median),
+                opt(x.backward_median),
+                status_key(x.forward_status).into(),
+                status_key(x.backward_status).into(),
+                x.backward_rounds.to_string(),
+                cell(x.backward_residual),
+                opt(x.messages_per_robot),
+                opt(x.bytes_per_robot),
+                opt(x.robot_max),
+                opt(x.robot_mean),
+                opt(x.outside_agents),
+                opt(r.peak_mib),
+                x.runs.to_string(),
+                String::new(),
+                x.note.clone(),
+                x.forward_iterations
+                    .map(|v| v.to_string())
+                    .unwrap_or_default(),
+            ],
+            None => {
+                let mut v = vec![String::new(); HEADER.len()];
+                v[0] = r.method.clone();
+                v[1] = r.graph.clone();
+                v[2] = r.robots.to_string();
+                v[22] = r.skipped.clone().unwrap_or_default();
+                v
+            }
+        })
+        .collect()
+}
+
+fn settings_of(c: &CommonArgs) -> ScaleSettings {
+    ScaleSettings {
+        repeats: c.repeats,
+        budget: c.budget,
+        gradient_iters: c.gradient_iters,
+        network_flow_rounds: c.network_flow_rounds,
+        network_flow_memory_limit: c.network_flow_memory_gib * (1u64 << 30) as f64,
+        dense_memory_limit: c.dense_memory_gib * (1u64 << 30) as f64,
+        ..Default::default()
+    }
+}
+
+/// Runs the study over `(graph, robots)` configurations; returns rows and case infos.
+fn study(
+    configs: &[(GraphKind, usize)],
+    methods: &[Method],
+    model: &str,
+    horizon: usize,
+    s: &ScaleSettings,
+    tag: &str,
+) -> Result<(Vec<Row>, Vec<CaseInfo>)> {
+    let mut rows = Vec::new();
+    let mut infos = Vec::new();
+    // (graph, method) -> size at which one iteration went over budget.
+    let mut over: Vec<(String, Method, usize)> = Vec::new();
+    for (kind, m) in configs {
+        let t = Instant::now();
+        let case = Case::new(model, *m, horizon, kind)
+            .with_context(|| format!("setting up {m} robots ({kind:?})"))?;
+        let gib = |b: f64| b / (1u64 << 30) as f64;
+        infos.push(CaseInfo {
+            graph: case.graph.clone(),
+            robots: *m,
+            unknowns: case.game.layout().total,
+            edges: case.game.graph.edge_count(),
+            max_degree: (0..*m)
+                .map(|i| case.game.graph.neighbours(i).len())
+                .max()
+                .unwrap_or(0),
+            demo_seconds: case.demo_seconds,
+            equilibrium_rounds: case.warm_rounds,
+            network_flow_local_gib: gib(case.network_flow_bytes(case.learnable())),
+            network_flow_full_gib: gib(case.network_flow_bytes(1)),
+            dense_a_gib: gib(case.dense_bytes()),
+        });
+        eprintln!(
+            "bench {tag}: {} {m} robots: setup {:.1} s (equilibrium: {} best-response rounds)",
+            case.graph,
+            t.elapsed().as_secs_f64(),
+            case.warm_rounds
+        );
+        for &method in methods {
+            let budget_skip = over
+                .iter()
+                .find(|(g, me, _)| *g == case.graph && *me == method)
+                .map(|(_, _, at)| {
+                    format!(
+                        "over budget: one iteration at {at} robots took more than {} s",
+                        s.budget
+                    )
+                });
+            if let Some(reason) = budget_skip.or_else(|| skip_reason(method, &case, s)) {
+                eprintln!("bench {tag}: {method:>13}, {m:>4} robots: skipped ({reason})");
+                rows.push(Row {
+                    measured: None,
+                    method: method.name().into(),
+                    graph: case.graph.clone(),
+                    robots: *m,
+                    peak_mib: None,
+                    skipped: Some(reason),
+                });
+                continue;
+            }
+            let base = alloc::reset_peak();
+            let r = measure(method, &case, s)
+                .with_context(|| format!("{method} at {m} robots ({})", case.graph))?;
+            let peak = (alloc::peak().saturating_sub(base)) as f64 / (1u64 << 20) as f64;
+            eprintln!(
+                "bench {tag}: {method:>13}, {m:>4} robots: {} (forward {}, backward {}, {}/{}), peak {:.0} MiB",
+                human_time(r.total.median),
+                human_time(r.forward_median.unwrap_or(f64::NAN)),
+                human_time(r.backward_median.unwrap_or(f64::NAN)),
+                r.forward_status,
+                r.backward_status,
+                peak
+            );
+            if r.total.min > s.budget {
+                over.push((case.graph.clone(), method, *m));
+            }
+            rows.push(Row {
+                method: method.name().into(),
+                graph: case.graph.clone(),
+                robots: *m,
+                peak_mib: Some(peak),
+                skipped: None,
+                measured: Some(r),
+            });
+        }
+    }
+    Ok((rows, infos))
+}
+
+fn find<'a>(rows: &'a [Row], method: Method, graph: &str, m: usize) -> Option<&'a Row> {
+    rows.iter()
+        .find(|r| r.method == method.name() && r.graph == graph && r.robots == m)
+}
+
+fn short_skip(reason: &str) -> &'static str {
+    if reason.starts_with("over budget") {
+        "over budget"
+    } else if reason.contains("network-flow") {
+        "OOM est. (Z_i)"
+    } else if reason.contains("dense") {
+        "OOM est. (dense)"
+    } else {
+        "skipped"
+    }
+}
+
+fn print_tables(rows: &[Row], methods: &[Method], graph: &str, robots: &[usize]) {
+    let ok = |m: Method, n: usize| find(rows, m, graph, n);
+    let mut header = format!("{:<14}", "method");
+    for &n in robots {
+        header.push_str(&format!(" {:>16}", format!("{n} robots")));
+    }
+    println!("time per learning iteration (median; ikkt: time to its solution), graph {graph}:");
+    println!("{header}");
+    for &me in methods {
+        let mut line = format!("{:<14}", me.name());
+        for &n in robots {
+            let c = match ok(me, n) {
+                Some(Row {
+                    measured: Some(x), ..
+                }) => {
+                    let capped =
+                        !x.forward_status.is_converged() || !x.backward_status.is_converged();
+                    format!(
+                        "{}{}",
+                        human_time(x.total.median),
+                        if capped { "*" } else { "" }
+                    )
+                }
+                Some(Row {
+                    skipped: Some(s), ..
+                }) => short_skip(s).to_string(),
+                _ => "-".into(),
+            };
+            line.push_str(&format!(" {c:>16}"));
+        }
+        println!("{line}");
+    }
+    println!("(* a solver stopped at its cap: gradient-play/central gradient iterations or network-flow rounds)");
+    println!();
+    println!(
+        "{:<14} {:>6} {:>10} {:>10} {:>10} {:>10} {:>10} {:>11} {:>11} {:>9} {:>8}",
+        "method",
+        "robots",
+        "total",
+        "spread",
+        "forward",
+        "backward",
+        "robot max",
+        "robot mean",
+        "msgs/robot",
+        "KB/robot",
+        "peak MiB"
+    );
+    for &me in methods {
+        for &n in robots {
+            if let Some(Row {
+                measured: Some(x),
+                peak_mib,
+                ..
+            }) = ok(me, n)
+            {
+                println!(
+                    "{:<14} {:>6} {:>10} {:>10} {:>10} {:>10} {:>10} {:>11} {:>11} {:>9} {:>8.0}",
+                    me.name(),
+                    n,
+                    human_time(x.total.median),
+                    format!(
+                        "±{:.0}%",
+                        50.0 * (x.total.max - x.total.min) / x.total.median
+                    ),
+                    human_time(x.forward_median.unwrap_or(f64::NAN)),
+                    human_time(x.backward_median.unwrap_or(f64::NAN)),
+                    human_time(x.robot_max.unwrap_or(f64::NAN)),
+                    human_time(x.robot_mean.unwrap_or(f64::NAN)),
+                    x.messages_per_robot
+                        .map_or("-".into(), |v| format!("{v:.0}")),
+                    x.bytes_per_robot
+                        .map_or("-".into(), |v| format!("{:.0}", v / 1024.0)),
+                    peak_mib.unwrap_or(f64::NAN)
+                );
+            }
+        }
+    }
+    for &me in methods {
+        for &n in robots {
+            if let Some(Row {
+                skipped: Some(s), ..
+            }) = ok(me, n)
+            {
+                println!("{} at {n} robots: {s}", me.name());
+            }
+        }
+    }
+}
+
+fn plot(
+    path: &Path,
+    rows: &[Row],
+    methods: &[Method],
+    graph: &str,
+    title: &str,
+    y_desc: &str,
+    value: impl Fn(&ScaleRow) -> Option<f64>,
+) -> Result<()> {
+    let series: Vec<(String, Vec<(f64, f64)>)> = methods
+        .iter()
+        .filter_map(|&me| {
+            let mine: Vec<&ScaleRow> = rows
+                .iter()
+                .filter(|r| r.method == me.name() && r.graph == graph)
+                .filter_map(|r| r.measured.as_ref())
+                .collect();
+            let pts: Vec<(f64, f64)> = mine
+                .iter()
+                .filter_map(|x| value(x).map(|v| (x.robots as f64, v)))
+                .collect();
+            if pts.is_empty() {
+                return None;
+            }
+            let mut label = me.name().to_string();
+            if mine
+                .iter()
+                .any(|x| !x.forward_status.is_converged() || !x.backward_status.is_converged())
+            {
+                label.push_str(" (capped)");
+            }
+            Some((label, pts))
+        })
+        .collect();
+    plot_loglog(
+        path,
+        &LogLogChart {
+            title,
+            x_desc: "robots",
+            y_desc,
+            series: &series,
+            reference: None,
+        },
+    )
+}
+
+/// Runs `d3g bench scale`.
+pub fn scale(args: &ScaleArgs) -> Result<()> {
+    let c = &args.common;
+    if c.methods.is_empty() || args.robots.is_empty() {
+        bail!("nothing to benchmark: give at least one method and one robot count");
+    }
+    ensure_dir(&c.out)?;
+    let machine = Machine::describe();
+    let start = Instant::now();
+    let s = settings_of(c);
+    let robots = sizes(&args.robots);
+    let mut configs: Vec<(GraphKind, usize)> =
+        robots.iter().map(|&m| (GraphKind::Knn(4), m)).collect();
+    let complete: Vec<usize> = robots
+        .iter()
+        .copied()
+        .filter(|&m| m <= args.complete_max_robots)
+        .collect();
+    configs.extend(complete.iter().map(|&m| (GraphKind::Complete, m)));
+    let (rows, infos) = study(&configs, &c.methods, &c.model, c.horizon, &s, "scale")?;
+    let total_seconds = start.elapsed().as_secs_f64();
+    write_csv(&c.out.join("scale.csv"), &HEADER, &csv_rows(&rows))?;
+    let report = Report {
+        command: command_line(),
+        machine: &machine,
+        game: "grid_game: unicycles on a grid driving 3 m forward in formation with collision \
+               avoidance; learnable goal and formation weights (2 per robot)"
+            .into(),
+        model: &c.model,
+        horizon: c.horizon,
+        warm_start: WARM,
+        settings: &s,
+        methods: c
+            .methods
+            .iter()
+            .map(|m| (m.name(), m.description()))
+            .collect(),
+        cases: &infos,
+        rows: &rows,
+        total_seconds,
+        load_average_at_end: load_average(),
+        peak_rss_mib: peak_rss_mib(),
+    };
+    write_json(&c.out.join("scale.json"), &report)?;
+    for ext in ["png", "svg"] {
+        plot(
+            &c.out.join(format!("scale.{ext}")),
+            &rows,
+            &c.methods,
+            "knn4",
+            &format!(
+                "One learning iteration, {} grid game, k-NN graph (k = 4), T = {}",
+                c.model, c.horizon
+            ),
+            "median time per iteration (s)",
+            |x| Some(x.total.median),
+        )?;
+        plot(
+            &c.out.join(format!("scale-robot.{ext}")),
+            &rows,
+            &c.methods,
+            "knn4",
+            &format!(
+                "Per-robot compute per iteration (slowest robot), k-NN graph (k = 4), T = {}",
+                c.horizon
+            ),
+            "time inside one robot's steps (s)",
+            |x| x.robot_max,
+        )?;
+        if !complete.is_empty() {
+            plot(
+                &c.out.join(format!("scale-complete.{ext}")),
+                &rows,
+                &c.methods,
+                "complete",
+                &format!(
+                    "One learning iteration, {} grid game, complete graph, T = {}",
+                    c.model, c.horizon
+                ),
+                "median time per iteration (s)",
+                |x| Some(x.total.median),
+            )?;
+        }
+    }
+    println!(
+        "Scalability: {} grid game, T = {}, one demonstration; {WARM}.",
+        c.model, c.horizon
+    );
+    println!("machine: {}", machine.summary());
+    for m in &c.methods {
+        println!("  {:<14} {}", m.name(), m.description());
+    }
+    println!();
+    print_tables(&rows, &c.methods, "knn4", &robots);
+    if !complete.is_empty() {
+        println!();
+        print_tables(&rows, &c.methods, "complete", &complete);
+    }
+    let mut files = vec![
+        "scale.csv",
+        "scale.json",
+        "scale.png",
+        "scale.svg",
+        "scale-robot.png",
+        "scale-robot.svg",
+    ];
+    if !complete.is_empty() {
+        files.extend(["scale-complete.png", "scale-complete.svg"]);
+    }
+    println!(
+        "wrote {} in {} (total {:.0} s)",
+        files.join(", "),
+        c.out.display(),
+        total_seconds
+    );
+    Ok(())
+}
+
+/// Runs `d3g bench large`.
+pub fn large(args: &LargeArgs) -> Result<()> {
+    if args.methods.is_empty() || args.robots.is_empty() {
+        bail!("nothing to benchmark: give at least one method and one robot count");
+    }
+    ensure_dir(&args.out)?;
+    let machine = Machine::describe();
+    let start = Instant::now();
+    let s = ScaleSettings {
+        repeats: args.repeats,
+        budget: f64::INFINITY,
+        ..Default::default()
+    };
+    let robots = sizes(&args.robots);
+    let configs: Vec<(GraphKind, usize)> = robots.iter().map(|&m| (GraphKind::Knn(4), m)).collect();
+    let (rows, infos) = study(
+        &configs,
+        &args.methods,
+        &args.model,
+        args.horizon,
+        &s,
+        "large",
+    )?;
+    let total_seconds = start.elapsed().as_secs_f64();
+    write_csv(&args.out.join("large.csv"), &HEADER, &csv_rows(&rows))?;
+    let report = Report {
+        command: command_line(),
+        machine: &machine,
+        game: "grid_game: unicycles on a grid driving 3 m forward in formation with collision \
+               avoidance; learnable goal and formation weights (2 per robot)"
+            .into(),
+        model: &args.model,
+        horizon: args.horizon,
+        warm_start: WARM,
+        settings: &s,
+        methods: args
+            .methods
+            .iter()
+            .map(|m| (m.name(), m.description()))
+            .collect(),
+        cases: &infos,
+        rows: &rows,
+        total_seconds,
+        load_average_at_end: load_average(),
+        peak_rss_mib: peak_rss_mib(),
+    };
+    write_json(&args.out.join("large.json"), &report)?;
+    println!(
+        "Large scale: {} grid game, T = {}, k-NN graph (k = 4); {WARM}.",
+        args.model, args.horizon
+    );
+    println!("machine: {}", machine.summary());
+    print_tables(&rows, &args.methods, "knn4", &robots);
+    for i in &infos {
+        println!(
+            "{} robots: {} unknowns, {} edges (max degree {}); setup (untimed): equilibrium and \
+             demonstration {:.1} s ({} best-response rounds); network-flow would need {:.1} GiB \
+             (local) / {:.2} GiB (full) for its Z_i copies, a dense A {:.0} GiB",
+            i.robots,
+            i.unknowns,
+            i.edges,
+            i.max_degree,
+            i.demo_seconds,
+            i.equilibrium_rounds,
+            i.network_flow_local_gib,
+            i.network_flow_full_gib,
+            i.dense_a_gib
+        );
+    }
+    println!(
+        "wrote large.csv, large.json in {} (total {:.0} s)",
+        args.out.display(),
+        total_seconds
+    );
+    Ok(())
+}
