@@ -12,7 +12,7 @@ use anyhow::{anyhow, Context, Result};
 use clap::{Args, ValueEnum};
 use d3g::backward::{BackwardKind, BackwardSettings};
 use d3g::demo::{generate, Demo, DemoSpec};
-use d3g::forward::{self, ForwardSettings, SolverKind, Status};
+use d3g::forward::{self, ForwardSettings, Status};
 use d3g::learn::{
     GradientMode, IterationRecord, LearnResult, LearnSettings, Learner, OptimizerKind, StopReason,
 };
@@ -40,6 +40,8 @@ pub enum OptimizerArg {
     Gd,
     /// Projected Adam.
     Adam,
+    /// Per-robot Levenberg–Marquardt on its own loss (needs `--grad local`).
+    GaussNewton,
 }
 
 /// Backward (diff-KKT) solvers on the command line.
@@ -69,6 +71,7 @@ impl From<OptimizerArg> for OptimizerKind {
         match o {
             OptimizerArg::Gd => OptimizerKind::Gd,
             OptimizerArg::Adam => OptimizerKind::Adam,
+            OptimizerArg::GaussNewton => OptimizerKind::GaussNewton,
         }
     }
 }
@@ -126,12 +129,12 @@ impl GenerateOpts {
 /// Learning options (defaults from the scenario's `[learning]` table where it has them).
 #[derive(Debug, Clone, Args)]
 pub struct LearnOpts {
-    /// Gradient each robot descends.
-    #[arg(long, value_enum, default_value_t = GradArg::Full)]
-    pub grad: GradArg,
-    /// Update rule.
-    #[arg(long, value_enum, default_value_t = OptimizerArg::Adam)]
-    pub optimizer: OptimizerArg,
+    /// Gradient each robot descends [default: the scenario's learning.grad, else full].
+    #[arg(long, value_enum)]
+    pub grad: Option<GradArg>,
+    /// Update rule [default: learning.optimizer, else adam].
+    #[arg(long, value_enum)]
+    pub optimizer: Option<OptimizerArg>,
     /// Learning rate η [default: the scenario's learning.lr].
     #[arg(long, value_name = "ETA", value_parser = positive_finite)]
     pub lr: Option<f64>,
@@ -141,9 +144,9 @@ pub struct LearnOpts {
     /// Backward (diff-KKT) linear solver.
     #[arg(long, value_enum, default_value_t = BackwardArg::Direct)]
     pub backward: BackwardArg,
-    /// Forward Nash solver.
-    #[arg(long, value_enum, default_value_t = SolverArg::Newton)]
-    pub solver: SolverArg,
+    /// Forward Nash solver [default: learning.solver, else newton].
+    #[arg(long, value_enum)]
+    pub solver: Option<SolverArg>,
     /// Stop when the total loss is at most this.
     #[arg(long, value_name = "X", value_parser = nonnegative, default_value_t = 0.0)]
     pub loss_tol: f64,
@@ -155,10 +158,12 @@ pub struct LearnOpts {
 impl LearnOpts {
     fn settings(&self, sc: &d3g::scenario::Scenario) -> LearnSettings {
         LearnSettings {
-            forward: ForwardSettings::for_solver(self.solver.into()),
+            forward: ForwardSettings::for_solver(
+                self.solver.map_or(sc.learning.solver, Into::into),
+            ),
             backward: BackwardSettings::for_solver(self.backward.into()),
-            mode: self.grad.into(),
-            optimizer: self.optimizer.into(),
+            mode: self.grad.map_or(sc.learning.grad, Into::into),
+            optimizer: self.optimizer.map_or(sc.learning.optimizer, Into::into),
             lr: self.lr.unwrap_or(sc.learning.lr),
             max_iters: self.iters.unwrap_or(sc.learning.iters),
             loss_tol: self.loss_tol,
@@ -224,7 +229,7 @@ fn generate_demos(loaded: &Loaded, spec: &DemoSpec) -> Result<Vec<Demo>> {
     generate(
         &sc.game,
         spec,
-        &ForwardSettings::for_solver(SolverKind::Newton),
+        &ForwardSettings::for_solver(sc.learning.solver),
     )
     .map_err(|e| anyhow!("{}: generating demonstrations: {e}", loaded.origin))
 }
@@ -774,6 +779,12 @@ fn learn_and_write(
     let demo_count = demos.len();
     let mut learner = Learner::new(game, demos.clone(), settings.clone())
         .map_err(|e| anyhow!("{origin}: {e}"))?;
+    // The first forward solves start from the demonstrations themselves (noisy, λ = 0):
+    // near the equilibrium when the initial guess is, and never worse than a cold start.
+    let layout = game.layout();
+    for (d, demo) in demos.iter().enumerate() {
+        learner.warm_start(d, warm_from(demo, &layout));
+    }
     let progress = Progress::new(settings.max_iters);
     let t0 = Instant::now();
     let res = learner.run(&sc.init, &mut |rec| {

@@ -55,6 +55,11 @@ pub enum OptimizerKind {
     Gd,
     /// Projected Adam (β1 = 0.9, β2 = 0.999, ε = 1e-8).
     Adam,
+    /// Per-robot Levenberg–Marquardt on robot i's own loss L_i, with the Jacobian
+    /// `∂ξ_i/∂θ_i` from the same local sensitivities `A Y = −C` as the paper's local
+    /// gradient (so it needs `GradientMode::Local`). `lr` caps the relative change of a
+    /// parameter per iteration. Each robot uses only its own rows of Y: still distributed.
+    GaussNewton,
 }
 
 impl FromStr for OptimizerKind {
@@ -63,7 +68,10 @@ impl FromStr for OptimizerKind {
         match s {
             "gd" => Ok(OptimizerKind::Gd),
             "adam" => Ok(OptimizerKind::Adam),
-            _ => Err(format!("unknown optimizer `{s}`; expected gd or adam")),
+            "gauss-newton" => Ok(OptimizerKind::GaussNewton),
+            _ => Err(format!(
+                "unknown optimizer `{s}`; expected gd, adam or gauss-newton"
+            )),
         }
     }
 }
@@ -73,6 +81,7 @@ impl fmt::Display for OptimizerKind {
         f.write_str(match self {
             OptimizerKind::Gd => "gd",
             OptimizerKind::Adam => "adam",
+            OptimizerKind::GaussNewton => "gauss-newton",
         })
     }
 }
@@ -161,6 +170,10 @@ pub struct Evaluation {
     pub backward_seconds: f64,
     /// Messages and bytes (forward and backward).
     pub traffic: Traffic,
+    /// Per robot, the Gauss–Newton matrix `Σ_d J_iᵀ W J_i` of its own loss over its own
+    /// parameters (`r_i × r_i`, row-major; `J_i = ∂ξ_i/∂θ_i`), summed over demonstrations.
+    /// Filled in local mode only (else empty).
+    pub normal: Vec<Vec<f64>>,
 }
 
 impl Evaluation {
@@ -250,6 +263,14 @@ impl Learner {
         if !(settings.lr > 0.0 && settings.lr.is_finite()) {
             return Err(GameError::Invalid("learning rate must be positive".into()));
         }
+        if settings.optimizer == OptimizerKind::GaussNewton && settings.mode != GradientMode::Local
+        {
+            return Err(GameError::Invalid(
+                "the gauss-newton optimizer needs the local gradient mode (it uses each robot's \
+                 own sensitivities ∂ξ_i/∂θ_i)"
+                    .into(),
+            ));
+        }
         let games: Vec<Game> = demos.iter().map(|d| d.game_for(game)).collect();
         let n = demos.len();
         Ok(Learner {
@@ -319,7 +340,16 @@ impl Learner {
             forward_seconds: 0.0,
             backward_seconds: 0.0,
             traffic: Traffic::default(),
+            normal: Vec::new(),
         };
+        if with_gradient && self.settings.mode == GradientMode::Local {
+            eval.normal = self
+                .game
+                .robots
+                .iter()
+                .map(|r| vec![0.0; r.params.len() * r.params.len()])
+                .collect();
+        }
         for d in 0..self.demos.len() {
             self.games[d].set_thetas(thetas);
             let game = &self.games[d];
@@ -346,7 +376,7 @@ impl Learner {
             if with_gradient {
                 let t1 = Instant::now();
                 self.kkt.evaluate(game, &layout, &sol.z, Order::Full);
-                let report = self.gradient(d, &dl, &mut eval.grads)?;
+                let report = self.gradient(d, &dl, &mut eval.grads, &mut eval.normal)?;
                 eval.backward_seconds += t1.elapsed().as_secs_f64();
                 eval.traffic.add(&report.traffic);
                 eval.backward_rounds += report.rounds;
@@ -382,6 +412,7 @@ impl Learner {
         d: usize,
         dl: &[Vec<f64>],
         grads: &mut [Vec<f64>],
+        normal: &mut [Vec<f64>],
     ) -> Result<BackwardReport, GameError> {
         let game = &self.games[d];
         let layout = game.layout();
@@ -463,6 +494,25 @@ impl Learner {
                     let yc = &y[i][col * size..(col + 1) * size];
                     grads[i][k] += dl[i].iter().zip(yc).map(|(a, b)| a * b).sum::<f64>();
                 }
+                // J_iᵀ W J_i over robot i's own columns and own ξ rows.
+                let r_of = |i: usize| game.robots[i].params.len();
+                for (ca, &(i, ka)) in cols.iter().enumerate() {
+                    let size = layout.size(i);
+                    let ya = &y[i][ca * size..(ca + 1) * size];
+                    for (cb, &(ib, kb)) in cols.iter().enumerate() {
+                        if ib != i {
+                            continue;
+                        }
+                        let yb = &y[i][cb * size..(cb + 1) * size];
+                        let nxi = layout.xi_size(i);
+                        let v: f64 = (0..nxi)
+                            .map(|e| {
+                                entry_weight(&layout, i, e, &self.settings.weights) * ya[e] * yb[e]
+                            })
+                            .sum();
+                        normal[i][ka * r_of(i) + kb] += v;
+                    }
+                }
                 Ok(report)
             }
         }
@@ -478,6 +528,7 @@ impl Learner {
         let s = self.settings.clone();
         let mut theta: Vec<Vec<f64>> = init.to_vec();
         let mut opt = Optimizer::new(s.optimizer, &theta);
+        let mut lm = LevenbergMarquardt::new(self.game.robots.len());
         let mut history = Vec::new();
         let mut stop = StopReason::MaxIterations;
         for iter in 0..=s.max_iters {
@@ -514,7 +565,11 @@ impl Learner {
             if iter == s.max_iters {
                 break;
             }
-            let change = opt.step(&self.game, &mut theta, &e.grads, s.lr);
+            let change = if s.optimizer == OptimizerKind::GaussNewton {
+                lm.step(&self.game, &mut theta, &e, s.lr)
+            } else {
+                opt.step(&self.game, &mut theta, &e.grads, s.lr)
+            };
             if change <= s.param_tol {
                 // Evaluate once more so the last record is at the returned parameters.
                 let e = self.evaluate(&theta)?;
@@ -581,7 +636,9 @@ impl Optimizer {
                 }
                 let g = grads[i][k];
                 let dir = match self.kind {
-                    OptimizerKind::Gd => g,
+                    // Gauss–Newton steps are taken by `LevenbergMarquardt`, which needs the
+                    // normal matrix; given only a gradient it is plain descent.
+                    OptimizerKind::Gd | OptimizerKind::GaussNewton => g,
                     OptimizerKind::Adam => {
                         self.m1[i][k] = b1 * self.m1[i][k] + (1.0 - b1) * g;
                         self.m2[i][k] = b2 * self.m2[i][k] + (1.0 - b2) * g * g;
@@ -592,6 +649,80 @@ impl Optimizer {
                 };
                 let old = theta[i][k];
                 let new = (old - lr * dir).clamp(p.lower, p.upper);
+                change = change.max((new - old).abs() / old.abs().max(1.0));
+                theta[i][k] = new;
+            }
+        }
+        change
+    }
+}
+
+/// Per-robot Levenberg–Marquardt state: damping μ_i and the last loss L_i, adapted without
+/// rejecting steps (a robot whose loss rose damps harder next time), so that every robot
+/// moves once per iteration like the gradient methods.
+struct LevenbergMarquardt {
+    mu: Vec<f64>,
+    last: Vec<f64>,
+}
+
+impl LevenbergMarquardt {
+    fn new(m: usize) -> Self {
+        LevenbergMarquardt {
+            mu: vec![1e-3; m],
+            last: vec![f64::INFINITY; m],
+        }
+    }
+
+    /// `Δθ_i = −(2N_i + μ_i diag(2N_i))⁻¹ g_i` over robot i's learnable parameters, scaled
+    /// so that no parameter changes by more than `lr·max(|θ|, 1e-3)`, then projected onto
+    /// the bounds. Returns the largest relative change.
+    fn step(&mut self, game: &Game, theta: &mut [Vec<f64>], e: &Evaluation, lr: f64) -> f64 {
+        let mut change: f64 = 0.0;
+        for (i, r) in game.robots.iter().enumerate() {
+            let idx: Vec<usize> = (0..r.params.len())
+                .filter(|&k| r.params[k].learnable)
+                .collect();
+            if idx.is_empty() {
+                continue;
+            }
+            let li = e.losses[i];
+            if li > self.last[i] {
+                self.mu[i] = (self.mu[i] * 10.0).min(1e6);
+            } else {
+                self.mu[i] = (self.mu[i] / 3.0).max(1e-9);
+            }
+            self.last[i] = li;
+            let rn = r.params.len();
+            let q = idx.len();
+            let h = nalgebra::DMatrix::from_fn(q, q, |a, b| {
+                let v = 2.0 * e.normal[i][idx[a] * rn + idx[b]];
+                if a == b {
+                    v * (1.0 + self.mu[i]) + 1e-12
+                } else {
+                    v
+                }
+            });
+            let g = nalgebra::DVector::from_fn(q, |a, _| -e.grads[i][idx[a]]);
+            let step = match h.lu().solve(&g) {
+                Some(s) if s.iter().all(|v| v.is_finite()) => s,
+                _ => continue,
+            };
+            let scale = idx
+                .iter()
+                .zip(step.iter())
+                .map(|(&k, d)| {
+                    let cap = lr * theta[i][k].abs().max(1e-3);
+                    if d.abs() > cap {
+                        cap / d.abs()
+                    } else {
+                        1.0
+                    }
+                })
+                .fold(1.0, f64::min);
+            for (&k, d) in idx.iter().zip(step.iter()) {
+                let p = &r.params[k];
+                let old = theta[i][k];
+                let new = (old + scale * d).clamp(p.lower, p.upper);
                 change = change.max((new - old).abs() / old.abs().max(1.0));
                 theta[i][k] = new;
             }
@@ -612,19 +743,9 @@ pub(crate) fn loss_gradient(
     (0..z.len())
         .map(|i| {
             let target = demo.xi(layout, i);
-            let (n, mu) = (layout.n[i], layout.m[i]);
-            let nx = layout.horizon * n;
             let mut g = vec![0.0; layout.size(i)];
             for (k, &tv) in target.iter().enumerate() {
-                let wk = if k < nx {
-                    w.state * w.state_components.get(k % n).copied().unwrap_or(1.0)
-                } else {
-                    w.control
-                        * w.control_components
-                            .get((k - nx) % mu)
-                            .copied()
-                            .unwrap_or(1.0)
-                };
+                let wk = entry_weight(layout, i, k, w);
                 let e = z[i][k] - tv;
                 losses[i] += wk * e * e;
                 g[k] = 2.0 * wk * e;
@@ -632,4 +753,19 @@ pub(crate) fn loss_gradient(
             g
         })
         .collect()
+}
+
+/// Loss weight of entry `k` of robot i's `ξ_i = (x^{1..T}, u^{0..T-1})`.
+fn entry_weight(layout: &Layout, i: usize, k: usize, w: &LossWeights) -> f64 {
+    let (n, mu) = (layout.n[i], layout.m[i]);
+    let nx = layout.horizon * n;
+    if k < nx {
+        w.state * w.state_components.get(k % n).copied().unwrap_or(1.0)
+    } else {
+        w.control
+            * w.control_components
+                .get((k - nx) % mu)
+                .copied()
+                .unwrap_or(1.0)
+    }
 }

@@ -19,6 +19,7 @@ pub mod graph;
 pub mod kkt;
 pub mod learn;
 pub mod linalg;
+pub mod metrics;
 pub mod model;
 pub mod runtime;
 pub mod scalar;

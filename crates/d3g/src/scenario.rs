@@ -12,8 +12,10 @@ mod values;
 
 use crate::cost::Obstacle;
 use crate::error::GameError;
+use crate::forward::SolverKind;
 use crate::game::{Game, Robot};
 use crate::graph::{Graph, GraphKind};
+use crate::learn::{GradientMode, OptimizerKind};
 use crate::model::{self, DynModel, BUILTIN_MODELS};
 use params::{parse_dynamics, parse_objective_list, DynPartial, TermSpec};
 use std::collections::BTreeMap;
@@ -38,7 +40,31 @@ pub struct Scenario {
     pub init: Vec<Vec<f64>>,
     /// Optional `[learning]` settings.
     pub learning: LearningSpec,
+    /// Optional `[generalize]` setting: a new scene solved with the learned parameters.
+    pub generalize: Option<Generalization>,
 }
+
+/// The `[generalize]` table: the same objective in a new scene (more robots, new obstacles,
+/// new goals), solved with the learned parameters (see [`transfer`]).
+#[derive(Clone)]
+pub struct Generalization {
+    /// What the new scene tests.
+    pub description: String,
+    /// The new game, with the scenario's true parameter values (learned values replace
+    /// them through [`transfer`]).
+    pub game: Game,
+}
+
+/// Keys `[generalize]` may replace; everything else (the objective, dynamics defaults) is
+/// the learned game's.
+pub const GENERALIZE_KEYS: &[&str] = &[
+    "description",
+    "horizon",
+    "dt",
+    "graph",
+    "obstacles",
+    "robots",
+];
 
 /// The optional `[learning]` table: defaults for `d3g demo` / `d3g learn` / `d3g run`.
 #[derive(Debug, Clone, PartialEq)]
@@ -55,6 +81,15 @@ pub struct LearningSpec {
     pub lr: f64,
     /// Learning iterations.
     pub iters: usize,
+    /// Update rule (`optimizer = "adam"`).
+    pub optimizer: OptimizerKind,
+    /// Gradient mode (`grad = "full"`).
+    pub grad: GradientMode,
+    /// Forward solver used while learning, warm-started (`solver = "newton"`).
+    pub solver: SolverKind,
+    /// Forward solver for solves from a cold start: demonstrations, the generalisation
+    /// run (`cold_solver`, default: `solver`).
+    pub cold_solver: SolverKind,
 }
 
 impl Default for LearningSpec {
@@ -66,6 +101,10 @@ impl Default for LearningSpec {
             perturbation: 0.1,
             lr: 0.05,
             iters: 200,
+            optimizer: OptimizerKind::Adam,
+            grad: GradientMode::Full,
+            solver: SolverKind::Newton,
+            cold_solver: SolverKind::Newton,
         }
     }
 }
@@ -152,6 +191,7 @@ const TOP_KEYS: &[&str] = &[
     "robots",
     "objective",
     "learning",
+    "generalize",
 ];
 const ROBOT_KEYS: &[&str] = &["model", "x0", "goal", "slot", "dynamics", "objective"];
 
@@ -159,6 +199,56 @@ const ROBOT_KEYS: &[&str] = &["model", "x0", "goal", "slot", "dynamics", "object
 pub fn parse(text: &str, origin: &str) -> Result<Scenario, ScenarioError> {
     let ctx = Ctx { origin };
     let root: Table = text.parse().map_err(|e| ctx.syntax(text, &e))?;
+    let mut scenario = parse_root(&ctx, &root)?;
+    if let Some(v) = root.get("generalize") {
+        scenario.generalize = Some(parse_generalize(&ctx, &root, v)?);
+    }
+    Ok(scenario)
+}
+
+/// `[generalize]`: the scenario with the listed keys replaced, parsed like a scenario;
+/// errors name `generalize.KEY` for the replaced keys.
+fn parse_generalize(ctx: &Ctx, root: &Table, v: &Value) -> Res<Generalization> {
+    let table = as_table(ctx, "generalize", v, "a table ([generalize])")?;
+    let tab = Tab {
+        ctx,
+        path: "generalize",
+        table,
+    };
+    tab.check_keys(GENERALIZE_KEYS, " in [generalize]")?;
+    let description = tab
+        .opt("description", as_str)?
+        .unwrap_or_default()
+        .to_string();
+    let mut merged = root.clone();
+    merged.remove("generalize");
+    merged.remove("learning");
+    for (k, val) in table {
+        if k != "description" {
+            merged.insert(k.clone(), val.clone());
+        }
+    }
+    let replaced = |key: &str| {
+        let head = key.split(['.', '[']).next().unwrap_or("");
+        table.contains_key(head)
+    };
+    let sc = parse_root(ctx, &merged).map_err(|mut e| {
+        if replaced(&e.key) {
+            e.key = format!("generalize.{}", e.key);
+        } else {
+            e.message = format!("{} (in the [generalize] scene)", e.message);
+        }
+        e
+    })?;
+    Ok(Generalization {
+        description,
+        game: sc.game,
+    })
+}
+
+/// Parses a scenario's tables (everything but `[generalize]`).
+fn parse_root(ctx: &Ctx, root: &Table) -> Res<Scenario> {
+    let ctx = *ctx;
     let top = Tab {
         ctx: &ctx,
         path: "",
@@ -235,6 +325,7 @@ pub fn parse(text: &str, origin: &str) -> Result<Scenario, ScenarioError> {
         game,
         init,
         learning,
+        generalize: None,
     })
 }
 
@@ -553,10 +644,22 @@ fn parse_learning(ctx: &Ctx, v: &Value) -> Res<LearningSpec> {
         table,
     };
     tab.check_keys(
-        &["demos", "noise", "seed", "perturbation", "lr", "iters"],
+        &[
+            "demos",
+            "noise",
+            "seed",
+            "perturbation",
+            "lr",
+            "iters",
+            "optimizer",
+            "grad",
+            "solver",
+            "cold_solver",
+        ],
         " in [learning]",
     )?;
     let d = LearningSpec::default();
+    let solver = tab.opt("solver", parsed)?.unwrap_or(d.solver);
     Ok(LearningSpec {
         demos: tab
             .opt("demos", |c, k, v| as_usize_min(c, k, v, 1))?
@@ -568,5 +671,63 @@ fn parse_learning(ctx: &Ctx, v: &Value) -> Res<LearningSpec> {
             .unwrap_or(d.perturbation),
         lr: tab.opt("lr", as_positive)?.unwrap_or(d.lr),
         iters: tab.opt("iters", as_usize)?.unwrap_or(d.iters),
+        optimizer: tab.opt("optimizer", parsed)?.unwrap_or(d.optimizer),
+        grad: tab.opt("grad", parsed)?.unwrap_or(d.grad),
+        solver,
+        cold_solver: tab.opt("cold_solver", parsed)?.unwrap_or(solver),
     })
+}
+
+/// A string value parsed with `FromStr` (whose error lists the accepted names).
+fn parsed<T: std::str::FromStr<Err = String>>(ctx: &Ctx, key: &str, v: &Value) -> Res<T> {
+    let text = as_str(ctx, key, v)?;
+    text.parse().map_err(|e: String| ctx.error(key, e))
+}
+
+/// Learned parameters for a new game (the generalisation scene): each of its robots takes,
+/// for every learnable parameter, the mean of the learned values of the training robots
+/// with the same model and a parameter of that name (a robot-type mapping; for a team of
+/// one model it is the team mean). Parameters that were not learned keep the new game's
+/// values. Refuses a robot whose model no training robot had.
+pub fn transfer(
+    trained: &Game,
+    learned: &[Vec<f64>],
+    target: &Game,
+) -> Result<Vec<Vec<f64>>, String> {
+    target
+        .robots
+        .iter()
+        .enumerate()
+        .map(|(i, r)| {
+            let name = r.model.name();
+            let peers: Vec<usize> = (0..trained.robots.len())
+                .filter(|&j| trained.robots[j].model.name() == name)
+                .collect();
+            if peers.is_empty() {
+                return Err(format!(
+                    "robot {i} has model `{name}`, which no training robot had: nothing was learned for it"
+                ));
+            }
+            Ok(r.params
+                .iter()
+                .map(|p| {
+                    let values: Vec<f64> = peers
+                        .iter()
+                        .filter_map(|&j| {
+                            let tr = &trained.robots[j];
+                            tr.params
+                                .iter()
+                                .position(|q| q.name == p.name && q.learnable)
+                                .map(|k| learned[j][k])
+                        })
+                        .collect();
+                    if values.is_empty() {
+                        p.value
+                    } else {
+                        values.iter().sum::<f64>() / values.len() as f64
+                    }
+                })
+                .collect())
+        })
+        .collect()
 }
