@@ -24,6 +24,53 @@ use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+/// `writeln!` into a `String` (which cannot fail): summaries are built as text so that
+/// `d3g run all` can print each scenario's block whole while others are still running.
+macro_rules! logln {
+    ($dst:expr, $($arg:tt)*) => {{
+        use std::fmt::Write as _;
+        let _ = writeln!($dst, $($arg)*);
+    }};
+}
+pub(crate) use logln;
+
+/// Which fit figure `learn_and_write` draws and whether it shows progress.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct FitFigure {
+    /// PNG file name.
+    pub png: &'static str,
+    /// SVG file name.
+    pub svg: &'static str,
+    /// Draw footprints at a few time steps on the fitted motion.
+    pub footprints: bool,
+    /// Progress bar / log lines on stderr.
+    pub progress: bool,
+}
+
+impl FitFigure {
+    /// `d3g learn`: fit.png without footprints, with progress.
+    pub const LEARN: FitFigure = FitFigure {
+        png: "fit.png",
+        svg: "fit.svg",
+        footprints: false,
+        progress: true,
+    };
+}
+
+/// What learning produced, for callers that go on (generalisation, reports).
+pub(crate) struct LearnOutcome {
+    /// Every solve converged.
+    pub ok: bool,
+    /// Learned θ per robot.
+    pub params: Vec<Vec<f64>>,
+    /// The learn.json record.
+    pub record: LearnRecord,
+    /// The printed summary.
+    pub log: String,
+    /// Equilibria at the learned parameters from the first demonstrations' starts.
+    pub fits: Vec<(Vec<Trajectory>, Status)>,
+}
+
 /// Gradient modes on the command line.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum GradArg {
@@ -115,7 +162,7 @@ pub struct GenerateOpts {
 }
 
 impl GenerateOpts {
-    fn spec(&self, sc: &d3g::scenario::Scenario) -> DemoSpec {
+    pub(crate) fn spec(&self, sc: &d3g::scenario::Scenario) -> DemoSpec {
         let l = &sc.learning;
         DemoSpec {
             count: self.count.unwrap_or(l.demos),
@@ -224,12 +271,12 @@ pub struct RunArgs {
     pub out: Option<PathBuf>,
 }
 
-fn generate_demos(loaded: &Loaded, spec: &DemoSpec) -> Result<Vec<Demo>> {
+pub(crate) fn generate_demos(loaded: &Loaded, spec: &DemoSpec) -> Result<Vec<Demo>> {
     let sc = &loaded.scenario;
     generate(
         &sc.game,
         spec,
-        &ForwardSettings::for_solver(sc.learning.solver),
+        &ForwardSettings::for_solver(sc.learning.cold_solver),
     )
     .map_err(|e| anyhow!("{}: generating demonstrations: {e}", loaded.origin))
 }
@@ -275,62 +322,50 @@ pub fn run_learn(args: &LearnArgs) -> Result<bool> {
         file: Some(args.demos.display().to_string()),
         generated: None,
     };
-    let outcome = learn_and_write(&loaded, demos, source, &args.learn, &out, &[])?;
-    Ok(outcome)
+    let outcome = learn_and_write(
+        &loaded,
+        demos,
+        source,
+        &args.learn,
+        &out,
+        &[],
+        FitFigure::LEARN,
+    )?;
+    print!("{}", outcome.log);
+    Ok(outcome.ok)
 }
 
-/// Runs `d3g run`; returns whether every solve converged.
-pub fn run_run(args: &RunArgs) -> Result<bool> {
-    let loaded = load(&args.scenario)?;
-    let sc = &loaded.scenario;
-    let spec = args.generate.spec(sc);
-    let out = out_dir(&args.out, &loaded);
-    let demos = generate_demos(&loaded, &spec)?;
-    ensure_dir(&out)?;
-    let demo_file = out.join("demos.csv");
-    demo_io::write(&demo_file, &sc.name, &sc.game, &demos)?;
-    let source = DemoSource {
-        file: Some(demo_file.display().to_string()),
-        generated: Some(GeneratedRecord {
-            count: spec.count,
-            noise: spec.noise,
-            seed: spec.seed,
-            perturbation: spec.perturbation,
-        }),
-    };
-    learn_and_write(&loaded, demos, source, &args.learn, &out, &["demos.csv"])
-}
-
-fn out_dir(out: &Option<PathBuf>, loaded: &Loaded) -> PathBuf {
+pub(crate) fn out_dir(out: &Option<PathBuf>, loaded: &Loaded) -> PathBuf {
     out.clone()
         .unwrap_or_else(|| PathBuf::from("out").join(&loaded.scenario.name))
 }
 
 /// Where the demonstrations came from.
 #[derive(Debug, Clone, Serialize)]
-struct DemoSource {
-    file: Option<String>,
-    generated: Option<GeneratedRecord>,
+pub(crate) struct DemoSource {
+    pub(crate) file: Option<String>,
+    pub(crate) generated: Option<GeneratedRecord>,
 }
 
 #[derive(Debug, Clone, Serialize)]
-struct GeneratedRecord {
-    count: usize,
-    noise: f64,
-    seed: u64,
-    perturbation: f64,
+pub(crate) struct GeneratedRecord {
+    pub(crate) count: usize,
+    pub(crate) noise: f64,
+    pub(crate) seed: u64,
+    pub(crate) perturbation: f64,
 }
 
 /// Progress of the learning loop: a bar on a terminal, log lines otherwise.
 struct Progress {
+    show: bool,
     bar: Option<ProgressBar>,
     start: Instant,
     iters: usize,
 }
 
 impl Progress {
-    fn new(iters: usize) -> Self {
-        let bar = std::io::stderr().is_terminal().then(|| {
+    fn new(iters: usize, show: bool) -> Self {
+        let bar = (show && std::io::stderr().is_terminal()).then(|| {
             let style = ProgressStyle::with_template(
                 "{prefix} [{bar:30.cyan/blue}] {pos:>5}/{len} {msg}  {per_sec}  eta {eta}",
             )
@@ -343,6 +378,7 @@ impl Progress {
             bar
         });
         Progress {
+            show,
             bar,
             start: Instant::now(),
             iters,
@@ -356,7 +392,7 @@ impl Progress {
                 bar.set_message(format!("loss {:.3e}", rec.total));
             }
             None => {
-                if rec.iter.is_multiple_of(10) || rec.iter == self.iters {
+                if self.show && (rec.iter.is_multiple_of(10) || rec.iter == self.iters) {
                     let rate = rec.iter as f64 / self.start.elapsed().as_secs_f64().max(1e-9);
                     eprintln!(
                         "learning: iteration {:>5}/{}  loss {:.4e}  {:.1} it/s",
@@ -391,16 +427,16 @@ fn stop_name(s: StopReason) -> String {
 
 /// One learnable parameter: where it is and its values.
 #[derive(Debug, Clone, Serialize)]
-struct ParamRecord {
-    robot: usize,
-    name: String,
+pub(crate) struct ParamRecord {
+    pub(crate) robot: usize,
+    pub(crate) name: String,
     #[serde(rename = "true")]
-    truth: f64,
-    init: f64,
-    learned: f64,
-    relative_error: f64,
-    lower: f64,
-    upper: f64,
+    pub(crate) truth: f64,
+    pub(crate) init: f64,
+    pub(crate) learned: f64,
+    pub(crate) relative_error: f64,
+    pub(crate) lower: f64,
+    pub(crate) upper: f64,
 }
 
 fn relative_error(learned: f64, truth: f64) -> f64 {
@@ -433,64 +469,64 @@ fn param_records(game: &Game, init: &[Vec<f64>], learned: &[Vec<f64>]) -> Vec<Pa
     out
 }
 
-#[derive(Debug, Serialize)]
-struct SettingsRecord {
-    grad: String,
-    optimizer: String,
-    lr: f64,
-    iters: usize,
-    backward: String,
-    solver: String,
-    loss_tol: f64,
-    param_tol: f64,
+#[derive(Debug, Clone, Serialize)]
+pub(crate) struct SettingsRecord {
+    pub(crate) grad: String,
+    pub(crate) optimizer: String,
+    pub(crate) lr: f64,
+    pub(crate) iters: usize,
+    pub(crate) backward: String,
+    pub(crate) solver: String,
+    pub(crate) loss_tol: f64,
+    pub(crate) param_tol: f64,
 }
 
-#[derive(Debug, Serialize)]
-struct LossRecord {
-    initial: f64,
+#[derive(Debug, Clone, Serialize)]
+pub(crate) struct LossRecord {
+    pub(crate) initial: f64,
     #[serde(rename = "final")]
-    last: f64,
+    pub(crate) last: f64,
     /// initial / final.
-    drop: f64,
-    initial_per_robot: Vec<f64>,
-    final_per_robot: Vec<f64>,
+    pub(crate) drop: f64,
+    pub(crate) initial_per_robot: Vec<f64>,
+    pub(crate) final_per_robot: Vec<f64>,
 }
 
-#[derive(Debug, Serialize)]
-struct TimingRecord {
-    seconds: f64,
-    forward_seconds: f64,
-    backward_seconds: f64,
-    per_iteration_ms: f64,
-    fit_seconds: f64,
+#[derive(Debug, Clone, Serialize)]
+pub(crate) struct TimingRecord {
+    pub(crate) seconds: f64,
+    pub(crate) forward_seconds: f64,
+    pub(crate) backward_seconds: f64,
+    pub(crate) per_iteration_ms: f64,
+    pub(crate) fit_seconds: f64,
 }
 
-#[derive(Debug, Serialize)]
-struct StatusRecord {
-    forward: String,
-    backward: String,
-    forward_not_converged_iterations: usize,
-    backward_not_converged_iterations: usize,
-    fit: Vec<String>,
+#[derive(Debug, Clone, Serialize)]
+pub(crate) struct StatusRecord {
+    pub(crate) forward: String,
+    pub(crate) backward: String,
+    pub(crate) forward_not_converged_iterations: usize,
+    pub(crate) backward_not_converged_iterations: usize,
+    pub(crate) fit: Vec<String>,
 }
 
-#[derive(Debug, Serialize)]
-struct LearnRecord {
-    scenario: String,
-    origin: String,
-    demos: DemoSource,
-    demo_count: usize,
-    settings: SettingsRecord,
-    stop: String,
-    iterations: usize,
-    loss: LossRecord,
-    max_relative_error: f64,
-    parameters: Vec<ParamRecord>,
-    timing: TimingRecord,
-    messages: u64,
-    bytes: u64,
-    status: StatusRecord,
-    files: Vec<String>,
+#[derive(Debug, Clone, Serialize)]
+pub(crate) struct LearnRecord {
+    pub(crate) scenario: String,
+    pub(crate) origin: String,
+    pub(crate) demos: DemoSource,
+    pub(crate) demo_count: usize,
+    pub(crate) settings: SettingsRecord,
+    pub(crate) stop: String,
+    pub(crate) iterations: usize,
+    pub(crate) loss: LossRecord,
+    pub(crate) max_relative_error: f64,
+    pub(crate) parameters: Vec<ParamRecord>,
+    pub(crate) timing: TimingRecord,
+    pub(crate) messages: u64,
+    pub(crate) bytes: u64,
+    pub(crate) status: StatusRecord,
+    pub(crate) files: Vec<String>,
 }
 
 /// The history table: one row per record.
@@ -619,6 +655,7 @@ fn fit_scene(
     demos: &[Demo],
     fits: &[(Vec<Trajectory>, Status)],
     initial: &[Trajectory],
+    footprints: bool,
 ) -> crate::plot::Scene {
     let shown = fits.len();
     let what = if demos.len() > shown {
@@ -630,11 +667,13 @@ fn fit_scene(
     };
     let title = format!("{name}: fit at the learned parameters vs {what}");
     let mut scene = solution_scene(game, &fits[0].0, title);
-    // No footprints: near the goals they would hide the lines this figure compares.
-    for t in &mut scene.tracks {
-        t.poses.clear();
+    // Without footprints by default: near the goals they would hide the lines compared.
+    if !footprints {
+        for t in &mut scene.tracks {
+            t.poses.clear();
+        }
+        scene.footprint_note = None;
     }
-    scene.footprint_note = None;
     let track = |r: &d3g::Robot, states: &[Vec<f64>], color: RGBColor, line: LineKind| {
         let mut t = Track::from_states(r.model.as_ref(), states, None, color, line, &[]);
         t.start_marker = false;
@@ -682,19 +721,26 @@ fn fmt_value(v: f64) -> String {
     }
 }
 
-fn print_table(params: &[ParamRecord]) {
+fn param_table(params: &[ParamRecord], out: &mut String) {
     let w = params
         .iter()
         .map(|p| p.name.len())
         .max()
         .unwrap_or(9)
         .max(9);
-    println!(
+    logln!(
+        out,
         "  {:>5}  {:<w$}  {:>13}  {:>13}  {:>13}  {:>10}",
-        "robot", "parameter", "true", "init", "learned", "rel. error"
+        "robot",
+        "parameter",
+        "true",
+        "init",
+        "learned",
+        "rel. error"
     );
     for p in params {
-        println!(
+        logln!(
+            out,
             "  {:>5}  {:<w$}  {:>13}  {:>13}  {:>13}  {:>10.2e}",
             p.robot,
             p.name,
@@ -764,14 +810,15 @@ fn learned_toml(
 
 /// Learns from `demos`, writes every output file into `out`, prints the summary; returns
 /// whether every solve converged. `extra_files` are already written files to list.
-fn learn_and_write(
+pub(crate) fn learn_and_write(
     loaded: &Loaded,
     demos: Vec<Demo>,
     source: DemoSource,
     opts: &LearnOpts,
     out: &Path,
     extra_files: &[&str],
-) -> Result<bool> {
+    fit: FitFigure,
+) -> Result<LearnOutcome> {
     let sc = &loaded.scenario;
     let origin = loaded.origin.as_str();
     let game = &sc.game;
@@ -785,7 +832,7 @@ fn learn_and_write(
     for (d, demo) in demos.iter().enumerate() {
         learner.warm_start(d, warm_from(demo, &layout));
     }
-    let progress = Progress::new(settings.max_iters);
+    let progress = Progress::new(settings.max_iters, fit.progress);
     let t0 = Instant::now();
     let res = learner.run(&sc.init, &mut |rec| {
         progress.observe(rec);
@@ -818,8 +865,8 @@ fn learn_and_write(
         "learn.json",
         "loss.png",
         "loss.svg",
-        "fit.png",
-        "fit.svg",
+        fit.png,
+        fit.svg,
     ];
     let file = |n: &str| out.join(n);
     let what = match (&source.file, &source.generated) {
@@ -862,8 +909,8 @@ fn learn_and_write(
     for n in ["loss.png", "loss.svg"] {
         plot_loss(&file(n), &series, &loss_title).with_context(|| format!("plotting {n}"))?;
     }
-    let scene = fit_scene(&sc.name, game, &demos, &fits, &initial);
-    for n in ["fit.png", "fit.svg"] {
+    let scene = fit_scene(&sc.name, game, &demos, &fits, &initial, fit.footprints);
+    for n in [fit.png, fit.svg] {
         plot_trajectories(&file(n), &scene).with_context(|| format!("plotting {n}"))?;
     }
 
@@ -934,8 +981,10 @@ fn learn_and_write(
     };
     write_json(&file("learn.json"), &record)?;
 
-    println!("{} ({origin}): learned from {what}", sc.name);
-    println!(
+    let mut log = String::new();
+    logln!(log, "{} ({origin}): learned from {what}", sc.name);
+    logln!(
+        log,
         "  settings: grad {}, optimizer {}, lr {}, {} iterations, backward {}, forward {}",
         settings.mode,
         settings.optimizer,
@@ -944,44 +993,59 @@ fn learn_and_write(
         settings.backward.solver,
         settings.forward.solver
     );
-    print_table(&params);
-    println!(
+    param_table(&params, &mut log);
+    logln!(
+        log,
         "  loss: {:.4e} -> {:.4e} (drop {:.3e}x) after {iterations} iterations, stopped: {}",
         first.total,
         last.total,
         drop,
         stop_name(res.stop)
     );
-    println!(
+    logln!(
+        log,
         "  max relative parameter error {max_err:.3e}; {seconds:.2} s ({:.2} ms/iteration: forward {forward_seconds:.2} s, backward {backward_seconds:.2} s)",
         1e3 * seconds / res.history.len() as f64
     );
-    println!("  wrote: {} in {}", files.join(", "), out.display());
+    logln!(log, "  wrote: {} in {}", files.join(", "), out.display());
 
     let mut ok = true;
     if res.stop == StopReason::SolverFailure || !last.forward_status.is_converged() {
-        eprintln!(
+        logln!(
+            log,
             "warning: {origin}: the forward solve did not converge at the last iteration ({}); files written anyway",
             last.forward_status
         );
         ok = false;
     }
     if !last.backward_status.is_converged() {
-        eprintln!(
+        logln!(
+            log,
             "warning: {origin}: the backward solve ({}) did not converge at the last iteration ({}); files written anyway",
             settings.backward.solver, last.backward_status
         );
         ok = false;
     } else if bad_bwd > 0 {
-        eprintln!(
+        logln!(
+            log,
             "warning: {origin}: the backward solve ({}) did not converge in {bad_bwd} of {} iterations (inexact gradients there)",
             settings.backward.solver,
             res.history.len()
         );
     }
     if let Some((_, s)) = fits.iter().find(|(_, s)| !s.is_converged()) {
-        eprintln!("warning: {origin}: a forward solve for fit.png did not converge ({s})");
+        logln!(
+            log,
+            "warning: {origin}: a forward solve for {} did not converge ({s})",
+            fit.png
+        );
         ok = false;
     }
-    Ok(ok)
+    Ok(LearnOutcome {
+        ok,
+        params: res.params.clone(),
+        record,
+        log,
+        fits,
+    })
 }

@@ -6,6 +6,7 @@
 
 mod bench;
 mod demo_io;
+mod experiment;
 mod io;
 mod learn_cmd;
 mod learned;
@@ -39,7 +40,10 @@ enum Command {
     /// the scenario's `init` values; write the learned values, history and plots.
     Learn(learn_cmd::LearnArgs),
     /// The main job in one command: generate demonstrations, learn from them, print true vs
-    /// learned parameters and write everything into out/<scenario>.
+    /// learned parameters, solve the scenario's generalisation scene with the learned game
+    /// and write everything (learn.png, generalize.png, loss.png, motion.gif, report.json)
+    /// into out/<scenario>. `d3g run all` runs the five experiments and writes
+    /// out/summary.md.
     Run(learn_cmd::RunArgs),
     /// Benchmarks: forward-solve and learning-iteration time against the number of robots.
     Bench(bench::BenchArgs),
@@ -67,7 +71,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             Ok(ExitCode::SUCCESS)
         }
         Command::Learn(args) => Ok(converged(learn_cmd::run_learn(&args)?)),
-        Command::Run(args) => Ok(converged(learn_cmd::run_run(&args)?)),
+        Command::Run(args) => Ok(converged(experiment::run(&args)?)),
         Command::Scenarios => {
             list_scenarios();
             Ok(ExitCode::SUCCESS)

@@ -229,6 +229,7 @@ pub fn solution_scene(game: &Game, trajs: &[Trajectory], title: String) -> Scene
             None
         },
         footprint_note: Some(format!("at t = {note}")),
+        bounds: None,
     }
 }
 

@@ -152,6 +152,9 @@ pub struct Scene {
     pub legend_title: Option<String>,
     /// Legend text for the footprints, e.g. `footprint at t = 0, 10, 20, 30`.
     pub footprint_note: Option<String>,
+    /// Fixed axis ranges `[x0, x1, y0, y1]` (animation frames share them); `None` fits the
+    /// tracks and obstacles.
+    pub bounds: Option<[f64; 4]>,
 }
 
 /// The time steps 0, T/3, 2T/3, T (rounded, without repeats).
@@ -204,6 +207,38 @@ fn render(path: &Path, fig: &impl Figure) -> Result<()> {
 /// Draws the scene (equal-aspect axes in metres, legend on the right) to a `.png` or `.svg`.
 pub fn plot_trajectories(path: &Path, scene: &Scene) -> Result<()> {
     render(path, scene)
+}
+
+/// Pixel size of animation frames (smaller than figures: GIFs grow with the area).
+pub const FRAME_SIZE: (u32, u32) = (720, 576);
+
+/// Writes an animated GIF, one frame per scene, `delay_ms` per frame. Frames should share
+/// fixed `bounds`, or the axes jump between frames.
+pub fn animate(path: &Path, frames: &[Scene], delay_ms: u32) -> Result<()> {
+    register_fonts()?;
+    if frames.is_empty() {
+        bail!(
+            "cannot write `{}`: an animation needs frames",
+            path.display()
+        );
+    }
+    with_atomic_path(path, |tmp| {
+        let root = BitMapBackend::gif(tmp, FRAME_SIZE, delay_ms)
+            .map_err(|e| anyhow!("cannot start the GIF: {e}"))?
+            .into_drawing_area();
+        for f in frames {
+            f.draw(&root)
+                .map_err(|e| anyhow!("drawing a frame failed: {e}"))?;
+            root.present()
+                .map_err(|e| anyhow!("cannot encode a GIF frame: {e}"))?;
+        }
+        Ok(())
+    })
+}
+
+/// The bounds [`Scene`] would fit to its tracks and obstacles.
+pub fn fitted_bounds(scene: &Scene) -> Option<[f64; 4]> {
+    scene_bounds(scene)
 }
 
 /// Draws loss curves with a logarithmic y axis against the iteration, one line per series
@@ -468,7 +503,10 @@ impl Figure for Scene {
             .build_cartesian_2d(0.0..1.0, 0.0..1.0)?
             .plotting_area()
             .dim_in_pixel();
-        let bounds = scene_bounds(self).unwrap_or([-1.0, 1.0, -1.0, 1.0]);
+        let bounds = self
+            .bounds
+            .or_else(|| scene_bounds(self))
+            .unwrap_or([-1.0, 1.0, -1.0, 1.0]);
         let (xr, yr) = equal_aspect(bounds, pw, ph);
         let mut chart = scene_chart_builder(&area).build_cartesian_2d(xr, yr)?;
         chart
