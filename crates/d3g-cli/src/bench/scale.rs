@@ -33,7 +33,7 @@ pub struct ScaleArgs {
           default_value = "3,6,12,24,48,96")]
     pub robots: Vec<usize>,
     /// Also run the complete graph at the robot counts up to this one (0: never).
-    #[arg(long, value_parser = nonnegative_usize, default_value_t = 24)]
+    #[arg(long, value_parser = nonnegative_usize, default_value_t = 12)]
     pub complete_max_robots: usize,
     #[command(flatten)]
     pub common: CommonArgs,
@@ -54,9 +54,13 @@ pub struct LargeArgs {
     /// Horizon T (steps of 0.1 s).
     #[arg(long, value_parser = at_least_one, default_value_t = 50)]
     pub horizon: usize,
-    /// Timed learning iterations per configuration (after one untimed warm-up iteration).
+    /// Timed learning iterations per configuration.
     #[arg(long, value_parser = at_least_one, default_value_t = 1)]
     pub repeats: usize,
+    /// Make one untimed learning iteration first (by default none: at this size it costs
+    /// as much as the timed one, and the fast solvers' one-time setup is small).
+    #[arg(long)]
+    pub warm_up: bool,
     /// Output directory.
     #[arg(long, value_name = "DIR", default_value = "bench")]
     pub out: PathBuf,
@@ -293,7 +297,12 @@ fn study(
                         s.budget
                     )
                 });
-            if let Some(reason) = budget_skip.or_else(|| skip_reason(method, &case, s)) {
+            let reasons: Vec<String> = budget_skip
+                .into_iter()
+                .chain(skip_reason(method, &case, s))
+                .collect();
+            if !reasons.is_empty() {
+                let reason = reasons.join("; and ");
                 eprintln!("bench {tag}: {method:>13}, {m:>4} robots: skipped ({reason})");
                 rows.push(Row {
                     measured: None,
@@ -339,15 +348,20 @@ fn find<'a>(rows: &'a [Row], method: Method, graph: &str, m: usize) -> Option<&'
         .find(|r| r.method == method.name() && r.graph == graph && r.robots == m)
 }
 
-fn short_skip(reason: &str) -> &'static str {
+fn short_skip(reason: &str) -> String {
+    let mut parts = Vec::new();
     if reason.starts_with("over budget") {
-        "over budget"
-    } else if reason.contains("network-flow") {
-        "OOM est. (Z_i)"
-    } else if reason.contains("dense") {
-        "OOM est. (dense)"
+        parts.push("over budget");
+    }
+    if reason.contains("network-flow's Z_i") {
+        parts.push("OOM est. (Z_i)");
+    } else if reason.contains("dense A") {
+        parts.push("OOM est. (dense)");
+    }
+    if parts.is_empty() {
+        "skipped".into()
     } else {
-        "skipped"
+        parts.join(", ")
     }
 }
 
@@ -376,7 +390,7 @@ fn print_tables(rows: &[Row], methods: &[Method], graph: &str, robots: &[usize])
                 }
                 Some(Row {
                     skipped: Some(s), ..
-                }) => short_skip(s).to_string(),
+                }) => short_skip(s),
                 _ => "-".into(),
             };
             line.push_str(&format!(" {c:>16}"));
@@ -616,6 +630,7 @@ pub fn large(args: &LargeArgs) -> Result<()> {
     let s = ScaleSettings {
         repeats: args.repeats,
         budget: f64::INFINITY,
+        warm_up: args.warm_up,
         ..Default::default()
     };
     let robots = sizes(&args.robots);

@@ -128,6 +128,10 @@ pub struct ScaleSettings {
     pub network_flow_memory_limit: f64,
     /// Skip the dense GT-IRL backward when the dense `A` exceeds this (bytes).
     pub dense_memory_limit: f64,
+    /// Make one untimed iteration before the timed ones (symbolic analyses, workspaces);
+    /// never for network-flow and the dense GT-IRL backward, whose cost is the same in
+    /// every iteration.
+    pub warm_up: bool,
 }
 
 impl Default for ScaleSettings {
@@ -141,6 +145,7 @@ impl Default for ScaleSettings {
             backward_tol: 1e-10,
             network_flow_memory_limit: 2.0 * (1u64 << 30) as f64,
             dense_memory_limit: 2.0 * (1u64 << 30) as f64,
+            warm_up: true,
         }
     }
 }
@@ -435,7 +440,7 @@ pub fn measure(method: Method, case: &Case, s: &ScaleSettings) -> Result<ScaleRo
             let mut learner = Learner::new(&case.game, case.demos.clone(), settings)?;
             learner.warm_start(0, case.equilibrium.clone());
             let mut theta = case.game.thetas();
-            if method != Method::D3gPaper {
+            if s.warm_up && method != Method::D3gPaper {
                 // Untimed first iteration: symbolic analyses, workspaces, convexity check.
                 // (network-flow's cost is all in its rounds, the same every iteration.)
                 nudge(&mut theta, 2);
@@ -489,7 +494,7 @@ pub fn measure(method: Method, case: &Case, s: &ScaleSettings) -> Result<ScaleRo
             let mut g = GtIrl::new(&case.game, &case.demos, &settings)?;
             g.warm_start(0, case.equilibrium.clone());
             let mut theta = case.game.thetas();
-            if !dense {
+            if s.warm_up && !dense {
                 nudge(&mut theta, 2);
                 let _ = g.evaluate(&theta)?;
             }
