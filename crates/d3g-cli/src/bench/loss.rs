@@ -9,6 +9,7 @@ use anyhow::{anyhow, bail, Result};
 use clap::Args;
 use d3g::backward::{BackwardKind, BackwardSettings};
 use d3g::baselines::{ikkt, IkktSettings};
+use d3g::bench::scale::warm_from_demo;
 use d3g::demo::{generate, DemoSpec};
 use d3g::forward::ForwardSettings;
 use d3g::game::Game;
@@ -145,8 +146,9 @@ fn one(name: &str, args: &LossArgs) -> Result<ScenarioResult> {
         seed: l.seed,
         perturbation: l.perturbation,
     };
+    let cold = ForwardSettings::for_solver(l.cold_solver);
     let truth_game = sc.game.clone();
-    let demos = generate(&truth_game, &spec, &forward)?;
+    let demos = generate(&truth_game, &spec, &cold)?;
     let (names, truth) = learnable(&truth_game, &truth_game.thetas());
     let (_, init) = learnable(&truth_game, &sc.init);
 
@@ -161,6 +163,11 @@ fn one(name: &str, args: &LossArgs) -> Result<ScenarioResult> {
         ..Default::default()
     };
     let mut learner = Learner::new(&truth_game, demos.clone(), settings.clone())?;
+    // As `d3g learn`/`d3g run`: the first solves start from the demonstrations.
+    let layout = truth_game.layout();
+    for (d, demo) in demos.iter().enumerate() {
+        learner.warm_start(d, warm_from_demo(demo, &layout));
+    }
     let t = Instant::now();
     let res = learner.run(&sc.init, &mut |rec| {
         if rec.iter % 20 == 0 {
@@ -190,7 +197,8 @@ fn one(name: &str, args: &LossArgs) -> Result<ScenarioResult> {
         &start_game,
         &demos,
         &IkktSettings {
-            loss: Some(forward.clone()),
+            // Its θ's loss: forward solves from a cold start.
+            loss: Some(cold.clone()),
             ..Default::default()
         },
     )?;
