@@ -143,54 +143,142 @@ impl_ad!(f64, kin_f64, step_f64, feature_f64);
 impl_ad!(Dual64, kin_dual, step_dual, feature_dual);
 impl_ad!(HyperDual64, kin_hyper, step_hyper, feature_hyper);
 
-/// Sizes of the blocks of a term's variable vector `[x_i | u_i | x_j | w | params]`.
+/// Largest state that term evaluations keep on the stack (larger ones use the heap).
+const MAX_STATE: usize = 12;
+
+/// One agent's part of a term's variable vector `[me | u_i | partners… | w | params]`:
+/// its whole state, or (position-only terms) just the two position components, the rest
+/// held at `base`.
 #[derive(Clone, Copy)]
-struct TermShape {
-    n: usize,
-    mu: usize,
-    nj: usize,
+struct Slot<'a> {
+    model: &'a dyn DynModel,
+    /// The agent's state at this step.
+    base: &'a [f64],
+    /// `Some([a, b])`: only `x[a], x[b]` are variables.
+    pos: Option<[usize; 2]>,
+}
+
+impl<'a> Slot<'a> {
+    fn new(model: &'a dyn DynModel, base: &'a [f64], reduce: bool) -> Self {
+        Slot {
+            model,
+            base,
+            pos: if reduce {
+                model.position_indices()
+            } else {
+                None
+            },
+        }
+    }
+
+    fn vars(&self) -> usize {
+        if self.pos.is_some() {
+            2
+        } else {
+            self.base.len()
+        }
+    }
+
+    /// The agent's state as AD scalars from its variables.
+    fn fill<'b, D: Ad>(&self, vars: &[D], buf: &'b mut [D]) -> &'b [D] {
+        let n = self.base.len();
+        match self.pos {
+            None => buf[..n].copy_from_slice(&vars[..n]),
+            Some([a, b]) => {
+                for (d, &x) in buf.iter_mut().zip(self.base) {
+                    *d = D::from(x);
+                }
+                buf[a] = vars[0];
+                buf[b] = vars[1];
+            }
+        }
+        &buf[..n]
+    }
+
+    /// This agent's entries of `at` (values) and their targets.
+    fn push(&self, at: &mut Vec<f64>, targets: &mut Vec<Target>, target: impl Fn(usize) -> Target) {
+        match self.pos {
+            None => {
+                at.extend_from_slice(self.base);
+                targets.extend((0..self.base.len()).map(target));
+            }
+            Some(ab) => {
+                for k in ab {
+                    at.push(self.base[k]);
+                    targets.push(target(k));
+                }
+            }
+        }
+    }
 }
 
 fn term_value<D: Ad>(
     term: &dyn DynTerm,
     ctx: &TermContext,
-    mi: &dyn DynModel,
-    partners: &[&dyn DynModel],
-    s: TermShape,
+    me: &Slot,
+    mu: usize,
+    partners: &[Slot],
     v: &[D],
 ) -> D {
-    let xi = &v[..s.n];
-    let ui = &v[s.n..s.n + s.mu];
-    let me = Agent {
-        x: xi,
-        u: ui,
-        kin: D::kin(mi, xi),
-    };
-    let w = v[s.n + s.mu + s.nj];
-    let p = &v[s.n + s.mu + s.nj + 1..];
-    let agent = |off: usize, mj: &dyn DynModel| {
-        let xj = &v[off..off + mj.state_names().len()];
-        Agent {
-            x: xj,
-            u: &[],
-            kin: D::kin(mj, xj),
+    let n_me = me.vars();
+    let ui = &v[n_me..n_me + mu];
+    let start = n_me + mu;
+    let nvar: usize = partners.iter().map(Slot::vars).sum();
+    let w = v[start + nvar];
+    let p = &v[start + nvar + 1..];
+    let small = me.base.len() <= MAX_STATE
+        && partners.len() <= 1
+        && partners.iter().all(|s| s.base.len() <= MAX_STATE);
+    if small {
+        let mut a = [D::from(0.0); MAX_STATE];
+        let xi = me.fill(&v[..n_me], &mut a);
+        let me_agent = Agent {
+            x: xi,
+            u: ui,
+            kin: D::kin(me.model, xi),
+        };
+        match partners {
+            [] => w * D::feature(term, ctx, &me_agent, &[], p),
+            [s] => {
+                let mut b = [D::from(0.0); MAX_STATE];
+                let xj = s.fill(&v[start..start + s.vars()], &mut b);
+                let other = Agent {
+                    x: xj,
+                    u: &[],
+                    kin: D::kin(s.model, xj),
+                };
+                w * D::feature(term, ctx, &me_agent, &[other], p)
+            }
+            _ => unreachable!("small evaluations have at most one partner"),
         }
-    };
-    match partners {
-        [] => w * D::feature(term, ctx, &me, &[], p),
-        [mj] => w * D::feature(term, ctx, &me, &[agent(s.n + s.mu, *mj)], p),
-        _ => {
-            let mut off = s.n + s.mu;
-            let others: Vec<Agent<D>> = partners
-                .iter()
-                .map(|mj| {
-                    let a = agent(off, *mj);
-                    off += mj.state_names().len();
-                    a
-                })
-                .collect();
-            w * D::feature(term, ctx, &me, &others, p)
-        }
+    } else {
+        let mut a = vec![D::from(0.0); me.base.len()];
+        let xi = me.fill(&v[..n_me], &mut a);
+        let me_agent = Agent {
+            x: xi,
+            u: ui,
+            kin: D::kin(me.model, xi),
+        };
+        let mut off = start;
+        let states: Vec<Vec<D>> = partners
+            .iter()
+            .map(|s| {
+                let mut b = vec![D::from(0.0); s.base.len()];
+                s.fill(&v[off..off + s.vars()], &mut b);
+                off += s.vars();
+                b
+            })
+            .collect();
+        let others: Vec<Agent<D>> = partners
+            .iter()
+            .zip(&states)
+            .map(|(s, x)| Agent {
+                x,
+                u: &[],
+                kin: D::kin(s.model, x),
+            })
+            .collect();
+        w * D::feature(term, ctx, &me_agent, &others, p)
     }
 }
 
@@ -322,10 +410,23 @@ pub fn evaluate_robot(
                 Coupling::Group => vec![nbrs.iter().copied().enumerate().collect()],
             };
             for group in groups {
-                let nj: usize = group.iter().map(|&(_, j)| layout.n[j]).sum();
-                let models: Vec<&dyn DynModel> = group
+                let mi = robot.model.as_ref();
+                // Position-only terms are differentiated w.r.t. the positions alone.
+                let reduce = tr.position_only()
+                    && mi.position_indices().is_some()
+                    && group
+                        .iter()
+                        .all(|&(_, j)| game.robots[j].model.position_indices().is_some());
+                let slot = |model, base| Slot::new(model, base, reduce);
+                let me = slot(mi, xi);
+                let partners: Vec<Slot> = group
                     .iter()
-                    .map(|&(_, j)| game.robots[j].model.as_ref())
+                    .map(|&(_, j)| {
+                        slot(
+                            game.robots[j].model.as_ref(),
+                            state(game, layout, j, &z[j], t),
+                        )
+                    })
                     .collect();
                 let ctx = match group.as_slice() {
                     [(_, j)] => context(game, robot, t, Some(&game.robots[*j])),
@@ -333,23 +434,19 @@ pub fn evaluate_robot(
                 };
                 scratch.at.clear();
                 scratch.targets.clear();
-                scratch.at.extend_from_slice(xi);
-                scratch.targets.extend((0..n).map(own_x));
+                me.push(&mut scratch.at, &mut scratch.targets, own_x);
                 scratch.at.extend_from_slice(&ui[..mu]);
                 scratch
                     .targets
                     .extend((0..mu).map(|k| Target::Own(layout.u(i, t) + k)));
-                for &(s, j) in &group {
-                    scratch
-                        .at
-                        .extend_from_slice(state(game, layout, j, &z[j], t));
-                    scratch.targets.extend((0..layout.n[j]).map(|k| {
+                for (&(s, j), p) in group.iter().zip(&partners) {
+                    p.push(&mut scratch.at, &mut scratch.targets, |k| {
                         if t == 0 {
                             Target::Fixed
                         } else {
                             Target::Neighbour(s, layout.x(j, t) + k)
                         }
-                    }));
+                    });
                 }
                 scratch.at.push(theta[w_idx]);
                 scratch.targets.push(Target::Param(w_idx));
@@ -357,13 +454,11 @@ pub fn evaluate_robot(
                     scratch.at.push(theta[p]);
                     scratch.targets.push(Target::Param(p));
                 }
-                let shape = TermShape { n, mu, nj };
-                let mi = robot.model.as_ref();
-                let rows = n + mu;
+                let rows = me.vars() + mu;
                 match order {
                     Order::Residual => {
                         let (v, g) = gradient(&scratch.at, rows, &mut scratch.dual, |v| {
-                            term_value::<Dual64>(tr, &ctx, mi, &models, shape, v)
+                            term_value::<Dual64>(tr, &ctx, &me, mu, &partners, v)
                         });
                         out.cost += v;
                         scatter_grad(&g, &scratch.targets, out);
@@ -380,7 +475,7 @@ pub fn evaluate_robot(
                             cols,
                             &mut scratch.hyper,
                             &mut scratch.local,
-                            |v| term_value::<HyperDual64>(tr, &ctx, mi, &models, shape, v),
+                            |v| term_value::<HyperDual64>(tr, &ctx, &me, mu, &partners, v),
                         );
                         out.cost += scratch.local.value;
                         scatter_full(&scratch.local, &scratch.targets, rows, size, out);

@@ -19,6 +19,9 @@ impl CostTerm for Goal {
     fn name(&self) -> &str {
         "goal"
     }
+    fn position_only(&self) -> bool {
+        true
+    }
     fn feature<D: Scalar>(&self, c: &TermContext, me: &Agent<D>, _: &[Agent<D>], _: &[D]) -> D {
         sq_dist(me.kin.pos, [D::from(c.goal[0]), D::from(c.goal[1])])
     }
@@ -33,6 +36,9 @@ pub struct Control {
 impl CostTerm for Control {
     fn name(&self) -> &str {
         "control"
+    }
+    fn position_only(&self) -> bool {
+        true
     }
     fn uses_control(&self) -> bool {
         true
@@ -74,6 +80,9 @@ impl CostTerm for Formation {
     fn name(&self) -> &str {
         "formation"
     }
+    fn position_only(&self) -> bool {
+        true
+    }
     fn coupling(&self) -> Coupling {
         Coupling::Neighbours
     }
@@ -97,6 +106,9 @@ pub struct FormationDistance;
 impl CostTerm for FormationDistance {
     fn name(&self) -> &str {
         "formation_distance"
+    }
+    fn position_only(&self) -> bool {
+        true
     }
     fn coupling(&self) -> Coupling {
         Coupling::Neighbours
@@ -153,6 +165,9 @@ impl CostTerm for Collision {
     fn name(&self) -> &str {
         "collision"
     }
+    fn position_only(&self) -> bool {
+        true
+    }
     fn coupling(&self) -> Coupling {
         Coupling::Neighbours
     }
@@ -188,6 +203,9 @@ impl CostTerm for Obstacle {
     fn name(&self) -> &str {
         "obstacle"
     }
+    fn position_only(&self) -> bool {
+        true
+    }
     fn param_names(&self) -> &[&'static str] {
         &["radius"]
     }
@@ -213,6 +231,9 @@ pub struct Waypoint {
 impl CostTerm for Waypoint {
     fn name(&self) -> &str {
         "waypoint"
+    }
+    fn position_only(&self) -> bool {
+        true
     }
     fn active(&self, c: &TermContext) -> bool {
         self.points.iter().any(|(t, _)| *t == c.t)
@@ -252,6 +273,9 @@ impl CostTerm for PayloadHeight {
     fn name(&self) -> &str {
         "payload_height"
     }
+    fn position_only(&self) -> bool {
+        true
+    }
     fn coupling(&self) -> Coupling {
         Coupling::Group
     }
@@ -285,6 +309,9 @@ pub struct PayloadBalance;
 impl CostTerm for PayloadBalance {
     fn name(&self) -> &str {
         "payload_balance"
+    }
+    fn position_only(&self) -> bool {
+        true
     }
     fn coupling(&self) -> Coupling {
         Coupling::Group

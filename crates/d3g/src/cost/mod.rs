@@ -91,6 +91,14 @@ pub trait CostTerm: Send + Sync + 'static {
     fn uses_control(&self) -> bool {
         false
     }
+    /// Whether φ reads the states only through the positions `kin.pos` (its own and its
+    /// neighbours'; the control may still be read). The library then differentiates it
+    /// with respect to the position components alone, when the models declare them
+    /// ([`crate::model::Model::position_indices`]). Claiming it for a term that reads
+    /// anything else of the state gives wrong derivatives (the FD tests would catch it).
+    fn position_only(&self) -> bool {
+        false
+    }
     /// Whether the term has a terminal part at t = T.
     fn has_terminal(&self) -> bool {
         true
@@ -119,6 +127,7 @@ pub trait DynTerm: Send + Sync {
     fn default_params(&self) -> Vec<f64>;
     fn coupling(&self) -> Coupling;
     fn uses_control(&self) -> bool;
+    fn position_only(&self) -> bool;
     fn has_terminal(&self) -> bool;
     fn active(&self, ctx: &TermContext) -> bool;
     fn feature_f64(
@@ -159,6 +168,9 @@ impl<T: CostTerm> DynTerm for T {
     }
     fn uses_control(&self) -> bool {
         CostTerm::uses_control(self)
+    }
+    fn position_only(&self) -> bool {
+        CostTerm::position_only(self)
     }
     fn has_terminal(&self) -> bool {
         CostTerm::has_terminal(self)

@@ -32,6 +32,9 @@ impl Model for DoubleIntegrator {
             speed: smooth_sqrt(x[2] * x[2] + x[3] * x[3], 1e-3),
         }
     }
+    fn position_indices(&self) -> Option<[usize; 2]> {
+        Some([0, 1])
+    }
     fn footprint(&self) -> Footprint {
         Footprint {
             length: 0.2,
@@ -131,6 +134,9 @@ impl Model for Unicycle {
     fn heading(&self, x: &[f64]) -> Option<f64> {
         Some(x[2])
     }
+    fn position_indices(&self) -> Option<[usize; 2]> {
+        Some([0, 1])
+    }
     fn footprint(&self) -> Footprint {
         self.footprint
     }
@@ -191,6 +197,9 @@ impl Model for PlanarQuadrotor {
     }
     fn heading(&self, x: &[f64]) -> Option<f64> {
         Some(x[4])
+    }
+    fn position_indices(&self) -> Option<[usize; 2]> {
+        Some([0, 1])
     }
     fn footprint(&self) -> Footprint {
         Footprint {

@@ -64,6 +64,12 @@ pub trait Model: Send + Sync + 'static {
     }
     /// Footprint used for collision radii and plots.
     fn footprint(&self) -> Footprint;
+    /// The state components `[a, b]` with `kinematics(x).pos == [x[a], x[b]]` exactly, if
+    /// there are such. Lets the library differentiate position-only cost terms with
+    /// respect to those two components alone (much cheaper second derivatives).
+    fn position_indices(&self) -> Option<[usize; 2]> {
+        None
+    }
 }
 
 /// Object-safe view of a [`Model`]: the generic methods at the three scalar types the
@@ -77,6 +83,7 @@ pub trait DynModel: Send + Sync {
     fn default_params(&self) -> Vec<f64>;
     fn heading(&self, x: &[f64]) -> Option<f64>;
     fn footprint(&self) -> Footprint;
+    fn position_indices(&self) -> Option<[usize; 2]>;
     fn step_f64(&self, x: &[f64], u: &[f64], p: &[f64], dt: f64, out: &mut [f64]);
     fn step_dual(&self, x: &[Dual64], u: &[Dual64], p: &[Dual64], dt: f64, out: &mut [Dual64]);
     fn step_hyper(
@@ -113,6 +120,9 @@ impl<M: Model> DynModel for M {
     }
     fn footprint(&self) -> Footprint {
         Model::footprint(self)
+    }
+    fn position_indices(&self) -> Option<[usize; 2]> {
+        Model::position_indices(self)
     }
     fn step_f64(&self, x: &[f64], u: &[f64], p: &[f64], dt: f64, out: &mut [f64]) {
         self.step(x, u, p, dt, out)
