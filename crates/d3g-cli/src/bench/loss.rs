@@ -449,6 +449,7 @@ fn draw<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, r: &ScenarioResult) -
         .y_desc("loss L (sum over demonstrations)")
         .axis_desc_style((FONT, 17))
         .label_style((FONT, 14))
+        .x_label_formatter(&|v| format!("{v:.0}"))
         .y_label_formatter(&|v| format!("{v:.0e}"))
         .light_line_style(RGBColor(238, 238, 238))
         .draw()?;
@@ -516,6 +517,7 @@ fn draw<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, r: &ScenarioResult) -
         .y_desc("parameter error (RMS of relative errors)")
         .axis_desc_style((FONT, 17))
         .label_style((FONT, 14))
+        .x_label_formatter(&|v| format!("{v:.0}"))
         .y_label_formatter(&|v| format!("{v:.0e}"))
         .light_line_style(RGBColor(238, 238, 238))
         .draw()?;
@@ -549,7 +551,7 @@ fn draw<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, r: &ScenarioResult) -
     }
     chart
         .configure_series_labels()
-        .position(SeriesLabelPosition::UpperRight)
+        .position(SeriesLabelPosition::MiddleRight)
         .label_font((FONT, 14))
         .background_style(WHITE.mix(0.85))
         .border_style(RGBColor(200, 200, 200))
