@@ -154,7 +154,7 @@ struct Report<'a> {
 }
 
 /// Header of `scale.csv` / `large.csv`.
-pub const HEADER: [&str; 25] = [
+pub const HEADER: [&str; 27] = [
     "method",
     "graph",
     "robots",
@@ -180,6 +180,8 @@ pub const HEADER: [&str; 25] = [
     "skipped",
     "note",
     "forward_iterations",
+    "consensus_messages_per_robot",
+    "rounds",
 ];
 
 const WARM: &str = "every method starts from the equilibrium at the true parameters (one \
@@ -223,6 +225,8 @@ fn csv_rows(rows: &[Row]) -> Vec<Vec<String>> {
                 x.forward_iterations
                     .map(|v| v.to_string())
                     .unwrap_or_default(),
+                opt(x.consensus_messages_per_robot),
+                x.rounds.map(|v| v.to_string()).unwrap_or_default(),
             ],
             None => {
                 let mut v = vec![String::new(); HEADER.len()];

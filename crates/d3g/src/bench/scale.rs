@@ -299,6 +299,10 @@ pub struct ScaleRow {
     pub messages_per_robot: Option<f64>,
     /// Payload bytes per robot per iteration (distributed methods).
     pub bytes_per_robot: Option<f64>,
+    /// Of the messages per robot, those of the max-consensus of global stopping rules.
+    pub consensus_messages_per_robot: Option<f64>,
+    /// Communication rounds of the iteration (distributed methods).
+    pub rounds: Option<u64>,
     /// Per iteration, the most any robot spent inside its own steps (median over the timed
     /// iterations, s). ikkt: the slowest robot's problem.
     pub robot_max: Option<f64>,
@@ -555,6 +559,9 @@ pub fn measure(method: Method, case: &Case, s: &ScaleSettings) -> Result<ScaleRo
         backward_residual: last.backward_residual,
         messages_per_robot: distributed.then(|| last.traffic.messages as f64 / m as f64),
         bytes_per_robot: distributed.then(|| last.traffic.bytes as f64 / m as f64),
+        consensus_messages_per_robot: distributed
+            .then(|| last.traffic.consensus_messages as f64 / m as f64),
+        rounds: distributed.then_some(last.traffic.rounds),
         robot_max: med(&|x| x.robot_max),
         robot_mean: med(&|x| x.robot_mean),
         outside_agents: if distributed {
