@@ -17,7 +17,7 @@ use crate::load::{load, Loaded};
 use crate::output::{solution_scene, trajectories, Trajectory};
 use crate::plot::{animate, fitted_bounds, plot_trajectories, LineKind, Pose, Scene};
 use anyhow::{anyhow, Context, Result};
-use d3g::forward::{self, ForwardSettings, SolverKind, Status};
+use d3g::forward::{self, ForwardSettings, SolverKind, Status, Sweep};
 use d3g::metrics::{
     closest_pair, formation_error, obstacle_clearance, order_swaps, payload_low, ClosestPair,
     FormationError, ObstacleClearance, PayloadLow,
@@ -252,7 +252,7 @@ fn run_one(
             let mut game = g.game.clone();
             game.set_thetas(&thetas);
             let t = Instant::now();
-            let sol = cold_solve(&game, sc.learning.cold_solver)
+            let sol = cold_solve(&game, sc.learning.cold_solver, sc.learning.sweep)
                 .map_err(|e| anyhow!("{origin}: [generalize]: {e}"))?;
             gen_seconds = t.elapsed().as_secs_f64();
             let trajs = trajectories(&game, &sol);
@@ -347,9 +347,12 @@ fn run_one(
 
 /// A cold-start solve; if the solver does not converge and is not newton, newton polishes
 /// from where it stopped.
-fn cold_solve(game: &Game, solver: SolverKind) -> Result<forward::Solution> {
-    let sol = forward::solve(game, &ForwardSettings::for_solver(solver), None)
-        .map_err(|e| anyhow!("{e}"))?;
+fn cold_solve(game: &Game, solver: SolverKind, sweep: Sweep) -> Result<forward::Solution> {
+    let settings = ForwardSettings {
+        sweep,
+        ..ForwardSettings::for_solver(solver)
+    };
+    let sol = forward::solve(game, &settings, None).map_err(|e| anyhow!("{e}"))?;
     if sol.status.is_converged() || solver == SolverKind::Newton {
         return Ok(sol);
     }

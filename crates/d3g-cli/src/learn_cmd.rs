@@ -205,9 +205,10 @@ pub struct LearnOpts {
 impl LearnOpts {
     fn settings(&self, sc: &d3g::scenario::Scenario) -> LearnSettings {
         LearnSettings {
-            forward: ForwardSettings::for_solver(
-                self.solver.map_or(sc.learning.solver, Into::into),
-            ),
+            forward: ForwardSettings {
+                sweep: sc.learning.sweep,
+                ..ForwardSettings::for_solver(self.solver.map_or(sc.learning.solver, Into::into))
+            },
             backward: BackwardSettings::for_solver(self.backward.into()),
             mode: self.grad.map_or(sc.learning.grad, Into::into),
             optimizer: self.optimizer.map_or(sc.learning.optimizer, Into::into),
@@ -276,7 +277,10 @@ pub(crate) fn generate_demos(loaded: &Loaded, spec: &DemoSpec) -> Result<Vec<Dem
     generate(
         &sc.game,
         spec,
-        &ForwardSettings::for_solver(sc.learning.cold_solver),
+        &ForwardSettings {
+            sweep: sc.learning.sweep,
+            ..ForwardSettings::for_solver(sc.learning.cold_solver)
+        },
     )
     .map_err(|e| anyhow!("{}: generating demonstrations: {e}", loaded.origin))
 }

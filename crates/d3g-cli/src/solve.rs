@@ -65,6 +65,14 @@ pub struct SolveArgs {
     /// ||K||∞ is at most this, gradient-play when its reduced gradient is.
     #[arg(long, value_name = "X", value_parser = positive_finite)]
     pub tol: Option<f64>,
+    /// best-response: `jacobi` (everyone responds at once) or `colored` (colour class by
+    /// colour class of the graph, Gauss–Seidel) [default: jacobi].
+    #[arg(long, value_name = "SWEEP", value_parser = parse_sweep)]
+    pub sweep: Option<d3g::forward::Sweep>,
+}
+
+fn parse_sweep(s: &str) -> Result<d3g::forward::Sweep, String> {
+    s.parse()
 }
 
 /// Runs `d3g solve`; returns whether the solver converged.
@@ -78,6 +86,9 @@ pub fn run(args: &SolveArgs) -> Result<bool> {
     }
     if let Some(t) = args.tol {
         settings.tol = t;
+    }
+    if let Some(w) = args.sweep {
+        settings.sweep = w;
     }
     let sol = solve(game, &settings, None).map_err(|e| anyhow!("{origin}: {e}"))?;
 

@@ -12,7 +12,7 @@ mod values;
 
 use crate::cost::Obstacle;
 use crate::error::GameError;
-use crate::forward::SolverKind;
+use crate::forward::{SolverKind, Sweep};
 use crate::game::{Game, Robot};
 use crate::graph::{Graph, GraphKind};
 use crate::learn::{GradientMode, OptimizerKind};
@@ -90,6 +90,8 @@ pub struct LearningSpec {
     /// Forward solver for solves from a cold start: demonstrations, the generalisation
     /// run (`cold_solver`, default: `solver`).
     pub cold_solver: SolverKind,
+    /// Response order of best-response solves (`sweep = "jacobi"` or `"colored"`).
+    pub sweep: Sweep,
 }
 
 impl Default for LearningSpec {
@@ -105,6 +107,7 @@ impl Default for LearningSpec {
             grad: GradientMode::Full,
             solver: SolverKind::Newton,
             cold_solver: SolverKind::Newton,
+            sweep: Sweep::Jacobi,
         }
     }
 }
@@ -655,6 +658,7 @@ fn parse_learning(ctx: &Ctx, v: &Value) -> Res<LearningSpec> {
             "grad",
             "solver",
             "cold_solver",
+            "sweep",
         ],
         " in [learning]",
     )?;
@@ -675,6 +679,7 @@ fn parse_learning(ctx: &Ctx, v: &Value) -> Res<LearningSpec> {
         grad: tab.opt("grad", parsed)?.unwrap_or(d.grad),
         solver,
         cold_solver: tab.opt("cold_solver", parsed)?.unwrap_or(solver),
+        sweep: tab.opt("sweep", parsed)?.unwrap_or(d.sweep),
     })
 }
 

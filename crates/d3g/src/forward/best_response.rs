@@ -5,7 +5,7 @@
 use super::ilqr::LocalIlqr;
 use super::newton::MAX_BACKTRACKS;
 use super::share_states;
-use super::{finish, ForwardSettings, Solution, SolverKind, Status};
+use super::{finish, ForwardSettings, Solution, SolverKind, Status, Sweep};
 use crate::game::{Game, Layout};
 use crate::kkt::{evaluate_robot, Order, RobotKkt, Scratch};
 use crate::linalg::SparseLu;
@@ -175,6 +175,10 @@ pub(super) fn solve(
             }
         })
         .collect();
+    let phases: Vec<Vec<usize>> = match s.sweep {
+        Sweep::Jacobi => vec![(0..m).collect()],
+        Sweep::Colored => graph_colouring(graph, m),
+    };
     let mut status = Status::MaxIterations;
     let mut rounds = 0;
     let ok = share_states(&mut transport, layout, graph, &mut agents, |a| &mut a.z).is_ok();
@@ -198,54 +202,65 @@ pub(super) fn solve(
             break;
         }
         rounds += 1;
-        // Jacobi: every robot responds to the neighbour states of the last round.
-        let failures = for_each_agent(&mut agents, s.execution, |i, a| {
-            a.previous.clone_from(&a.z[i]);
-            let failure = (0..s.inner_iters).find_map(|_| {
-                if a.residual > NEWTON_ZONE && a.ilqr.step(game, layout, i, &mut a.z) {
+        let mut stop = None;
+        for phase in &phases {
+            // Robots of this phase respond to their neighbours' latest states; the others
+            // keep theirs (Jacobi: one phase with every robot).
+            let failures = for_each_agent(&mut agents, s.execution, |i, a| {
+                a.previous.clone_from(&a.z[i]);
+                if !phase.contains(&i) {
                     return None;
                 }
-                match a.newton.step(game, layout, i, &mut a.z) {
-                    Err(_) if a.ilqr.step(game, layout, i, &mut a.z) => None,
-                    other => other.err(),
+                let failure = (0..s.inner_iters).find_map(|_| {
+                    if a.residual > NEWTON_ZONE && a.ilqr.step(game, layout, i, &mut a.z) {
+                        return None;
+                    }
+                    match a.newton.step(game, layout, i, &mut a.z) {
+                        Err(_) if a.ilqr.step(game, layout, i, &mut a.z) => None,
+                        other => other.err(),
+                    }
+                });
+                if a.z[i].iter().any(|v| !v.is_finite()) {
+                    a.z[i].clone_from(&a.previous);
                 }
+                failure
             });
-            if a.z[i].iter().any(|v| !v.is_finite()) {
-                a.z[i].clone_from(&a.previous);
-            }
-            failure
-        });
-        if failures.contains(&Some(Status::Singular)) {
-            // A robot's own block is singular: report instead of looping.
-            status = Status::Singular;
-            break;
-        }
-        // Damping: simultaneous responses can collide (a barrier becomes infinite for some
-        // robot). Then every robot moves only halfway back towards its previous trajectory,
-        // agreed by max-consensus, up to 20 times.
-        let mut shared = share_states(&mut transport, layout, graph, &mut agents, |a| &mut a.z);
-        residuals = own_residuals(game, layout, s, &mut agents);
-        for _ in 0..20 {
-            let any_bad = residuals
-                .iter()
-                .map(|r| if r.is_finite() { 0.0 } else { 1.0 })
-                .collect::<Vec<f64>>();
-            if shared.is_err()
-                || max_consensus(&mut transport, graph, &any_bad).unwrap_or(1.0) == 0.0
-            {
+            if failures.contains(&Some(Status::Singular)) {
+                // A robot's own block is singular: report instead of looping.
+                stop = Some(Status::Singular);
                 break;
             }
-            for_each_agent(&mut agents, s.execution, |i, a| {
-                let prev = std::mem::take(&mut a.previous);
-                for (v, p) in a.z[i].iter_mut().zip(&prev) {
-                    *v = 0.5 * (*v + p);
-                }
-                a.previous = prev;
-            });
-            shared = share_states(&mut transport, layout, graph, &mut agents, |a| &mut a.z);
+            // Damping: simultaneous responses can collide (a barrier becomes infinite for
+            // some robot). Then every robot moves only halfway back towards its previous
+            // trajectory, agreed by max-consensus, up to 20 times.
+            let mut shared = share_states(&mut transport, layout, graph, &mut agents, |a| &mut a.z);
             residuals = own_residuals(game, layout, s, &mut agents);
+            for _ in 0..20 {
+                let any_bad = residuals
+                    .iter()
+                    .map(|r| if r.is_finite() { 0.0 } else { 1.0 })
+                    .collect::<Vec<f64>>();
+                if shared.is_err()
+                    || max_consensus(&mut transport, graph, &any_bad).unwrap_or(1.0) == 0.0
+                {
+                    break;
+                }
+                for_each_agent(&mut agents, s.execution, |i, a| {
+                    let prev = std::mem::take(&mut a.previous);
+                    for (v, p) in a.z[i].iter_mut().zip(&prev) {
+                        *v = 0.5 * (*v + p);
+                    }
+                    a.previous = prev;
+                });
+                shared = share_states(&mut transport, layout, graph, &mut agents, |a| &mut a.z);
+                residuals = own_residuals(game, layout, s, &mut agents);
+            }
+            if let Err(st) = shared {
+                stop = Some(st);
+                break;
+            }
         }
-        if let Err(st) = shared {
+        if let Some(st) = stop {
             status = st;
             break;
         }
@@ -265,4 +280,21 @@ pub(super) fn solve(
         traffic,
         z,
     )
+}
+
+/// Greedy colouring in index order: robots of one colour are pairwise non-adjacent, so
+/// they may respond at the same time without reading each other's new states.
+fn graph_colouring(graph: &crate::graph::Graph, m: usize) -> Vec<Vec<usize>> {
+    let mut colour = vec![usize::MAX; m];
+    let mut classes: Vec<Vec<usize>> = Vec::new();
+    for i in 0..m {
+        let used: Vec<usize> = graph.neighbours(i).iter().map(|&j| colour[j]).collect();
+        let c = (0..).find(|c| !used.contains(c)).unwrap_or(0);
+        colour[i] = c;
+        if c == classes.len() {
+            classes.push(Vec::new());
+        }
+        classes[c].push(i);
+    }
+    classes
 }

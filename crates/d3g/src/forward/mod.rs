@@ -92,6 +92,33 @@ pub struct ForwardSettings {
     pub divergence: f64,
     /// How the distributed solvers run their agents within a round.
     pub execution: Execution,
+    /// `best-response`: who responds when within a round.
+    pub sweep: Sweep,
+}
+
+/// Order of the responses within a `best-response` round.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Sweep {
+    /// Every robot responds to the last round's states at once (Jacobi).
+    #[default]
+    Jacobi,
+    /// Robots respond colour class by colour class of a greedy graph colouring, each class
+    /// to the states the earlier classes just sent (Gauss–Seidel; on a complete graph one
+    /// robot after the other). Converges where Jacobi responses oscillate, e.g. when many
+    /// robots meet at once; costs one message exchange per class.
+    Colored,
+}
+
+impl FromStr for Sweep {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "jacobi" => Ok(Sweep::Jacobi),
+            "colored" => Ok(Sweep::Colored),
+            _ => Err(format!("unknown sweep `{s}`; expected jacobi or colored")),
+        }
+    }
 }
 
 impl Default for ForwardSettings {
@@ -105,6 +132,7 @@ impl Default for ForwardSettings {
             eps_u: None,
             divergence: 1e12,
             execution: Execution::Sequential,
+            sweep: Sweep::Jacobi,
         }
     }
 }
