@@ -489,4 +489,29 @@ fn bench_loss_skips_unknown_scenarios_with_a_message() {
     }
     assert_nonempty(&out.join("loss-lq-formation.png"));
     assert_nonempty(&out.join("loss-lq-formation.svg"));
+
+    // A scenario file by path; its name comes from the file.
+    let (_, text) = d3g::scenario::builtins()
+        .into_iter()
+        .find(|(n, _)| *n == "lq-formation")
+        .unwrap();
+    let file = dir.join("mine.toml");
+    std::fs::write(
+        &file,
+        text.replace("name = \"lq-formation\"", "name = \"mine\""),
+    )
+    .unwrap();
+    run_ok(
+        &[
+            "bench",
+            "loss",
+            "mine.toml",
+            "--iters",
+            "1",
+            "--out",
+            out.to_str().unwrap(),
+        ],
+        &dir,
+    );
+    assert_nonempty(&out.join("loss-mine.png"));
 }

@@ -29,8 +29,8 @@ fn backward_arg(s: &str) -> Result<BackwardKind, String> {
 /// Options of `d3g bench loss`.
 #[derive(Debug, Args)]
 pub struct LossArgs {
-    /// Built-in scenario names (see `d3g scenarios`); unknown names are skipped with a
-    /// message.
+    /// Built-in scenario names (see `d3g scenarios`) or paths to scenario TOML files;
+    /// names that are neither are skipped with a message.
     #[arg(default_values_t = ["swap".to_string(), "formation-gap".to_string(),
           "payload".to_string(), "formation-hetero".to_string()])]
     pub scenarios: Vec<String>,
@@ -133,11 +133,9 @@ fn rel_error(a: &[f64], truth: &[f64]) -> f64 {
     (sum / truth.len() as f64).sqrt()
 }
 
-fn one(name: &str, args: &LossArgs) -> Result<ScenarioResult> {
-    let sc = match d3g::scenario::builtin(name) {
-        Some(r) => r.map_err(|e| anyhow!("{e}"))?,
-        None => bail!("unknown scenario"),
-    };
+fn one(spec: &str, args: &LossArgs) -> Result<ScenarioResult> {
+    let sc = crate::load::load(spec)?.scenario;
+    let name = sc.name.as_str();
     let l = &sc.learning;
     let forward = ForwardSettings::for_solver(l.solver);
     let spec = DemoSpec {
@@ -256,7 +254,7 @@ pub fn loss(args: &LossArgs) -> Result<()> {
     let mut results = Vec::new();
     let mut skipped: Vec<(String, String)> = Vec::new();
     for name in &args.scenarios {
-        if !known.contains(&name.as_str()) {
+        if !known.contains(&name.as_str()) && !crate::load::is_path(name) {
             let why = format!(
                 "not a built-in scenario (known: {}); skipped",
                 known.join(", ")
