@@ -165,6 +165,15 @@ const BUILTINS: &[(&str, &str)] = &[
         include_str!("../../../scenarios/unicycle-crossing.toml"),
     ),
     ("swap", include_str!("../../../scenarios/swap.toml")),
+    (
+        "formation-gap",
+        include_str!("../../../scenarios/formation-gap.toml"),
+    ),
+    ("payload", include_str!("../../../scenarios/payload.toml")),
+    (
+        "quadrotor-line",
+        include_str!("../../../scenarios/quadrotor-line.toml"),
+    ),
 ];
 
 /// Name of the scenario `d3g solve` uses when given none.

@@ -634,7 +634,7 @@ fn term_cases(rng: &mut StdRng) -> Vec<TermCase> {
             cases.push(base(
                 &l("formation"),
                 Arc::new(Formation),
-                vec![],
+                vec![rng.gen_range(0.5..2.0)],
                 mi,
                 xi.clone(),
                 vec![],
@@ -966,8 +966,14 @@ fn term_values_match_documented_formulas() {
             ),
             (
                 "formation",
-                Formation.feature_f64(&ctx, &me, std::slice::from_ref(&other), &[]),
-                sq(sub(sub(pi, pj), sub(slot, other_slot))),
+                Formation.feature_f64(&ctx, &me, std::slice::from_ref(&other), &[1.5]),
+                sq(sub(
+                    sub(pi, pj),
+                    [
+                        1.5 * (slot[0] - other_slot[0]),
+                        1.5 * (slot[1] - other_slot[1]),
+                    ],
+                )),
             ),
             (
                 "formation_distance",

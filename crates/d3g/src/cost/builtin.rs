@@ -73,7 +73,8 @@ impl CostTerm for Speed {
     }
 }
 
-/// `||(p_i − p_j) − (s_i − s_j)||²` per neighbour.
+/// `||(p_i − p_j) − scale·(s_i − s_j)||²` per neighbour: slots in units of `scale` (a
+/// parameter, default 1), so a learnable `scale` is the formation's spacing.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct Formation;
 impl CostTerm for Formation {
@@ -86,16 +87,22 @@ impl CostTerm for Formation {
     fn coupling(&self) -> Coupling {
         Coupling::Neighbours
     }
+    fn param_names(&self) -> &[&'static str] {
+        &["scale"]
+    }
+    fn default_params(&self) -> Vec<f64> {
+        vec![1.0]
+    }
     fn feature<D: Scalar>(
         &self,
         c: &TermContext,
         me: &Agent<D>,
         others: &[Agent<D>],
-        _: &[D],
+        p: &[D],
     ) -> D {
         let o = &others[0];
-        let ex = me.kin.pos[0] - o.kin.pos[0] - (c.slot[0] - c.other_slot[0]);
-        let ey = me.kin.pos[1] - o.kin.pos[1] - (c.slot[1] - c.other_slot[1]);
+        let ex = me.kin.pos[0] - o.kin.pos[0] - p[0] * (c.slot[0] - c.other_slot[0]);
+        let ey = me.kin.pos[1] - o.kin.pos[1] - p[0] * (c.slot[1] - c.other_slot[1]);
         ex * ex + ey * ey
     }
 }
