@@ -536,3 +536,35 @@ fn summary_markdown(results: &[(usize, Result<Report>)], seconds: f64) -> String
     );
     s
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn motion_frames_share_fixed_bounds_and_end_at_the_horizon() {
+        let sc = d3g::scenario::builtin("formation-gap").unwrap().unwrap();
+        let sol = forward::solve(
+            &sc.game,
+            &ForwardSettings::for_solver(SolverKind::BestResponse),
+            None,
+        )
+        .unwrap();
+        let trajs = trajectories(&sc.game, &sol);
+        let frames = motion_frames(&sc.game, &trajs, "formation-gap");
+        assert_eq!(frames.len(), GIF_FRAMES.min(sc.game.horizon + 1));
+        let b = frames[0].bounds.expect("fixed bounds");
+        assert!(frames.iter().all(|f| f.bounds == Some(b)));
+        // The last frame's travelled tracks reach x^T; the first frame's are one point.
+        let m = sc.game.robots.len();
+        let last = &frames[frames.len() - 1].tracks[m..];
+        assert!(last.iter().all(|t| t.points.len() == sc.game.horizon + 1));
+        assert!(frames[0].tracks[m..].iter().all(|t| t.points.len() == 1));
+        let dir = std::env::temp_dir().join(format!("d3g-frames-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        plot_trajectories(&dir.join("frame.png"), &frames[frames.len() / 2]).unwrap();
+        animate(&dir.join("motion.gif"), &frames[..3], 100).unwrap();
+        let gif = std::fs::read(dir.join("motion.gif")).unwrap();
+        assert_eq!(&gif[..6], b"GIF89a");
+    }
+}

@@ -61,16 +61,17 @@ fn run_writes_every_file_and_recovers_the_parameters() {
         names,
         [
             "demos.csv",
-            "fit.png",
-            "fit.svg",
             "history.csv",
             "learn.json",
+            "learn.png",
+            "learn.svg",
             "learned.toml",
             "loss.png",
-            "loss.svg"
+            "loss.svg",
+            "report.json"
         ]
     );
-    for png in ["fit.png", "loss.png"] {
+    for png in ["learn.png", "loss.png"] {
         assert_eq!(&std::fs::read(res.join(png)).unwrap()[..4], b"\x89PNG");
     }
 
