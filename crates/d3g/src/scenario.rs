@@ -264,7 +264,7 @@ fn parse_root(ctx: &Ctx, root: &Table) -> Res<Scenario> {
     let top = Tab {
         ctx: &ctx,
         path: "",
-        table: &root,
+        table: root,
     };
     top.check_keys(TOP_KEYS, " at the top level")?;
     let name = top.need("name", "a string", as_str)?.to_string();
