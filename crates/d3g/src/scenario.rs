@@ -171,6 +171,10 @@ const BUILTINS: &[(&str, &str)] = &[
     ),
     ("payload", include_str!("../../../scenarios/payload.toml")),
     (
+        "formation-hetero",
+        include_str!("../../../scenarios/formation-hetero.toml"),
+    ),
+    (
         "quadrotor-line",
         include_str!("../../../scenarios/quadrotor-line.toml"),
     ),
