@@ -15,7 +15,7 @@ use crate::learn_cmd::{
 };
 use crate::load::{load, Loaded};
 use crate::output::{solution_scene, trajectories, Trajectory};
-use crate::plot::{animate, fitted_bounds, plot_trajectories, LineKind, Pose, Scene};
+use crate::plot::{animate, fitted_bounds, plot_trajectories, LineKind, Pose, Scene, Track};
 use anyhow::{anyhow, Context, Result};
 use d3g::forward::{self, ForwardSettings, SolverKind, Status, Sweep};
 use d3g::metrics::{
@@ -23,6 +23,7 @@ use d3g::metrics::{
     FormationError, ObstacleClearance, PayloadLow,
 };
 use d3g::Game;
+use plotters::style::RGBColor;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
@@ -271,7 +272,8 @@ fn run_one(
                 sc.name,
                 game.robots.len()
             );
-            let scene = solution_scene(&game, &trajs, title);
+            let mut scene = solution_scene(&game, &trajs, title);
+            scene.tracks.extend(payload_track(&game, &trajs));
             for n in ["generalize.png", "generalize.svg"] {
                 plot_trajectories(&out.join(n), &scene).with_context(|| format!("plotting {n}"))?;
             }
@@ -371,6 +373,41 @@ fn cold_solve(game: &Game, solver: SolverKind, sweep: Sweep) -> Result<forward::
     )
 }
 
+/// The payload's path (the centroid of the carriers: robots with a `payload_height` term),
+/// drawn dashed black; `None` without a payload.
+fn payload_track(game: &Game, trajs: &[Trajectory]) -> Option<Track> {
+    let carriers: Vec<usize> = (0..game.robots.len())
+        .filter(|&i| {
+            game.robots[i]
+                .terms
+                .iter()
+                .any(|t| t.term.name() == "payload_height")
+        })
+        .collect();
+    if carriers.is_empty() {
+        return None;
+    }
+    let k = carriers.len() as f64;
+    let points = (0..=game.horizon)
+        .map(|t| {
+            carriers.iter().fold([0.0, 0.0], |c, &i| {
+                let p = game.robots[i].model.kin_f64(&trajs[i].states[t]).pos;
+                [c[0] + p[0] / k, c[1] + p[1] / k]
+            })
+        })
+        .collect();
+    Some(Track {
+        label: Some("payload (centroid)".into()),
+        color: RGBColor(30, 30, 30),
+        line: LineKind::Dashed,
+        points,
+        start_marker: false,
+        goal: None,
+        footprint: None,
+        poses: Vec::new(),
+    })
+}
+
 /// Animation frames: the whole paths faint, the travelled part solid, footprints now.
 fn motion_frames(game: &Game, trajs: &[Trajectory], name: &str) -> Vec<Scene> {
     let full = solution_scene(game, trajs, String::new());
@@ -401,6 +438,10 @@ fn motion_frames(game: &Game, trajs: &[Trajectory], name: &str) -> Vec<Scene> {
                     heading: r.model.heading(&traj.states[t.min(traj.states.len() - 1)]),
                 }];
                 tracks.push(now);
+            }
+            if let Some(mut p) = payload_track(game, trajs) {
+                p.points.truncate(t + 1);
+                tracks.push(p);
             }
             scene.tracks = tracks;
             scene
