@@ -10,8 +10,8 @@
 use crate::demo_io;
 use crate::io::{ensure_dir, write_atomic, write_json};
 use crate::learn_cmd::{
-    generate_demos, learn_and_write, logln, out_dir, DemoSource, FitFigure, GeneratedRecord,
-    LearnRecord, RunArgs,
+    generate_demos, learn_and_write, logln, out_dir, status_name, DemoSource, FitFigure,
+    GeneratedRecord, LearnRecord, RunArgs,
 };
 use crate::load::{load, Loaded};
 use crate::output::{solution_scene, trajectories, Trajectory};
@@ -177,13 +177,6 @@ pub struct Report {
     pub converged: bool,
     /// Files written.
     pub files: Vec<String>,
-}
-
-fn status_name(s: Status) -> String {
-    serde_json::to_value(s)
-        .ok()
-        .and_then(|v| v.as_str().map(str::to_string))
-        .unwrap_or_else(|| s.to_string())
 }
 
 /// Runs `d3g run`; returns whether every solve converged.

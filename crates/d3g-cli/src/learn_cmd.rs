@@ -415,7 +415,7 @@ impl Progress {
 }
 
 /// Snake-case name of a status, as in the JSON files.
-fn status_name(s: Status) -> String {
+pub(crate) fn status_name(s: Status) -> String {
     serde_json::to_value(s)
         .ok()
         .and_then(|v| v.as_str().map(str::to_string))
