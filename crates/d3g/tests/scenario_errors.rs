@@ -96,7 +96,18 @@ fn refused(text: &str, key: &str, expected: &str) {
 fn every_builtin_parses_with_a_description() {
     let all = scenario::builtins();
     let names: Vec<&str> = all.iter().map(|(n, _)| *n).collect();
-    assert_eq!(names, ["lq-formation", "unicycle-crossing", "swap"]);
+    assert_eq!(
+        names,
+        [
+            "lq-formation",
+            "unicycle-crossing",
+            "swap",
+            "formation-gap",
+            "payload",
+            "formation-hetero",
+            "quadrotor-line"
+        ]
+    );
     for (name, _) in all {
         let s = scenario::builtin(name)
             .expect("listed")
@@ -1060,4 +1071,97 @@ fn documented_example_parses_as_described() {
     let c = r.param_index("collision.radius").unwrap();
     assert_eq!((r.params[c].lower, s.init[1][c]), (0.2, 0.4));
     assert_eq!(s.learning.seed, 7);
+}
+
+// ---------------------------------------------------------------------------------------
+// [generalize] and the learning keys.
+
+#[test]
+fn generalize_scene_replaces_robots_and_keeps_the_objective() {
+    let s = ok(&plus(
+        r#"[generalize]
+description = "four robots"
+
+[[generalize.robots]]
+model = "double_integrator"
+x0 = [0.0, 0.0, 0.0, 0.0]
+goal = [1.0, 1.0]
+
+[[generalize.robots]]
+model = "double_integrator"
+x0 = [1.0, 0.0, 0.0, 0.0]
+goal = [2.0, 1.0]
+
+[[generalize.robots]]
+model = "double_integrator"
+x0 = [2.0, 0.0, 0.0, 0.0]
+goal = [3.0, 1.0]
+
+[[generalize.robots]]
+model = "unicycle"
+x0 = [3.0, 0.0, 0.0, 0.0]
+goal = [4.0, 1.0]
+"#,
+    ));
+    let g = s.generalize.expect("a [generalize] scene");
+    assert_eq!(g.description, "four robots");
+    assert_eq!(g.game.robots.len(), 4);
+    assert_eq!(g.game.horizon, s.game.horizon);
+    let names = |r: &d3g::Robot| r.params.iter().map(|p| p.name.clone()).collect::<Vec<_>>();
+    assert_eq!(names(&g.game.robots[3]), names(&s.game.robots[2]));
+    // Learned values carry over by model: mean over the training robots of that model.
+    let mut learned = s.game.thetas();
+    learned[0][0] = 2.0;
+    learned[1][0] = 4.0;
+    let mut trained = s.game.clone();
+    for r in &mut trained.robots {
+        r.params[0].learnable = true;
+    }
+    let t = scenario::transfer(&trained, &learned, &g.game).unwrap();
+    assert_eq!(t[0][0], 3.0);
+    assert_eq!(t[2][0], 3.0);
+    assert_eq!(t[3][0], learned[2][0]);
+}
+
+#[test]
+fn generalize_errors_name_the_generalize_key() {
+    refused(
+        &plus("[generalize]\nobjective = []\n"),
+        "generalize.objective",
+        "unknown key in [generalize]",
+    );
+    refused(
+        &plus(
+            "[generalize]\n[[generalize.robots]]\nmodel = \"double_integrator\"\nx0 = [0.0]\ngoal = [1.0, 1.0]\n",
+        ),
+        "generalize.robots[0].x0",
+        "4",
+    );
+    let trained = ok(BASE);
+    let other = ok(&with("model = \"unicycle\"", "model = \"burger\""));
+    let e = scenario::transfer(&trained.game, &trained.game.thetas(), &other.game).unwrap_err();
+    assert!(e.contains("burger"), "{e}");
+}
+
+#[test]
+fn learning_keys_are_parsed_and_bad_names_refused() {
+    let s = ok(&plus(
+        "[learning]\noptimizer = \"gauss-newton\"\ngrad = \"local\"\nsolver = \"newton\"\ncold_solver = \"best-response\"\nsweep = \"colored\"\n",
+    ));
+    assert_eq!(s.learning.optimizer, d3g::learn::OptimizerKind::GaussNewton);
+    assert_eq!(
+        s.learning.cold_solver,
+        d3g::forward::SolverKind::BestResponse
+    );
+    assert_eq!(s.learning.sweep, d3g::forward::Sweep::Colored);
+    refused(
+        &plus("[learning]\noptimizer = \"bfgs\"\n"),
+        "learning.optimizer",
+        "gauss-newton",
+    );
+    refused(
+        &plus("[learning]\nsweep = \"random\"\n"),
+        "learning.sweep",
+        "colored",
+    );
 }
