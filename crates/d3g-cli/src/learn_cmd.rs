@@ -260,7 +260,8 @@ pub struct LearnArgs {
 /// Options of `d3g run`.
 #[derive(Debug, Args)]
 pub struct RunArgs {
-    /// Built-in scenario name or path to a scenario TOML file.
+    /// Built-in scenario name, path to a scenario TOML file, or `all` (the five experiments,
+    /// two at a time, and out/summary.md).
     #[arg(default_value = "lq-formation")]
     pub scenario: String,
     #[command(flatten)]
