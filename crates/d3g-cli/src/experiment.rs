@@ -405,6 +405,7 @@ fn payload_track(game: &Game, trajs: &[Trajectory]) -> Option<Track> {
 fn motion_frames(game: &Game, trajs: &[Trajectory], name: &str) -> Vec<Scene> {
     let full = solution_scene(game, trajs, String::new());
     let bounds = fitted_bounds(&full);
+    let payload = payload_track(game, trajs);
     let tt = game.horizon;
     let count = GIF_FRAMES.min(tt + 1).max(2);
     (0..count)
@@ -432,7 +433,8 @@ fn motion_frames(game: &Game, trajs: &[Trajectory], name: &str) -> Vec<Scene> {
                 }];
                 tracks.push(now);
             }
-            if let Some(mut p) = payload_track(game, trajs) {
+            if let Some(p) = &payload {
+                let mut p = p.clone();
                 p.points.truncate(t + 1);
                 tracks.push(p);
             }

@@ -372,6 +372,17 @@ pub fn evaluate_robot(
         }
     }
 
+    // Per term, the neighbour lists `(slot in nbrs, robot)` its evaluations see (the same at
+    // every step): none, each neighbour in turn, or all at once.
+    let groups: Vec<Vec<Vec<(usize, usize)>>> = robot
+        .terms
+        .iter()
+        .map(|term| match term.term.coupling() {
+            Coupling::Own => vec![Vec::new()],
+            Coupling::Neighbours => nbrs.iter().copied().enumerate().map(|p| vec![p]).collect(),
+            Coupling::Group => vec![nbrs.iter().copied().enumerate().collect()],
+        })
+        .collect();
     for t in 0..=tt {
         let terminal = t == tt;
         let xi = state(game, layout, i, zi, t);
@@ -388,7 +399,7 @@ pub fn evaluate_robot(
             }
         };
 
-        for term in &robot.terms {
+        for (ti, term) in robot.terms.iter().enumerate() {
             let tr = term.term.as_ref();
             if terminal && !tr.has_terminal() {
                 continue;
@@ -403,13 +414,7 @@ pub fn evaluate_robot(
                 term.weight
             };
             let mu = if tr.uses_control() && !terminal { m } else { 0 };
-            // Each evaluation sees a list of neighbours `(slot in nbrs, robot)`.
-            let groups: Vec<Vec<(usize, usize)>> = match tr.coupling() {
-                Coupling::Own => vec![Vec::new()],
-                Coupling::Neighbours => nbrs.iter().copied().enumerate().map(|p| vec![p]).collect(),
-                Coupling::Group => vec![nbrs.iter().copied().enumerate().collect()],
-            };
-            for group in groups {
+            for group in &groups[ti] {
                 let mi = robot.model.as_ref();
                 // Position-only terms are differentiated w.r.t. the positions alone.
                 let reduce = tr.position_only()

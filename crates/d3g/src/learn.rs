@@ -495,22 +495,28 @@ impl Learner {
                     grads[i][k] += dl[i].iter().zip(yc).map(|(a, b)| a * b).sum::<f64>();
                 }
                 // J_iᵀ W J_i over robot i's own columns and own ξ rows.
-                let r_of = |i: usize| game.robots[i].params.len();
+                let weights: Vec<Vec<f64>> = (0..game.robots.len())
+                    .map(|i| {
+                        (0..layout.xi_size(i))
+                            .map(|e| entry_weight(&layout, i, e, &self.settings.weights))
+                            .collect()
+                    })
+                    .collect();
                 for (ca, &(i, ka)) in cols.iter().enumerate() {
                     let size = layout.size(i);
+                    let r = game.robots[i].params.len();
                     let ya = &y[i][ca * size..(ca + 1) * size];
                     for (cb, &(ib, kb)) in cols.iter().enumerate() {
                         if ib != i {
                             continue;
                         }
                         let yb = &y[i][cb * size..(cb + 1) * size];
-                        let nxi = layout.xi_size(i);
-                        let v: f64 = (0..nxi)
-                            .map(|e| {
-                                entry_weight(&layout, i, e, &self.settings.weights) * ya[e] * yb[e]
-                            })
+                        let v: f64 = weights[i]
+                            .iter()
+                            .zip(ya.iter().zip(yb))
+                            .map(|(w, (a, b))| w * a * b)
                             .sum();
-                        normal[i][ka * r_of(i) + kb] += v;
+                        normal[i][ka * r + kb] += v;
                     }
                 }
                 Ok(report)
