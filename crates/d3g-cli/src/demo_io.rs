@@ -113,16 +113,7 @@ fn write_csv_file(path: &Path, game: &Game, demos: &[Demo]) -> Result<()> {
     let mut header = Vec::new();
     let mut rows = Vec::new();
     for (d, demo) in demos.iter().enumerate() {
-        let trajs: Vec<Trajectory> = demo
-            .states
-            .iter()
-            .zip(&demo.controls)
-            .map(|(s, c)| Trajectory {
-                states: s.clone(),
-                controls: c.clone(),
-            })
-            .collect();
-        let (h, r) = trajectory_table(game, &trajs);
+        let (h, r) = trajectory_table(game, &demo.robots);
         header = h;
         rows.extend(r.into_iter().map(|mut row| {
             row.insert(0, d.to_string());
@@ -308,8 +299,7 @@ fn read_csv(text: &str, game: &Game) -> Result<Vec<Demo>, String> {
     let mut demos = Vec::with_capacity(demos_seen.len());
     for d in 0..=last_demo {
         let mut demo = Demo {
-            states: Vec::with_capacity(m),
-            controls: Vec::with_capacity(m),
+            robots: Vec::with_capacity(m),
         };
         for i in 0..m {
             let present: Vec<bool> = (0..=horizon)
@@ -334,8 +324,7 @@ fn read_csv(text: &str, game: &Game) -> Result<Vec<Demo>, String> {
                     controls.push(u);
                 }
             }
-            demo.states.push(states);
-            demo.controls.push(controls);
+            demo.robots.push(Trajectory { states, controls });
         }
         demos.push(demo);
     }
@@ -358,9 +347,9 @@ fn to_json(scenario: &str, game: &Game, demos: &[Demo]) -> Value {
             "controls": r.model.control_names(),
         })).collect::<Vec<_>>(),
         "demos": demos.iter().map(|d| json!({
-            "robots": d.states.iter().zip(&d.controls).map(|(s, c)| json!({
-                "states": s,
-                "controls": c,
+            "robots": d.robots.iter().map(|tr| json!({
+                "states": tr.states,
+                "controls": tr.controls,
             })).collect::<Vec<_>>(),
         })).collect::<Vec<_>>(),
     })
@@ -495,8 +484,7 @@ fn read_json(text: &str, game: &Game) -> Result<Vec<Demo>, String> {
             ));
         }
         let mut demo = Demo {
-            states: Vec::with_capacity(m),
-            controls: Vec::with_capacity(m),
+            robots: Vec::with_capacity(m),
         };
         for (i, (rv, robot)) in robots.iter().zip(&game.robots).enumerate() {
             let p = format!("demos[{d}].robots[{i}]");
@@ -505,7 +493,7 @@ fn read_json(text: &str, game: &Game) -> Result<Vec<Demo>, String> {
                     .ok_or_else(|| format!("{p}: missing key `{key}`"))
             };
             let (sn, cn) = (robot.model.state_names(), robot.model.control_names());
-            demo.states.push(json_matrix(
+            let states = json_matrix(
                 get("states")?,
                 &format!("{p}.states"),
                 horizon + 1,
@@ -513,8 +501,8 @@ fn read_json(text: &str, game: &Game) -> Result<Vec<Demo>, String> {
                 sn.len(),
                 sn,
                 "state",
-            )?);
-            demo.controls.push(json_matrix(
+            )?;
+            let controls = json_matrix(
                 get("controls")?,
                 &format!("{p}.controls"),
                 horizon,
@@ -525,7 +513,8 @@ fn read_json(text: &str, game: &Game) -> Result<Vec<Demo>, String> {
                 cn.len(),
                 cn,
                 "control",
-            )?);
+            )?;
+            demo.robots.push(Trajectory { states, controls });
         }
         demos.push(demo);
     }
@@ -587,8 +576,8 @@ fn npy_bytes(path: &Path, game: &Game, demos: &[Demo]) -> Result<Vec<u8>> {
     for demo in demos {
         for i in 0..m {
             for t in 0..=horizon {
-                data.extend_from_slice(&demo.states[i][t]);
-                match demo.controls[i].get(t) {
+                data.extend_from_slice(&demo.robots[i].states[t]);
+                match demo.robots[i].controls.get(t) {
                     Some(u) => data.extend_from_slice(u),
                     None => data.extend(std::iter::repeat_n(f64::NAN, mu)),
                 }
@@ -611,13 +600,14 @@ fn npz_bytes(game: &Game, demos: &[Demo]) -> Result<Vec<u8>> {
     let (mut states, mut controls, mut x0) = (Vec::new(), Vec::new(), Vec::new());
     for demo in demos {
         for i in 0..m {
-            for x in &demo.states[i] {
+            let tr = &demo.robots[i];
+            for x in &tr.states {
                 pad(x, n, &mut states);
             }
-            for u in &demo.controls[i] {
+            for u in &tr.controls {
                 pad(u, mu, &mut controls);
             }
-            pad(&demo.states[i][0], n, &mut x0);
+            pad(&tr.states[0], n, &mut x0);
         }
     }
     let mut npz = npyz::npz::NpzWriter::new(Cursor::new(Vec::new()));
@@ -806,8 +796,13 @@ fn read_npy(bytes: &[u8], game: &Game) -> Result<Vec<Demo>, String> {
     let mut demos = Vec::new();
     for d in 0..shape[0] as usize {
         let mut demo = Demo {
-            states: vec![Vec::with_capacity(horizon + 1); m],
-            controls: vec![Vec::with_capacity(horizon); m],
+            robots: vec![
+                Trajectory {
+                    states: Vec::with_capacity(horizon + 1),
+                    controls: Vec::with_capacity(horizon),
+                };
+                m
+            ],
         };
         for i in 0..m {
             for t in 0..=horizon {
@@ -838,9 +833,9 @@ fn read_npy(bytes: &[u8], game: &Game) -> Result<Vec<Demo>, String> {
                         }
                     }
                 }
-                demo.states[i].push(x);
+                demo.robots[i].states.push(x);
                 if t < horizon {
-                    demo.controls[i].push(u);
+                    demo.robots[i].controls.push(u);
                 }
             }
         }
@@ -913,8 +908,13 @@ fn read_npz(bytes: &[u8], game: &Game) -> Result<Vec<Demo>, String> {
     let mut demos = Vec::new();
     for d in 0..dn as usize {
         let mut demo = Demo {
-            states: vec![Vec::with_capacity(horizon + 1); m],
-            controls: vec![Vec::with_capacity(horizon); m],
+            robots: vec![
+                Trajectory {
+                    states: Vec::with_capacity(horizon + 1),
+                    controls: Vec::with_capacity(horizon),
+                };
+                m
+            ],
         };
         for (i, robot) in game.robots.iter().enumerate() {
             let (sn, cn) = (robot.model.state_names(), robot.model.control_names());
@@ -946,7 +946,7 @@ fn read_npz(bytes: &[u8], game: &Game) -> Result<Vec<Demo>, String> {
                         }
                     }
                 }
-                demo.states[i].push(x);
+                demo.robots[i].states.push(x);
             }
             for t in 0..horizon {
                 let mut u = Vec::with_capacity(cn.len());
@@ -963,7 +963,7 @@ fn read_npz(bytes: &[u8], game: &Game) -> Result<Vec<Demo>, String> {
                         u.push(v);
                     }
                 }
-                demo.controls[i].push(u);
+                demo.robots[i].controls.push(u);
             }
         }
         demos.push(demo);
@@ -1004,15 +1004,8 @@ mod tests {
     fn close(a: &[Demo], b: &[Demo]) -> bool {
         let flat = |d: &[Demo]| -> Vec<f64> {
             d.iter()
-                .flat_map(|x| {
-                    x.states
-                        .iter()
-                        .chain(&x.controls)
-                        .flatten()
-                        .flatten()
-                        .copied()
-                        .collect::<Vec<_>>()
-                })
+                .flat_map(|x| &x.robots)
+                .flat_map(|tr| tr.states.iter().chain(&tr.controls).flatten().copied())
                 .collect()
         };
         let (fa, fb) = (flat(a), flat(b));
@@ -1050,15 +1043,13 @@ mod tests {
             r
         };
         let ds = vec![Demo {
-            states: g
+            robots: g
                 .robots
                 .iter()
-                .map(|r| vec![vec![0.5; r.n()]; g.horizon + 1])
-                .collect(),
-            controls: g
-                .robots
-                .iter()
-                .map(|r| vec![vec![0.25; r.m()]; g.horizon])
+                .map(|r| Trajectory {
+                    states: vec![vec![0.5; r.n()]; g.horizon + 1],
+                    controls: vec![vec![0.25; r.m()]; g.horizon],
+                })
                 .collect(),
         }];
         let dir = scratch("hetero");
@@ -1225,7 +1216,7 @@ mod tests {
         let e = read_npy(&bytes, &short).unwrap_err();
         assert!(e.contains("axis 2 (T+1) is 51, expected 41"), "{e}");
         let mut bad = ds.clone();
-        bad[1].states[2][7][3] = f64::NAN;
+        bad[1].robots[2].states[7][3] = f64::NAN;
         write(&p, "lq-formation", &g, &bad).unwrap();
         let e = read_npy(&std::fs::read(&p).unwrap(), &g).unwrap_err();
         assert!(

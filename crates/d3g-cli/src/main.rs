@@ -7,8 +7,10 @@
 mod bench;
 mod demo_io;
 mod experiment;
+mod figures;
 mod io;
 mod learn_cmd;
+mod learn_out;
 mod learned;
 mod load;
 mod output;

@@ -6,23 +6,11 @@ use d3g::forward::Solution;
 use d3g::Game;
 use serde::Serialize;
 
-/// One robot's trajectory: states `x^0..x^T` and controls `u^0..u^{T-1}`.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Trajectory {
-    /// States, `T + 1` of them.
-    pub states: Vec<Vec<f64>>,
-    /// Controls, `T` of them.
-    pub controls: Vec<Vec<f64>>,
-}
+pub use d3g::Trajectory;
 
 /// Every robot's trajectory in a solution.
 pub fn trajectories(game: &Game, sol: &Solution) -> Vec<Trajectory> {
-    (0..game.robots.len())
-        .map(|i| Trajectory {
-            states: sol.states(game, i),
-            controls: sol.controls(game, i),
-        })
-        .collect()
+    d3g::trajectory::from_unknowns(game, &sol.z)
 }
 
 /// The value columns of a game's trajectory table: the union of the models' state names

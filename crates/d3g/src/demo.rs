@@ -4,37 +4,36 @@
 use crate::error::GameError;
 use crate::forward::{solve, ForwardSettings, Status};
 use crate::game::{Game, Layout};
+use crate::trajectory::{self, Trajectory};
 use rand::SeedableRng;
 use rand_distr::{Distribution, Normal};
 
-/// One demonstration: per robot, states `x^0..x^T` and controls `u^0..u^{T-1}`.
-#[derive(Debug, Clone, PartialEq)]
+/// One demonstration: every robot's trajectory; `robots[i].states[0]` is robot i's initial
+/// state in this demonstration.
+#[derive(Debug, Clone, PartialEq, Default)]
 pub struct Demo {
-    /// `states[i][t]` (t = 0..=T); `states[i][0]` is the demonstration's initial state.
-    pub states: Vec<Vec<Vec<f64>>>,
-    /// `controls[i][t]` (t = 0..T-1).
-    pub controls: Vec<Vec<Vec<f64>>>,
+    /// Per robot.
+    pub robots: Vec<Trajectory>,
 }
 
 impl Demo {
     /// Robot i's ξ_i = (x^1..x^T, u^0..u^{T-1}) in the layout's order (the first
     /// `layout.xi_size(i)` entries of z_i).
     pub fn xi(&self, layout: &Layout, i: usize) -> Vec<f64> {
-        let mut v = Vec::with_capacity(layout.xi_size(i));
-        for x in &self.states[i][1..] {
-            v.extend_from_slice(x);
-        }
-        for u in &self.controls[i] {
-            v.extend_from_slice(u);
-        }
-        v
+        self.robots[i].xi(layout, i)
+    }
+
+    /// Unknowns from the demonstration itself (zero co-states): the warm start of the first
+    /// forward solve of its game.
+    pub fn warm_start(&self, layout: &Layout) -> Vec<Vec<f64>> {
+        trajectory::warm_start(&self.robots, layout)
     }
 
     /// The game with this demonstration's initial states.
     pub fn game_for(&self, game: &Game) -> Game {
         let mut g = game.clone();
-        for (r, s) in g.robots.iter_mut().zip(&self.states) {
-            r.x0 = s[0].clone();
+        for (r, tr) in g.robots.iter_mut().zip(&self.robots) {
+            r.x0 = tr.states[0].clone();
         }
         g
     }
@@ -43,29 +42,29 @@ impl Demo {
     /// the robot, the time step and what was expected.
     pub fn check(&self, game: &Game) -> Result<(), String> {
         let m = game.robots.len();
-        if self.states.len() != m || self.controls.len() != m {
+        if self.robots.len() != m {
             return Err(format!(
                 "has {} robots, the scenario has {m}",
-                self.states.len()
+                self.robots.len()
             ));
         }
-        for (i, r) in game.robots.iter().enumerate() {
-            if self.states[i].len() != game.horizon + 1 {
+        for (i, (r, tr)) in game.robots.iter().zip(&self.robots).enumerate() {
+            if tr.states.len() != game.horizon + 1 {
                 return Err(format!(
                     "robot {i} has {} time steps, expected {} (horizon {} + 1)",
-                    self.states[i].len(),
+                    tr.states.len(),
                     game.horizon + 1,
                     game.horizon
                 ));
             }
-            if self.controls[i].len() != game.horizon {
+            if tr.controls.len() != game.horizon {
                 return Err(format!(
                     "robot {i} has {} controls, expected {}",
-                    self.controls[i].len(),
+                    tr.controls.len(),
                     game.horizon
                 ));
             }
-            for (t, x) in self.states[i].iter().enumerate() {
+            for (t, x) in tr.states.iter().enumerate() {
                 if x.len() != r.n() {
                     return Err(format!(
                         "robot {i}, t = {t}: state has {} entries, model `{}` has {}",
@@ -81,7 +80,7 @@ impl Demo {
                     ));
                 }
             }
-            for (t, u) in self.controls[i].iter().enumerate() {
+            for (t, u) in tr.controls.iter().enumerate() {
                 if u.len() != r.m() {
                     return Err(format!(
                         "robot {i}, t = {t}: control has {} entries, model `{}` has {}",
@@ -142,16 +141,15 @@ pub fn generate(
             )));
         }
         let mut demo = Demo {
-            states: (0..g.robots.len()).map(|i| sol.states(&g, i)).collect(),
-            controls: (0..g.robots.len()).map(|i| sol.controls(&g, i)).collect(),
+            robots: trajectory::from_unknowns(&g, &sol.z),
         };
         if spec.noise > 0.0 {
-            for i in 0..g.robots.len() {
-                for x in demo.states[i].iter_mut().skip(1) {
+            for tr in &mut demo.robots {
+                for x in tr.states.iter_mut().skip(1) {
                     x.iter_mut()
                         .for_each(|v| *v += spec.noise * unit.sample(&mut rng));
                 }
-                for u in demo.controls[i].iter_mut() {
+                for u in tr.controls.iter_mut() {
                     u.iter_mut()
                         .for_each(|v| *v += spec.noise * unit.sample(&mut rng));
                 }

@@ -21,10 +21,13 @@ pub mod learn;
 pub mod linalg;
 pub mod metrics;
 pub mod model;
+pub mod pipeline;
 pub mod runtime;
 pub mod scalar;
 pub mod scenario;
+pub mod trajectory;
 
 pub use error::GameError;
 pub use game::{Game, Layout, Param, Robot, TermInstance};
 pub use graph::{Graph, GraphKind};
+pub use trajectory::Trajectory;

@@ -1,10 +1,10 @@
 //! Safety and task measures of a solved motion: closest approach between robots against
 //! their footprints, obstacle clearance, payload height, formation error at the goal and
-//! order swaps. Inputs are per-robot state sequences `x^0..x^T` (as
-//! [`crate::forward::Solution::states`] returns them); positions come from each model's
+//! order swaps. Inputs are every robot's [`Trajectory`]; positions come from each model's
 //! kinematics.
 
 use crate::game::{Game, Robot};
+use crate::trajectory::Trajectory;
 use serde::Serialize;
 
 /// Closest approach of two robots.
@@ -59,11 +59,11 @@ pub struct FormationError {
     pub rms: f64,
 }
 
-fn positions(game: &Game, states: &[Vec<Vec<f64>>]) -> Vec<Vec<[f64; 2]>> {
-    states
+fn positions(game: &Game, motion: &[Trajectory]) -> Vec<Vec<[f64; 2]>> {
+    motion
         .iter()
         .zip(&game.robots)
-        .map(|(xs, r)| xs.iter().map(|x| r.model.kin_f64(x).pos).collect())
+        .map(|(tr, r)| tr.states.iter().map(|x| r.model.kin_f64(x).pos).collect())
         .collect()
 }
 
@@ -72,8 +72,8 @@ fn dist(a: [f64; 2], b: [f64; 2]) -> f64 {
 }
 
 /// The closest approach over every pair of robots (neighbours or not) and every step.
-pub fn closest_pair(game: &Game, states: &[Vec<Vec<f64>>]) -> Option<ClosestPair> {
-    let p = positions(game, states);
+pub fn closest_pair(game: &Game, motion: &[Trajectory]) -> Option<ClosestPair> {
+    let p = positions(game, motion);
     let mut best: Option<ClosestPair> = None;
     for i in 0..p.len() {
         for j in i + 1..p.len() {
@@ -97,8 +97,8 @@ pub fn closest_pair(game: &Game, states: &[Vec<Vec<f64>>]) -> Option<ClosestPair
 }
 
 /// The smallest clearance between any robot's footprint and any obstacle.
-pub fn obstacle_clearance(game: &Game, states: &[Vec<Vec<f64>>]) -> Option<ObstacleClearance> {
-    let p = positions(game, states);
+pub fn obstacle_clearance(game: &Game, motion: &[Trajectory]) -> Option<ObstacleClearance> {
+    let p = positions(game, motion);
     let mut best: Option<ObstacleClearance> = None;
     for (i, pi) in p.iter().enumerate() {
         let r = game.robots[i].radius();
@@ -128,8 +128,8 @@ fn term_param(r: &Robot, term: &str, name: &str) -> Option<f64> {
 
 /// The lowest payload height seen from any robot with a `payload_height` term: the
 /// payload hangs at the centroid of the robot and its neighbours, `h = sqrt(ℓ² − ρ²)`.
-pub fn payload_low(game: &Game, states: &[Vec<Vec<f64>>]) -> Option<PayloadLow> {
-    let p = positions(game, states);
+pub fn payload_low(game: &Game, motion: &[Trajectory]) -> Option<PayloadLow> {
+    let p = positions(game, motion);
     let mut best: Option<PayloadLow> = None;
     for (i, r) in game.robots.iter().enumerate() {
         let (Some(tether), Some(clearance)) = (
@@ -163,8 +163,8 @@ pub fn payload_low(game: &Game, states: &[Vec<Vec<f64>>]) -> Option<PayloadLow> 
 
 /// Formation error at the final step over neighbour pairs, for robots with a `formation`
 /// (slots) or `formation_distance` term; `None` if no robot has one.
-pub fn formation_error(game: &Game, states: &[Vec<Vec<f64>>]) -> Option<FormationError> {
-    let p = positions(game, states);
+pub fn formation_error(game: &Game, motion: &[Trajectory]) -> Option<FormationError> {
+    let p = positions(game, motion);
     let mut errors = Vec::new();
     for (i, r) in game.robots.iter().enumerate() {
         let last = |j: usize| *p[j].last().expect("states include x^0");
@@ -195,8 +195,8 @@ pub fn formation_error(game: &Game, states: &[Vec<Vec<f64>>]) -> Option<Formatio
 
 /// Pairs of robots whose order across the direction of travel (perpendicular to the
 /// team's mean displacement) differs between the first and the last step.
-pub fn order_swaps(game: &Game, states: &[Vec<Vec<f64>>]) -> Vec<[usize; 2]> {
-    let p = positions(game, states);
+pub fn order_swaps(game: &Game, motion: &[Trajectory]) -> Vec<[usize; 2]> {
+    let p = positions(game, motion);
     let m = p.len();
     if m < 2 {
         return Vec::new();
@@ -262,10 +262,14 @@ mod tests {
         // Robot 0 moves from (0,0) to (0,2); robot 1 from (1,0) to (-1,2): it crosses
         // robot 0's lane (a swap across the direction of travel, which is +y).
         let g = game(&[[0.0, 0.0], [1.0, 0.0]]);
-        let s = vec![
+        let s = [
             vec![vec![0.0, 0.0, 0.0, 0.0], vec![0.0, 2.0, 0.0, 0.0]],
             vec![vec![1.0, 0.0, 0.0, 0.0], vec![-1.0, 2.0, 0.0, 0.0]],
-        ];
+        ]
+        .map(|states| Trajectory {
+            states,
+            controls: vec![vec![0.0, 0.0]],
+        });
         let c = closest_pair(&g, &s).unwrap();
         let r = g.robots[0].radius();
         assert_eq!(c.robots, [0, 1]);

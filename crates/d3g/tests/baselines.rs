@@ -382,7 +382,7 @@ fn gt_irl_with_the_centralized_gradient_forward_descends() {
 fn bad_inputs_are_errors_not_panics() {
     let truth = common::lq_game(2, 10);
     let mut d = demos(&truth, 1, 0);
-    d[0].states[1].pop();
+    d[0].robots[1].states.pop();
     let err = ikkt(&truth, &d, &IkktSettings::default()).unwrap_err();
     assert!(
         err.to_string()

@@ -168,7 +168,7 @@ fn demonstrations_of_the_wrong_shape_are_refused() {
         &ForwardSettings::default(),
     )
     .unwrap();
-    demos[0].states[1].pop();
+    demos[0].robots[1].states.pop();
     let err = Learner::new(&truth, demos.clone(), LearnSettings::default())
         .err()
         .expect("refused");
@@ -177,7 +177,9 @@ fn demonstrations_of_the_wrong_shape_are_refused() {
             .contains("robot 1 has 10 time steps, expected 11"),
         "{err}"
     );
-    demos[0].states[1].push(vec![f64::NAN, 0.0, 0.0, 0.0]);
+    demos[0].robots[1]
+        .states
+        .push(vec![f64::NAN, 0.0, 0.0, 0.0]);
     let err = Learner::new(&truth, demos, LearnSettings::default())
         .err()
         .expect("refused");

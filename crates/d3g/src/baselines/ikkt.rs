@@ -193,7 +193,7 @@ pub fn ikkt(game: &Game, demos: &[Demo], settings: &IkktSettings) -> Result<Ikkt
     let start = Instant::now();
     let layout = game.layout();
     let mut games: Vec<Game> = demos.iter().map(|d| d.game_for(game)).collect();
-    let mut zs: Vec<Vec<Vec<f64>>> = demos.iter().map(|d| demo_unknowns(d, &layout)).collect();
+    let mut zs: Vec<Vec<Vec<f64>>> = demos.iter().map(|d| d.warm_start(&layout)).collect();
     let mut params = game.thetas();
     let mut robots = Vec::with_capacity(game.robots.len());
     for i in 0..game.robots.len() {
@@ -224,17 +224,6 @@ pub fn ikkt(game: &Game, demos: &[Demo], settings: &IkktSettings) -> Result<Ikkt
         seconds,
         loss,
     })
-}
-
-/// Every robot's unknowns with the demonstration's states and controls and zero co-states.
-fn demo_unknowns(demo: &Demo, layout: &Layout) -> Vec<Vec<f64>> {
-    (0..layout.n.len())
-        .map(|j| {
-            let mut z = demo.xi(layout, j);
-            z.resize(layout.size(j), 0.0);
-            z
-        })
-        .collect()
 }
 
 /// One demonstration's linearisation of robot i's residual: `K + A Δλ + B Δθ`, with `A`

@@ -170,13 +170,7 @@ pub struct Case {
 
 /// Unknowns `z_i = (x^1..x^T, u^0..u^{T-1}, λ = 0)` from a demonstration.
 pub fn warm_from_demo(demo: &Demo, layout: &Layout) -> Vec<Vec<f64>> {
-    (0..demo.states.len())
-        .map(|i| {
-            let mut z = demo.xi(layout, i);
-            z.resize(layout.size(i), 0.0);
-            z
-        })
-        .collect()
+    demo.warm_start(layout)
 }
 
 /// A graph kind's short name.
@@ -209,15 +203,14 @@ impl Case {
         let mut rng = rand::rngs::StdRng::seed_from_u64(1);
         let unit = Normal::new(0.0, 1.0).expect("valid normal");
         let mut demo = Demo {
-            states: (0..m).map(|i| sol.states(&game, i)).collect(),
-            controls: (0..m).map(|i| sol.controls(&game, i)).collect(),
+            robots: crate::trajectory::from_unknowns(&game, &sol.z),
         };
-        for i in 0..m {
-            for x in demo.states[i].iter_mut().skip(1) {
+        for tr in &mut demo.robots {
+            for x in tr.states.iter_mut().skip(1) {
                 x.iter_mut()
                     .for_each(|v| *v += 0.01 * unit.sample(&mut rng));
             }
-            for u in demo.controls[i].iter_mut() {
+            for u in tr.controls.iter_mut() {
                 u.iter_mut()
                     .for_each(|v| *v += 0.01 * unit.sample(&mut rng));
             }

@@ -1,0 +1,343 @@
+//! The files and the printed summary of a learning run (`d3g learn`, and `d3g run`'s
+//! learning stage): learned.toml, history.csv, learn.json, loss and fit figures.
+
+use crate::figures::fit_scene;
+use crate::io::{cell, ensure_dir, write_atomic, write_csv, write_json};
+use crate::learn_cmd::{logln, spec_text};
+use crate::learned;
+use crate::load::Loaded;
+use crate::plot::{plot_loss, plot_trajectories};
+use anyhow::{anyhow, Context, Result};
+use d3g::demo::DemoSpec;
+use d3g::learn::IterationRecord;
+use d3g::pipeline::report::{param_records, status_name, stop_name};
+use d3g::pipeline::{Learned, ParamRecord};
+use d3g::Game;
+use std::path::Path;
+
+/// Which fit figure is drawn and whether learning shows progress.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct FitFigure {
+    /// PNG file name.
+    pub png: &'static str,
+    /// SVG file name.
+    pub svg: &'static str,
+    /// Draw footprints at a few time steps on the fitted motion.
+    pub footprints: bool,
+    /// Progress bar / log lines on stderr.
+    pub progress: bool,
+}
+
+impl FitFigure {
+    /// `d3g learn`: fit.png without footprints, with progress.
+    pub const LEARN: FitFigure = FitFigure {
+        png: "fit.png",
+        svg: "fit.svg",
+        footprints: false,
+        progress: true,
+    };
+}
+
+/// The history table: one row per record.
+fn history_table(game: &Game, history: &[IterationRecord]) -> (Vec<String>, Vec<Vec<String>>) {
+    let m = game.robots.len();
+    let learnable: Vec<(usize, usize, String)> = game
+        .robots
+        .iter()
+        .enumerate()
+        .flat_map(|(i, r)| {
+            r.params
+                .iter()
+                .enumerate()
+                .filter(|(_, p)| p.learnable)
+                .map(move |(k, p)| (i, k, format!("r{i}.{}", p.name)))
+        })
+        .collect();
+    let mut header = vec!["iter".to_string(), "total".to_string()];
+    header.extend((0..m).map(|i| format!("loss_{i}")));
+    header.extend(learnable.iter().map(|(_, _, n)| n.clone()));
+    header.extend(
+        [
+            "forward_seconds",
+            "backward_seconds",
+            "messages",
+            "bytes",
+            "forward_status",
+            "backward_status",
+        ]
+        .map(String::from),
+    );
+    let rows = history
+        .iter()
+        .map(|h| {
+            let mut row = vec![h.iter.to_string(), cell(h.total)];
+            row.extend(h.losses.iter().map(|&l| cell(l)));
+            row.extend(learnable.iter().map(|&(i, k, _)| cell(h.params[i][k])));
+            row.extend([
+                cell(h.forward_seconds),
+                cell(h.backward_seconds),
+                h.messages.to_string(),
+                h.bytes.to_string(),
+                status_name(h.forward_status),
+                status_name(h.backward_status),
+            ]);
+            row
+        })
+        .collect();
+    (header, rows)
+}
+
+fn fmt_value(v: f64) -> String {
+    if v == 0.0 || (1e-3..1e6).contains(&v.abs()) {
+        format!("{v:.6}")
+    } else {
+        format!("{v:.5e}")
+    }
+}
+
+fn param_table(params: &[ParamRecord], out: &mut String) {
+    let w = params
+        .iter()
+        .map(|p| p.name.len())
+        .max()
+        .unwrap_or(9)
+        .max(9);
+    logln!(
+        out,
+        "  {:>5}  {:<w$}  {:>13}  {:>13}  {:>13}  {:>10}",
+        "robot",
+        "parameter",
+        "true",
+        "init",
+        "learned",
+        "rel. error"
+    );
+    for p in params {
+        logln!(
+            out,
+            "  {:>5}  {:<w$}  {:>13}  {:>13}  {:>13}  {:>10.2e}",
+            p.robot,
+            p.name,
+            fmt_value(p.truth),
+            fmt_value(p.init),
+            fmt_value(p.learned),
+            p.relative_error
+        );
+    }
+}
+
+/// The original scenario text of a loaded scenario.
+fn scenario_text(loaded: &Loaded) -> Result<String> {
+    match loaded.origin.strip_prefix("builtin:") {
+        Some(name) => d3g::scenario::builtins()
+            .into_iter()
+            .find(|(n, _)| *n == name)
+            .map(|(_, t)| t.to_string())
+            .ok_or_else(|| anyhow!("no built-in scenario `{name}`")),
+        None => std::fs::read_to_string(&loaded.origin)
+            .with_context(|| format!("cannot read scenario file `{}`", loaded.origin)),
+    }
+}
+
+fn learned_toml(loaded: &Loaded, learned: &Learned, what: &str) -> Result<String> {
+    let sc = &loaded.scenario;
+    let mut header = format!(
+        "# Learned by d3g from {}.\n\
+         #\n\
+         # This is the scenario {} with every robot's learned values written in as its\n\
+         # own true values: learned dynamics parameters in robots[i].dynamics, learned term\n\
+         # fields in the robot's own [[robots.objective]] entry for that term (which replaces\n\
+         # the global [[objective]] entry for this robot). Solve it with `d3g solve FILE`.\n#\n",
+        what.replacen(" (", "\n# (", 1),
+        loaded.origin
+    );
+    header.push_str("# robot  parameter                     init         learned\n");
+    for p in param_records(&sc.game, &sc.init, &learned.result.params) {
+        header.push_str(&format!(
+            "# {:>5}  {:<24}  {:>12}  {:>14}\n",
+            p.robot,
+            p.name,
+            fmt_value(p.init),
+            fmt_value(p.learned)
+        ));
+    }
+    header.push('\n');
+    let text = scenario_text(loaded)?;
+    let params = &learned.result.params;
+    Ok(
+        match learned::rewrite(&text, &sc.name, &sc.game, params, &header) {
+            Ok(t) => t,
+            Err(why) => {
+                eprintln!(
+                    "warning: {}: cannot write the learned values into the scenario ({why}); learned.toml lists them as [[learned]] tables",
+                    loaded.origin
+                );
+                learned::plain(&sc.game, params, &header)
+            }
+        },
+    )
+}
+
+/// What the demonstrations were, for the summary and learned.toml's header.
+fn demo_text(learned: &Learned) -> String {
+    let n = learned.demos.len();
+    let src = &learned.record.demos;
+    match (&src.file, &src.generated) {
+        (_, Some(g)) => format!(
+            "{n} demonstration(s) generated from the true parameters ({})",
+            spec_text(&DemoSpec {
+                count: g.count,
+                noise: g.noise,
+                seed: g.seed,
+                perturbation: g.perturbation
+            })
+        ),
+        (Some(f), None) => format!("{n} demonstration(s) in {f}"),
+        (None, None) => format!("{n} demonstration(s)"),
+    }
+}
+
+/// Writes the learning files into `out` (listing `extra_files`, already written, first in
+/// the record) and returns the summary to print.
+pub(crate) fn write_learning(
+    loaded: &Loaded,
+    learned: &mut Learned,
+    out: &Path,
+    extra_files: &[&str],
+    fit: FitFigure,
+) -> Result<String> {
+    let sc = &loaded.scenario;
+    let game = &sc.game;
+    let settings = &learned.settings;
+    ensure_dir(out)?;
+    let names = [
+        "learned.toml",
+        "history.csv",
+        "learn.json",
+        "loss.png",
+        "loss.svg",
+        fit.png,
+        fit.svg,
+    ];
+    let file = |n: &str| out.join(n);
+    let what = demo_text(learned);
+    write_atomic(
+        &file("learned.toml"),
+        learned_toml(loaded, learned, &what)?.as_bytes(),
+    )?;
+    let history = &learned.result.history;
+    let (header, rows) = history_table(game, history);
+    write_csv(&file("history.csv"), &header, &rows)?;
+
+    let m = game.robots.len();
+    let mut series = vec![(
+        "total".to_string(),
+        history.iter().map(|h| h.total).collect::<Vec<f64>>(),
+    )];
+    if m <= 12 {
+        series.extend((0..m).map(|i| {
+            (
+                format!("robot {i}"),
+                history.iter().map(|h| h.losses[i]).collect(),
+            )
+        }));
+    }
+    let loss_title = format!(
+        "{}: loss ({}, {}, lr {}, {} backward)",
+        sc.name, settings.mode, settings.optimizer, settings.lr, settings.backward.solver
+    );
+    for n in ["loss.png", "loss.svg"] {
+        plot_loss(&file(n), &series, &loss_title).with_context(|| format!("plotting {n}"))?;
+    }
+    let scene = fit_scene(
+        &sc.name,
+        game,
+        &learned.demos,
+        &learned.fits,
+        &learned.initial,
+        fit.footprints,
+    );
+    for n in [fit.png, fit.svg] {
+        plot_trajectories(&file(n), &scene).with_context(|| format!("plotting {n}"))?;
+    }
+    let mut files: Vec<String> = extra_files.iter().map(|s| s.to_string()).collect();
+    files.extend(names.iter().map(|s| s.to_string()));
+    learned.record.files = files;
+    write_json(&file("learn.json"), &learned.record)?;
+    Ok(summary(loaded, learned, &what, out, fit))
+}
+
+/// The printed summary of a learning run, with its warnings.
+fn summary(loaded: &Loaded, learned: &Learned, what: &str, out: &Path, fit: FitFigure) -> String {
+    let (sc, origin) = (&loaded.scenario, loaded.origin.as_str());
+    let (settings, rec) = (&learned.settings, &learned.record);
+    let mut log = String::new();
+    logln!(log, "{} ({origin}): learned from {what}", sc.name);
+    logln!(
+        log,
+        "  settings: grad {}, optimizer {}, lr {}, {} iterations, backward {}, forward {}",
+        settings.mode,
+        settings.optimizer,
+        settings.lr,
+        settings.max_iters,
+        settings.backward.solver,
+        settings.forward.solver
+    );
+    param_table(&rec.parameters, &mut log);
+    logln!(
+        log,
+        "  loss: {:.4e} -> {:.4e} (drop {:.3e}x) after {} iterations, stopped: {}",
+        rec.loss.initial,
+        rec.loss.last,
+        rec.loss.drop,
+        rec.iterations,
+        stop_name(learned.result.stop)
+    );
+    let t = &rec.timing;
+    logln!(
+        log,
+        "  max relative parameter error {:.3e}; {:.2} s ({:.2} ms/iteration: forward {:.2} s, backward {:.2} s)",
+        rec.max_relative_error,
+        t.seconds,
+        t.per_iteration_ms,
+        t.forward_seconds,
+        t.backward_seconds
+    );
+    logln!(
+        log,
+        "  wrote: {} in {}",
+        rec.files.join(", "),
+        out.display()
+    );
+    let last = learned.last();
+    if learned.forward_failed() {
+        logln!(
+            log,
+            "warning: {origin}: the forward solve did not converge at the last iteration ({}); files written anyway",
+            last.forward_status
+        );
+    }
+    let bad_bwd = learned.backward_misses();
+    if learned.backward_failed() {
+        logln!(
+            log,
+            "warning: {origin}: the backward solve ({}) did not converge at the last iteration ({}); files written anyway",
+            settings.backward.solver, last.backward_status
+        );
+    } else if bad_bwd > 0 {
+        logln!(
+            log,
+            "warning: {origin}: the backward solve ({}) did not converge in {bad_bwd} of {} iterations (inexact gradients there)",
+            settings.backward.solver,
+            learned.result.history.len()
+        );
+    }
+    if let Some(s) = learned.fit_failure() {
+        logln!(
+            log,
+            "warning: {origin}: a forward solve for {} did not converge ({s})",
+            fit.png
+        );
+    }
+    log
+}

@@ -1,0 +1,197 @@
+//! The learning stage: demonstrations → learned parameters, the fit equilibria at them and
+//! the learn.json record.
+
+use super::report::{
+    param_records, status_name, stop_name, DemoSource, LearnRecord, LossRecord, SettingsRecord,
+    StatusRecord, TimingRecord,
+};
+use super::strategy::{fit_solutions, Fit};
+use super::PipelineError;
+use crate::demo::Demo;
+use crate::forward::Status;
+use crate::learn::{IterationRecord, LearnResult, LearnSettings, Learner, StopReason};
+use crate::scenario::Scenario;
+use crate::trajectory::Trajectory;
+use std::time::Instant;
+
+/// At most this many demonstrations get a fit equilibrium (the fit figure draws them).
+pub const FIT_DEMOS: usize = 4;
+
+/// What learning produced.
+pub struct Learned {
+    /// The settings used.
+    pub settings: LearnSettings,
+    /// The demonstrations learned from.
+    pub demos: Vec<Demo>,
+    /// Learned parameters, history and stop reason.
+    pub result: LearnResult,
+    /// Equilibria at the learned parameters from the first [`FIT_DEMOS`] demonstrations'
+    /// initial states.
+    pub fits: Vec<Fit>,
+    /// The initial guess's equilibrium from the first demonstration's start (empty if it
+    /// did not converge: learning moved away from it anyway).
+    pub initial: Vec<Trajectory>,
+    /// The learn.json record (`files` empty: the writer fills it).
+    pub record: LearnRecord,
+}
+
+impl Learned {
+    /// The forward solve failed or did not converge at the last iteration.
+    pub fn forward_failed(&self) -> bool {
+        self.result.stop == StopReason::SolverFailure || !self.last().forward_status.is_converged()
+    }
+
+    /// The backward solve did not converge at the last iteration.
+    pub fn backward_failed(&self) -> bool {
+        !self.last().backward_status.is_converged()
+    }
+
+    /// Iterations whose backward solve did not converge.
+    pub fn backward_misses(&self) -> usize {
+        self.record.status.backward_not_converged_iterations
+    }
+
+    /// The status of the first fit solve that did not converge.
+    pub fn fit_failure(&self) -> Option<Status> {
+        self.fits
+            .iter()
+            .map(|f| f.status)
+            .find(|s| !s.is_converged())
+    }
+
+    /// Every solve converged at the end.
+    pub fn converged(&self) -> bool {
+        !self.forward_failed() && !self.backward_failed() && self.fit_failure().is_none()
+    }
+
+    /// The last record of the history (at the learned parameters).
+    pub fn last(&self) -> &IterationRecord {
+        self.result
+            .history
+            .last()
+            .expect("a learning result has at least one record")
+    }
+}
+
+/// Learns scenario `sc`'s parameters from `demos`, starting from its `init` values, with
+/// the first forward solves warm-started from the demonstrations themselves (noisy, λ = 0:
+/// near the equilibrium when the initial guess is, and never worse than a cold start).
+/// `origin` and `source` only go into the record. The observer sees every iteration's
+/// record and may return `false` to stop.
+pub fn learn(
+    sc: &Scenario,
+    origin: &str,
+    demos: Vec<Demo>,
+    source: DemoSource,
+    settings: &LearnSettings,
+    observer: &mut dyn FnMut(&IterationRecord) -> bool,
+) -> Result<Learned, PipelineError> {
+    let game = &sc.game;
+    let mut learner =
+        Learner::new(game, demos.clone(), settings.clone()).map_err(PipelineError::Setup)?;
+    let layout = game.layout();
+    for (d, demo) in demos.iter().enumerate() {
+        learner.warm_start(d, demo.warm_start(&layout));
+    }
+    let t0 = Instant::now();
+    let result = learner
+        .run(&sc.init, observer)
+        .map_err(PipelineError::Learning)?;
+    let seconds = t0.elapsed().as_secs_f64();
+    if result.history.is_empty() {
+        return Err(PipelineError::NoIterations);
+    }
+    let t1 = Instant::now();
+    let fits = fit_solutions(game, &demos, &result.params, FIT_DEMOS, &settings.forward)
+        .map_err(PipelineError::Fit)?;
+    let initial = fit_solutions(game, &demos, &sc.init, 1, &settings.forward)
+        .ok()
+        .and_then(|mut f| f.pop())
+        .filter(|f| f.status.is_converged())
+        .map(|f| f.motion)
+        .unwrap_or_default();
+    let fit_seconds = t1.elapsed().as_secs_f64();
+    let record = record(
+        sc,
+        origin,
+        source,
+        demos.len(),
+        settings,
+        &result,
+        &fits,
+        [seconds, fit_seconds],
+    );
+    Ok(Learned {
+        settings: settings.clone(),
+        demos,
+        result,
+        fits,
+        initial,
+        record,
+    })
+}
+
+/// The learn.json record of a learning run; `seconds` = [learning loop, fit solves].
+#[allow(clippy::too_many_arguments)]
+fn record(
+    sc: &Scenario,
+    origin: &str,
+    source: DemoSource,
+    demo_count: usize,
+    settings: &LearnSettings,
+    res: &LearnResult,
+    fits: &[Fit],
+    [seconds, fit_seconds]: [f64; 2],
+) -> LearnRecord {
+    let h = &res.history;
+    let (first, last) = (&h[0], &h[h.len() - 1]);
+    let parameters = param_records(&sc.game, &sc.init, &res.params);
+    let count = |bad: fn(&IterationRecord) -> bool| h.iter().filter(|r| bad(r)).count();
+    LearnRecord {
+        scenario: sc.name.clone(),
+        origin: origin.to_string(),
+        demos: source,
+        demo_count,
+        settings: SettingsRecord {
+            grad: settings.mode.to_string(),
+            optimizer: settings.optimizer.to_string(),
+            lr: settings.lr,
+            iters: settings.max_iters,
+            backward: settings.backward.solver.name().to_string(),
+            solver: settings.forward.solver.name().to_string(),
+            loss_tol: settings.loss_tol,
+            param_tol: settings.param_tol,
+        },
+        stop: stop_name(res.stop),
+        iterations: h.len() - 1,
+        loss: LossRecord {
+            initial: first.total,
+            last: last.total,
+            drop: first.total / last.total,
+            initial_per_robot: first.losses.clone(),
+            final_per_robot: last.losses.clone(),
+        },
+        max_relative_error: parameters
+            .iter()
+            .map(|p| p.relative_error)
+            .fold(0.0_f64, f64::max),
+        parameters,
+        timing: TimingRecord {
+            seconds,
+            forward_seconds: h.iter().map(|r| r.forward_seconds).sum(),
+            backward_seconds: h.iter().map(|r| r.backward_seconds).sum(),
+            per_iteration_ms: 1e3 * seconds / h.len() as f64,
+            fit_seconds,
+        },
+        messages: h.iter().map(|r| r.messages).sum(),
+        bytes: h.iter().map(|r| r.bytes).sum(),
+        status: StatusRecord {
+            forward: status_name(last.forward_status),
+            backward: status_name(last.backward_status),
+            forward_not_converged_iterations: count(|r| !r.forward_status.is_converged()),
+            backward_not_converged_iterations: count(|r| !r.backward_status.is_converged()),
+            fit: fits.iter().map(|f| status_name(f.status)).collect(),
+        },
+        files: Vec::new(),
+    }
+}

@@ -1,0 +1,99 @@
+//! What a user may override of a scenario's `[learning]` table, and the settings that
+//! result: one place for the CLI flags, the Python keywords and the pipeline.
+
+use crate::backward::{BackwardKind, BackwardSettings};
+use crate::demo::DemoSpec;
+use crate::forward::{ForwardSettings, SolverKind};
+use crate::learn::{GradientMode, LearnSettings, OptimizerKind};
+use crate::scenario::Scenario;
+
+/// How demonstrations are generated; `None` takes the scenario's `[learning]` value.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct DemoOptions {
+    /// Number of demonstrations (`learning.demos`).
+    pub count: Option<usize>,
+    /// Noise σ on states (t ≥ 1) and controls (`learning.noise`).
+    pub noise: Option<f64>,
+    /// Random seed (`learning.seed`).
+    pub seed: Option<u64>,
+    /// Initial-position perturbation σ between demonstrations (`learning.perturbation`).
+    pub perturbation: Option<f64>,
+}
+
+impl DemoOptions {
+    /// The generation spec for scenario `sc`.
+    pub fn spec(&self, sc: &Scenario) -> DemoSpec {
+        let l = &sc.learning;
+        DemoSpec {
+            count: self.count.unwrap_or(l.demos),
+            noise: self.noise.unwrap_or(l.noise),
+            seed: self.seed.unwrap_or(l.seed),
+            perturbation: self.perturbation.unwrap_or(l.perturbation),
+        }
+    }
+}
+
+/// Learning options; `None` takes the scenario's `[learning]` value.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LearnOptions {
+    /// Gradient mode (`learning.grad`).
+    pub grad: Option<GradientMode>,
+    /// Update rule (`learning.optimizer`).
+    pub optimizer: Option<OptimizerKind>,
+    /// Learning rate (`learning.lr`).
+    pub lr: Option<f64>,
+    /// Iteration limit (`learning.iters`).
+    pub iters: Option<usize>,
+    /// Backward (diff-KKT) linear solver.
+    pub backward: BackwardKind,
+    /// Forward solver while learning (`learning.solver`).
+    pub solver: Option<SolverKind>,
+    /// Stop when the total loss is at most this.
+    pub loss_tol: f64,
+    /// Stop when no parameter moves by more than this (relative to max(1, |θ|)).
+    pub param_tol: f64,
+}
+
+impl Default for LearnOptions {
+    fn default() -> Self {
+        LearnOptions {
+            grad: None,
+            optimizer: None,
+            lr: None,
+            iters: None,
+            backward: BackwardKind::Direct,
+            solver: None,
+            loss_tol: 0.0,
+            param_tol: 0.0,
+        }
+    }
+}
+
+impl LearnOptions {
+    /// The learning settings for scenario `sc`.
+    pub fn settings(&self, sc: &Scenario) -> LearnSettings {
+        let l = &sc.learning;
+        LearnSettings {
+            forward: ForwardSettings {
+                sweep: l.sweep,
+                ..ForwardSettings::for_solver(self.solver.unwrap_or(l.solver))
+            },
+            backward: BackwardSettings::for_solver(self.backward),
+            mode: self.grad.unwrap_or(l.grad),
+            optimizer: self.optimizer.unwrap_or(l.optimizer),
+            lr: self.lr.unwrap_or(l.lr),
+            max_iters: self.iters.unwrap_or(l.iters),
+            loss_tol: self.loss_tol,
+            param_tol: self.param_tol,
+            ..Default::default()
+        }
+    }
+}
+
+/// Forward settings of the scenario's cold solves (demonstrations, generalisation).
+pub fn cold_settings(sc: &Scenario) -> ForwardSettings {
+    ForwardSettings {
+        sweep: sc.learning.sweep,
+        ..ForwardSettings::for_solver(sc.learning.cold_solver)
+    }
+}
