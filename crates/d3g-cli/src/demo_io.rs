@@ -142,6 +142,9 @@ fn csv_index(line: u64, col: &str, cell: &str) -> Result<usize, String> {
         .map_err(|_| format!("line {line}, column `{col}`: `{cell}` is not a non-negative integer"))
 }
 
+/// A CSV row: its line, state and control.
+type CsvRow = (u64, Vec<f64>, Vec<f64>);
+
 fn read_csv(text: &str, game: &Game) -> Result<Vec<Demo>, String> {
     let m = game.robots.len();
     let horizon = game.horizon;
@@ -158,33 +161,10 @@ fn read_csv(text: &str, game: &Game) -> Result<Vec<Demo>, String> {
         Some(r) => r.map_err(|e| format!("line 1: malformed header: {e}"))?,
     };
     let names: Vec<String> = header.iter().map(str::to_string).collect();
-    if names.len() < 3 || names[..3] != ["demo", "robot", "t"] {
-        return Err(format!(
-            "line 1: the header must start with demo,robot,t; expected {expected_header}, got {}",
-            names.join(",")
-        ));
-    }
-    // Value columns: every name must be one of the game's, each at most once.
-    let mut col_of: HashMap<&str, usize> = HashMap::new();
-    for (k, name) in names.iter().enumerate().skip(3) {
-        if !cols.contains(&name.as_str()) {
-            return Err(format!(
-                "line 1: unknown column `{name}`; expected the header {expected_header}"
-            ));
-        }
-        if col_of.insert(name.as_str(), k).is_some() {
-            return Err(format!("line 1: column `{name}` appears twice"));
-        }
-    }
-    if let Some(missing) = cols.iter().find(|c| !col_of.contains_key(*c)) {
-        return Err(format!(
-            "line 1: missing column `{missing}`; expected the header {expected_header}"
-        ));
-    }
+    let col_of = csv_columns(&names, &cols, &expected_header)?;
 
     // Rows, keyed by (demo, robot, t) -> (line, state, control).
-    type Row = (u64, Vec<f64>, Vec<f64>);
-    let mut rows: HashMap<(usize, usize, usize), Row> = HashMap::new();
+    let mut rows: HashMap<(usize, usize, usize), CsvRow> = HashMap::new();
     let mut demos_seen: BTreeSet<usize> = BTreeSet::new();
     let mut robots_seen = vec![false; m];
     for rec in records {
@@ -219,57 +199,7 @@ fn read_csv(text: &str, game: &Game) -> Result<Vec<Demo>, String> {
                 "line {line}: t = {t} is beyond the horizon; the scenario has T = {horizon}, so t = 0..={horizon}"
             ));
         }
-        let model = &game.robots[i].model;
-        let (sn, cn) = (model.state_names(), model.control_names());
-        let mut x = vec![f64::NAN; sn.len()];
-        let mut u = vec![f64::NAN; cn.len()];
-        for &c in &cols {
-            let cell = &rec[col_of[c]];
-            let v = csv_number(line, c, cell)?;
-            // Where the cell goes for this robot's model: a state, a control, or nowhere.
-            let slot = match sn.iter().position(|n| *n == c) {
-                Some(k) => Some((true, k)),
-                None => cn.iter().position(|n| *n == c).map(|k| (false, k)),
-            };
-            match slot {
-                Some((is_state, k)) if is_state || t < horizon => {
-                    let what = if is_state { "state" } else { "control" };
-                    let v = match v {
-                        None => {
-                            return Err(format!(
-                                "line {line}, column `{c}`: empty; robot {i}'s model `{}` has {what} `{c}`, expected a number",
-                                model.name()
-                            ))
-                        }
-                        Some(v) if !v.is_finite() => {
-                            return Err(format!(
-                                "line {line}, column `{c}`: {cell} is not finite; expected a finite number"
-                            ))
-                        }
-                        Some(v) => v,
-                    };
-                    if is_state {
-                        x[k] = v;
-                    } else {
-                        u[k] = v;
-                    }
-                }
-                _ if v.is_some_and(|v| !v.is_nan()) => {
-                    let why = if slot.is_some() {
-                        format!("there is no control at the last step t = T = {horizon}")
-                    } else {
-                        format!("robot {i}'s model `{}` has no quantity `{c}`", model.name())
-                    };
-                    return Err(format!(
-                        "line {line}, column `{c}`: `{cell}`; expected an empty cell: {why}"
-                    ));
-                }
-                _ => {}
-            }
-        }
-        if t == horizon {
-            u.clear();
-        }
+        let (x, u) = csv_values(line, &rec, game, i, t, &cols, &col_of)?;
         if let Some(prev) = rows.get(&(d, i, t)) {
             return Err(format!(
                 "line {line}: duplicate row for demo {d}, robot {i}, t = {t} (first at line {})",
@@ -280,6 +210,118 @@ fn read_csv(text: &str, game: &Game) -> Result<Vec<Demo>, String> {
         demos_seen.insert(d);
         robots_seen[i] = true;
     }
+    assemble_csv(rows, &demos_seen, &robots_seen, horizon)
+}
+
+/// The CSV header's value columns: every name one of the game's `cols`, each once, none
+/// missing; returns each column's cell index.
+fn csv_columns<'a>(
+    names: &'a [String],
+    cols: &[&str],
+    expected_header: &str,
+) -> Result<HashMap<&'a str, usize>, String> {
+    if names.len() < 3 || names[..3] != ["demo", "robot", "t"] {
+        return Err(format!(
+            "line 1: the header must start with demo,robot,t; expected {expected_header}, got {}",
+            names.join(",")
+        ));
+    }
+    // Value columns: every name must be one of the game's, each at most once.
+    let mut col_of: HashMap<&str, usize> = HashMap::new();
+    for (k, name) in names.iter().enumerate().skip(3) {
+        if !cols.contains(&name.as_str()) {
+            return Err(format!(
+                "line 1: unknown column `{name}`; expected the header {expected_header}"
+            ));
+        }
+        if col_of.insert(name.as_str(), k).is_some() {
+            return Err(format!("line 1: column `{name}` appears twice"));
+        }
+    }
+    if let Some(missing) = cols.iter().find(|c| !col_of.contains_key(*c)) {
+        return Err(format!(
+            "line 1: missing column `{missing}`; expected the header {expected_header}"
+        ));
+    }
+
+    Ok(col_of)
+}
+
+/// One CSV row's state and control of robot i at step t (no control at t = T); cells of
+/// quantities the robot's model lacks must be empty.
+fn csv_values(
+    line: u64,
+    rec: &csv::StringRecord,
+    game: &Game,
+    i: usize,
+    t: usize,
+    cols: &[&str],
+    col_of: &HashMap<&str, usize>,
+) -> Result<(Vec<f64>, Vec<f64>), String> {
+    let horizon = game.horizon;
+    let model = &game.robots[i].model;
+    let (sn, cn) = (model.state_names(), model.control_names());
+    let mut x = vec![f64::NAN; sn.len()];
+    let mut u = vec![f64::NAN; cn.len()];
+    for &c in cols {
+        let cell = &rec[col_of[c]];
+        let v = csv_number(line, c, cell)?;
+        // Where the cell goes for this robot's model: a state, a control, or nowhere.
+        let slot = match sn.iter().position(|n| *n == c) {
+            Some(k) => Some((true, k)),
+            None => cn.iter().position(|n| *n == c).map(|k| (false, k)),
+        };
+        match slot {
+            Some((is_state, k)) if is_state || t < horizon => {
+                let what = if is_state { "state" } else { "control" };
+                let v = match v {
+                    None => {
+                        return Err(format!(
+                            "line {line}, column `{c}`: empty; robot {i}'s model `{}` has {what} `{c}`, expected a number",
+                            model.name()
+                        ))
+                    }
+                    Some(v) if !v.is_finite() => {
+                        return Err(format!(
+                            "line {line}, column `{c}`: {cell} is not finite; expected a finite number"
+                        ))
+                    }
+                    Some(v) => v,
+                };
+                if is_state {
+                    x[k] = v;
+                } else {
+                    u[k] = v;
+                }
+            }
+            _ if v.is_some_and(|v| !v.is_nan()) => {
+                let why = if slot.is_some() {
+                    format!("there is no control at the last step t = T = {horizon}")
+                } else {
+                    format!("robot {i}'s model `{}` has no quantity `{c}`", model.name())
+                };
+                return Err(format!(
+                    "line {line}, column `{c}`: `{cell}`; expected an empty cell: {why}"
+                ));
+            }
+            _ => {}
+        }
+    }
+    if t == horizon {
+        u.clear();
+    }
+    Ok((x, u))
+}
+
+/// The demonstrations from rows keyed by (demo, robot, t): demos numbered from 0 without
+/// gaps, every robot present, every step t = 0..=T present.
+fn assemble_csv(
+    mut rows: HashMap<(usize, usize, usize), CsvRow>,
+    demos_seen: &BTreeSet<usize>,
+    robots_seen: &[bool],
+    horizon: usize,
+) -> Result<Vec<Demo>, String> {
+    let m = robots_seen.len();
     let Some(&last_demo) = demos_seen.iter().next_back() else {
         return Err("has a header but no rows".into());
     };
