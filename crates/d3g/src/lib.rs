@@ -1,8 +1,8 @@
 //! d3g: distributed differentiable dynamic games.
 //!
 //! Model multi-robot coordination as the open-loop Nash equilibrium of a parameterised
-//! dynamic game, solve it forward, and (in later modules) learn the parameters from
-//! demonstrations. See `DESIGN.md` for the maths and conventions.
+//! dynamic game, solve it forward, and learn its parameters from
+//! demonstrations. The maths and sign conventions: `docs/maths.md` in the repository.
 #![warn(missing_docs)]
 // Index loops over parallel per-robot and per-step arrays read closer to the maths.
 #![allow(clippy::needless_range_loop)]
