@@ -4,10 +4,9 @@
 use crate::figures::fit_scene;
 use crate::io::{cell, ensure_dir, write_atomic, write_csv, write_json};
 use crate::learn_cmd::{logln, spec_text};
-use crate::learned;
 use crate::load::Loaded;
 use crate::plot::{plot_loss, plot_trajectories};
-use anyhow::{anyhow, Context, Result};
+use anyhow::{Context, Result};
 use d3g::demo::DemoSpec;
 use d3g::learn::IterationRecord;
 use d3g::pipeline::report::{param_records, status_name, stop_name};
@@ -126,19 +125,6 @@ fn param_table(params: &[ParamRecord], out: &mut String) {
     }
 }
 
-/// The original scenario text of a loaded scenario.
-fn scenario_text(loaded: &Loaded) -> Result<String> {
-    match loaded.origin.strip_prefix("builtin:") {
-        Some(name) => d3g::scenario::builtins()
-            .into_iter()
-            .find(|(n, _)| *n == name)
-            .map(|(_, t)| t.to_string())
-            .ok_or_else(|| anyhow!("no built-in scenario `{name}`")),
-        None => std::fs::read_to_string(&loaded.origin)
-            .with_context(|| format!("cannot read scenario file `{}`", loaded.origin)),
-    }
-}
-
 fn learned_toml(loaded: &Loaded, learned: &Learned, what: &str) -> Result<String> {
     let sc = &loaded.scenario;
     let mut header = format!(
@@ -162,20 +148,7 @@ fn learned_toml(loaded: &Loaded, learned: &Learned, what: &str) -> Result<String
         ));
     }
     header.push('\n');
-    let text = scenario_text(loaded)?;
-    let params = &learned.result.params;
-    Ok(
-        match learned::rewrite(&text, &sc.name, &sc.game, params, &header) {
-            Ok(t) => t,
-            Err(why) => {
-                eprintln!(
-                    "warning: {}: cannot write the learned values into the scenario ({why}); learned.toml lists them as [[learned]] tables",
-                    loaded.origin
-                );
-                learned::plain(&sc.game, params, &header)
-            }
-        },
-    )
+    Ok(d3g::scenario::rewrite(sc, &learned.result.params, &header))
 }
 
 /// What the demonstrations were, for the summary and learned.toml's header.

@@ -11,7 +11,6 @@ mod figures;
 mod io;
 mod learn_cmd;
 mod learn_out;
-mod learned;
 mod load;
 mod output;
 mod plot;

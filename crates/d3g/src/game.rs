@@ -7,11 +7,73 @@ use crate::graph::Graph;
 use crate::model::DynModel;
 use std::sync::Arc;
 
+/// What a parameter is, whatever it is called and wherever its value was written: a
+/// dynamics parameter of the robot's model or a numeric field of one of its cost terms.
+/// Games built from the same objective give the same parameter the same id, so learned
+/// values can be matched across games by it (see `scenario::transfer`).
+#[derive(Debug, Clone, PartialEq, Eq, Hash)]
+pub enum ParamId {
+    /// The model's dynamics parameter of this name (`mass`, `accel_gain`).
+    Dynamics(String),
+    /// A numeric field of a cost term of the robot.
+    Term {
+        /// The term's name (`goal`, `collision`).
+        term: String,
+        /// How many terms of that name the robot had before this one (0 unless a robot
+        /// carries the same term twice).
+        nth: usize,
+        /// `weight`, `terminal_weight` or one of the term's `param_names`.
+        field: String,
+    },
+}
+
+impl ParamId {
+    /// The display name before disambiguation: `dynamics.mass`, `goal.weight`.
+    fn base_name(&self) -> String {
+        match self {
+            ParamId::Dynamics(name) => format!("dynamics.{name}"),
+            ParamId::Term { term, field, .. } => format!("{term}.{field}"),
+        }
+    }
+}
+
+/// Where a parameter's value was read from in a scenario file, as a key path (indices count
+/// from 0): what lets the learned values be written back where they belong.
+#[derive(Debug, Clone, PartialEq, Eq, Hash, Default)]
+pub enum ParamSource {
+    /// Not read from a scenario key: built in code, or left to the model's or the term's
+    /// default value.
+    #[default]
+    Default,
+    /// A key every robot shares: `objective[0].weight`, `dynamics.mass`,
+    /// `dynamics.mass.value`.
+    Global(String),
+    /// A key of the robot's own table: `robots[2].objective[1].weight`,
+    /// `robots[0].dynamics.mass`.
+    Robot(String),
+}
+
+impl ParamSource {
+    /// The key path, unless the value is a default.
+    pub fn key(&self) -> Option<&str> {
+        match self {
+            ParamSource::Default => None,
+            ParamSource::Global(k) | ParamSource::Robot(k) => Some(k),
+        }
+    }
+}
+
 /// One numeric parameter of a robot (a weight, a term's number or a dynamics parameter).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Param {
-    /// Qualified name, e.g. `goal.weight`, `collision.radius`, `dynamics.mass`.
+    /// Display name, e.g. `goal.weight`, `collision.radius`, `dynamics.mass` (`goal2.weight`
+    /// for a robot's second `goal` term). For tables and files; [`Param::id`] is what the
+    /// parameter is.
     pub name: String,
+    /// What the parameter is.
+    pub id: ParamId,
+    /// Where its value was read from (set by the scenario parser).
+    pub source: ParamSource,
     /// Current value.
     pub value: f64,
     /// Whether learning may change it.
@@ -23,10 +85,12 @@ pub struct Param {
 }
 
 impl Param {
-    /// A fixed parameter.
-    pub fn fixed(name: impl Into<String>, value: f64) -> Self {
+    /// A fixed, unbounded parameter with a default source, named after its id.
+    pub fn fixed(id: ParamId, value: f64) -> Self {
         Param {
-            name: name.into(),
+            name: id.base_name(),
+            id,
+            source: ParamSource::Default,
             value,
             learnable: false,
             lower: f64::NEG_INFINITY,
@@ -75,7 +139,7 @@ impl Robot {
         let params: Vec<Param> = names
             .iter()
             .zip(values)
-            .map(|(n, v)| Param::fixed(format!("dynamics.{n}"), v))
+            .map(|(n, v)| Param::fixed(ParamId::Dynamics(n.to_string()), v))
             .collect();
         let model_params = (0..params.len()).collect();
         Robot {
@@ -98,16 +162,22 @@ impl Robot {
         terminal_weight: Option<f64>,
     ) -> usize {
         let name = term.name().to_string();
-        let w = self.push_param(Param::fixed(format!("{name}.weight"), weight));
+        let nth = self.terms.iter().filter(|t| t.term.name() == name).count();
+        let id = |field: &str| ParamId::Term {
+            term: name.clone(),
+            nth,
+            field: field.to_string(),
+        };
+        let w = self.push_param(Param::fixed(id("weight"), weight));
         let tw = match terminal_weight {
-            Some(v) => self.push_param(Param::fixed(format!("{name}.terminal_weight"), v)),
+            Some(v) => self.push_param(Param::fixed(id("terminal_weight"), v)),
             None => w,
         };
         let params = term
             .param_names()
             .iter()
             .zip(term.default_params())
-            .map(|(p, v)| self.push_param(Param::fixed(format!("{name}.{p}"), v)))
+            .map(|(p, v)| self.push_param(Param::fixed(id(p), v)))
             .collect();
         self.terms.push(TermInstance {
             term,

@@ -8,16 +8,20 @@
 //! expected. Indices in key paths count from 0, like robot indices in `graph.edges`.
 
 mod params;
+mod rewrite;
+mod terms;
 mod values;
+
+pub use rewrite::rewrite;
 
 use crate::cost::Obstacle;
 use crate::error::GameError;
 use crate::forward::{SolverKind, Sweep};
-use crate::game::{Game, Robot};
+use crate::game::{Game, ParamSource, Robot};
 use crate::graph::{Graph, GraphKind};
 use crate::learn::{GradientMode, OptimizerKind};
 use crate::model::{self, DynModel, BUILTIN_MODELS};
-use params::{parse_dynamics, parse_objective_list, DynPartial, TermSpec};
+use params::{parse_dynamics, parse_objective_list, DynPartial, Scope, TermSpec};
 use std::collections::BTreeMap;
 use std::fmt;
 use std::sync::Arc;
@@ -42,6 +46,15 @@ pub struct Scenario {
     pub learning: LearningSpec,
     /// Optional `[generalize]` setting: a new scene solved with the learned parameters.
     pub generalize: Option<Generalization>,
+    /// The TOML text it was parsed from (what [`rewrite`] edits).
+    text: String,
+}
+
+impl Scenario {
+    /// The TOML text the scenario was parsed from, comments and layout included.
+    pub fn text(&self) -> &str {
+        &self.text
+    }
 }
 
 /// The `[generalize]` table: the same objective in a new scene (more robots, new obstacles,
@@ -136,20 +149,9 @@ impl fmt::Display for ScenarioError {
 
 impl std::error::Error for ScenarioError {}
 
-/// Names of the cost terms an objective entry's `term` accepts.
-pub const TERM_NAMES: &[&str] = &[
-    "goal",
-    "control",
-    "speed",
-    "formation",
-    "formation_distance",
-    "velocity_consensus",
-    "collision",
-    "obstacle",
-    "waypoint",
-    "payload_height",
-    "payload_balance",
-];
+/// Names of the cost terms an objective entry's `term` accepts (registered in one table,
+/// with their constructors, data keys and default bounds).
+pub const TERM_NAMES: &[&str] = &terms::NAMES;
 
 /// Default lower bound of weights, `radius`, `distance` and dynamics parameters.
 pub const MIN_POSITIVE: f64 = 1e-6;
@@ -219,6 +221,7 @@ pub fn parse(text: &str, origin: &str) -> Result<Scenario, ScenarioError> {
     if let Some(v) = root.get("generalize") {
         scenario.generalize = Some(parse_generalize(&ctx, &root, v)?);
     }
+    scenario.text = text.to_string();
     Ok(scenario)
 }
 
@@ -248,7 +251,7 @@ fn parse_generalize(ctx: &Ctx, root: &Table, v: &Value) -> Res<Generalization> {
         let head = key.split(['.', '[']).next().unwrap_or("");
         table.contains_key(head)
     };
-    let sc = parse_root(ctx, &merged).map_err(|mut e| {
+    let mut sc = parse_root(ctx, &merged).map_err(|mut e| {
         if replaced(&e.key) {
             e.key = format!("generalize.{}", e.key);
         } else {
@@ -256,6 +259,14 @@ fn parse_generalize(ctx: &Ctx, root: &Table, v: &Value) -> Res<Generalization> {
         }
         e
     })?;
+    // Sources name the keys as the file has them.
+    for p in sc.game.robots.iter_mut().flat_map(|r| &mut r.params) {
+        if let ParamSource::Global(k) | ParamSource::Robot(k) = &mut p.source {
+            if replaced(k) {
+                *k = format!("generalize.{k}");
+            }
+        }
+    }
     Ok(Generalization {
         description,
         game: sc.game,
@@ -310,7 +321,13 @@ fn parse_root(ctx: &Ctx, root: &Table) -> Res<Scenario> {
             );
         }
     }
-    let objective = parse_objective_list(&ctx, "objective", root.get("objective"), horizon)?;
+    let objective = parse_objective_list(
+        &ctx,
+        "objective",
+        root.get("objective"),
+        horizon,
+        Scope::Global,
+    )?;
 
     let mut robots = Vec::with_capacity(robot_specs.len());
     let mut init = Vec::with_capacity(robot_specs.len());
@@ -342,6 +359,7 @@ fn parse_root(ctx: &Ctx, root: &Table) -> Res<Scenario> {
         init,
         learning,
         generalize: None,
+        text: String::new(),
     })
 }
 
@@ -422,8 +440,13 @@ fn parse_robots(ctx: &Ctx, v: Option<&Value>, horizon: usize) -> Res<Vec<RobotSp
             Some(d) => parse_dynamics(ctx, &tab.key("dynamics"), d, Some(model.as_ref()))?,
             None => BTreeMap::new(),
         };
-        let objective =
-            parse_objective_list(ctx, &tab.key("objective"), tab.get("objective"), horizon)?;
+        let objective = parse_objective_list(
+            ctx,
+            &tab.key("objective"),
+            tab.get("objective"),
+            horizon,
+            Scope::Robot,
+        )?;
         out.push(RobotSpec {
             path,
             model,
@@ -703,9 +726,10 @@ fn parsed<T: std::str::FromStr<Err = String>>(ctx: &Ctx, key: &str, v: &Value) -
 }
 
 /// Learned parameters for a new game (the generalisation scene): each of its robots takes,
-/// for every learnable parameter, the mean of the learned values of the training robots
-/// with the same model and a parameter of that name (a robot-type mapping; for a team of
-/// one model it is the team mean). Parameters that were not learned keep the new game's
+/// for every parameter, the mean of the learned values of the training robots with the
+/// same model that learned the same parameter (the same [`ParamId`](crate::game::ParamId):
+/// dynamics parameter, or term and field; a robot-type mapping; for a team of one model it
+/// is the team mean). Parameters that were not learned keep the new game's
 /// values. Refuses a robot whose model no training robot had.
 pub fn transfer(
     trained: &Game,
@@ -735,7 +759,7 @@ pub fn transfer(
                             let tr = &trained.robots[j];
                             tr.params
                                 .iter()
-                                .position(|q| q.name == p.name && q.learnable)
+                                .position(|q| q.id == p.id && q.learnable)
                                 .map(|k| learned[j][k])
                         })
                         .collect();

@@ -1,16 +1,14 @@
 //! Parameters as scenario files set them: `[dynamics]` entries and objective entries, with
 //! their learnable flags, initial guesses and bounds, and the key paths that set them.
 
+use super::terms::{self, TermData, TermKind};
 use super::values::{
     as_array, as_bool, as_bound, as_f64, as_numbers, as_str, as_table, as_usize, as_vec2, index,
     join, num, wrong_type, Ctx, Res, Tab,
 };
 use super::{list_or_none, MIN_POSITIVE, TERM_NAMES};
-use crate::cost::{
-    Collision, Control, DynTerm, Formation, FormationDistance, Goal, ObstacleTerm, PayloadBalance,
-    PayloadHeight, Speed, VelocityConsensus, Waypoint,
-};
-use crate::game::Robot;
+use crate::cost::DynTerm;
+use crate::game::{ParamSource, Robot};
 use crate::model::DynModel;
 use std::collections::BTreeMap;
 use std::sync::Arc;
@@ -30,11 +28,30 @@ const ENTRY_KEYS: &[&str] = &[
 
 // Parameters: value, learnable flag, initial guess and bounds, with the keys that set them.
 
+/// Whether a table is shared by every robot (`[dynamics]`, `[[objective]]`) or is one
+/// robot's own (`robots[i].dynamics`, `robots[i].objective`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(super) enum Scope {
+    Global,
+    Robot,
+}
+
+impl Scope {
+    /// The source of a value read at `key` of a table of this scope.
+    fn source(self, key: String) -> ParamSource {
+        match self {
+            Scope::Global => ParamSource::Global(key),
+            Scope::Robot => ParamSource::Robot(key),
+        }
+    }
+}
+
 /// One numeric parameter as the scenario sets it.
 #[derive(Clone, Debug)]
 pub(super) struct ParamSpec {
     pub value: f64,
     value_key: String,
+    source: ParamSource,
     learn: bool,
     init: Option<(f64, String)>,
     lower: f64,
@@ -93,6 +110,7 @@ impl ParamSpec {
     pub(super) fn apply(&self, robot: &mut Robot, k: usize, inits: &mut Vec<(usize, f64)>) {
         let p = &mut robot.params[k];
         p.value = self.value;
+        p.source = self.source.clone();
         p.learnable = self.learn;
         p.lower = self.lower;
         p.upper = self.upper;
@@ -109,7 +127,7 @@ impl ParamSpec {
 #[derive(Clone, Debug, Default)]
 pub(super) struct DynPartial {
     pub key: String,
-    value: Option<(f64, String)>,
+    value: Option<(f64, String, Scope)>,
     learn: Option<bool>,
     init: Option<(f64, String)>,
     lower: Option<f64>,
@@ -140,9 +158,9 @@ impl DynPartial {
     /// The parameter: unset fields take the model's default value, bounds
     /// `[MIN_POSITIVE, inf)` and `learn = false`.
     pub(super) fn finish(&self, default: f64) -> ParamSpec {
-        let (value, value_key) = match &self.value {
-            Some((v, k)) => (*v, k.clone()),
-            None => (default, self.key.clone()),
+        let (value, value_key, source) = match &self.value {
+            Some((v, k, scope)) => (*v, k.clone(), scope.source(k.clone())),
+            None => (default, self.key.clone(), ParamSource::Default),
         };
         let (upper, upper_key) = match &self.upper {
             Some((v, k)) => (*v, k.clone()),
@@ -151,6 +169,7 @@ impl DynPartial {
         ParamSpec {
             value,
             value_key,
+            source,
             learn: self.learn.unwrap_or(false),
             init: self.init.clone(),
             lower: self.lower.unwrap_or(MIN_POSITIVE),
@@ -160,7 +179,8 @@ impl DynPartial {
     }
 }
 
-/// Parses a `dynamics` table. With `model`, every name must be one of its parameters.
+/// Parses a `dynamics` table: `[dynamics]`, or with `model` a robot's, whose every name
+/// must be one of the model's parameters.
 pub(super) fn parse_dynamics(
     ctx: &Ctx,
     path: &str,
@@ -168,6 +188,11 @@ pub(super) fn parse_dynamics(
     model: Option<&dyn DynModel>,
 ) -> Res<BTreeMap<String, DynPartial>> {
     let t = as_table(ctx, path, v, "a table of dynamics parameters")?;
+    let scope = if model.is_some() {
+        Scope::Robot
+    } else {
+        Scope::Global
+    };
     let mut out = BTreeMap::new();
     for (pname, pv) in t {
         let key = join(path, pname);
@@ -195,7 +220,9 @@ pub(super) fn parse_dynamics(
                     table: pt,
                 };
                 tab.check_keys(PARAM_KEYS, " in a dynamics parameter")?;
-                d.value = tab.opt("value", as_f64)?.map(|x| (x, tab.key("value")));
+                d.value = tab
+                    .opt("value", as_f64)?
+                    .map(|x| (x, tab.key("value"), scope));
                 d.learn = tab.opt("learn", as_bool)?;
                 d.init = tab.opt("init", as_f64)?.map(|x| (x, tab.key("init")));
                 d.lower = tab.opt("lower", |c, k, v| as_bound(c, k, v, true))?;
@@ -204,7 +231,7 @@ pub(super) fn parse_dynamics(
                     .map(|x| (x, tab.key("upper")));
             }
             Value::Integer(_) | Value::Float(_) => {
-                d.value = Some((as_f64(ctx, &key, pv)?, key.clone()));
+                d.value = Some((as_f64(ctx, &key, pv)?, key.clone(), scope));
             }
             _ => {
                 return wrong_type(
@@ -224,17 +251,18 @@ pub(super) fn parse_dynamics(
 // Objective entries.
 
 /// One parsed `[[objective]]` (or `[[robots.objective]]`) entry, robot-independent.
-#[derive(Clone, Debug)]
+#[derive(Clone)]
 pub(super) struct TermSpec {
     pub path: String,
     pub term: String,
+    kind: &'static TermKind,
     /// `weight`, then `terminal_weight` if given, then the term's parameters in
     /// `param_names` order.
     pub fields: Vec<(String, ParamSpec)>,
     pub has_terminal_weight: bool,
+    /// `reference` as given (checked per robot against its controls).
     reference: Option<Vec<f64>>,
-    from_footprint: bool,
-    points: Vec<(usize, [f64; 2])>,
+    data: TermData,
 }
 
 impl TermSpec {
@@ -264,74 +292,30 @@ impl TermSpec {
                 );
             }
         }
-        Ok(prototype(
-            &self.term,
-            self.reference.clone().unwrap_or_default(),
-            self.from_footprint,
-            self.points.clone(),
-        ))
+        Ok((self.kind.build)(&self.data))
     }
 }
 
-/// A cost term by scenario name (callers check the name first).
-fn prototype(
-    term: &str,
-    reference: Vec<f64>,
-    from_footprint: bool,
-    points: Vec<(usize, [f64; 2])>,
-) -> Arc<dyn DynTerm> {
-    match term {
-        "goal" => Arc::new(Goal),
-        "control" => Arc::new(Control { reference }),
-        "speed" => Arc::new(Speed),
-        "formation" => Arc::new(Formation),
-        "formation_distance" => Arc::new(FormationDistance),
-        "velocity_consensus" => Arc::new(VelocityConsensus),
-        "collision" => Arc::new(Collision { from_footprint }),
-        "obstacle" => Arc::new(ObstacleTerm),
-        "payload_height" => Arc::new(PayloadHeight),
-        "payload_balance" => Arc::new(PayloadBalance),
-        _ => Arc::new(Waypoint { points }),
-    }
-}
-
-/// Keys a term takes besides [`ENTRY_KEYS`] and its parameters: fixed data.
-fn data_keys(term: &str) -> &'static [&'static str] {
-    match term {
-        "control" => &["reference"],
-        "collision" => &["from_footprint"],
-        "waypoint" => &["points"],
-        _ => &[],
-    }
-}
-
-/// Default bounds of a term's parameter.
-fn default_bounds(field: &str) -> (f64, f64) {
-    match field {
-        "weight" | "terminal_weight" | "radius" | "distance" => (MIN_POSITIVE, f64::INFINITY),
-        _ => (f64::NEG_INFINITY, f64::INFINITY),
-    }
-}
-
-/// Parses an optional array of objective entries at `path`; refuses a term given twice.
+/// Parses an optional array of objective entries at `path` (a list of this `scope`);
+/// refuses a term given twice.
 pub(super) fn parse_objective_list(
     ctx: &Ctx,
     path: &str,
     v: Option<&Value>,
     horizon: usize,
+    scope: Scope,
 ) -> Res<Vec<TermSpec>> {
     let Some(v) = v else {
         return Ok(Vec::new());
     };
-    let what = if path == "objective" {
-        "an array of tables ([[objective]] entries)"
-    } else {
-        "an array of tables ([[robots.objective]] entries)"
+    let what = match scope {
+        Scope::Global => "an array of tables ([[objective]] entries)",
+        Scope::Robot => "an array of tables ([[robots.objective]] entries)",
     };
     let list = as_array(ctx, path, v, what)?;
     let mut out: Vec<TermSpec> = Vec::with_capacity(list.len());
     for (k, e) in list.iter().enumerate() {
-        let spec = parse_entry(ctx, &index(path, k), e, horizon)?;
+        let spec = parse_entry(ctx, &index(path, k), e, horizon, scope)?;
         if let Some(prev) = out.iter().find(|s| s.term == spec.term) {
             return ctx.err(
                 &join(&spec.path, "term"),
@@ -346,194 +330,294 @@ pub(super) fn parse_objective_list(
     Ok(out)
 }
 
-fn parse_entry(ctx: &Ctx, path: &str, v: &Value, horizon: usize) -> Res<TermSpec> {
+/// One objective entry: its term, numeric fields (with flags, guesses and bounds) and data.
+fn parse_entry(ctx: &Ctx, path: &str, v: &Value, horizon: usize, scope: Scope) -> Res<TermSpec> {
     let table = as_table(ctx, path, v, "a table (an objective entry)")?;
     let tab = Tab { ctx, path, table };
-    let term = tab.need("term", "a term name", as_str)?.to_string();
-    if !TERM_NAMES.contains(&term.as_str()) {
-        return ctx.err(
+    let kind = entry_kind(&tab)?;
+    let proto = kind.prototype();
+    let mut allowed: Vec<&str> = ENTRY_KEYS.to_vec();
+    allowed.extend(proto.param_names().iter().copied());
+    allowed.extend(kind.data_keys.iter().copied());
+    tab.check_keys(&allowed, &format!(" for term `{}`", kind.name))?;
+
+    let fields = Fields::read(&tab, kind.name, proto.as_ref())?;
+    let learn = parse_learn(&tab, &fields)?;
+    let init = per_field(&tab, &fields, &learn, "init", None)?;
+    let lower = per_field(&tab, &fields, &learn, "lower", Some(true))?;
+    let upper = per_field(&tab, &fields, &learn, "upper", Some(false))?;
+    let given = PerField { init, lower, upper };
+    let specs = fields.specs(&tab, kind, scope, &learn, &given)?;
+
+    let (reference, data) = parse_data(&tab, kind, horizon)?;
+    Ok(TermSpec {
+        path: path.to_string(),
+        term: kind.name.to_string(),
+        kind,
+        fields: specs,
+        has_terminal_weight: fields.weights == 2,
+        reference,
+        data,
+    })
+}
+
+/// The registered term `term = "…"` names.
+fn entry_kind(tab: &Tab) -> Res<&'static TermKind> {
+    let term = tab.need("term", "a term name", as_str)?;
+    terms::kind(term).ok_or_else(|| {
+        tab.ctx.error(
             &tab.key("term"),
             format!(
                 "unknown term `{term}`; expected one of: {}",
                 TERM_NAMES.join(", ")
             ),
-        );
-    }
-    let proto = prototype(&term, Vec::new(), false, Vec::new());
-    let param_names = proto.param_names().to_vec();
-    let defaults = proto.default_params();
-    let mut allowed: Vec<&str> = ENTRY_KEYS.to_vec();
-    allowed.extend(param_names.iter().copied());
-    allowed.extend(data_keys(&term).iter().copied());
-    tab.check_keys(&allowed, &format!(" for term `{term}`"))?;
+        )
+    })
+}
 
-    // Values.
-    let weight = tab.need("weight", "a number (the term's weight)", as_f64)?;
-    let terminal_weight = tab.opt("terminal_weight", as_f64)?;
-    if terminal_weight.is_some() && !proto.has_terminal() {
-        return ctx.err(
-            &tab.key("terminal_weight"),
-            format!(
-                "term `{term}` has no terminal cost (running steps only); remove terminal_weight"
-            ),
-        );
+/// An entry's numeric fields: `weight`, `terminal_weight` if given, the term's parameters.
+struct Fields<'a> {
+    term: &'a str,
+    ctx: &'a Ctx<'a>,
+    names: Vec<String>,
+    values: Vec<f64>,
+    /// Whether the entry gives the value (else it is the term's default).
+    given: Vec<bool>,
+    /// How many of `names` are weights (1, or 2 with `terminal_weight`).
+    weights: usize,
+}
+
+impl<'a> Fields<'a> {
+    fn read(tab: &Tab<'a>, term: &'a str, proto: &dyn DynTerm) -> Res<Self> {
+        let ctx = tab.ctx;
+        let weight = tab.need("weight", "a number (the term's weight)", as_f64)?;
+        let terminal_weight = tab.opt("terminal_weight", as_f64)?;
+        if terminal_weight.is_some() && !proto.has_terminal() {
+            return ctx.err(
+                &tab.key("terminal_weight"),
+                format!(
+                    "term `{term}` has no terminal cost (running steps only); remove terminal_weight"
+                ),
+            );
+        }
+        let mut fields = Fields {
+            term,
+            ctx,
+            names: vec!["weight".into()],
+            values: vec![weight],
+            given: vec![true],
+            weights: 1,
+        };
+        if let Some(tw) = terminal_weight {
+            fields.names.push("terminal_weight".into());
+            fields.values.push(tw);
+            fields.given.push(true);
+            fields.weights = 2;
+        }
+        for (p, d) in proto.param_names().iter().zip(proto.default_params()) {
+            let v = tab.opt(p, as_f64)?;
+            fields.names.push(p.to_string());
+            fields.values.push(v.unwrap_or(d));
+            fields.given.push(v.is_some());
+        }
+        Ok(fields)
     }
-    let mut names: Vec<String> = vec!["weight".into()];
-    let mut vals = vec![weight];
-    if let Some(tw) = terminal_weight {
-        names.push("terminal_weight".into());
-        vals.push(tw);
+
+    fn weight_fields(&self) -> &[String] {
+        &self.names[..self.weights]
     }
-    for (p, d) in param_names.iter().zip(&defaults) {
-        names.push(p.to_string());
-        vals.push(tab.opt(p, as_f64)?.unwrap_or(*d));
+
+    fn list(&self) -> String {
+        self.names.join(", ")
     }
-    let weight_fields: Vec<&str> = names
-        .iter()
-        .take(1 + usize::from(terminal_weight.is_some()))
-        .map(String::as_str)
-        .collect();
-    let field_list = names.join(", ");
-    let check_field = |key: &str, f: &str| -> Res<()> {
-        if names.iter().any(|n| n == f) {
+
+    /// Refuses `f` (named at `key`) unless it is one of the fields.
+    fn check(&self, key: &str, f: &str) -> Res<()> {
+        if self.names.iter().any(|n| n == f) {
             Ok(())
         } else if f == "terminal_weight" {
-            ctx.err(
+            self.ctx.err(
                 key,
                 "terminal_weight is tied to weight (the same parameter); give `terminal_weight` \
                  to set it separately",
             )
         } else {
-            ctx.err(
+            self.ctx.err(
                 key,
                 format!(
-                    "`{f}` is not a numeric field of term `{term}`; expected one of: {field_list}"
+                    "`{f}` is not a numeric field of term `{}`; expected one of: {}",
+                    self.term,
+                    self.list()
                 ),
             )
         }
-    };
-
-    // learn
-    let mut learn: Vec<String> = Vec::new();
-    if let Some(lv) = tab.get("learn") {
-        let key = tab.key("learn");
-        match lv {
-            Value::Boolean(true) => learn.extend(weight_fields.iter().map(|s| s.to_string())),
-            Value::Boolean(false) => {}
-            Value::Array(a) => {
-                for (k, f) in a.iter().enumerate() {
-                    let fk = index(&key, k);
-                    let f = as_str(ctx, &fk, f)?;
-                    check_field(&fk, f)?;
-                    learn.push(f.to_string());
-                }
-            }
-            _ => {
-                return wrong_type(
-                    ctx,
-                    &key,
-                    &format!("true, false or a list of field names (of: {field_list})"),
-                    lv,
-                )
-            }
-        }
     }
 
-    // init, lower, upper: a number (for the weights) or a table per field.
-    let per_field = |name: &str, bound: Option<bool>| -> Res<BTreeMap<String, (f64, String)>> {
-        let mut out = BTreeMap::new();
-        let Some(v) = tab.get(name) else {
-            return Ok(out);
-        };
-        let key = tab.key(name);
-        let read = |c: &Ctx, k: &str, x: &Value| match bound {
-            Some(lower) => as_bound(c, k, x, lower),
-            None => as_f64(c, k, x),
-        };
-        match v {
-            Value::Table(t) => {
-                for (f, x) in t {
-                    let fk = join(&key, f);
-                    check_field(&fk, f)?;
-                    out.insert(f.clone(), (read(ctx, &fk, x)?, fk));
-                }
-            }
-            Value::Integer(_) | Value::Float(_) => {
-                let x = read(ctx, &key, v)?;
-                let targets: Vec<&str> = if bound.is_none() {
-                    // An initial guess goes to the learned weight(s).
-                    let t: Vec<&str> = weight_fields
-                        .iter()
-                        .copied()
-                        .filter(|w| learn.iter().any(|l| l == w))
-                        .collect();
-                    if t.is_empty() {
-                        return ctx.err(
-                            &key,
-                            "an initial guess is given for the weight, which is not learned; \
-                             add `learn = true`",
-                        );
-                    }
-                    t
+    /// Every field's parameter, checked against its bounds.
+    fn specs(
+        &self,
+        tab: &Tab,
+        kind: &TermKind,
+        scope: Scope,
+        learn: &[String],
+        given: &PerField,
+    ) -> Res<Vec<(String, ParamSpec)>> {
+        let mut out = Vec::with_capacity(self.names.len());
+        for ((f, &value), &explicit) in self.names.iter().zip(&self.values).zip(&self.given) {
+            let (dl, du) = kind.default_bounds(f);
+            let lower = given.lower.get(f).map_or(dl, |l| l.0);
+            let (upper, upper_key) = given
+                .upper
+                .get(f)
+                .cloned()
+                .unwrap_or((du, tab.key("upper")));
+            let spec = ParamSpec {
+                value,
+                value_key: tab.key(f),
+                source: if explicit {
+                    scope.source(tab.key(f))
                 } else {
-                    weight_fields.clone()
-                };
-                for w in targets {
-                    out.insert(w.to_string(), (x, key.clone()));
-                }
-            }
-            _ => {
-                return wrong_type(
-                    ctx,
-                    &key,
-                    &format!("a number (for the weight) or a table of fields (of: {field_list})"),
-                    v,
-                )
-            }
+                    ParamSource::Default
+                },
+                learn: learn.iter().any(|l| l == f),
+                init: given.init.get(f).cloned(),
+                lower,
+                upper,
+                upper_key,
+            };
+            spec.check(tab.ctx, &format!("`{}.{f}`", self.term))?;
+            out.push((f.clone(), spec));
         }
         Ok(out)
-    };
-    let init = per_field("init", None)?;
-    let lower = per_field("lower", Some(true))?;
-    let upper = per_field("upper", Some(false))?;
-
-    let mut fields = Vec::with_capacity(names.len());
-    for (f, &value) in names.iter().zip(&vals) {
-        let (dl, du) = default_bounds(f);
-        let lower = lower.get(f).map_or(dl, |l| l.0);
-        let (upper, upper_key) = upper.get(f).cloned().unwrap_or((du, tab.key("upper")));
-        let spec = ParamSpec {
-            value,
-            value_key: tab.key(f),
-            learn: learn.iter().any(|l| l == f),
-            init: init.get(f).cloned(),
-            lower,
-            upper,
-            upper_key,
-        };
-        spec.check(ctx, &format!("`{term}.{f}`"))?;
-        fields.push((f.clone(), spec));
     }
+}
 
-    // Fixed data.
-    let reference = tab.opt("reference", |c, k, v| {
-        as_numbers(c, k, v, None, "the reference control, one per control")
-    })?;
-    let from_footprint = tab.opt("from_footprint", as_bool)?.unwrap_or(false);
-    let points = if term == "waypoint" {
-        parse_points(ctx, &tab, horizon)?
-    } else {
-        Vec::new()
+/// `learn`: `true` (the weights), `false` or a list of field names.
+fn parse_learn(tab: &Tab, fields: &Fields) -> Res<Vec<String>> {
+    let mut learn: Vec<String> = Vec::new();
+    let Some(lv) = tab.get("learn") else {
+        return Ok(learn);
     };
-    Ok(TermSpec {
-        path: path.to_string(),
-        term,
-        fields,
-        has_terminal_weight: terminal_weight.is_some(),
-        reference,
-        from_footprint,
-        points,
-    })
+    let key = tab.key("learn");
+    match lv {
+        Value::Boolean(true) => learn.extend(fields.weight_fields().iter().cloned()),
+        Value::Boolean(false) => {}
+        Value::Array(a) => {
+            for (k, f) in a.iter().enumerate() {
+                let fk = index(&key, k);
+                let f = as_str(tab.ctx, &fk, f)?;
+                fields.check(&fk, f)?;
+                learn.push(f.to_string());
+            }
+        }
+        _ => {
+            return wrong_type(
+                tab.ctx,
+                &key,
+                &format!(
+                    "true, false or a list of field names (of: {})",
+                    fields.list()
+                ),
+                lv,
+            )
+        }
+    }
+    Ok(learn)
+}
+
+/// A per-field key's values with the keys that gave them, by field name.
+type ByField = BTreeMap<String, (f64, String)>;
+
+/// What `init`, `lower` and `upper` give.
+struct PerField {
+    init: ByField,
+    lower: ByField,
+    upper: ByField,
+}
+
+/// `init`, `lower` or `upper` (`bound`: `Some(is_lower)`): a number (for the weights) or a
+/// table per field.
+fn per_field(
+    tab: &Tab,
+    fields: &Fields,
+    learn: &[String],
+    name: &str,
+    bound: Option<bool>,
+) -> Res<ByField> {
+    let ctx = tab.ctx;
+    let mut out = BTreeMap::new();
+    let Some(v) = tab.get(name) else {
+        return Ok(out);
+    };
+    let key = tab.key(name);
+    let read = |c: &Ctx, k: &str, x: &Value| match bound {
+        Some(lower) => as_bound(c, k, x, lower),
+        None => as_f64(c, k, x),
+    };
+    match v {
+        Value::Table(t) => {
+            for (f, x) in t {
+                let fk = join(&key, f);
+                fields.check(&fk, f)?;
+                out.insert(f.clone(), (read(ctx, &fk, x)?, fk));
+            }
+        }
+        Value::Integer(_) | Value::Float(_) => {
+            let x = read(ctx, &key, v)?;
+            let weights = fields.weight_fields();
+            let targets: Vec<&String> = if bound.is_none() {
+                // An initial guess goes to the learned weight(s).
+                let t: Vec<&String> = weights.iter().filter(|w| learn.contains(w)).collect();
+                if t.is_empty() {
+                    return ctx.err(
+                        &key,
+                        "an initial guess is given for the weight, which is not learned; \
+                         add `learn = true`",
+                    );
+                }
+                t
+            } else {
+                weights.iter().collect()
+            };
+            for w in targets {
+                out.insert(w.clone(), (x, key.clone()));
+            }
+        }
+        _ => {
+            return wrong_type(
+                ctx,
+                &key,
+                &format!(
+                    "a number (for the weight) or a table of fields (of: {})",
+                    fields.list()
+                ),
+                v,
+            )
+        }
+    }
+    Ok(out)
+}
+
+/// The entry's fixed data (the keys of `kind.data_keys`), and `reference` as given.
+fn parse_data(tab: &Tab, kind: &TermKind, horizon: usize) -> Res<(Option<Vec<f64>>, TermData)> {
+    let mut reference = None;
+    let mut data = TermData::default();
+    for key in kind.data_keys {
+        match *key {
+            "reference" => {
+                reference = tab.opt("reference", |c, k, v| {
+                    as_numbers(c, k, v, None, "the reference control, one per control")
+                })?;
+                data.reference = reference.clone().unwrap_or_default();
+            }
+            "from_footprint" => {
+                data.from_footprint = tab.opt("from_footprint", as_bool)?.unwrap_or(false);
+            }
+            "points" => data.points = parse_points(tab.ctx, tab, horizon)?,
+            other => unreachable!("no reader for the data key `{other}`"),
+        }
+    }
+    Ok((reference, data))
 }
 
 fn parse_points(ctx: &Ctx, tab: &Tab, horizon: usize) -> Res<Vec<(usize, [f64; 2])>> {
