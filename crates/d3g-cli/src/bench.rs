@@ -308,17 +308,6 @@ fn command_line() -> String {
         .join(" ")
 }
 
-/// A status as written to CSV/JSON (`converged`, `max_iterations`, …).
-fn status_key(s: Status) -> &'static str {
-    match s {
-        Status::Converged => "converged",
-        Status::MaxIterations => "max_iterations",
-        Status::Diverged => "diverged",
-        Status::Singular => "singular",
-        Status::Stalled => "stalled",
-    }
-}
-
 /// Seconds for a table: µs, ms or s with three significant figures.
 fn human_time(s: f64) -> String {
     if !s.is_finite() {
@@ -454,7 +443,7 @@ fn forward(args: &ForwardArgs) -> Result<()> {
                 cell(r.time.min),
                 cell(r.time.max),
                 r.iterations.to_string(),
-                status_key(r.status).to_string(),
+                r.status.name().to_string(),
                 cell(r.residual),
                 cell(r.messages_per_robot),
                 r.runs.to_string(),
@@ -742,8 +731,8 @@ fn learn(args: &LearnArgs) -> Result<()> {
                 cell(r.total.max),
                 cell(r.forward_median),
                 cell(r.backward_median),
-                status_key(r.forward_status).to_string(),
-                status_key(r.backward_status).to_string(),
+                r.forward_status.name().to_string(),
+                r.backward_status.name().to_string(),
                 r.backward_rounds.to_string(),
                 cell(r.backward_residual),
                 per_round(r).map(cell).unwrap_or_default(),

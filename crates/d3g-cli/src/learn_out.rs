@@ -9,7 +9,7 @@ use crate::plot::{plot_loss, plot_trajectories};
 use anyhow::{Context, Result};
 use d3g::demo::DemoSpec;
 use d3g::learn::IterationRecord;
-use d3g::pipeline::report::{param_records, status_name, stop_name};
+use d3g::pipeline::report::{param_records, stop_name};
 use d3g::pipeline::{Learned, ParamRecord};
 use d3g::Game;
 use std::path::Path;
@@ -77,8 +77,8 @@ fn history_table(game: &Game, history: &[IterationRecord]) -> (Vec<String>, Vec<
                 cell(h.backward_seconds),
                 h.messages.to_string(),
                 h.bytes.to_string(),
-                status_name(h.forward_status),
-                status_name(h.backward_status),
+                h.forward_status.name().to_string(),
+                h.backward_status.name().to_string(),
             ]);
             row
         })

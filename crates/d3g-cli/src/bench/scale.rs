@@ -5,7 +5,7 @@
 use super::alloc;
 use super::{
     at_least_one, command_line, human_time, load_average, model_arg, peak_rss_mib, positive,
-    robots_arg, sizes, status_key, Machine,
+    robots_arg, sizes, Machine,
 };
 use crate::io::{cell, ensure_dir, write_csv, write_json};
 use crate::plot::{plot_loglog, LogLogChart};
@@ -209,8 +209,8 @@ fn csv_rows(rows: &[Row]) -> Vec<Vec<String>> {
                 cell(x.total.max),
                 opt(x.forward_median),
                 opt(x.backward_median),
-                status_key(x.forward_status).into(),
-                status_key(x.backward_status).into(),
+                x.forward_status.name().into(),
+                x.backward_status.name().into(),
                 x.backward_rounds.to_string(),
                 cell(x.backward_residual),
                 opt(x.messages_per_robot),

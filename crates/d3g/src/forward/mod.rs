@@ -170,9 +170,8 @@ impl ForwardSettings {
     }
 }
 
-/// Outcome of a numerical solve.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
-#[serde(rename_all = "snake_case")]
+/// Outcome of a numerical solve. Serialised by [`Status::name`]; shown by `Display` in words.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Status {
     /// The stopping rule was met.
     Converged,
@@ -191,16 +190,31 @@ impl Status {
     pub fn is_converged(self) -> bool {
         self == Status::Converged
     }
+
+    /// The one machine spelling (snake_case), as written to CSV and JSON files.
+    pub fn name(self) -> &'static str {
+        match self {
+            Status::Converged => "converged",
+            Status::MaxIterations => "max_iterations",
+            Status::Diverged => "diverged",
+            Status::Singular => "singular",
+            Status::Stalled => "stalled",
+        }
+    }
+}
+
+impl serde::Serialize for Status {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(self.name())
+    }
 }
 
 impl fmt::Display for Status {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        // Human spelling: the machine name with spaces.
         f.write_str(match self {
-            Status::Converged => "converged",
             Status::MaxIterations => "max iterations",
-            Status::Diverged => "diverged",
-            Status::Singular => "singular",
-            Status::Stalled => "stalled",
+            other => other.name(),
         })
     }
 }

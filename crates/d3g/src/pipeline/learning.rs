@@ -2,7 +2,7 @@
 //! the learn.json record.
 
 use super::report::{
-    param_records, status_name, stop_name, DemoSource, LearnRecord, LossRecord, SettingsRecord,
+    param_records, stop_name, DemoSource, LearnRecord, LossRecord, SettingsRecord,
     StatusRecord, TimingRecord,
 };
 use super::strategy::{fit_solutions, Fit};
@@ -186,11 +186,11 @@ fn record(
         messages: h.iter().map(|r| r.messages).sum(),
         bytes: h.iter().map(|r| r.bytes).sum(),
         status: StatusRecord {
-            forward: status_name(last.forward_status),
-            backward: status_name(last.backward_status),
+            forward: last.forward_status.name().to_string(),
+            backward: last.backward_status.name().to_string(),
             forward_not_converged_iterations: count(|r| !r.forward_status.is_converged()),
             backward_not_converged_iterations: count(|r| !r.backward_status.is_converged()),
-            fit: fits.iter().map(|f| status_name(f.status)).collect(),
+            fit: fits.iter().map(|f| f.status.name().to_string()).collect(),
         },
         files: Vec::new(),
     }

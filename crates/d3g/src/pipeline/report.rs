@@ -11,18 +11,6 @@ use crate::trajectory::Trajectory;
 use crate::Game;
 use serde::Serialize;
 
-/// Snake-case name of a status, as in the JSON files.
-pub fn status_name(s: Status) -> String {
-    match s {
-        Status::Converged => "converged",
-        Status::MaxIterations => "max_iterations",
-        Status::Diverged => "diverged",
-        Status::Singular => "singular",
-        Status::Stalled => "stalled",
-    }
-    .to_string()
-}
-
 /// Snake-case name of a stop reason, as in the JSON files.
 pub fn stop_name(s: StopReason) -> String {
     match s {
@@ -244,7 +232,7 @@ impl MotionReport {
         let clearance = obstacle_clearance(game, motion);
         let payload = payload_low(game, motion);
         MotionReport {
-            status: status_name(status),
+            status: status.name().to_string(),
             collision_free: pair.is_none_or(|p| p.margin > 0.0),
             closest_pair: pair,
             outside_obstacles: clearance.is_none_or(|c| c.clearance > 0.0),
