@@ -167,6 +167,7 @@ pub enum Side {
 }
 
 /// The system in per-robot row form: robot i knows `B_ii`, `B_ij` (j ∈ N_i) and `R_i`.
+#[derive(Clone)]
 pub struct RowSystem {
     /// Block sizes.
     pub sizes: Vec<usize>,

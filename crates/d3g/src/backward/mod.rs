@@ -25,7 +25,7 @@ use std::time::Instant;
 pub enum BackwardKind {
     /// Paper Algorithm 2 with local block preconditioning (rows scaled by `A_ii⁻¹`).
     NetworkFlow,
-    /// Paper Algorithm 2 exactly as printed (with the sign repair of DESIGN.md §5).
+    /// Paper Algorithm 2 exactly as printed (with its sign repaired: `Ĉ_i = −R_i`, see `network_flow.rs`).
     NetworkFlowPlain,
     /// Block Jacobi: each robot solves with its own `A_ii`, neighbours from the last round.
     BlockJacobi,
@@ -111,6 +111,30 @@ impl BackwardSettings {
             ..Default::default()
         }
     }
+
+    /// Refuses settings the iterative solvers cannot run with (checked by [`solve`]):
+    /// a zero `check_every` would never check (and divides by zero), a non-positive
+    /// tolerance or step never converges, a zero round limit never starts.
+    pub fn validate(&self) -> Result<(), GameError> {
+        let bad = |m: &str| Err(GameError::Invalid(m.to_string()));
+        let positive = |v: f64| v > 0.0 && !v.is_nan();
+        if !positive(self.tol) {
+            return bad("backward tol must be positive");
+        }
+        if self.max_rounds == 0 {
+            return bad("backward max_rounds must be at least 1");
+        }
+        if self.check_every == 0 {
+            return bad("backward check_every must be at least 1");
+        }
+        if self.delta.is_some_and(|d| !(d.is_finite() && d > 0.0)) {
+            return bad("network-flow delta must be positive and finite");
+        }
+        if self.eps_y.is_some_and(|e| !positive(e)) {
+            return bad("network-flow eps_y must be positive");
+        }
+        Ok(())
+    }
 }
 
 /// How a backward solve went.
@@ -155,6 +179,7 @@ pub fn solve(
     settings: &BackwardSettings,
     ws: &mut BackwardWorkspace,
 ) -> Result<(Vec<Vec<f64>>, BackwardReport), GameError> {
+    settings.validate()?;
     let layout = game.layout();
     for (i, r) in rhs.iter().enumerate() {
         if r.len() != layout.size(i) * c {
@@ -164,79 +189,132 @@ pub fn solve(
         }
     }
     let start = Instant::now();
+    // Building the row system reads each neighbour's block once; the distributed solvers
+    // count that traffic, the centralized direct solve does not.
+    let mut setup = Traffic::default();
+    let system = RowSystem::new(kkt, &game.graph, &layout, side, rhs, c, &mut setup);
     let mut traffic = Traffic::default();
-    let original = RowSystem::new(
+    if settings.solver != BackwardKind::Direct {
+        traffic.add(&setup);
+    }
+    let problem = LinearProblem {
+        game,
         kkt,
-        &game.graph,
-        &layout,
+        layout: &layout,
         side,
-        rhs,
-        c,
-        &mut Traffic::default(),
-    );
-    let (x, status, rounds, contraction, delta) = match settings.solver {
-        BackwardKind::Direct => {
-            let (x, st) = direct(game, kkt, &layout, side, &original, ws);
-            (x, st, 0, None, None)
-        }
-        BackwardKind::BlockJacobi => {
-            let sys = RowSystem::new(
-                kkt,
-                &game.graph,
-                &layout,
-                side,
-                original.rhs.clone(),
-                c,
-                &mut traffic,
-            );
-            match ws.diag.factor(kkt, &layout) {
-                Ok(()) => {
-                    let r = block_jacobi::solve(game, &sys, &ws.diag, side, settings, &mut traffic);
-                    (r.0, r.1, r.2, Some(r.3), None)
-                }
-                Err(_) => (zeros(&original), Status::Singular, 0, None, None),
-            }
-        }
-        BackwardKind::NetworkFlow | BackwardKind::NetworkFlowPlain => {
-            let mut sys = RowSystem::new(
-                kkt,
-                &game.graph,
-                &layout,
-                side,
-                original.rhs.clone(),
-                c,
-                &mut traffic,
-            );
-            let ok = if settings.solver == BackwardKind::NetworkFlow {
-                ws.diag.factor(kkt, &layout).is_ok() && sys.precondition(&ws.diag, side).is_ok()
-            } else {
-                true
-            };
-            if ok {
-                let r = network_flow::solve(game, &sys, settings, &mut traffic);
-                (r.0, r.1, r.2, None, Some(r.3))
-            } else {
-                (zeros(&original), Status::Singular, 0, None, None)
-            }
-        }
+        system: &system,
+        settings,
     };
-    let residual = original.relative_residual(&x);
-    let status = if status == Status::Converged && !residual.is_finite() {
+    let out = settings
+        .solver
+        .linear_solver()
+        .solve(&problem, ws, &mut traffic);
+    let residual = system.relative_residual(&out.x);
+    let status = if out.status == Status::Converged && !residual.is_finite() {
         Status::Diverged
     } else {
-        status
+        out.status
     };
     let report = BackwardReport {
         solver: settings.solver.name(),
         status,
-        rounds,
+        rounds: out.rounds,
         residual,
-        contraction,
-        delta,
+        contraction: out.contraction,
+        delta: out.delta,
         traffic,
         seconds: start.elapsed().as_secs_f64(),
     };
-    Ok((x, report))
+    Ok((out.x, report))
+}
+
+/// What a linear solver is handed: the KKT blocks, the (unpreconditioned) row system of
+/// the side being solved and the settings.
+pub(crate) struct LinearProblem<'a> {
+    game: &'a Game,
+    kkt: &'a Kkt,
+    layout: &'a Layout,
+    side: Side,
+    system: &'a RowSystem,
+    settings: &'a BackwardSettings,
+}
+
+/// How one linear solver's run ended (before the common check of the true residual).
+pub(crate) struct LinearOutcome {
+    /// The solution blocks `X_i`.
+    pub(crate) x: Vec<Vec<f64>>,
+    /// Outcome of the iteration (or factorisation).
+    pub(crate) status: Status,
+    /// Rounds (0 for direct).
+    pub(crate) rounds: usize,
+    /// block-jacobi: estimated contraction factor.
+    pub(crate) contraction: Option<f64>,
+    /// network-flow: the step δ used.
+    pub(crate) delta: Option<f64>,
+}
+
+impl LinearOutcome {
+    /// A solve that stopped before iterating (e.g. a singular block): zero blocks.
+    fn stopped(sys: &RowSystem, status: Status) -> Self {
+        LinearOutcome {
+            x: zeros(sys),
+            status,
+            rounds: 0,
+            contraction: None,
+            delta: None,
+        }
+    }
+}
+
+/// One backward linear solver; [`BackwardKind::linear_solver`] picks it.
+pub(crate) trait LinearSolver {
+    /// Solves the problem's row system, reusing the workspace's factorisations and adding
+    /// its messages to `traffic`.
+    fn solve(
+        &self,
+        p: &LinearProblem,
+        ws: &mut BackwardWorkspace,
+        traffic: &mut Traffic,
+    ) -> LinearOutcome;
+}
+
+impl BackwardKind {
+    /// The solver this kind names.
+    pub(crate) fn linear_solver(self) -> &'static dyn LinearSolver {
+        match self {
+            BackwardKind::Direct => &Direct,
+            BackwardKind::BlockJacobi => &block_jacobi::BlockJacobi,
+            BackwardKind::NetworkFlow => &network_flow::NetworkFlow {
+                preconditioned: true,
+            },
+            BackwardKind::NetworkFlowPlain => &network_flow::NetworkFlow {
+                preconditioned: false,
+            },
+        }
+    }
+}
+
+/// `direct`: one sparse LU of the whole `A`.
+struct Direct;
+
+impl LinearSolver for Direct {
+    fn solve(
+        &self,
+        p: &LinearProblem,
+        ws: &mut BackwardWorkspace,
+        _traffic: &mut Traffic,
+    ) -> LinearOutcome {
+        match direct(p.game, p.kkt, p.layout, p.side, p.system, ws) {
+            Ok(x) => LinearOutcome {
+                x,
+                status: Status::Converged,
+                rounds: 0,
+                contraction: None,
+                delta: None,
+            },
+            Err(status) => LinearOutcome::stopped(p.system, status),
+        }
+    }
 }
 
 fn zeros(sys: &RowSystem) -> Vec<Vec<f64>> {
@@ -250,20 +328,20 @@ fn direct(
     side: Side,
     sys: &RowSystem,
     ws: &mut BackwardWorkspace,
-) -> (Vec<Vec<f64>>, Status) {
+) -> Result<Vec<Vec<f64>>, Status> {
     let c = sys.c;
     if ws.global.as_ref().is_none_or(|lu| lu.dim() != layout.total) {
         let (rows, cols) = kkt.pattern(game, layout);
         match SparseLu::new(layout.total, &rows, &cols) {
             Ok(lu) => ws.global = Some(lu),
-            Err(_) => return (zeros(sys), Status::Singular),
+            Err(_) => return Err(Status::Singular),
         }
     }
     let lu = ws.global.as_mut().expect("set above");
     let mut vals = Vec::new();
     kkt.values(&mut vals);
     if lu.factor(&vals).is_err() {
-        return (zeros(sys), Status::Singular);
+        return Err(Status::Singular);
     }
     // Stack the right-hand sides: total × c, column-major.
     let n = layout.total;
@@ -279,7 +357,7 @@ fn direct(
         Side::Transposed => lu.solve_transpose_in_place(&mut stacked),
     };
     if ok.is_err() {
-        return (zeros(sys), Status::Singular);
+        return Err(Status::Singular);
     }
     let x = (0..sys.sizes.len())
         .map(|i| {
@@ -291,5 +369,51 @@ fn direct(
             xi
         })
         .collect();
-    (x, Status::Converged)
+    Ok(x)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn validate_refuses_what_the_iterative_solvers_cannot_run() {
+        assert!(BackwardSettings::default().validate().is_ok());
+        let bad = [
+            BackwardSettings {
+                check_every: 0,
+                ..Default::default()
+            },
+            BackwardSettings {
+                max_rounds: 0,
+                ..Default::default()
+            },
+            BackwardSettings {
+                tol: 0.0,
+                ..Default::default()
+            },
+            BackwardSettings {
+                tol: f64::NAN,
+                ..Default::default()
+            },
+            BackwardSettings {
+                delta: Some(-1.0),
+                ..Default::default()
+            },
+            BackwardSettings {
+                delta: Some(f64::INFINITY),
+                ..Default::default()
+            },
+            BackwardSettings {
+                eps_y: Some(0.0),
+                ..Default::default()
+            },
+        ];
+        for s in bad {
+            assert!(
+                matches!(s.validate(), Err(GameError::Invalid(_))),
+                "accepted {s:?}"
+            );
+        }
+    }
 }
