@@ -379,7 +379,7 @@ pub const FORWARD_HEADER: [&str; 11] = [
 fn forward_max_iters(solver: SolverKind, args: &ForwardArgs) -> usize {
     match solver {
         SolverKind::GradientPlay => args.gradient_play_iters,
-        s => ForwardSettings::for_solver(s).max_iters,
+        s => ForwardSettings::for_solver(s).max_iters(),
     }
 }
 
@@ -463,7 +463,7 @@ fn forward(args: &ForwardArgs) -> Result<()> {
             .iter()
             .map(|&s| (s.name(), forward_max_iters(s, args)))
             .collect(),
-        tol: ForwardSettings::default().tol,
+        tol: ForwardSettings::default().tol(),
         rows: &rows,
         skipped: &skipped,
         total_seconds,

@@ -142,8 +142,8 @@ impl SolutionRecord {
             converged: sol.status.is_converged(),
             iterations: sol.iterations,
             residual: sol.residual,
-            tol: settings.tol,
-            max_iters: settings.max_iters,
+            tol: settings.tol(),
+            max_iters: settings.max_iters(),
             costs: sol.costs.clone(),
             seconds: sol.seconds,
             traffic: TrafficRecord {

@@ -82,13 +82,13 @@ pub fn run(args: &SolveArgs) -> Result<bool> {
     let game = &sc.game;
     let mut settings = ForwardSettings::for_solver(args.solver.into());
     if let Some(n) = args.max_iters {
-        settings.max_iters = n;
+        settings = settings.with_max_iters(n);
     }
     if let Some(t) = args.tol {
-        settings.tol = t;
+        settings = settings.with_tol(t);
     }
     if let Some(w) = args.sweep {
-        settings.sweep = w;
+        settings = settings.with_sweep(w);
     }
     let sol = solve(game, &settings, None).map_err(|e| anyhow!("{origin}: {e}"))?;
 
@@ -125,7 +125,11 @@ pub fn run(args: &SolveArgs) -> Result<bool> {
     println!("{} ({origin}), solver {}", sc.name, sol.solver);
     println!(
         "  status: {} ({} {unit}), ||K||∞ = {:.3e} (tol {:.1e}), {:.3} s",
-        sol.status, sol.iterations, sol.residual, settings.tol, sol.seconds
+        sol.status,
+        sol.iterations,
+        sol.residual,
+        settings.tol(),
+        sol.seconds
     );
     if sol.costs.len() <= 8 {
         let costs: Vec<String> = sol.costs.iter().map(|c| format!("{c:.6}")).collect();
@@ -162,7 +166,7 @@ pub fn run(args: &SolveArgs) -> Result<bool> {
     if !sol.status.is_converged() {
         eprintln!(
             "warning: {origin}: {} did not converge ({}; ||K||∞ = {:.3e} > tol {:.1e}); files written anyway",
-            sol.solver, sol.status, sol.residual, settings.tol
+            sol.solver, sol.status, sol.residual, settings.tol()
         );
     }
     Ok(sol.status.is_converged())

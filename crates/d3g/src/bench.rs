@@ -148,10 +148,7 @@ pub fn forward_solve_within(
     budget: f64,
 ) -> ForwardRow {
     let game = grid_game(model, m, horizon);
-    let settings = ForwardSettings {
-        max_iters,
-        ..ForwardSettings::for_solver(solver)
-    };
+    let settings = ForwardSettings::for_solver(solver).with_max_iters(max_iters);
     let mut samples = Vec::new();
     let mut last = None;
     for _ in 0..repeats.max(1) {

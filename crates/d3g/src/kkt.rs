@@ -1,4 +1,4 @@
-//! The KKT system of the open-loop Nash equilibrium (DESIGN.md §1).
+//! The KKT system of the open-loop Nash equilibrium.
 //!
 //! Robot i's rows are `K_i = ∇_{z_i} H_i` with `H_i = J_i + Σ_t (λ^{t+1})ᵀ(f(x^t, u^t) − x^{t+1})`,
 //! ordered like `z_i = (x^{1..T}, u^{0..T-1}, λ^{1..T})`. Hence `A_ii = ∇²_{z_i} H_i` is

@@ -16,10 +16,7 @@ use d3g::Game;
 use std::time::Instant;
 
 fn tight_forward() -> ForwardSettings {
-    ForwardSettings {
-        tol: 1e-12,
-        ..ForwardSettings::default()
-    }
+    ForwardSettings::default().with_tol(1e-12)
 }
 
 /// Noise-free demonstrations from perturbed initial states, solved to ||K||∞ ≤ 1e-12.

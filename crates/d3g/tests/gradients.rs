@@ -20,10 +20,7 @@ fn all_learnable(mut g: Game) -> Game {
 }
 
 fn tight_forward() -> ForwardSettings {
-    ForwardSettings {
-        tol: 1e-12,
-        ..ForwardSettings::default()
-    }
+    ForwardSettings::default().with_tol(1e-12)
 }
 
 fn demos(g: &Game) -> Vec<Demo> {

@@ -246,12 +246,12 @@ fn check_all_solvers(m: usize, horizon: usize) {
         match kind {
             SolverKind::Newton => {}
             // Jacobi rounds converge linearly; ask for a residual well below the agreement.
-            SolverKind::BestResponse => s.tol = 1e-11,
+            SolverKind::BestResponse => s.best_response.tol = 1e-11,
             // Stops when the reduced gradient is below tol; the error in u is at most
             // ||∇²J⁻¹||·||g|| ≈ (1 / 2w_c)·√(T m_i m)·tol.
             SolverKind::GradientPlay => {
-                s.tol = 1e-11;
-                s.max_iters = 100_000;
+                s.gradient_play.tol = 1e-11;
+                s.gradient_play.max_iters = 100_000;
             }
         }
         let sol = solve(&game, &s, None).expect("valid game");
@@ -297,12 +297,11 @@ fn newton_and_best_response_agree_with_dense_kkt_solve_on_larger_lq_game() {
     let game = lq_game(6, 30, |_| true);
     let reference = dense_reference(&game, &neighbours(&game));
     for kind in [SolverKind::Newton, SolverKind::BestResponse] {
-        let mut s = ForwardSettings::for_solver(kind);
-        s.tol = if kind == SolverKind::Newton {
+        let s = ForwardSettings::for_solver(kind).with_tol(if kind == SolverKind::Newton {
             1e-9
         } else {
             1e-11
-        };
+        });
         let sol = solve(&game, &s, None).unwrap();
         let e = max_diff(&game, &sol, &reference);
         println!(

@@ -410,7 +410,7 @@ fn best_response_solver_agrees_with_newton() {
     let newton = newton_solution(&game);
     assert_eq!(newton.status, Status::Converged);
     let mut s = ForwardSettings::for_solver(SolverKind::BestResponse);
-    s.tol = 1e-10;
+    s.best_response.tol = 1e-10;
     let br = solve(&game, &s, None).unwrap();
     println!(
         "best-response: status {}, {} rounds, residual {:.2e}",
@@ -448,8 +448,8 @@ fn gradient_play_agrees_with_newton_with_a_smaller_step() {
     // so take 0.3 of it.
     let kappa = 0.3 * d3g::forward::estimate_kappa(&game, &d3g::forward::cold_start(&game));
     let mut s = ForwardSettings::for_solver(SolverKind::GradientPlay);
-    s.kappa = Some(kappa);
-    s.max_iters = 20_000;
+    s.gradient_play.kappa = Some(kappa);
+    s.gradient_play.max_iters = 20_000;
     let gp = solve(&game, &s, None).unwrap();
     println!(
         "gradient-play (κ = {kappa:.4}): status {}, {} iterations, residual {:.2e}",

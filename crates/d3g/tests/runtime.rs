@@ -14,10 +14,8 @@ fn best_response_on_threads_equals_sequential_and_counts_messages() {
         None,
     )
     .unwrap();
-    let par_settings = ForwardSettings {
-        execution: Execution::Threads(2),
-        ..ForwardSettings::for_solver(SolverKind::BestResponse)
-    };
+    let par_settings =
+        ForwardSettings::for_solver(SolverKind::BestResponse).with_execution(Execution::Threads(2));
     let par = solve(&game, &par_settings, None).unwrap();
     assert_eq!(seq.status, Status::Converged);
     assert_eq!(
@@ -86,4 +84,58 @@ fn block_jacobi_on_threads_equals_sequential() {
     assert_eq!(rs.traffic, rp.traffic);
     // Path graph of 4: 6 directed edges, one block message per edge per round.
     assert!(rs.traffic.messages >= 6 * rs.rounds as u64);
+}
+
+#[test]
+fn backward_solve_refuses_check_every_zero_instead_of_dividing_by_it() {
+    use d3g::backward::{self, BackwardKind, BackwardSettings, BackwardWorkspace, Side};
+    use d3g::kkt::{Kkt, Order};
+    let game = common::lq_game(3, 6);
+    let sol = solve(&game, &ForwardSettings::default(), None).unwrap();
+    let layout = game.layout();
+    let mut kkt = Kkt::default();
+    kkt.evaluate(&game, &layout, &sol.z, Order::Full);
+    let g: Vec<Vec<f64>> = (0..3).map(|i| vec![1.0; layout.size(i)]).collect();
+    for kind in [BackwardKind::BlockJacobi, BackwardKind::NetworkFlowPlain] {
+        let s = BackwardSettings {
+            check_every: 0,
+            ..BackwardSettings::for_solver(kind)
+        };
+        let r = backward::solve(
+            &game,
+            &kkt,
+            Side::Transposed,
+            g.clone(),
+            1,
+            &s,
+            &mut BackwardWorkspace::default(),
+        );
+        assert!(
+            matches!(r, Err(d3g::error::GameError::Invalid(_))),
+            "{kind}"
+        );
+    }
+}
+
+#[test]
+fn newton_counts_the_traffic_of_its_best_response_warm_up() {
+    // On formation-gap plain Newton stalls from the cold start, so newton runs its
+    // best-response warm-up (from the same start) before polishing.
+    let game = d3g::scenario::builtin("formation-gap")
+        .expect("built-in")
+        .expect("parses")
+        .game;
+    let s = ForwardSettings::for_solver(SolverKind::Newton);
+    let newton = solve(&game, &s, None).unwrap();
+    assert_eq!(newton.status, Status::Converged);
+    let warm_up = ForwardSettings {
+        best_response: s.newton.warm_up.clone(),
+        ..ForwardSettings::for_solver(SolverKind::BestResponse)
+    };
+    let br = solve(&game, &warm_up, None).unwrap();
+    assert!(br.traffic.messages > 0);
+    assert_eq!(newton.traffic, br.traffic);
+    // Where Newton converges directly, nothing is sent.
+    let lq = solve(&common::lq_game(3, 6), &s, None).unwrap();
+    assert_eq!(lq.traffic, Default::default());
 }

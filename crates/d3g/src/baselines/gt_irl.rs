@@ -28,7 +28,7 @@
 use super::{check_inputs, check_thetas};
 use crate::demo::Demo;
 use crate::error::GameError;
-use crate::forward::{self, ForwardSettings, SolverKind, Status};
+use crate::forward::{self, ForwardSettings, Status};
 use crate::game::{Game, Layout};
 use crate::kkt::{state, Kkt, Order};
 use crate::learn::{loss_gradient, LossWeights, Optimizer, OptimizerKind, StopReason};
@@ -151,12 +151,9 @@ impl GtIrlSettings {
 
     fn newton_settings(&self) -> ForwardSettings {
         match self.forward {
-            CentralForward::Newton { tol, max_iters } => ForwardSettings {
-                solver: SolverKind::Newton,
-                tol,
-                max_iters,
-                ..ForwardSettings::default()
-            },
+            CentralForward::Newton { tol, max_iters } => ForwardSettings::default()
+                .with_tol(tol)
+                .with_max_iters(max_iters),
             CentralForward::Gradient(_) => ForwardSettings::default(),
         }
     }

@@ -402,10 +402,8 @@ pub fn measure(method: Method, case: &Case, s: &ScaleSettings) -> Result<ScaleRo
         Method::D3gPaper | Method::D3gFast | Method::D3gNewton => {
             let (forward, backward, mode) = match method {
                 Method::D3gPaper => (
-                    ForwardSettings {
-                        max_iters: s.gradient_iters,
-                        ..ForwardSettings::for_solver(SolverKind::GradientPlay)
-                    },
+                    ForwardSettings::for_solver(SolverKind::GradientPlay)
+                        .with_max_iters(s.gradient_iters),
                     BackwardSettings {
                         max_rounds: s.network_flow_rounds,
                         tol: s.backward_tol,

@@ -5,11 +5,13 @@
 use super::ilqr::LocalIlqr;
 use super::newton::MAX_BACKTRACKS;
 use super::share_states;
-use super::{finish, ForwardSettings, Solution, SolverKind, Status, Sweep};
+use super::{finish, require_at_least_one, require_positive};
+use super::{ForwardSolver, ForwardWorkspace, Solution, SolverKind, Status, Sweep};
+use crate::error::GameError;
 use crate::game::{Game, Layout};
 use crate::kkt::{evaluate_robot, Order, RobotKkt, Scratch};
 use crate::linalg::SparseLu;
-use crate::runtime::{for_each_agent, max_consensus, InProcess, Transport};
+use crate::runtime::{for_each_agent, max_consensus, Execution, InProcess, Transport};
 
 /// One robot's agent state: its factorisation (pattern analysed once) and buffers.
 pub(crate) struct LocalNewton {
@@ -134,11 +136,72 @@ struct Agent {
     previous: Vec<f64>,
 }
 
+/// `best-response`'s settings.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BestResponseSettings {
+    /// Stop when the largest own-row residual `max_i ||K_i||∞ ≤ tol`.
+    pub tol: f64,
+    /// Round limit.
+    pub max_iters: usize,
+    /// Steps (iLQR far from the solution, Newton near it) per robot per round.
+    pub inner_iters: usize,
+    /// Declare divergence when the largest own-row residual exceeds this.
+    pub divergence: f64,
+    /// How the agents run within a round.
+    pub execution: Execution,
+    /// Who responds when within a round.
+    pub sweep: Sweep,
+}
+
+impl Default for BestResponseSettings {
+    fn default() -> Self {
+        BestResponseSettings {
+            tol: 1e-9,
+            max_iters: 2000,
+            inner_iters: 1,
+            divergence: 1e12,
+            execution: Execution::Sequential,
+            sweep: Sweep::Jacobi,
+        }
+    }
+}
+
+impl ForwardSolver for BestResponseSettings {
+    fn kind(&self) -> SolverKind {
+        SolverKind::BestResponse
+    }
+
+    fn validate(&self) -> Result<(), GameError> {
+        require_positive(self.tol, "best-response tol")?;
+        require_at_least_one(self.max_iters, "best-response max_iters")?;
+        require_at_least_one(self.inner_iters, "best-response inner_iters")?;
+        require_positive(self.divergence, "best-response divergence")
+    }
+
+    fn tol(&self) -> f64 {
+        self.tol
+    }
+
+    fn max_iters(&self) -> usize {
+        self.max_iters
+    }
+
+    fn run(
+        &self,
+        game: &Game,
+        layout: &Layout,
+        z: Vec<Vec<f64>>,
+        _ws: &mut ForwardWorkspace,
+    ) -> Solution {
+        solve(game, layout, self, z)
+    }
+}
+
 /// Every robot's `||K_i||∞` with its neighbours' latest states (also kept in the agent).
 fn own_residuals(
     game: &Game,
     layout: &Layout,
-    s: &ForwardSettings,
+    s: &BestResponseSettings,
     agents: &mut [Agent],
 ) -> Vec<f64> {
     for_each_agent(agents, s.execution, |i, a| {
@@ -151,10 +214,18 @@ fn own_residuals(
 /// convergence); above it, iLQR steps on its own cost (robust far from the solution).
 const NEWTON_ZONE: f64 = 1e-2;
 
+/// What every round reads: the game, its layout, the settings and the response phases.
+struct Rounds<'a> {
+    game: &'a Game,
+    layout: &'a Layout,
+    s: &'a BestResponseSettings,
+    phases: Vec<Vec<usize>>,
+}
+
 pub(super) fn solve(
     game: &Game,
     layout: &Layout,
-    s: &ForwardSettings,
+    s: &BestResponseSettings,
     z: Vec<Vec<f64>>,
 ) -> Solution {
     let m = game.robots.len();
@@ -175,9 +246,14 @@ pub(super) fn solve(
             }
         })
         .collect();
-    let phases: Vec<Vec<usize>> = match s.sweep {
-        Sweep::Jacobi => vec![(0..m).collect()],
-        Sweep::Colored => graph_colouring(graph, m),
+    let r = Rounds {
+        game,
+        layout,
+        s,
+        phases: match s.sweep {
+            Sweep::Jacobi => vec![(0..m).collect()],
+            Sweep::Colored => graph_colouring(graph, m),
+        },
     };
     let mut status = Status::MaxIterations;
     let mut rounds = 0;
@@ -202,65 +278,7 @@ pub(super) fn solve(
             break;
         }
         rounds += 1;
-        let mut stop = None;
-        for phase in &phases {
-            // Robots of this phase respond to their neighbours' latest states; the others
-            // keep theirs (Jacobi: one phase with every robot).
-            let failures = for_each_agent(&mut agents, s.execution, |i, a| {
-                a.previous.clone_from(&a.z[i]);
-                if !phase.contains(&i) {
-                    return None;
-                }
-                let failure = (0..s.inner_iters).find_map(|_| {
-                    if a.residual > NEWTON_ZONE && a.ilqr.step(game, layout, i, &mut a.z) {
-                        return None;
-                    }
-                    match a.newton.step(game, layout, i, &mut a.z) {
-                        Err(_) if a.ilqr.step(game, layout, i, &mut a.z) => None,
-                        other => other.err(),
-                    }
-                });
-                if a.z[i].iter().any(|v| !v.is_finite()) {
-                    a.z[i].clone_from(&a.previous);
-                }
-                failure
-            });
-            if failures.contains(&Some(Status::Singular)) {
-                // A robot's own block is singular: report instead of looping.
-                stop = Some(Status::Singular);
-                break;
-            }
-            // Damping: simultaneous responses can collide (a barrier becomes infinite for
-            // some robot). Then every robot moves only halfway back towards its previous
-            // trajectory, agreed by max-consensus, up to 20 times.
-            let mut shared = share_states(&mut transport, layout, graph, &mut agents, |a| &mut a.z);
-            residuals = own_residuals(game, layout, s, &mut agents);
-            for _ in 0..20 {
-                let any_bad = residuals
-                    .iter()
-                    .map(|r| if r.is_finite() { 0.0 } else { 1.0 })
-                    .collect::<Vec<f64>>();
-                if shared.is_err()
-                    || max_consensus(&mut transport, graph, &any_bad).unwrap_or(1.0) == 0.0
-                {
-                    break;
-                }
-                for_each_agent(&mut agents, s.execution, |i, a| {
-                    let prev = std::mem::take(&mut a.previous);
-                    for (v, p) in a.z[i].iter_mut().zip(&prev) {
-                        *v = 0.5 * (*v + p);
-                    }
-                    a.previous = prev;
-                });
-                shared = share_states(&mut transport, layout, graph, &mut agents, |a| &mut a.z);
-                residuals = own_residuals(game, layout, s, &mut agents);
-            }
-            if let Err(st) = shared {
-                stop = Some(st);
-                break;
-            }
-        }
-        if let Some(st) = stop {
+        if let Err(st) = r.round(&mut agents, &mut transport, &mut residuals) {
             status = st;
             break;
         }
@@ -280,6 +298,94 @@ pub(super) fn solve(
         traffic,
         z,
     )
+}
+
+impl Rounds<'_> {
+    /// One round: phase by phase, the phase's robots respond and everyone shares states;
+    /// leaves the own-row residuals in `residuals`. `Err` stops with that status.
+    fn round(
+        &self,
+        agents: &mut [Agent],
+        transport: &mut InProcess,
+        residuals: &mut Vec<f64>,
+    ) -> Result<(), Status> {
+        let (game, layout, s) = (self.game, self.layout, self.s);
+        for phase in &self.phases {
+            // Robots of this phase respond to their neighbours' latest states; the others
+            // keep theirs (Jacobi: one phase with every robot).
+            let failures = for_each_agent(agents, s.execution, |i, a| {
+                a.previous.clone_from(&a.z[i]);
+                if !phase.contains(&i) {
+                    return None;
+                }
+                respond(game, layout, s, i, a)
+            });
+            if failures.contains(&Some(Status::Singular)) {
+                // A robot's own block is singular: report instead of looping.
+                return Err(Status::Singular);
+            }
+            *residuals = self.share_damped(agents, transport)?;
+        }
+        Ok(())
+    }
+
+    /// Shares the new states. Simultaneous responses can collide (a barrier becomes
+    /// infinite for some robot); then every robot moves only halfway back towards its
+    /// previous trajectory, agreed by max-consensus, up to 20 times. Returns the own-row
+    /// residuals.
+    fn share_damped(
+        &self,
+        agents: &mut [Agent],
+        transport: &mut InProcess,
+    ) -> Result<Vec<f64>, Status> {
+        let (game, layout, s) = (self.game, self.layout, self.s);
+        let graph = &game.graph;
+        let mut shared = share_states(transport, layout, graph, agents, |a| &mut a.z);
+        let mut residuals = own_residuals(game, layout, s, agents);
+        for _ in 0..20 {
+            let any_bad = residuals
+                .iter()
+                .map(|r| if r.is_finite() { 0.0 } else { 1.0 })
+                .collect::<Vec<f64>>();
+            if shared.is_err() || max_consensus(transport, graph, &any_bad).unwrap_or(1.0) == 0.0 {
+                break;
+            }
+            for_each_agent(agents, s.execution, |i, a| {
+                let prev = std::mem::take(&mut a.previous);
+                for (v, p) in a.z[i].iter_mut().zip(&prev) {
+                    *v = 0.5 * (*v + p);
+                }
+                a.previous = prev;
+            });
+            shared = share_states(transport, layout, graph, agents, |a| &mut a.z);
+            residuals = own_residuals(game, layout, s, agents);
+        }
+        shared.map(|()| residuals)
+    }
+}
+
+/// Robot i's response: `inner_iters` steps, iLQR far from the solution (or when Newton
+/// fails), Newton near it; a non-finite result is undone. Returns the failure, if any.
+fn respond(
+    game: &Game,
+    layout: &Layout,
+    s: &BestResponseSettings,
+    i: usize,
+    a: &mut Agent,
+) -> Option<Status> {
+    let failure = (0..s.inner_iters).find_map(|_| {
+        if a.residual > NEWTON_ZONE && a.ilqr.step(game, layout, i, &mut a.z) {
+            return None;
+        }
+        match a.newton.step(game, layout, i, &mut a.z) {
+            Err(_) if a.ilqr.step(game, layout, i, &mut a.z) => None,
+            other => other.err(),
+        }
+    });
+    if a.z[i].iter().any(|v| !v.is_finite()) {
+        a.z[i].clone_from(&a.previous);
+    }
+    failure
 }
 
 /// Greedy colouring in index order: robots of one colour are pairwise non-adjacent, so

@@ -4,11 +4,84 @@
 //! (a max-consensus over the graph).
 
 use super::share_states;
-use super::{finish, rollout, ForwardSettings, Solution, SolverKind, Status};
+use super::{finish, require_at_least_one, require_positive, rollout};
+use super::{ForwardSolver, ForwardWorkspace, Solution, SolverKind, Status};
+use crate::error::GameError;
 use crate::game::{Game, Layout};
 use crate::kkt::{evaluate_robot, state, Order, RobotKkt, Scratch};
-use crate::runtime::{for_each_agent, max_consensus, InProcess, Transport};
+use crate::runtime::{for_each_agent, max_consensus, Execution, InProcess, Transport};
 use crate::scalar::jacobian;
+
+/// `gradient-play`'s settings.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GradientPlaySettings {
+    /// With `eps_u = None`: stop when the reduced gradient is at most `tol`.
+    pub tol: f64,
+    /// Iteration limit.
+    pub max_iters: usize,
+    /// Step κ; `None` picks `1 / (1.2 ρ)` with ρ the power-iteration estimate of the
+    /// largest curvature of the reduced game at the start.
+    pub kappa: Option<f64>,
+    /// The paper's stopping rule `max |u^{τ+1} − u^τ| < eps_u`; `None` uses `κ·tol`, i.e.
+    /// stops when the reduced gradient is below `tol`.
+    pub eps_u: Option<f64>,
+    /// Declare divergence when the reduced gradient exceeds this.
+    pub divergence: f64,
+    /// How the agents run within a round.
+    pub execution: Execution,
+}
+
+impl Default for GradientPlaySettings {
+    fn default() -> Self {
+        GradientPlaySettings {
+            tol: 1e-9,
+            max_iters: 200_000,
+            kappa: None,
+            eps_u: None,
+            divergence: 1e12,
+            execution: Execution::Sequential,
+        }
+    }
+}
+
+impl ForwardSolver for GradientPlaySettings {
+    fn kind(&self) -> SolverKind {
+        SolverKind::GradientPlay
+    }
+
+    fn validate(&self) -> Result<(), GameError> {
+        require_positive(self.tol, "gradient-play tol")?;
+        require_at_least_one(self.max_iters, "gradient-play max_iters")?;
+        require_positive(self.divergence, "gradient-play divergence")?;
+        if self.kappa.is_some_and(|k| !(k.is_finite() && k > 0.0)) {
+            return Err(GameError::Invalid(
+                "gradient-play kappa must be positive and finite".into(),
+            ));
+        }
+        if let Some(e) = self.eps_u {
+            require_positive(e, "gradient-play eps_u")?;
+        }
+        Ok(())
+    }
+
+    fn tol(&self) -> f64 {
+        self.tol
+    }
+
+    fn max_iters(&self) -> usize {
+        self.max_iters
+    }
+
+    fn run(
+        &self,
+        game: &Game,
+        layout: &Layout,
+        z: Vec<Vec<f64>>,
+        _ws: &mut ForwardWorkspace,
+    ) -> Solution {
+        solve(game, layout, self, z)
+    }
+}
 
 /// One robot's reduced-gradient computation with its buffers.
 #[derive(Default)]
@@ -164,7 +237,7 @@ struct PlayAgent {
 pub(super) fn solve(
     game: &Game,
     layout: &Layout,
-    s: &ForwardSettings,
+    s: &GradientPlaySettings,
     z: Vec<Vec<f64>>,
 ) -> Solution {
     let m = game.robots.len();

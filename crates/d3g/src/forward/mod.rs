@@ -1,14 +1,17 @@
 //! Forward Nash solvers: given a game and its parameters, the open-loop Nash equilibrium.
 //!
-//! All solvers share [`ForwardSettings`] and return a [`Solution`] whose [`Status`] says
-//! whether they converged; numerical failure is a status, never a silent NaN.
+//! Each solver implements [`ForwardSolver`] on its own settings struct; [`ForwardSettings`]
+//! selects one. All return a [`Solution`] whose [`Status`] says whether they converged;
+//! numerical failure is a status, never a silent NaN.
 
 mod best_response;
 mod gradient_play;
 mod ilqr;
 mod newton;
 
-pub use gradient_play::estimate_kappa;
+pub use best_response::BestResponseSettings;
+pub use gradient_play::{estimate_kappa, GradientPlaySettings};
+pub use newton::NewtonSettings;
 
 use crate::error::GameError;
 use crate::game::{Game, Layout};
@@ -19,7 +22,7 @@ use std::fmt;
 use std::str::FromStr;
 use std::time::Instant;
 
-/// Which forward solver (names as in DESIGN.md §2).
+/// Which forward solver (the names are the CLI's).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum SolverKind {
     /// Paper Algorithm 3: distributed projected-free gradient play on the reduced costs.
@@ -71,29 +74,41 @@ impl FromStr for SolverKind {
     }
 }
 
-/// Settings shared by the forward solvers.
+/// Settings of a forward solve: which solver runs (`solver`, the one selecting setting)
+/// and every solver's own settings, of which only the selected one's are read.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ForwardSettings {
-    /// Which solver.
+    /// Which solver runs.
     pub solver: SolverKind,
-    /// Stop when `||K||∞ ≤ tol` (newton, best-response).
-    pub tol: f64,
-    /// Iteration (newton) or round (distributed) limit.
-    pub max_iters: usize,
-    /// `best-response`: Newton steps per robot per round.
-    pub inner_iters: usize,
-    /// `gradient-play`: step κ; `None` picks `1 / (1.2 ρ)` with ρ the power-iteration
-    /// estimate of the largest curvature of the reduced game at the start.
-    pub kappa: Option<f64>,
-    /// `gradient-play`: the paper's stopping rule `max |u^{τ+1} − u^τ| < eps_u`; `None`
-    /// uses `κ·tol`, i.e. stops when the reduced gradient is below `tol`.
-    pub eps_u: Option<f64>,
-    /// Declare divergence when `||K||∞` exceeds this.
-    pub divergence: f64,
-    /// How the distributed solvers run their agents within a round.
-    pub execution: Execution,
-    /// `best-response`: who responds when within a round.
-    pub sweep: Sweep,
+    /// `newton`'s settings.
+    pub newton: NewtonSettings,
+    /// `best-response`'s settings.
+    pub best_response: BestResponseSettings,
+    /// `gradient-play`'s settings.
+    pub gradient_play: GradientPlaySettings,
+}
+
+/// A forward solver: its settings struct runs it. [`solve`] and [`solve_with`] check the
+/// game, the warm start and Assumption 1, then call the selected solver's [`run`].
+///
+/// [`run`]: ForwardSolver::run
+pub trait ForwardSolver {
+    /// Which solver these settings run.
+    fn kind(&self) -> SolverKind;
+    /// Refuses settings the solver cannot run with.
+    fn validate(&self) -> Result<(), GameError>;
+    /// Its stopping tolerance.
+    fn tol(&self) -> f64;
+    /// Its iteration (newton) or round (distributed solvers) limit.
+    fn max_iters(&self) -> usize;
+    /// Solves from the unknowns `z` (shape already checked), reusing `ws`.
+    fn run(
+        &self,
+        game: &Game,
+        layout: &Layout,
+        z: Vec<Vec<f64>>,
+        ws: &mut ForwardWorkspace,
+    ) -> Solution;
 }
 
 /// Order of the responses within a `best-response` round.
@@ -122,17 +137,15 @@ impl FromStr for Sweep {
 }
 
 impl Default for ForwardSettings {
+    /// Newton with a limit of 100 iterations (the learner's warm-started solves), the
+    /// other solvers at their defaults.
     fn default() -> Self {
         ForwardSettings {
-            solver: SolverKind::Newton,
-            tol: 1e-9,
-            max_iters: 100,
-            inner_iters: 1,
-            kappa: None,
-            eps_u: None,
-            divergence: 1e12,
-            execution: Execution::Sequential,
-            sweep: Sweep::Jacobi,
+            newton: NewtonSettings {
+                max_iters: 100,
+                ..Default::default()
+            },
+            ..ForwardSettings::for_solver(SolverKind::Newton)
         }
     }
 }
@@ -140,32 +153,89 @@ impl Default for ForwardSettings {
 impl ForwardSettings {
     /// Defaults for one solver (iteration limits sized for it).
     pub fn for_solver(solver: SolverKind) -> Self {
-        let max_iters = match solver {
-            SolverKind::Newton => 300,
-            SolverKind::BestResponse => 2000,
-            SolverKind::GradientPlay => 200_000,
-        };
         ForwardSettings {
             solver,
-            max_iters,
-            ..Default::default()
+            newton: NewtonSettings::default(),
+            best_response: BestResponseSettings::default(),
+            gradient_play: GradientPlaySettings::default(),
         }
     }
 
-    /// Refuses settings no solver can use.
+    /// The selected solver's settings.
+    pub fn active(&self) -> &dyn ForwardSolver {
+        match self.solver {
+            SolverKind::Newton => &self.newton,
+            SolverKind::BestResponse => &self.best_response,
+            SolverKind::GradientPlay => &self.gradient_play,
+        }
+    }
+
+    /// Refuses settings the selected solver cannot run with.
     pub fn validate(&self) -> Result<(), GameError> {
-        let bad = |m: &str| Err(GameError::Invalid(m.to_string()));
-        if self.tol.is_nan() || self.tol <= 0.0 {
-            return bad("forward tol must be positive");
+        self.active().validate()
+    }
+
+    /// The selected solver's tolerance.
+    pub fn tol(&self) -> f64 {
+        self.active().tol()
+    }
+
+    /// The selected solver's iteration or round limit.
+    pub fn max_iters(&self) -> usize {
+        self.active().max_iters()
+    }
+
+    /// Sets the selected solver's tolerance.
+    pub fn with_tol(mut self, tol: f64) -> Self {
+        match self.solver {
+            SolverKind::Newton => self.newton.tol = tol,
+            SolverKind::BestResponse => self.best_response.tol = tol,
+            SolverKind::GradientPlay => self.gradient_play.tol = tol,
         }
-        if self.max_iters == 0 || self.inner_iters == 0 {
-            return bad("forward max_iters and inner_iters must be at least 1");
+        self
+    }
+
+    /// Sets the selected solver's iteration or round limit.
+    pub fn with_max_iters(mut self, max_iters: usize) -> Self {
+        match self.solver {
+            SolverKind::Newton => self.newton.max_iters = max_iters,
+            SolverKind::BestResponse => self.best_response.max_iters = max_iters,
+            SolverKind::GradientPlay => self.gradient_play.max_iters = max_iters,
         }
-        if let Some(k) = self.kappa {
-            if !(k.is_finite() && k > 0.0) {
-                return bad("gradient-play kappa must be positive and finite");
-            }
-        }
+        self
+    }
+
+    /// Sets the sweep of every best-response run: the solver's and newton's warm-up.
+    pub fn with_sweep(mut self, sweep: Sweep) -> Self {
+        self.best_response.sweep = sweep;
+        self.newton.warm_up.sweep = sweep;
+        self
+    }
+
+    /// Sets how every distributed run executes its agents (best-response, newton's
+    /// best-response warm-up, gradient-play).
+    pub fn with_execution(mut self, execution: Execution) -> Self {
+        self.best_response.execution = execution;
+        self.newton.warm_up.execution = execution;
+        self.gradient_play.execution = execution;
+        self
+    }
+}
+
+/// `Err(Invalid(what))` unless `v` is positive (NaN is not).
+pub(crate) fn require_positive(v: f64, what: &str) -> Result<(), GameError> {
+    if v > 0.0 && !v.is_nan() {
+        Ok(())
+    } else {
+        Err(GameError::Invalid(format!("{what} must be positive")))
+    }
+}
+
+/// `Err(Invalid(what))` if `n` is zero.
+pub(crate) fn require_at_least_one(n: usize, what: &str) -> Result<(), GameError> {
+    if n == 0 {
+        Err(GameError::Invalid(format!("{what} must be at least 1")))
+    } else {
         Ok(())
     }
 }
@@ -391,11 +461,7 @@ pub fn solve_with(
         ws.convexity_checked = true;
     }
     let start = Instant::now();
-    let mut sol = match settings.solver {
-        SolverKind::Newton => newton::solve(game, &layout, settings, z, &mut ws.lu),
-        SolverKind::BestResponse => best_response::solve(game, &layout, settings, z),
-        SolverKind::GradientPlay => gradient_play::solve(game, &layout, settings, z),
-    };
+    let mut sol = settings.active().run(game, &layout, z, ws);
     sol.seconds = start.elapsed().as_secs_f64();
     Ok(sol)
 }
@@ -463,4 +529,126 @@ pub(crate) fn share_states<A>(
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn refused(s: &dyn ForwardSolver) -> bool {
+        matches!(s.validate(), Err(GameError::Invalid(_)))
+    }
+
+    #[test]
+    fn defaults_are_valid() {
+        for kind in SolverKind::ALL {
+            let s = ForwardSettings::for_solver(kind);
+            assert!(s.validate().is_ok(), "{kind}");
+            assert_eq!(s.active().kind(), kind);
+        }
+        assert!(ForwardSettings::default().validate().is_ok());
+    }
+
+    #[test]
+    fn newton_refuses_its_bad_values() {
+        let d = NewtonSettings::default();
+        for s in [
+            NewtonSettings {
+                tol: 0.0,
+                ..d.clone()
+            },
+            NewtonSettings {
+                tol: f64::NAN,
+                ..d.clone()
+            },
+            NewtonSettings {
+                max_iters: 0,
+                ..d.clone()
+            },
+            NewtonSettings {
+                divergence: -1.0,
+                ..d.clone()
+            },
+            NewtonSettings {
+                warm_up: BestResponseSettings {
+                    max_iters: 0,
+                    ..d.warm_up.clone()
+                },
+                ..d.clone()
+            },
+        ] {
+            assert!(refused(&s), "accepted {s:?}");
+        }
+    }
+
+    #[test]
+    fn best_response_refuses_its_bad_values() {
+        let d = BestResponseSettings::default();
+        for s in [
+            BestResponseSettings {
+                tol: -1e-9,
+                ..d.clone()
+            },
+            BestResponseSettings {
+                max_iters: 0,
+                ..d.clone()
+            },
+            BestResponseSettings {
+                inner_iters: 0,
+                ..d.clone()
+            },
+            BestResponseSettings {
+                divergence: f64::NAN,
+                ..d.clone()
+            },
+        ] {
+            assert!(refused(&s), "accepted {s:?}");
+        }
+    }
+
+    #[test]
+    fn gradient_play_refuses_its_bad_values() {
+        let d = GradientPlaySettings::default();
+        for s in [
+            GradientPlaySettings {
+                tol: 0.0,
+                ..d.clone()
+            },
+            GradientPlaySettings {
+                max_iters: 0,
+                ..d.clone()
+            },
+            GradientPlaySettings {
+                kappa: Some(0.0),
+                ..d.clone()
+            },
+            GradientPlaySettings {
+                kappa: Some(f64::INFINITY),
+                ..d.clone()
+            },
+            GradientPlaySettings {
+                eps_u: Some(-1.0),
+                ..d.clone()
+            },
+            GradientPlaySettings {
+                divergence: 0.0,
+                ..d.clone()
+            },
+        ] {
+            assert!(refused(&s), "accepted {s:?}");
+        }
+    }
+
+    #[test]
+    fn only_the_selected_solver_is_validated_and_set() {
+        let mut s = ForwardSettings::for_solver(SolverKind::Newton);
+        s.gradient_play.max_iters = 0;
+        assert!(s.validate().is_ok());
+        let s = s.with_tol(1e-6).with_max_iters(7);
+        assert_eq!((s.tol(), s.max_iters()), (1e-6, 7));
+        assert_eq!(s.best_response.tol, BestResponseSettings::default().tol);
+        let s = s.with_sweep(Sweep::Colored);
+        assert_eq!(s.newton.warm_up.sweep, Sweep::Colored);
+        assert_eq!(s.best_response.sweep, Sweep::Colored);
+    }
 }

@@ -1,7 +1,9 @@
 //! `newton`: Newton's method on the joint KKT system, sparse LU with the symbolic
 //! factorisation reused, backtracking line search on ||K||₂.
 
-use super::{finish, ForwardSettings, Solution, SolverKind, Status};
+use super::{finish, require_at_least_one, require_positive, BestResponseSettings};
+use super::{ForwardSolver, ForwardWorkspace, Solution, SolverKind, Status};
+use crate::error::GameError;
 use crate::game::{Game, Layout};
 use crate::kkt::{regularise, Kkt, Order};
 use crate::linalg::SparseLu;
@@ -11,61 +13,96 @@ use crate::runtime::Traffic;
 /// `||K(z + αΔz)||² ≤ (1 − 1e-4·α)·||K(z)||²`.
 pub(crate) const MAX_BACKTRACKS: usize = 30;
 
-pub(super) fn solve(
+/// `newton`'s settings.
+#[derive(Debug, Clone, PartialEq)]
+pub struct NewtonSettings {
+    /// Stop when `||K||∞ ≤ tol`.
+    pub tol: f64,
+    /// Newton iteration limit (all phases together).
+    pub max_iters: usize,
+    /// Declare divergence when `||K||∞` exceeds this.
+    pub divergence: f64,
+    /// The best-response run from the start when plain Newton stalls (its converged point
+    /// is then polished by Newton); its traffic is counted in the solution's.
+    pub warm_up: BestResponseSettings,
+}
+
+impl Default for NewtonSettings {
+    fn default() -> Self {
+        NewtonSettings {
+            tol: 1e-9,
+            max_iters: 300,
+            divergence: 1e12,
+            warm_up: BestResponseSettings {
+                tol: 1e-6,
+                max_iters: 300,
+                ..Default::default()
+            },
+        }
+    }
+}
+
+impl ForwardSolver for NewtonSettings {
+    fn kind(&self) -> SolverKind {
+        SolverKind::Newton
+    }
+
+    fn validate(&self) -> Result<(), GameError> {
+        require_positive(self.tol, "newton tol")?;
+        require_at_least_one(self.max_iters, "newton max_iters")?;
+        require_positive(self.divergence, "newton divergence")?;
+        self.warm_up.validate()
+    }
+
+    fn tol(&self) -> f64 {
+        self.tol
+    }
+
+    fn max_iters(&self) -> usize {
+        self.max_iters
+    }
+
+    fn run(
+        &self,
+        game: &Game,
+        layout: &Layout,
+        z: Vec<Vec<f64>>,
+        ws: &mut ForwardWorkspace,
+    ) -> Solution {
+        solve(game, layout, self, z, &mut ws.lu)
+    }
+}
+
+/// The symbolic LU of the joint pattern: `(size, entries, LU)` of the last solve.
+type LuCache = Option<(usize, usize, SparseLu)>;
+
+fn solve(
     game: &Game,
     layout: &Layout,
-    s: &ForwardSettings,
+    s: &NewtonSettings,
     z: Vec<Vec<f64>>,
-    cache: &mut Option<(usize, usize, SparseLu)>,
+    cache: &mut LuCache,
 ) -> Solution {
     let start = z.clone();
-    let mut kkt = Kkt::default();
-    kkt.evaluate(game, layout, &z, Order::Jacobian);
-    // Reuse the symbolic analysis when the pattern (size and entry count) is the same.
-    let nnz: usize = kkt
-        .robots
-        .iter()
-        .map(|r| r.a_own.len() + r.a_nbr.iter().map(|t| t.len()).sum::<usize>())
-        .sum();
-    let lu = match cache.take() {
-        Some((n, e, lu)) if n == layout.total && e == nnz => Ok(lu),
-        _ => {
-            let (rows, cols) = kkt.pattern(game, layout);
-            SparseLu::new(layout.total, &rows, &cols)
-        }
-    };
-    let lu = match lu {
-        Ok(lu) => lu,
-        Err(_) => {
-            return finish(
-                game,
-                layout,
-                SolverKind::Newton,
-                Status::Singular,
-                0,
-                Traffic::default(),
-                z,
-            )
-        }
-    };
-    let mut w = Work {
-        kkt,
-        trial: Kkt::default(),
-        lu,
-        vals: Vec::new(),
-        iters: 0,
+    let Some((mut w, nnz)) = Work::new(game, layout, &z, cache) else {
+        return finish(
+            game,
+            layout,
+            SolverKind::Newton,
+            Status::Singular,
+            0,
+            Traffic::default(),
+            z,
+        );
     };
     // Phase 1: plain Newton with a line search on ||K||.
     let (mut z, mut status) = w.newton(game, layout, z, None, s.tol, s.max_iters, s.divergence);
+    let mut traffic = Traffic::default();
     // Phase 2 (if stalled): best-response rounds from the start (each robot improves its
     // own cost by iLQR, or Newton on its own rows near the solution), then Newton to polish.
     if status == Status::Stalled {
-        let br_settings = ForwardSettings {
-            max_iters: 300,
-            tol: 1e-6,
-            ..s.clone()
-        };
-        let br = super::best_response::solve(game, layout, &br_settings, start.clone());
+        let br = super::best_response::solve(game, layout, &s.warm_up, start);
+        traffic.add(&br.traffic);
         if br.status == Status::Converged {
             let (next, st) = w.newton(game, layout, br.z, None, s.tol, s.max_iters, s.divergence);
             if st == Status::Converged {
@@ -74,64 +111,16 @@ pub(super) fn solve(
             }
         }
     }
-    // Phase 3 (if still stalled): proximal-point continuation. Each outer step solves
-    // K(z) + ρP(z − z̄) = 0 from the anchor z̄ (P = 1 on x and u rows, 0 on λ rows), whose
-    // merit ||K_ρ|| may let ||K|| rise on the way out of a stationary point of ||K||²;
-    // ρ shrinks geometrically after each solved subproblem and the last phase is plain
-    // Newton again (ρ = 0), so the final point solves K = 0 itself.
-    let mut rho: f64 = 1.0;
-    let prox_budget = s.max_iters;
-    while status == Status::Stalled && w.iters < prox_budget {
-        let anchor = z.clone();
-        let budget = (prox_budget - w.iters).min(20);
-        let (next, st) = w.newton(
-            game,
-            layout,
-            z,
-            Some((&anchor, rho)),
-            1e-6,
-            budget,
-            s.divergence,
-        );
-        z = next;
-        match st {
-            Status::Converged => {
-                rho *= 0.3;
-                // Try to finish with plain Newton from here.
-                let budget = (prox_budget.saturating_sub(w.iters)).clamp(1, 15);
-                let (next, st) =
-                    w.newton(game, layout, z.clone(), None, s.tol, budget, s.divergence);
-                if st == Status::Converged {
-                    z = next;
-                    status = st;
-                } else if w.kkt.residual_inf() < 1e-2 {
-                    z = next;
-                }
-            }
-            Status::Singular | Status::Diverged => {
-                status = st;
-                break;
-            }
-            _ => rho *= 3.0,
-        }
-        if rho > 1e6 {
-            break;
-        }
+    // Phase 3 (if still stalled): proximal-point continuation.
+    if status == Status::Stalled {
+        (z, status) = w.proximal(game, layout, s, z);
     }
     if status == Status::Stalled && w.iters >= s.max_iters {
         status = Status::MaxIterations;
     }
     let iters = w.iters;
     *cache = Some((layout.total, nnz, w.lu));
-    finish(
-        game,
-        layout,
-        SolverKind::Newton,
-        status,
-        iters,
-        Traffic::default(),
-        z,
-    )
+    finish(game, layout, SolverKind::Newton, status, iters, traffic, z)
 }
 
 struct Work {
@@ -143,6 +132,87 @@ struct Work {
 }
 
 impl Work {
+    /// Evaluates the Jacobian at `z` and reuses the cached symbolic LU when the pattern
+    /// (size and entry count) is the same. Returns the work and the entry count; `None`
+    /// if the pattern cannot be analysed.
+    fn new(
+        game: &Game,
+        layout: &Layout,
+        z: &[Vec<f64>],
+        cache: &mut LuCache,
+    ) -> Option<(Work, usize)> {
+        let mut kkt = Kkt::default();
+        kkt.evaluate(game, layout, z, Order::Jacobian);
+        let nnz: usize = kkt
+            .robots
+            .iter()
+            .map(|r| r.a_own.len() + r.a_nbr.iter().map(|t| t.len()).sum::<usize>())
+            .sum();
+        let lu = match cache.take() {
+            Some((n, e, lu)) if n == layout.total && e == nnz => lu,
+            _ => {
+                let (rows, cols) = kkt.pattern(game, layout);
+                SparseLu::new(layout.total, &rows, &cols).ok()?
+            }
+        };
+        let work = Work {
+            kkt,
+            trial: Kkt::default(),
+            lu,
+            vals: Vec::new(),
+            iters: 0,
+        };
+        Some((work, nnz))
+    }
+
+    /// Proximal-point continuation from a stalled `z`. Each outer step solves
+    /// `K(z) + ρP(z − z̄) = 0` from the anchor `z̄` (P = 1 on x and u rows, 0 on λ rows),
+    /// whose merit `||K_ρ||` may let `||K||` rise on the way out of a stationary point of
+    /// `||K||²`; ρ shrinks geometrically after each solved subproblem and the last phase is
+    /// plain Newton again (ρ = 0), so the final point solves `K = 0` itself.
+    fn proximal(
+        &mut self,
+        game: &Game,
+        layout: &Layout,
+        s: &NewtonSettings,
+        mut z: Vec<Vec<f64>>,
+    ) -> (Vec<Vec<f64>>, Status) {
+        let mut status = Status::Stalled;
+        let mut rho: f64 = 1.0;
+        let budget_total = s.max_iters;
+        while status == Status::Stalled && self.iters < budget_total {
+            let anchor = z.clone();
+            let budget = (budget_total - self.iters).min(20);
+            let prox = Some((anchor.as_slice(), rho));
+            let (next, st) = self.newton(game, layout, z, prox, 1e-6, budget, s.divergence);
+            z = next;
+            match st {
+                Status::Converged => {
+                    rho *= 0.3;
+                    // Try to finish with plain Newton from here.
+                    let budget = (budget_total.saturating_sub(self.iters)).clamp(1, 15);
+                    let (next, st) =
+                        self.newton(game, layout, z.clone(), None, s.tol, budget, s.divergence);
+                    if st == Status::Converged {
+                        z = next;
+                        status = st;
+                    } else if self.kkt.residual_inf() < 1e-2 {
+                        z = next;
+                    }
+                }
+                Status::Singular | Status::Diverged => {
+                    status = st;
+                    break;
+                }
+                _ => rho *= 3.0,
+            }
+            if rho > 1e6 {
+                break;
+            }
+        }
+        (z, status)
+    }
+
     /// Newton on `K(z) + ρP(z − z̄) = 0` (`prox = Some((z̄, ρ))`) or `K(z) = 0`, line search on
     /// the norm of that residual. Leaves `self.kkt` evaluated (`Full`) at the returned point.
     #[allow(clippy::too_many_arguments)]

@@ -2,8 +2,8 @@
 //! the learn.json record.
 
 use super::report::{
-    param_records, stop_name, DemoSource, LearnRecord, LossRecord, SettingsRecord,
-    StatusRecord, TimingRecord,
+    param_records, stop_name, DemoSource, LearnRecord, LossRecord, SettingsRecord, StatusRecord,
+    TimingRecord,
 };
 use super::strategy::{fit_solutions, Fit};
 use super::PipelineError;

@@ -74,10 +74,8 @@ impl LearnOptions {
     pub fn settings(&self, sc: &Scenario) -> LearnSettings {
         let l = &sc.learning;
         LearnSettings {
-            forward: ForwardSettings {
-                sweep: l.sweep,
-                ..ForwardSettings::for_solver(self.solver.unwrap_or(l.solver))
-            },
+            forward: ForwardSettings::for_solver(self.solver.unwrap_or(l.solver))
+                .with_sweep(l.sweep),
             backward: BackwardSettings::for_solver(self.backward),
             mode: self.grad.unwrap_or(l.grad),
             optimizer: self.optimizer.unwrap_or(l.optimizer),
@@ -92,8 +90,5 @@ impl LearnOptions {
 
 /// Forward settings of the scenario's cold solves (demonstrations, generalisation).
 pub fn cold_settings(sc: &Scenario) -> ForwardSettings {
-    ForwardSettings {
-        sweep: sc.learning.sweep,
-        ..ForwardSettings::for_solver(sc.learning.cold_solver)
-    }
+    ForwardSettings::for_solver(sc.learning.cold_solver).with_sweep(sc.learning.sweep)
 }

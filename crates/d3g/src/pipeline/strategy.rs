@@ -11,10 +11,7 @@ use crate::Game;
 /// order); if it does not converge and is not newton, newton polishes from where it
 /// stopped, and the better of the two is returned.
 pub fn cold_solve(game: &Game, solver: SolverKind, sweep: Sweep) -> Result<Solution, GameError> {
-    let settings = ForwardSettings {
-        sweep,
-        ..ForwardSettings::for_solver(solver)
-    };
+    let settings = ForwardSettings::for_solver(solver).with_sweep(sweep);
     let sol = forward::solve(game, &settings, None)?;
     if sol.status.is_converged() || solver == SolverKind::Newton {
         return Ok(sol);
