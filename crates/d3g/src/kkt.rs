@@ -6,7 +6,7 @@
 //! `C_i = ∂K_i/∂θ_i`. Robot i evaluates its blocks from its own and its neighbours' data only.
 
 use crate::cost::{Agent, Coupling, DynTerm, TermContext};
-use crate::game::{Game, Layout, Robot};
+use crate::game::{Game, Layout, Robot, TermInstance};
 use crate::model::{DynModel, Kinematics};
 use crate::scalar::{
     gradient, jacobian, second_derivatives_cols, Dual64, HyperDual64, LocalDerivatives, Scalar,
@@ -348,33 +348,32 @@ pub fn evaluate_robot(
 ) {
     let robot = &game.robots[i];
     let nbrs = game.graph.neighbours(i);
-    let (n, m, tt) = (layout.n[i], layout.m[i], game.horizon);
-    let size = layout.size(i);
-    let r = robot.params.len();
     let theta = robot.theta();
-    let zi = &z[i];
-    out.residual.clear();
-    out.residual.resize(size, 0.0);
-    out.cost = 0.0;
-    out.n_params = r;
-    out.a_own.clear();
-    out.a_nbr.resize_with(nbrs.len(), Triplets::default);
-    out.a_nbr.iter_mut().for_each(Triplets::clear);
-    out.c.clear();
-    if order == Order::Full {
-        out.c.resize(size * r, 0.0);
-    }
-    if order != Order::Residual {
-        // The whole diagonal is in the pattern (first `size` entries), so that solvers can
-        // regularise `A_ii + μ·D` without changing the symbolic factorisation.
-        for k in 0..size {
-            out.a_own.push(k, k, 0.0);
+    let ev = Eval {
+        game,
+        layout,
+        i,
+        robot,
+        z,
+        order,
+        theta: &theta,
+        size: layout.size(i),
+    };
+    ev.reset(nbrs.len(), out);
+    let groups = neighbour_groups(robot, nbrs);
+    for t in 0..=game.horizon {
+        ev.cost_terms(t, &groups, scratch, out);
+        if t == game.horizon {
+            break;
         }
+        ev.dynamics(t, scratch, out);
     }
+}
 
-    // Per term, the neighbour lists `(slot in nbrs, robot)` its evaluations see (the same at
-    // every step): none, each neighbour in turn, or all at once.
-    let groups: Vec<Vec<Vec<(usize, usize)>>> = robot
+/// Per term, the neighbour lists `(slot in nbrs, robot)` its evaluations see (the same at
+/// every step): none, each neighbour in turn, or all at once.
+fn neighbour_groups(robot: &Robot, nbrs: &[usize]) -> Vec<Vec<Vec<(usize, usize)>>> {
+    robot
         .terms
         .iter()
         .map(|term| match term.term.coupling() {
@@ -382,168 +381,175 @@ pub fn evaluate_robot(
             Coupling::Neighbours => nbrs.iter().copied().enumerate().map(|p| vec![p]).collect(),
             Coupling::Group => vec![nbrs.iter().copied().enumerate().collect()],
         })
-        .collect();
-    for t in 0..=tt {
-        let terminal = t == tt;
-        let xi = state(game, layout, i, zi, t);
-        let ui: &[f64] = if terminal {
+        .collect()
+}
+
+/// One robot's evaluation: what every step reads.
+struct Eval<'a> {
+    game: &'a Game,
+    layout: &'a Layout,
+    i: usize,
+    robot: &'a Robot,
+    z: &'a [Vec<f64>],
+    order: Order,
+    theta: &'a [f64],
+    size: usize,
+}
+
+impl Eval<'_> {
+    /// Empties `out` for this robot and order; with a Jacobian the whole diagonal is put
+    /// in the pattern first (the first `size` entries), so that solvers can regularise
+    /// `A_ii + μ·D` without changing the symbolic factorisation.
+    fn reset(&self, n_nbrs: usize, out: &mut RobotKkt) {
+        let (size, r) = (self.size, self.robot.params.len());
+        out.residual.clear();
+        out.residual.resize(size, 0.0);
+        out.cost = 0.0;
+        out.n_params = r;
+        out.a_own.clear();
+        out.a_nbr.resize_with(n_nbrs, Triplets::default);
+        out.a_nbr.iter_mut().for_each(Triplets::clear);
+        out.c.clear();
+        if self.order == Order::Full {
+            out.c.resize(size * r, 0.0);
+        }
+        if self.order != Order::Residual {
+            for k in 0..size {
+                out.a_own.push(k, k, 0.0);
+            }
+        }
+    }
+
+    /// Robot i's state at step t (x^0 is fixed).
+    fn xi(&self, t: usize) -> &[f64] {
+        state(self.game, self.layout, self.i, &self.z[self.i], t)
+    }
+
+    /// Robot i's controls at step t (none at the terminal step).
+    fn ui(&self, t: usize) -> &[f64] {
+        if t == self.game.horizon {
             &[]
         } else {
-            &zi[layout.u(i, t)..layout.u(i, t) + m]
-        };
-        let own_x = |k: usize| {
-            if t == 0 {
-                Target::Fixed
-            } else {
-                Target::Own(layout.x(i, t) + k)
-            }
-        };
+            let o = self.layout.u(self.i, t);
+            &self.z[self.i][o..o + self.layout.m[self.i]]
+        }
+    }
 
-        for (ti, term) in robot.terms.iter().enumerate() {
+    /// Where component k of robot i's state at step t goes.
+    fn own_x(&self, t: usize, k: usize) -> Target {
+        if t == 0 {
+            Target::Fixed
+        } else {
+            Target::Own(self.layout.x(self.i, t) + k)
+        }
+    }
+
+    /// The running (or, at t = T, terminal) cost terms at step t.
+    fn cost_terms(
+        &self,
+        t: usize,
+        groups: &[Vec<Vec<(usize, usize)>>],
+        scratch: &mut Scratch,
+        out: &mut RobotKkt,
+    ) {
+        let terminal = t == self.game.horizon;
+        for (ti, term) in self.robot.terms.iter().enumerate() {
             let tr = term.term.as_ref();
             if terminal && !tr.has_terminal() {
                 continue;
             }
-            let ctx0 = context(game, robot, t, None);
+            let ctx0 = context(self.game, self.robot, t, None);
             if !tr.active(&ctx0) {
                 continue;
             }
-            let w_idx = if terminal {
-                term.terminal_weight
-            } else {
-                term.weight
-            };
-            let mu = if tr.uses_control() && !terminal { m } else { 0 };
             for group in &groups[ti] {
-                let mi = robot.model.as_ref();
-                // Position-only terms are differentiated w.r.t. the positions alone.
-                let reduce = tr.position_only()
-                    && mi.position_indices().is_some()
-                    && group
-                        .iter()
-                        .all(|&(_, j)| game.robots[j].model.position_indices().is_some());
-                let slot = |model, base| Slot::new(model, base, reduce);
-                let me = slot(mi, xi);
-                let partners: Vec<Slot> = group
-                    .iter()
-                    .map(|&(_, j)| {
-                        slot(
-                            game.robots[j].model.as_ref(),
-                            state(game, layout, j, &z[j], t),
-                        )
-                    })
-                    .collect();
-                let ctx = match group.as_slice() {
-                    [(_, j)] => context(game, robot, t, Some(&game.robots[*j])),
-                    _ => ctx0,
-                };
-                scratch.at.clear();
-                scratch.targets.clear();
-                me.push(&mut scratch.at, &mut scratch.targets, own_x);
-                scratch.at.extend_from_slice(&ui[..mu]);
-                scratch
-                    .targets
-                    .extend((0..mu).map(|k| Target::Own(layout.u(i, t) + k)));
-                for (&(s, j), p) in group.iter().zip(&partners) {
-                    p.push(&mut scratch.at, &mut scratch.targets, |k| {
-                        if t == 0 {
-                            Target::Fixed
-                        } else {
-                            Target::Neighbour(s, layout.x(j, t) + k)
-                        }
-                    });
-                }
-                scratch.at.push(theta[w_idx]);
-                scratch.targets.push(Target::Param(w_idx));
-                for &p in &term.params {
-                    scratch.at.push(theta[p]);
-                    scratch.targets.push(Target::Param(p));
-                }
-                let rows = me.vars() + mu;
-                match order {
-                    Order::Residual => {
-                        let (v, g) = gradient(&scratch.at, rows, &mut scratch.dual, |v| {
-                            term_value::<Dual64>(tr, &ctx, &me, mu, &partners, v)
-                        });
-                        out.cost += v;
-                        scatter_grad(&g, &scratch.targets, out);
-                    }
-                    Order::Full | Order::Jacobian | Order::GaussNewton => {
-                        let cols = if order == Order::Full {
-                            scratch.at.len()
-                        } else {
-                            scratch.at.len() - 1 - term.params.len()
-                        };
-                        second_derivatives_cols(
-                            &scratch.at,
-                            rows,
-                            cols,
-                            &mut scratch.hyper,
-                            &mut scratch.local,
-                            |v| term_value::<HyperDual64>(tr, &ctx, &me, mu, &partners, v),
-                        );
-                        out.cost += scratch.local.value;
-                        scatter_full(&scratch.local, &scratch.targets, rows, size, out);
-                    }
-                }
+                self.term_group(t, term, group, &ctx0, scratch, out);
             }
         }
+    }
 
-        if terminal {
-            break;
-        }
-        // Dynamics: (λ^{t+1})ᵀ f(x^t, u^t; θ_dyn) and the constraint rows λ^{t+1}.
-        let lam = &zi[layout.lambda(i, t + 1)..layout.lambda(i, t + 1) + n];
-        let x_next = &zi[layout.x(i, t + 1)..layout.x(i, t + 1) + n];
+    /// One term's evaluation at step t with one group of neighbours: its variables, then
+    /// its value and derivatives scattered into the rows and blocks.
+    fn term_group(
+        &self,
+        t: usize,
+        term: &TermInstance,
+        group: &[(usize, usize)],
+        ctx0: &TermContext,
+        scratch: &mut Scratch,
+        out: &mut RobotKkt,
+    ) {
+        let (game, layout, i) = (self.game, self.layout, self.i);
+        let tr = term.term.as_ref();
+        let terminal = t == game.horizon;
+        let w_idx = if terminal {
+            term.terminal_weight
+        } else {
+            term.weight
+        };
+        let mu = if tr.uses_control() && !terminal {
+            layout.m[i]
+        } else {
+            0
+        };
+        let mi = self.robot.model.as_ref();
+        // Position-only terms are differentiated w.r.t. the positions alone.
+        let reduce = tr.position_only()
+            && mi.position_indices().is_some()
+            && group
+                .iter()
+                .all(|&(_, j)| game.robots[j].model.position_indices().is_some());
+        let slot = |model, base| Slot::new(model, base, reduce);
+        let me = slot(mi, self.xi(t));
+        let partners: Vec<Slot> = group
+            .iter()
+            .map(|&(_, j)| {
+                slot(
+                    game.robots[j].model.as_ref(),
+                    state(game, layout, j, &self.z[j], t),
+                )
+            })
+            .collect();
+        let ctx = match group {
+            [(_, j)] => context(game, self.robot, t, Some(&game.robots[*j])),
+            _ => *ctx0,
+        };
         scratch.at.clear();
         scratch.targets.clear();
-        scratch.at.extend_from_slice(xi);
-        scratch.targets.extend((0..n).map(own_x));
-        scratch.at.extend_from_slice(ui);
+        me.push(&mut scratch.at, &mut scratch.targets, |k| self.own_x(t, k));
+        scratch.at.extend_from_slice(&self.ui(t)[..mu]);
         scratch
             .targets
-            .extend((0..m).map(|k| Target::Own(layout.u(i, t) + k)));
-        for &p in &robot.model_params {
-            scratch.at.push(theta[p]);
+            .extend((0..mu).map(|k| Target::Own(layout.u(i, t) + k)));
+        for (&(s, j), p) in group.iter().zip(&partners) {
+            p.push(&mut scratch.at, &mut scratch.targets, |k| {
+                if t == 0 {
+                    Target::Fixed
+                } else {
+                    Target::Neighbour(s, layout.x(j, t) + k)
+                }
+            });
+        }
+        scratch.at.push(self.theta[w_idx]);
+        scratch.targets.push(Target::Param(w_idx));
+        for &p in &term.params {
+            scratch.at.push(self.theta[p]);
             scratch.targets.push(Target::Param(p));
         }
-        let model = robot.model.as_ref();
-        let dt = game.dt;
-        let rows = n + m;
-        let lrow = layout.lambda(i, t + 1);
-        let xrow = layout.x(i, t + 1);
-        match order {
+        let rows = me.vars() + mu;
+        match self.order {
             Order::Residual => {
-                scratch.dual_out.clear();
-                scratch.dual_out.resize(n, Dual64::from(0.0));
-                let buf = std::cell::RefCell::new(std::mem::take(&mut scratch.dual_out));
-                let (_, g) = gradient(&scratch.at, rows, &mut scratch.dual, |v| {
-                    lagrange_dynamics::<Dual64>(model, n, m, dt, lam, v, &mut buf.borrow_mut())
+                let (v, g) = gradient(&scratch.at, rows, &mut scratch.dual, |v| {
+                    term_value::<Dual64>(tr, &ctx, &me, mu, &partners, v)
                 });
-                scratch.dual_out = buf.into_inner();
+                out.cost += v;
                 scatter_grad(&g, &scratch.targets, out);
-                scratch.f64_out.clear();
-                scratch.f64_out.resize(n, 0.0);
-                let at = &scratch.at;
-                model.step_f64(
-                    &at[..n],
-                    &at[n..n + m],
-                    &at[n + m..],
-                    dt,
-                    &mut scratch.f64_out,
-                );
-                for k in 0..n {
-                    out.residual[lrow + k] += scratch.f64_out[k] - x_next[k];
-                }
             }
             Order::Full | Order::Jacobian | Order::GaussNewton => {
-                scratch.hyper_out.clear();
-                scratch.hyper_out.resize(n, HyperDual64::from(0.0));
-                let hyper_out = std::cell::RefCell::new(std::mem::take(&mut scratch.hyper_out));
-                let cols = if order == Order::Full {
+                let cols = if self.order == Order::Full {
                     scratch.at.len()
                 } else {
-                    rows
+                    scratch.at.len() - 1 - term.params.len()
                 };
                 second_derivatives_cols(
                     &scratch.at,
@@ -551,52 +557,150 @@ pub fn evaluate_robot(
                     cols,
                     &mut scratch.hyper,
                     &mut scratch.local,
-                    |v| {
-                        lagrange_dynamics::<HyperDual64>(
-                            model,
-                            n,
-                            m,
-                            dt,
-                            lam,
-                            v,
-                            &mut hyper_out.borrow_mut(),
-                        )
-                    },
+                    |v| term_value::<HyperDual64>(tr, &ctx, &me, mu, &partners, v),
                 );
-                scratch.hyper_out = hyper_out.into_inner();
-                if order == Order::GaussNewton {
-                    scratch.local.hess.iter_mut().for_each(|h| *h = 0.0);
-                }
-                scatter_full(&scratch.local, &scratch.targets, rows, size, out);
-                let (f, jac) = jacobian(
-                    &scratch.at,
-                    n,
-                    &mut scratch.dual,
-                    &mut scratch.dual_out,
-                    |v, o| model.step_dual(&v[..n], &v[n..n + m], &v[n + m..], dt, o),
-                );
-                for k in 0..n {
-                    out.residual[lrow + k] += f[k] - x_next[k];
-                    for (b, tgt) in scratch.targets.iter().enumerate() {
-                        let d = jac[b * n + k];
-                        match *tgt {
-                            Target::Own(c) => {
-                                out.a_own.push(lrow + k, c, d);
-                                out.a_own.push(c, lrow + k, d);
-                            }
-                            Target::Param(p) if !out.c.is_empty() => {
-                                out.c[p * size + lrow + k] += d
-                            }
-                            _ => {}
-                        }
-                    }
-                    out.a_own.push(lrow + k, xrow + k, -1.0);
-                    out.a_own.push(xrow + k, lrow + k, -1.0);
-                }
+                out.cost += scratch.local.value;
+                scatter_full(&scratch.local, &scratch.targets, rows, self.size, out);
             }
         }
+    }
+
+    /// Dynamics at step t: `(λ^{t+1})ᵀ f(x^t, u^t; θ_dyn)` and the constraint rows
+    /// `f(x^t, u^t) − x^{t+1}`.
+    fn dynamics(&self, t: usize, scratch: &mut Scratch, out: &mut RobotKkt) {
+        let (layout, i) = (self.layout, self.i);
+        let (n, m) = (layout.n[i], layout.m[i]);
+        let zi = &self.z[i];
+        let lam = &zi[layout.lambda(i, t + 1)..layout.lambda(i, t + 1) + n];
+        scratch.at.clear();
+        scratch.targets.clear();
+        scratch.at.extend_from_slice(self.xi(t));
+        scratch.targets.extend((0..n).map(|k| self.own_x(t, k)));
+        scratch.at.extend_from_slice(self.ui(t));
+        scratch
+            .targets
+            .extend((0..m).map(|k| Target::Own(layout.u(i, t) + k)));
+        for &p in &self.robot.model_params {
+            scratch.at.push(self.theta[p]);
+            scratch.targets.push(Target::Param(p));
+        }
+        match self.order {
+            Order::Residual => self.dynamics_first(t, lam, scratch, out),
+            Order::Full | Order::Jacobian | Order::GaussNewton => {
+                self.dynamics_second(lam, scratch, out);
+                self.constraint_rows(t, scratch, out);
+            }
+        }
+        let xrow = layout.x(i, t + 1);
         for k in 0..n {
             out.residual[xrow + k] -= lam[k];
+        }
+    }
+
+    /// First derivatives of `λᵀf` into the x and u rows, and the constraint residual.
+    fn dynamics_first(&self, t: usize, lam: &[f64], scratch: &mut Scratch, out: &mut RobotKkt) {
+        let (layout, i) = (self.layout, self.i);
+        let (n, m) = (layout.n[i], layout.m[i]);
+        let model = self.robot.model.as_ref();
+        let dt = self.game.dt;
+        scratch.dual_out.clear();
+        scratch.dual_out.resize(n, Dual64::from(0.0));
+        let buf = std::cell::RefCell::new(std::mem::take(&mut scratch.dual_out));
+        let (_, g) = gradient(&scratch.at, n + m, &mut scratch.dual, |v| {
+            lagrange_dynamics::<Dual64>(model, n, m, dt, lam, v, &mut buf.borrow_mut())
+        });
+        scratch.dual_out = buf.into_inner();
+        scatter_grad(&g, &scratch.targets, out);
+        scratch.f64_out.clear();
+        scratch.f64_out.resize(n, 0.0);
+        let at = &scratch.at;
+        model.step_f64(
+            &at[..n],
+            &at[n..n + m],
+            &at[n + m..],
+            dt,
+            &mut scratch.f64_out,
+        );
+        let (lrow, xrow) = (layout.lambda(i, t + 1), layout.x(i, t + 1));
+        let x_next = &self.z[i][xrow..xrow + n];
+        for k in 0..n {
+            out.residual[lrow + k] += scratch.f64_out[k] - x_next[k];
+        }
+    }
+
+    /// Second derivatives of `λᵀf` (the dynamics curvature in `A_ii`, zero for
+    /// Gauss–Newton; parameter columns into `C` for `Full`).
+    fn dynamics_second(&self, lam: &[f64], scratch: &mut Scratch, out: &mut RobotKkt) {
+        let (layout, i) = (self.layout, self.i);
+        let (n, m) = (layout.n[i], layout.m[i]);
+        let model = self.robot.model.as_ref();
+        let dt = self.game.dt;
+        let rows = n + m;
+        scratch.hyper_out.clear();
+        scratch.hyper_out.resize(n, HyperDual64::from(0.0));
+        let hyper_out = std::cell::RefCell::new(std::mem::take(&mut scratch.hyper_out));
+        let cols = if self.order == Order::Full {
+            scratch.at.len()
+        } else {
+            rows
+        };
+        second_derivatives_cols(
+            &scratch.at,
+            rows,
+            cols,
+            &mut scratch.hyper,
+            &mut scratch.local,
+            |v| {
+                lagrange_dynamics::<HyperDual64>(
+                    model,
+                    n,
+                    m,
+                    dt,
+                    lam,
+                    v,
+                    &mut hyper_out.borrow_mut(),
+                )
+            },
+        );
+        scratch.hyper_out = hyper_out.into_inner();
+        if self.order == Order::GaussNewton {
+            scratch.local.hess.iter_mut().for_each(|h| *h = 0.0);
+        }
+        scatter_full(&scratch.local, &scratch.targets, rows, self.size, out);
+    }
+
+    /// The constraint rows `λ^{t+1}`: residual `f − x^{t+1}`, the symmetric coupling
+    /// blocks `∂f/∂(x, u)` and `−I` in `A_ii`, and the dynamics parameters' `C` columns.
+    fn constraint_rows(&self, t: usize, scratch: &mut Scratch, out: &mut RobotKkt) {
+        let (layout, i) = (self.layout, self.i);
+        let (n, m) = (layout.n[i], layout.m[i]);
+        let model = self.robot.model.as_ref();
+        let dt = self.game.dt;
+        let size = self.size;
+        let (lrow, xrow) = (layout.lambda(i, t + 1), layout.x(i, t + 1));
+        let x_next = &self.z[i][xrow..xrow + n];
+        let (f, jac) = jacobian(
+            &scratch.at,
+            n,
+            &mut scratch.dual,
+            &mut scratch.dual_out,
+            |v, o| model.step_dual(&v[..n], &v[n..n + m], &v[n + m..], dt, o),
+        );
+        for k in 0..n {
+            out.residual[lrow + k] += f[k] - x_next[k];
+            for (b, tgt) in scratch.targets.iter().enumerate() {
+                let d = jac[b * n + k];
+                match *tgt {
+                    Target::Own(c) => {
+                        out.a_own.push(lrow + k, c, d);
+                        out.a_own.push(c, lrow + k, d);
+                    }
+                    Target::Param(p) if !out.c.is_empty() => out.c[p * size + lrow + k] += d,
+                    _ => {}
+                }
+            }
+            out.a_own.push(lrow + k, xrow + k, -1.0);
+            out.a_own.push(xrow + k, lrow + k, -1.0);
         }
     }
 }
