@@ -304,7 +304,8 @@ pub struct Solution {
     pub costs: Vec<f64>,
     /// Wall time (s).
     pub seconds: f64,
-    /// Messages and bytes between neighbours (distributed solvers).
+    /// Messages and bytes between neighbours (distributed solvers, and newton when it ran
+    /// its best-response warm-up).
     pub traffic: Traffic,
     /// Unknowns `z_i` per robot (layout in [`Layout`]).
     pub z: Vec<Vec<f64>>,
