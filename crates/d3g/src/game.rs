@@ -206,6 +206,11 @@ impl Robot {
         self.params.iter().position(|p| p.name == name)
     }
 
+    /// Index of the parameter that is `id` (what matching across games should use).
+    pub fn param_id_index(&self, id: &ParamId) -> Option<usize> {
+        self.params.iter().position(|p| &p.id == id)
+    }
+
     /// Current parameter values θ_i.
     pub fn theta(&self) -> Vec<f64> {
         self.params.iter().map(|p| p.value).collect()

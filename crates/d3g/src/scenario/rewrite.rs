@@ -91,8 +91,8 @@ fn write(
                 nth: *nth,
                 field: "weight".into(),
             };
-            let w = robot.params.iter().find(|q| q.id == weight)?;
-            match &w.source {
+            let w = robot.param_id_index(&weight)?;
+            match &robot.params[w].source {
                 ParamSource::Robot(key) => {
                     set_key(table_at(root, key.rsplit_once('.')?.0)?, field, v);
                     Some(())
