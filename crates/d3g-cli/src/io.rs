@@ -84,10 +84,7 @@ pub fn write_csv<S: AsRef<str>>(path: &Path, header: &[S], rows: &[Vec<String>])
     write_atomic(path, &bytes)
 }
 
-/// A number as a CSV cell: the shortest text that reads back to the same `f64`.
-pub fn cell(v: f64) -> String {
-    format!("{v:?}")
-}
+pub use d3g_formats::table::cell;
 
 #[cfg(test)]
 mod tests {

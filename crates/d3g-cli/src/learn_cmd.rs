@@ -249,7 +249,7 @@ pub fn run_demo(args: &DemoArgs) -> Result<()> {
         .output
         .clone()
         .unwrap_or_else(|| PathBuf::from("out").join(&sc.name).join("demos.csv"));
-    demo_io::Format::of(&path)?;
+    demo_io::format_of(&path)?;
     let demos = generate_demos(&loaded, &spec)?;
     demo_io::write(&path, &sc.name, &sc.game, &demos)?;
     println!(

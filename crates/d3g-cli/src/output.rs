@@ -1,65 +1,16 @@
 //! The tables and records the commands write: trajectory CSV, solution JSON, plot scenes.
 
-use crate::io::cell;
 use crate::plot::{color, footprint_steps, LineKind, Scene, Track};
 use d3g::forward::Solution;
 use d3g::Game;
 use serde::Serialize;
 
 pub use d3g::Trajectory;
+pub use d3g_formats::table::trajectory_table;
 
 /// Every robot's trajectory in a solution.
 pub fn trajectories(game: &Game, sol: &Solution) -> Vec<Trajectory> {
     d3g::trajectory::from_unknowns(game, &sol.z)
-}
-
-/// The value columns of a game's trajectory table: the union of the models' state names
-/// (first-seen order over the robots), then the union of their control names that are not
-/// already columns. For a homogeneous game: the model's state names, then its control names.
-pub fn columns(game: &Game) -> Vec<&'static str> {
-    let mut cols: Vec<&'static str> = Vec::new();
-    for names in game
-        .robots
-        .iter()
-        .map(|r| r.model.state_names())
-        .chain(game.robots.iter().map(|r| r.model.control_names()))
-    {
-        for &n in names {
-            if !cols.contains(&n) {
-                cols.push(n);
-            }
-        }
-    }
-    cols
-}
-
-/// The trajectory table: header `robot,t,<columns>` and one row per robot and time step
-/// `t = 0..=T`. Cells of quantities a robot's model lacks are empty, and so are the controls
-/// at `t = T`.
-pub fn trajectory_table(game: &Game, trajs: &[Trajectory]) -> (Vec<String>, Vec<Vec<String>>) {
-    let cols = columns(game);
-    let mut header = vec!["robot".to_string(), "t".to_string()];
-    header.extend(cols.iter().map(|c| c.to_string()));
-    let mut rows = Vec::new();
-    for (i, (robot, tr)) in game.robots.iter().zip(trajs).enumerate() {
-        let (sn, cn) = (robot.model.state_names(), robot.model.control_names());
-        for (t, x) in tr.states.iter().enumerate() {
-            let mut row = vec![i.to_string(), t.to_string()];
-            for c in &cols {
-                let v = match (
-                    sn.iter().position(|n| n == c),
-                    cn.iter().position(|n| n == c),
-                ) {
-                    (Some(k), _) => x.get(k).copied(),
-                    (None, Some(k)) => tr.controls.get(t).and_then(|u| u.get(k)).copied(),
-                    (None, None) => None,
-                };
-                row.push(v.map(cell).unwrap_or_default());
-            }
-            rows.push(row);
-        }
-    }
-    (header, rows)
 }
 
 /// A robot as recorded in `solution.json`.

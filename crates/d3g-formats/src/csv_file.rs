@@ -1,0 +1,277 @@
+//! CSV: `demo,robot,t,<states>,<controls>` rows (the trajectory table with a demo column).
+
+use crate::plural;
+use crate::table::{columns, trajectory_table};
+use d3g::demo::Demo;
+use d3g::{Game, Trajectory};
+use std::collections::{BTreeSet, HashMap};
+
+/// The CSV bytes of `demos`: `demo,robot,t,<columns>` rows.
+pub(crate) fn csv_bytes(game: &Game, demos: &[Demo]) -> Result<Vec<u8>, String> {
+    let mut header = Vec::new();
+    let mut rows = Vec::new();
+    for (d, demo) in demos.iter().enumerate() {
+        let (h, r) = trajectory_table(game, &demo.robots);
+        header = h;
+        rows.extend(r.into_iter().map(|mut row| {
+            row.insert(0, d.to_string());
+            row
+        }));
+    }
+    if header.is_empty() {
+        header = trajectory_table(game, &[]).0;
+    }
+    header.insert(0, "demo".to_string());
+    let mut w = csv::Writer::from_writer(Vec::new());
+    w.write_record(&header).map_err(|e| e.to_string())?;
+    for row in &rows {
+        w.write_record(row).map_err(|e| e.to_string())?;
+    }
+    w.into_inner().map_err(|e| e.error().to_string())
+}
+
+/// One CSV cell read as a number: `Ok(None)` for an empty cell.
+pub(crate) fn csv_number(line: u64, col: &str, cell: &str) -> Result<Option<f64>, String> {
+    if cell.is_empty() {
+        return Ok(None);
+    }
+    cell.parse::<f64>()
+        .map(Some)
+        .map_err(|_| format!("line {line}, column `{col}`: `{cell}` is not a number"))
+}
+
+pub(crate) fn csv_index(line: u64, col: &str, cell: &str) -> Result<usize, String> {
+    cell.parse::<usize>()
+        .map_err(|_| format!("line {line}, column `{col}`: `{cell}` is not a non-negative integer"))
+}
+
+/// A CSV row: its line, state and control.
+type CsvRow = (u64, Vec<f64>, Vec<f64>);
+
+pub(crate) fn read_csv(text: &str, game: &Game) -> Result<Vec<Demo>, String> {
+    let m = game.robots.len();
+    let horizon = game.horizon;
+    let cols = columns(game);
+    let expected_header = format!("demo,robot,t,{}", cols.join(","));
+    let mut reader = csv::ReaderBuilder::new()
+        .has_headers(false)
+        .flexible(true)
+        .trim(csv::Trim::All)
+        .from_reader(text.as_bytes());
+    let mut records = reader.records();
+    let header = match records.next() {
+        None => return Err(format!("is empty; expected the header {expected_header}")),
+        Some(r) => r.map_err(|e| format!("line 1: malformed header: {e}"))?,
+    };
+    let names: Vec<String> = header.iter().map(str::to_string).collect();
+    let col_of = csv_columns(&names, &cols, &expected_header)?;
+
+    // Rows, keyed by (demo, robot, t) -> (line, state, control).
+    let mut rows: HashMap<(usize, usize, usize), CsvRow> = HashMap::new();
+    let mut demos_seen: BTreeSet<usize> = BTreeSet::new();
+    let mut robots_seen = vec![false; m];
+    for rec in records {
+        let rec = rec.map_err(|e| {
+            let line = e.position().map_or(0, |p| p.line());
+            format!("line {line}: malformed row: {e}")
+        })?;
+        let line = rec.position().map_or(0, |p| p.line());
+        if rec.len() == 1 && rec.get(0) == Some("") {
+            continue; // a blank line
+        }
+        if rec.len() != names.len() {
+            return Err(format!(
+                "line {line}: malformed row: {} cells, expected {} (the header's columns {})",
+                rec.len(),
+                names.len(),
+                names.join(",")
+            ));
+        }
+        let d = csv_index(line, "demo", &rec[0])?;
+        let i = csv_index(line, "robot", &rec[1])?;
+        let t = csv_index(line, "t", &rec[2])?;
+        if i >= m {
+            return Err(format!(
+                "line {line}: robot {i} does not exist; the scenario has {} (0..={})",
+                plural(m, "robot", "robots"),
+                m - 1
+            ));
+        }
+        if t > horizon {
+            return Err(format!(
+                "line {line}: t = {t} is beyond the horizon; the scenario has T = {horizon}, so t = 0..={horizon}"
+            ));
+        }
+        let (x, u) = csv_values(line, &rec, game, i, t, &cols, &col_of)?;
+        if let Some(prev) = rows.get(&(d, i, t)) {
+            return Err(format!(
+                "line {line}: duplicate row for demo {d}, robot {i}, t = {t} (first at line {})",
+                prev.0
+            ));
+        }
+        rows.insert((d, i, t), (line, x, u));
+        demos_seen.insert(d);
+        robots_seen[i] = true;
+    }
+    assemble_csv(rows, &demos_seen, &robots_seen, horizon)
+}
+
+/// The CSV header's value columns: every name one of the game's `cols`, each once, none
+/// missing; returns each column's cell index.
+pub(crate) fn csv_columns<'a>(
+    names: &'a [String],
+    cols: &[&str],
+    expected_header: &str,
+) -> Result<HashMap<&'a str, usize>, String> {
+    if names.len() < 3 || names[..3] != ["demo", "robot", "t"] {
+        return Err(format!(
+            "line 1: the header must start with demo,robot,t; expected {expected_header}, got {}",
+            names.join(",")
+        ));
+    }
+    // Value columns: every name must be one of the game's, each at most once.
+    let mut col_of: HashMap<&str, usize> = HashMap::new();
+    for (k, name) in names.iter().enumerate().skip(3) {
+        if !cols.contains(&name.as_str()) {
+            return Err(format!(
+                "line 1: unknown column `{name}`; expected the header {expected_header}"
+            ));
+        }
+        if col_of.insert(name.as_str(), k).is_some() {
+            return Err(format!("line 1: column `{name}` appears twice"));
+        }
+    }
+    if let Some(missing) = cols.iter().find(|c| !col_of.contains_key(*c)) {
+        return Err(format!(
+            "line 1: missing column `{missing}`; expected the header {expected_header}"
+        ));
+    }
+
+    Ok(col_of)
+}
+
+/// One CSV row's state and control of robot i at step t (no control at t = T); cells of
+/// quantities the robot's model lacks must be empty.
+pub(crate) fn csv_values(
+    line: u64,
+    rec: &csv::StringRecord,
+    game: &Game,
+    i: usize,
+    t: usize,
+    cols: &[&str],
+    col_of: &HashMap<&str, usize>,
+) -> Result<(Vec<f64>, Vec<f64>), String> {
+    let horizon = game.horizon;
+    let model = &game.robots[i].model;
+    let (sn, cn) = (model.state_names(), model.control_names());
+    let mut x = vec![f64::NAN; sn.len()];
+    let mut u = vec![f64::NAN; cn.len()];
+    for &c in cols {
+        let cell = &rec[col_of[c]];
+        let v = csv_number(line, c, cell)?;
+        // Where the cell goes for this robot's model: a state, a control, or nowhere.
+        let slot = match sn.iter().position(|n| *n == c) {
+            Some(k) => Some((true, k)),
+            None => cn.iter().position(|n| *n == c).map(|k| (false, k)),
+        };
+        match slot {
+            Some((is_state, k)) if is_state || t < horizon => {
+                let what = if is_state { "state" } else { "control" };
+                let v = match v {
+                    None => {
+                        return Err(format!(
+                            "line {line}, column `{c}`: empty; robot {i}'s model `{}` has {what} `{c}`, expected a number",
+                            model.name()
+                        ))
+                    }
+                    Some(v) if !v.is_finite() => {
+                        return Err(format!(
+                            "line {line}, column `{c}`: {cell} is not finite; expected a finite number"
+                        ))
+                    }
+                    Some(v) => v,
+                };
+                if is_state {
+                    x[k] = v;
+                } else {
+                    u[k] = v;
+                }
+            }
+            _ if v.is_some_and(|v| !v.is_nan()) => {
+                let why = if slot.is_some() {
+                    format!("there is no control at the last step t = T = {horizon}")
+                } else {
+                    format!("robot {i}'s model `{}` has no quantity `{c}`", model.name())
+                };
+                return Err(format!(
+                    "line {line}, column `{c}`: `{cell}`; expected an empty cell: {why}"
+                ));
+            }
+            _ => {}
+        }
+    }
+    if t == horizon {
+        u.clear();
+    }
+    Ok((x, u))
+}
+
+/// The demonstrations from rows keyed by (demo, robot, t): demos numbered from 0 without
+/// gaps, every robot present, every step t = 0..=T present.
+pub(crate) fn assemble_csv(
+    mut rows: HashMap<(usize, usize, usize), CsvRow>,
+    demos_seen: &BTreeSet<usize>,
+    robots_seen: &[bool],
+    horizon: usize,
+) -> Result<Vec<Demo>, String> {
+    let m = robots_seen.len();
+    let Some(&last_demo) = demos_seen.iter().next_back() else {
+        return Err("has a header but no rows".into());
+    };
+    if let Some(d) = (0..=last_demo).find(|d| !demos_seen.contains(d)) {
+        return Err(format!(
+            "no rows for demo {d}; demos are numbered from 0 without gaps (the file has demos up to {last_demo})"
+        ));
+    }
+    let seen = robots_seen.iter().filter(|s| **s).count();
+    if let Some(i) = robots_seen.iter().position(|s| !s) {
+        return Err(format!(
+            "no rows for robot {i}: the file has {}, the scenario has {}",
+            plural(seen, "robot", "robots"),
+            plural(m, "robot", "robots")
+        ));
+    }
+    let mut demos = Vec::with_capacity(demos_seen.len());
+    for d in 0..=last_demo {
+        let mut demo = Demo {
+            robots: Vec::with_capacity(m),
+        };
+        for i in 0..m {
+            let present: Vec<bool> = (0..=horizon)
+                .map(|t| rows.contains_key(&(d, i, t)))
+                .collect();
+            if let Some(t) = present.iter().position(|p| !p) {
+                let last = present.iter().rposition(|p| *p);
+                return Err(match last {
+                    None => format!("no rows for demo {d}, robot {i}"),
+                    Some(l) if l + 1 == t => format!(
+                        "demo {d}, robot {i}: rows stop at t = {l}; expected t = 0..={horizon} (the scenario's horizon T = {horizon})"
+                    ),
+                    Some(_) => format!("no row for demo {d}, robot {i}, t = {t}"),
+                });
+            }
+            let mut states = Vec::with_capacity(horizon + 1);
+            let mut controls = Vec::with_capacity(horizon);
+            for t in 0..=horizon {
+                let (_, x, u) = rows.remove(&(d, i, t)).expect("checked present");
+                states.push(x);
+                if t < horizon {
+                    controls.push(u);
+                }
+            }
+            demo.robots.push(Trajectory { states, controls });
+        }
+        demos.push(demo);
+    }
+    Ok(demos)
+}
