@@ -10,11 +10,13 @@
 use crate::demo_io;
 use crate::figures::{motion_frames, payload_track};
 use crate::io::{ensure_dir, write_atomic, write_json};
-use crate::learn_cmd::{generate_demos, learn, logln, out_dir, RunArgs};
-use crate::learn_out::{write_learning, FitFigure};
+use crate::learn_cmd::{generate_demos, learn, logln, out_dir, preflight, RunArgs};
+use crate::learn_out::{write_learning, FitFigure, Summary};
 use crate::load::{load, Loaded};
+use crate::outdir::{check_dir_path, interrupted, OutputDir};
 use crate::output::solution_scene;
 use crate::plot::{animate, plot_trajectories};
+use crate::Verdict;
 use anyhow::{anyhow, Context, Result};
 use d3g::pipeline::experiment::{generated_source, reproduced, Generalized};
 use d3g::pipeline::report::Times;
@@ -23,35 +25,47 @@ use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 use std::time::Instant;
 
-/// Runs `d3g run`; returns whether every solve converged.
-pub fn run(args: &RunArgs) -> Result<bool> {
+/// Runs `d3g run`.
+pub fn run(args: &RunArgs) -> Result<Verdict> {
     if args.scenario == "all" {
         return run_all(args);
     }
     let loaded = load(&args.scenario)?;
-    let out = out_dir(&args.out, &loaded);
-    let (report, log) = run_one(&loaded, args, &out, true)?;
-    print!("{log}");
-    Ok(report.converged)
+    let (report, summary) = run_one(&loaded, args, &out_dir(&args.out, &loaded), !args.quiet)?;
+    summary.print(args.quiet);
+    Ok(report_verdict(&report))
 }
 
-/// One experiment; returns the report and the text to print.
+fn report_verdict(report: &Report) -> Verdict {
+    if report.learning.stop == "interrupted" {
+        Verdict::Interrupted
+    } else if report.converged {
+        Verdict::Converged
+    } else {
+        Verdict::NotConverged
+    }
+}
+
+/// One experiment into the folder `target` (written as a set); returns the report and the
+/// text to print.
 fn run_one(
     loaded: &Loaded,
     args: &RunArgs,
-    out: &Path,
+    target: &Path,
     progress: bool,
-) -> Result<(Report, String)> {
+) -> Result<(Report, Summary)> {
     let t_total = Instant::now();
+    let dir = OutputDir::begin(target)?;
+    preflight(loaded)?;
+    let out = dir.path();
     let sc = &loaded.scenario;
     let origin = loaded.origin.as_str();
     let spec = args.generate.spec(sc);
     let t = Instant::now();
     let demos = generate_demos(loaded, &spec)?;
     let demo_seconds = t.elapsed().as_secs_f64();
-    ensure_dir(out)?;
-    let demo_file = out.join("demos.csv");
-    demo_io::write(&demo_file, &sc.name, &sc.game, &demos)?;
+    demo_io::write(&out.join("demos.csv"), &sc.name, &sc.game, &demos)?;
+    let demo_file = target.join("demos.csv");
     let source = generated_source(&spec, Some(demo_file.display().to_string()));
     let t = Instant::now();
     let fit = FitFigure {
@@ -61,23 +75,27 @@ fn run_one(
         progress,
     };
     let mut learned = learn(loaded, demos, source, &args.learn, progress)?;
-    let mut log = write_learning(loaded, &mut learned, out, &["demos.csv"], fit)?;
+    let mut summary = write_learning(loaded, &mut learned, &dir, &["demos.csv"], fit)?;
+    let log = &mut summary.log;
     let learn_seconds = t.elapsed().as_secs_f64();
     let mut files = learned.record.files.clone();
 
     let reproduced = reproduced(sc, &learned).map_err(|e| anyhow!("{origin}: {e}"))?;
     logln!(log, "  reproduced motion: {}", reproduced.line());
 
-    let generalized =
-        generalize(sc, &learned.result.params).map_err(|e| anyhow!("{origin}: {e}"))?;
+    // After Ctrl-C the learning results are written; the generalisation is skipped.
+    let generalized = if interrupted() {
+        None
+    } else {
+        generalize(sc, &learned.result.params).map_err(|e| anyhow!("{origin}: {e}"))?
+    };
     let mut plot_seconds = 0.0;
     if let Some(g) = &generalized {
         if !g.solution.status.is_converged() {
-            logln!(
-                log,
+            summary.warnings.push(format!(
                 "warning: {origin}: the generalisation solve did not converge ({}); files written anyway",
                 g.solution.status
-            );
+            ));
         }
         let t = Instant::now();
         draw_generalization(&sc.name, g, out)?;
@@ -109,6 +127,8 @@ fn run_one(
     };
     let report = experiment.report(origin, files);
     write_json(&out.join("report.json"), &report)?;
+    dir.commit()?;
+    let log = &mut summary.log;
     let t = &report.times;
     logln!(
         log,
@@ -119,7 +139,7 @@ fn run_one(
         t.generalize,
         t.plots
     );
-    Ok((report, log))
+    Ok((report, summary))
 }
 
 /// generalize.png/.svg (the payload's path drawn where there is one) and motion.gif.
@@ -142,8 +162,9 @@ fn draw_generalization(name: &str, g: &Generalized, out: &Path) -> Result<()> {
 
 /// `d3g run all`: the built-in experiments, two at a time (the machine has 2 cores), each
 /// into out/<name>/ (or DIR/<name>/ with --out DIR); then DIR/summary.md.
-fn run_all(args: &RunArgs) -> Result<bool> {
+fn run_all(args: &RunArgs) -> Result<Verdict> {
     let root = args.out.clone().unwrap_or_else(|| PathBuf::from("out"));
+    check_dir_path(&root)?;
     let t0 = Instant::now();
     let next = Mutex::new(0usize);
     let results: Mutex<Vec<(usize, Result<Report>)>> = Mutex::new(Vec::new());
@@ -162,11 +183,14 @@ fn run_all(args: &RunArgs) -> Result<bool> {
                 let Some(name) = EXPERIMENTS.get(k) else {
                     break;
                 };
+                if interrupted() {
+                    break;
+                }
                 let out = root.join(name);
                 let res = load(name).and_then(|loaded| run_one(&loaded, args, &out, false));
                 let res = match res {
-                    Ok((report, log)) => {
-                        print!("{log}");
+                    Ok((report, summary)) => {
+                        summary.print(args.quiet);
                         Ok(report)
                     }
                     Err(e) => {
@@ -188,11 +212,13 @@ fn run_all(args: &RunArgs) -> Result<bool> {
     ensure_dir(&root)?;
     let path = root.join("summary.md");
     write_atomic(&path, summary.as_bytes())?;
-    println!(
-        "all {} experiments in {seconds:.1} s (wall clock, {workers} at a time); wrote {}",
-        EXPERIMENTS.len(),
-        path.display()
-    );
+    if !args.quiet {
+        println!(
+            "all {} experiments in {seconds:.1} s (wall clock, {workers} at a time); wrote {}",
+            EXPERIMENTS.len(),
+            path.display()
+        );
+    }
     let failed: Vec<&str> = results
         .iter()
         .filter(|(_, r)| r.is_err())
@@ -203,7 +229,16 @@ fn run_all(args: &RunArgs) -> Result<bool> {
     }
     Ok(results
         .iter()
-        .all(|(_, r)| r.as_ref().is_ok_and(|r| r.converged)))
+        .filter_map(|(_, r)| r.as_ref().ok())
+        .map(report_verdict)
+        .fold(
+            if results.len() < EXPERIMENTS.len() {
+                Verdict::Interrupted
+            } else {
+                Verdict::Converged
+            },
+            Verdict::and,
+        ))
 }
 
 fn yes_no(b: bool) -> &'static str {

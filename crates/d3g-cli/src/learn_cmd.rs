@@ -4,7 +4,9 @@
 use crate::demo_io;
 use crate::learn_out::{write_learning, FitFigure};
 use crate::load::{load, Loaded};
+use crate::outdir::{interrupted, safe_name, OutputDir};
 use crate::solve::{at_least_one, positive_finite, SolverArg};
+use crate::Verdict;
 use anyhow::{anyhow, Result};
 use clap::{Args, ValueEnum};
 use d3g::backward::BackwardKind;
@@ -105,14 +107,14 @@ pub struct GenerateOpts {
     pub count: Option<usize>,
     /// Standard deviation of the Gaussian noise added to states (t ≥ 1) and controls
     /// [default: learning.noise].
-    #[arg(long, value_name = "SIGMA", value_parser = nonnegative)]
+    #[arg(long, value_name = "SIGMA", value_parser = nonnegative, allow_negative_numbers = true)]
     pub noise: Option<f64>,
     /// Random seed [default: learning.seed].
     #[arg(long, value_name = "S")]
     pub seed: Option<u64>,
     /// Standard deviation of the initial positions' perturbation between demonstrations
     /// (the first starts at the scenario's x0) [default: learning.perturbation].
-    #[arg(long, value_name = "P", value_parser = nonnegative)]
+    #[arg(long, value_name = "P", value_parser = nonnegative, allow_negative_numbers = true)]
     pub perturbation: Option<f64>,
 }
 
@@ -142,7 +144,7 @@ pub struct LearnOpts {
     #[arg(long, value_enum)]
     pub optimizer: Option<OptimizerArg>,
     /// Learning rate η [default: the scenario's learning.lr].
-    #[arg(long, value_name = "ETA", value_parser = positive_finite)]
+    #[arg(long, value_name = "ETA", value_parser = positive_finite, allow_negative_numbers = true)]
     pub lr: Option<f64>,
     /// Learning iterations [default: learning.iters].
     #[arg(long, value_name = "K")]
@@ -154,10 +156,10 @@ pub struct LearnOpts {
     #[arg(long, value_enum)]
     pub solver: Option<SolverArg>,
     /// Stop when the total loss is at most this.
-    #[arg(long, value_name = "X", value_parser = nonnegative, default_value_t = 0.0)]
+    #[arg(long, value_name = "X", value_parser = nonnegative, default_value_t = 0.0, allow_negative_numbers = true)]
     pub loss_tol: f64,
     /// Stop when no parameter moves by more than this (relative to max(1, |θ|)).
-    #[arg(long, value_name = "X", value_parser = nonnegative, default_value_t = 0.0)]
+    #[arg(long, value_name = "X", value_parser = nonnegative, default_value_t = 0.0, allow_negative_numbers = true)]
     pub param_tol: f64,
 }
 
@@ -208,9 +210,13 @@ pub struct LearnArgs {
     pub demos: PathBuf,
     #[command(flatten)]
     pub learn: LearnOpts,
-    /// Output directory [default: out/<scenario name>].
+    /// Output directory [default: out/<scenario name>]. Written as a set: it holds the
+    /// earlier run's files until this run has written all of its own.
     #[arg(short = 'o', long = "out", value_name = "DIR")]
     pub out: Option<PathBuf>,
+    /// No progress and no summary on the terminal (warnings and errors still go to stderr).
+    #[arg(short, long)]
+    pub quiet: bool,
 }
 
 /// Options of `d3g run`.
@@ -224,9 +230,13 @@ pub struct RunArgs {
     pub generate: GenerateOpts,
     #[command(flatten)]
     pub learn: LearnOpts,
-    /// Output directory [default: out/<scenario name>].
+    /// Output directory [default: out/<scenario name>]. Written as a set: it holds the
+    /// earlier run's files until this run has written all of its own.
     #[arg(short = 'o', long = "out", value_name = "DIR")]
     pub out: Option<PathBuf>,
+    /// No progress and no summary on the terminal (warnings and errors still go to stderr).
+    #[arg(short, long)]
+    pub quiet: bool,
 }
 
 pub(crate) fn generate_demos(loaded: &Loaded, spec: &DemoSpec) -> Result<Vec<Demo>> {
@@ -245,10 +255,11 @@ pub fn run_demo(args: &DemoArgs) -> Result<()> {
     let loaded = load(&args.scenario)?;
     let sc = &loaded.scenario;
     let spec = args.generate.spec(sc);
-    let path = args
-        .output
-        .clone()
-        .unwrap_or_else(|| PathBuf::from("out").join(&sc.name).join("demos.csv"));
+    let path = args.output.clone().unwrap_or_else(|| {
+        PathBuf::from("out")
+            .join(safe_name(&sc.name))
+            .join("demos.csv")
+    });
     demo_io::format_of(&path)?;
     let demos = generate_demos(&loaded, &spec)?;
     demo_io::write(&path, &sc.name, &sc.game, &demos)?;
@@ -265,29 +276,34 @@ pub fn run_demo(args: &DemoArgs) -> Result<()> {
     Ok(())
 }
 
-/// Runs `d3g learn`; returns whether every solve converged.
-pub fn run_learn(args: &LearnArgs) -> Result<bool> {
+/// Runs `d3g learn`.
+pub fn run_learn(args: &LearnArgs) -> Result<Verdict> {
     let loaded = load(&args.scenario)?;
+    let out = OutputDir::begin(&out_dir(&args.out, &loaded))?;
+    preflight(&loaded)?;
     let demos = demo_io::read(&args.demos, &loaded.scenario.game)?;
-    let out = out_dir(&args.out, &loaded);
     let source = DemoSource {
         file: Some(args.demos.display().to_string()),
         generated: None,
     };
-    let mut learned = learn(
-        &loaded,
-        demos,
-        source,
-        &args.learn,
-        FitFigure::LEARN.progress,
-    )?;
-    let log = write_learning(&loaded, &mut learned, &out, &[], FitFigure::LEARN)?;
-    print!("{log}");
-    Ok(learned.converged())
+    let fit = FitFigure {
+        progress: !args.quiet,
+        ..FitFigure::LEARN
+    };
+    let mut learned = learn(&loaded, demos, source, &args.learn, fit.progress)?;
+    let summary = write_learning(&loaded, &mut learned, &out, &[], fit)?;
+    out.commit()?;
+    summary.print(args.quiet);
+    Ok(Verdict::of(&learned, learned.converged()))
+}
+
+/// The checks to make before any work, with the scenario's origin in the message.
+pub(crate) fn preflight(loaded: &Loaded) -> Result<()> {
+    pipeline::preflight(&loaded.scenario).map_err(|e| anyhow!("{}: {e}", loaded.origin))
 }
 
 /// Learns from `demos` with the command line's options, with a progress bar or log lines
-/// on stderr if `progress`.
+/// on stderr if `progress`; Ctrl-C ends learning after the current iteration.
 pub(crate) fn learn(
     loaded: &Loaded,
     demos: Vec<Demo>,
@@ -300,15 +316,16 @@ pub(crate) fn learn(
     let bar = Progress::new(settings.max_iters, progress);
     let learned = pipeline::learn(sc, &loaded.origin, demos, source, &settings, &mut |rec| {
         bar.observe(rec);
-        true
+        !interrupted()
     });
     bar.finish();
     learned.map_err(|e| anyhow!("{}: {e}", loaded.origin))
 }
 
+/// The output folder: `-o`, else `out/<scenario name>` with the name made file-name safe.
 pub(crate) fn out_dir(out: &Option<PathBuf>, loaded: &Loaded) -> PathBuf {
     out.clone()
-        .unwrap_or_else(|| PathBuf::from("out").join(&loaded.scenario.name))
+        .unwrap_or_else(|| PathBuf::from("out").join(safe_name(&loaded.scenario.name)))
 }
 
 /// Progress of the learning loop: a bar on a terminal, log lines otherwise.

@@ -5,10 +5,11 @@ use crate::figures::fit_scene;
 use crate::io::{cell, ensure_dir, write_atomic, write_csv, write_json};
 use crate::learn_cmd::{logln, spec_text};
 use crate::load::Loaded;
+use crate::outdir::OutputDir;
 use crate::plot::{plot_loss, plot_trajectories};
 use anyhow::{Context, Result};
 use d3g::demo::DemoSpec;
-use d3g::learn::IterationRecord;
+use d3g::learn::{IterationRecord, StopReason};
 use d3g::pipeline::report::{param_records, stop_name};
 use d3g::pipeline::{Learned, ParamRecord};
 use d3g::Game;
@@ -170,15 +171,37 @@ fn demo_text(learned: &Learned) -> String {
     }
 }
 
-/// Writes the learning files into `out` (listing `extra_files`, already written, first in
-/// the record) and returns the summary to print.
+/// A command's text for the terminal: the summary (stdout) and its warnings (stderr).
+#[derive(Debug, Default)]
+pub(crate) struct Summary {
+    /// Lines for stdout.
+    pub log: String,
+    /// `warning: …` lines for stderr.
+    pub warnings: Vec<String>,
+}
+
+impl Summary {
+    /// Prints the summary (unless `quiet`) and the warnings.
+    pub fn print(&self, quiet: bool) {
+        if !quiet {
+            print!("{}", self.log);
+        }
+        for w in &self.warnings {
+            eprintln!("{w}");
+        }
+    }
+}
+
+/// Writes the learning files into the output folder (listing `extra_files`, already
+/// written, first in the record) and returns the summary to print.
 pub(crate) fn write_learning(
     loaded: &Loaded,
     learned: &mut Learned,
-    out: &Path,
+    dir: &OutputDir,
     extra_files: &[&str],
     fit: FitFigure,
-) -> Result<String> {
+) -> Result<Summary> {
+    let out = dir.path();
     let sc = &loaded.scenario;
     let game = &sc.game;
     let settings = &learned.settings;
@@ -237,11 +260,11 @@ pub(crate) fn write_learning(
     files.extend(names.iter().map(|s| s.to_string()));
     learned.record.files = files;
     write_json(&file("learn.json"), &learned.record)?;
-    Ok(summary(loaded, learned, &what, out, fit))
+    Ok(summary(loaded, learned, &what, dir.target(), fit))
 }
 
 /// The printed summary of a learning run, with its warnings.
-fn summary(loaded: &Loaded, learned: &Learned, what: &str, out: &Path, fit: FitFigure) -> String {
+fn summary(loaded: &Loaded, learned: &Learned, what: &str, out: &Path, fit: FitFigure) -> Summary {
     let (sc, origin) = (&loaded.scenario, loaded.origin.as_str());
     let (settings, rec) = (&learned.settings, &learned.record);
     let mut log = String::new();
@@ -283,34 +306,37 @@ fn summary(loaded: &Loaded, learned: &Learned, what: &str, out: &Path, fit: FitF
         out.display()
     );
     let last = learned.last();
+    let mut warnings = Vec::new();
     if learned.forward_failed() {
-        logln!(
-            log,
+        warnings.push(format!(
             "warning: {origin}: the forward solve did not converge at the last iteration ({}); files written anyway",
             last.forward_status
-        );
+        ));
     }
     let bad_bwd = learned.backward_misses();
     if learned.backward_failed() {
-        logln!(
-            log,
+        warnings.push(format!(
             "warning: {origin}: the backward solve ({}) did not converge at the last iteration ({}); files written anyway",
             settings.backward.solver, last.backward_status
-        );
+        ));
     } else if bad_bwd > 0 {
-        logln!(
-            log,
+        warnings.push(format!(
             "warning: {origin}: the backward solve ({}) did not converge in {bad_bwd} of {} iterations (inexact gradients there)",
             settings.backward.solver,
             learned.result.history.len()
-        );
+        ));
     }
     if let Some(s) = learned.fit_failure() {
-        logln!(
-            log,
+        warnings.push(format!(
             "warning: {origin}: a forward solve for {} did not converge ({s})",
             fit.png
-        );
+        ));
     }
-    log
+    if learned.result.stop == StopReason::Interrupted {
+        warnings.push(format!(
+            "warning: {origin}: interrupted (Ctrl-C) after iteration {}; the files hold the parameters reached",
+            rec.iterations
+        ));
+    }
+    Summary { log, warnings }
 }

@@ -2,7 +2,7 @@
 //!
 //! Commands and output files are documented in `docs/cli.md`. Exit codes: 0 success,
 //! 1 error (bad usage, bad scenario, I/O), 2 the solver did not converge (files still
-//! written).
+//! written), 130 Ctrl-C ended learning (the results reached are written).
 
 mod bench;
 mod demo_io;
@@ -12,6 +12,7 @@ mod io;
 mod learn_cmd;
 mod learn_out;
 mod load;
+mod outdir;
 mod output;
 mod plot;
 mod solve;
@@ -53,16 +54,59 @@ enum Command {
 /// Exit code when a solver stopped without converging.
 const NOT_CONVERGED: u8 = 2;
 
+/// Exit code when Ctrl-C ended learning (the results reached are written).
+const INTERRUPTED: u8 = 130;
+
+/// How a learning command ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Verdict {
+    /// Every solve converged.
+    Converged,
+    /// Some solve did not converge (files still written).
+    NotConverged,
+    /// Ctrl-C ended learning after an iteration (files written).
+    Interrupted,
+}
+
+impl Verdict {
+    /// The verdict of a learning run whose solves all converged if `ok`.
+    pub fn of(learned: &d3g::pipeline::Learned, ok: bool) -> Verdict {
+        if learned.result.stop == d3g::learn::StopReason::Interrupted {
+            Verdict::Interrupted
+        } else if ok {
+            Verdict::Converged
+        } else {
+            Verdict::NotConverged
+        }
+    }
+
+    /// The worse of two verdicts.
+    pub fn and(self, other: Verdict) -> Verdict {
+        use Verdict::*;
+        match (self, other) {
+            (Interrupted, _) | (_, Interrupted) => Interrupted,
+            (NotConverged, _) | (_, NotConverged) => NotConverged,
+            _ => Converged,
+        }
+    }
+
+    fn code(self) -> ExitCode {
+        match self {
+            Verdict::Converged => ExitCode::SUCCESS,
+            Verdict::NotConverged => ExitCode::from(NOT_CONVERGED),
+            Verdict::Interrupted => ExitCode::from(INTERRUPTED),
+        }
+    }
+}
+
 fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.command {
-        Command::Solve(args) => {
-            let converged = solve::run(&args)?;
-            Ok(if converged {
-                ExitCode::SUCCESS
-            } else {
-                ExitCode::from(NOT_CONVERGED)
-            })
+        Command::Solve(args) => Ok(if solve::run(&args)? {
+            Verdict::Converged
+        } else {
+            Verdict::NotConverged
         }
+        .code()),
         Command::Bench(args) => {
             bench::run(&args)?;
             Ok(ExitCode::SUCCESS)
@@ -71,21 +115,18 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             learn_cmd::run_demo(&args)?;
             Ok(ExitCode::SUCCESS)
         }
-        Command::Learn(args) => Ok(converged(learn_cmd::run_learn(&args)?)),
-        Command::Run(args) => Ok(converged(experiment::run(&args)?)),
+        Command::Learn(args) => {
+            outdir::catch_ctrl_c();
+            Ok(learn_cmd::run_learn(&args)?.code())
+        }
+        Command::Run(args) => {
+            outdir::catch_ctrl_c();
+            Ok(experiment::run(&args)?.code())
+        }
         Command::Scenarios => {
             list_scenarios();
             Ok(ExitCode::SUCCESS)
         }
-    }
-}
-
-/// Exit code 0 if every solve converged, else [`NOT_CONVERGED`].
-fn converged(ok: bool) -> ExitCode {
-    if ok {
-        ExitCode::SUCCESS
-    } else {
-        ExitCode::from(NOT_CONVERGED)
     }
 }
 

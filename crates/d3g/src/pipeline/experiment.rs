@@ -154,6 +154,7 @@ pub fn experiment(
     settings: &LearnSettings,
     observer: &mut dyn FnMut(&IterationRecord) -> bool,
 ) -> Result<Experiment, PipelineError> {
+    super::preflight(sc)?;
     let t0 = Instant::now();
     let demos = generate_demos(sc, spec)?;
     let demo_seconds = t0.elapsed().as_secs_f64();

@@ -24,14 +24,41 @@ pub use report::{DemoSource, LearnRecord, MotionReport, ParamRecord, Report};
 pub use strategy::{cold_solve, fit_solutions, Fit};
 
 use crate::error::GameError;
+use crate::scenario::{transfer, Scenario};
+
+/// Checks what can be checked before any work: something is learnable, and every robot of
+/// the `[generalize]` scene has training robots of its model to take values from.
+pub fn preflight(sc: &Scenario) -> Result<(), PipelineError> {
+    let learnable = sc
+        .game
+        .robots
+        .iter()
+        .any(|r| r.params.iter().any(|p| p.learnable));
+    if !learnable {
+        return Err(PipelineError::NothingToLearn);
+    }
+    if let Some(g) = &sc.generalize {
+        transfer(&sc.game, &sc.init, &g.game).map_err(PipelineError::Generalize)?;
+    }
+    Ok(())
+}
 
 /// Why a pipeline stage failed (numerical non-convergence is not an error: it is a status
 /// in the records).
 #[derive(Debug, thiserror::Error)]
 pub enum PipelineError {
     /// Generating demonstrations failed.
-    #[error("generating demonstrations: {0}")]
+    #[error(
+        "generating demonstrations: {0} (demonstrations are equilibria from perturbed initial \
+         states: try another seed, a smaller perturbation, or learning.cold_solver = \"newton\")"
+    )]
     Demonstrations(GameError),
+    /// The scenario has no learnable parameter.
+    #[error(
+        "nothing to learn: no parameter has `learn = true` (mark a weight, a term field or a \
+         dynamics parameter learnable)"
+    )]
+    NothingToLearn,
     /// The demonstrations or settings do not fit the game.
     #[error("{0}")]
     Setup(GameError),
@@ -50,4 +77,36 @@ pub enum PipelineError {
     /// The generalisation scene could not be set up or solved.
     #[error("[generalize]: {0}")]
     Generalize(String),
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn preflight_refuses_a_scenario_with_nothing_to_learn() {
+        let mut sc = crate::scenario::builtin("lq-formation").unwrap().unwrap();
+        assert!(preflight(&sc).is_ok());
+        for r in &mut sc.game.robots {
+            r.params.iter_mut().for_each(|p| p.learnable = false);
+        }
+        let err = preflight(&sc).unwrap_err();
+        assert!(matches!(err, PipelineError::NothingToLearn), "{err}");
+        assert!(err.to_string().contains("learn = true"));
+    }
+
+    #[test]
+    fn preflight_refuses_a_generalisation_robot_of_an_untrained_model() {
+        let mut sc = crate::scenario::builtin("formation-gap").unwrap().unwrap();
+        let quad = crate::model::builtin("planar_quadrotor").unwrap();
+        let g = sc
+            .generalize
+            .as_mut()
+            .expect("formation-gap has [generalize]");
+        g.game.robots[0].model = quad;
+        assert!(matches!(
+            preflight(&sc).unwrap_err(),
+            PipelineError::Generalize(_)
+        ));
+    }
 }
