@@ -3,14 +3,13 @@
 
 use crate::figures::fit_scene;
 use crate::io::{cell, ensure_dir, write_atomic, write_csv, write_json};
-use crate::learn_cmd::{logln, spec_text};
+use crate::learn_cmd::logln;
 use crate::load::Loaded;
 use crate::outdir::OutputDir;
 use crate::plot::{plot_loss, plot_trajectories};
 use anyhow::{Context, Result};
-use d3g::demo::DemoSpec;
 use d3g::learn::{IterationRecord, StopReason};
-use d3g::pipeline::report::{param_records, stop_name};
+use d3g::pipeline::report::{fmt_value, stop_name};
 use d3g::pipeline::{Learned, ParamRecord};
 use d3g::Game;
 use std::path::Path;
@@ -87,14 +86,6 @@ fn history_table(game: &Game, history: &[IterationRecord]) -> (Vec<String>, Vec<
     (header, rows)
 }
 
-fn fmt_value(v: f64) -> String {
-    if v == 0.0 || (1e-3..1e6).contains(&v.abs()) {
-        format!("{v:.6}")
-    } else {
-        format!("{v:.5e}")
-    }
-}
-
 fn param_table(params: &[ParamRecord], out: &mut String) {
     let w = params
         .iter()
@@ -123,51 +114,6 @@ fn param_table(params: &[ParamRecord], out: &mut String) {
             fmt_value(p.learned),
             p.relative_error
         );
-    }
-}
-
-fn learned_toml(loaded: &Loaded, learned: &Learned, what: &str) -> Result<String> {
-    let sc = &loaded.scenario;
-    let mut header = format!(
-        "# Learned by d3g from {}.\n\
-         #\n\
-         # This is the scenario {} with every robot's learned values written in as its\n\
-         # own true values: learned dynamics parameters in robots[i].dynamics, learned term\n\
-         # fields in the robot's own [[robots.objective]] entry for that term (which replaces\n\
-         # the global [[objective]] entry for this robot). Solve it with `d3g solve FILE`.\n#\n",
-        what.replacen(" (", "\n# (", 1),
-        loaded.origin
-    );
-    header.push_str("# robot  parameter                     init         learned\n");
-    for p in param_records(&sc.game, &sc.init, &learned.result.params) {
-        header.push_str(&format!(
-            "# {:>5}  {:<24}  {:>12}  {:>14}\n",
-            p.robot,
-            p.name,
-            fmt_value(p.init),
-            fmt_value(p.learned)
-        ));
-    }
-    header.push('\n');
-    Ok(d3g::scenario::rewrite(sc, &learned.result.params, &header))
-}
-
-/// What the demonstrations were, for the summary and learned.toml's header.
-fn demo_text(learned: &Learned) -> String {
-    let n = learned.demos.len();
-    let src = &learned.record.demos;
-    match (&src.file, &src.generated) {
-        (_, Some(g)) => format!(
-            "{n} demonstration(s) generated from the true parameters ({})",
-            spec_text(&DemoSpec {
-                count: g.count,
-                noise: g.noise,
-                seed: g.seed,
-                perturbation: g.perturbation
-            })
-        ),
-        (Some(f), None) => format!("{n} demonstration(s) in {f}"),
-        (None, None) => format!("{n} demonstration(s)"),
     }
 }
 
@@ -216,11 +162,8 @@ pub(crate) fn write_learning(
         fit.svg,
     ];
     let file = |n: &str| out.join(n);
-    let what = demo_text(learned);
-    write_atomic(
-        &file("learned.toml"),
-        learned_toml(loaded, learned, &what)?.as_bytes(),
-    )?;
+    let what = learned.demo_text();
+    write_atomic(&file("learned.toml"), learned.learned_toml(sc).as_bytes())?;
     let history = &learned.result.history;
     let (header, rows) = history_table(game, history);
     write_csv(&file("history.csv"), &header, &rows)?;

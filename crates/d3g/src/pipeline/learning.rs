@@ -2,8 +2,8 @@
 //! the learn.json record.
 
 use super::report::{
-    param_records, stop_name, DemoSource, LearnRecord, LossRecord, SettingsRecord, StatusRecord,
-    TimingRecord,
+    fmt_value, param_records, stop_name, DemoSource, LearnRecord, LossRecord, SettingsRecord,
+    StatusRecord, TimingRecord,
 };
 use super::strategy::{fit_solutions, Fit};
 use super::PipelineError;
@@ -62,6 +62,48 @@ impl Learned {
     /// Every solve converged at the end.
     pub fn converged(&self) -> bool {
         !self.forward_failed() && !self.backward_failed() && self.fit_failure().is_none()
+    }
+
+    /// What the demonstrations were, in words (for summaries and learned.toml's header).
+    pub fn demo_text(&self) -> String {
+        let n = self.demos.len();
+        let src = &self.record.demos;
+        match (&src.file, &src.generated) {
+            (_, Some(g)) => format!(
+                "{n} demonstration(s) generated from the true parameters (noise {}, seed {}, \
+                 perturbation {})",
+                g.noise, g.seed, g.perturbation
+            ),
+            (Some(f), None) => format!("{n} demonstration(s) in {f}"),
+            (None, None) => format!("{n} demonstration(s)"),
+        }
+    }
+
+    /// learned.toml: scenario `sc`'s own text with every robot's learned values written in
+    /// as its true values, under a header that says where they came from.
+    pub fn learned_toml(&self, sc: &Scenario) -> String {
+        let mut header = format!(
+            "# Learned by d3g from {}.\n\
+             #\n\
+             # This is the scenario {} with every robot's learned values written in as its\n\
+             # own true values: learned dynamics parameters in robots[i].dynamics, learned term\n\
+             # fields in the robot's own [[robots.objective]] entry for that term (which replaces\n\
+             # the global [[objective]] entry for this robot). Solve it with `d3g solve FILE`.\n#\n",
+            self.demo_text().replacen(" (", "\n# (", 1),
+            self.record.origin
+        );
+        header.push_str("# robot  parameter                     init         learned\n");
+        for p in &self.record.parameters {
+            header.push_str(&format!(
+                "# {:>5}  {:<24}  {:>12}  {:>14}\n",
+                p.robot,
+                p.name,
+                fmt_value(p.init),
+                fmt_value(p.learned)
+            ));
+        }
+        header.push('\n');
+        crate::scenario::rewrite(sc, &self.result.params, &header)
     }
 
     /// The last record of the history (at the learned parameters).

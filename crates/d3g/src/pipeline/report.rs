@@ -23,6 +23,15 @@ pub fn stop_name(s: StopReason) -> String {
     .to_string()
 }
 
+/// A parameter value for tables: six decimals in a readable range, else scientific.
+pub fn fmt_value(v: f64) -> String {
+    if v == 0.0 || (1e-3..1e6).contains(&v.abs()) {
+        format!("{v:.6}")
+    } else {
+        format!("{v:.5e}")
+    }
+}
+
 /// Where the demonstrations came from.
 #[derive(Debug, Clone, Default, Serialize)]
 pub struct DemoSource {
