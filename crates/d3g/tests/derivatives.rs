@@ -1061,7 +1061,7 @@ fn waypoint_is_inactive_away_from_its_time_steps() {
 // The assembled KKT system
 // ---------------------------------------------------------------------------------------
 
-/// Offsets of the unknowns within z_i, written out from DESIGN.md §1:
+/// Offsets of the unknowns within z_i, written out from docs/maths.md §1:
 /// `z_i = (x^{1..T}, u^{0..T-1}, λ^{1..T})`.
 struct MyLayout {
     tt: usize,
@@ -1374,7 +1374,7 @@ fn kkt_residual_jacobian_and_parameter_derivatives_match_finite_differences() {
         assert_eq!(
             layout.size(i),
             l.size(),
-            "layout size of robot {i} differs from DESIGN.md"
+            "layout size of robot {i} differs from docs/maths.md"
         );
         for t in 1..=game.horizon {
             assert_eq!(layout.x(i, t), l.x(t), "layout of x^{t}");

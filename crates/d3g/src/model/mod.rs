@@ -151,23 +151,33 @@ impl<M: Model> DynModel for M {
     }
 }
 
+/// Makes a fresh instance of a built-in model.
+type MakeModel = fn() -> Arc<dyn DynModel>;
+
+/// The built-in models by scenario name: the one place a model is registered.
+const MODELS: &[(&str, MakeModel)] = &[
+    ("double_integrator", || Arc::new(DoubleIntegrator)),
+    ("unicycle", || Arc::new(Unicycle::generic())),
+    ("burger", || Arc::new(Unicycle::burger())),
+    ("waffle", || Arc::new(Unicycle::waffle())),
+    ("planar_quadrotor", || Arc::new(PlanarQuadrotor::default())),
+];
+
 /// The built-in model of a given scenario name, or `None`.
 pub fn builtin(name: &str) -> Option<Arc<dyn DynModel>> {
-    Some(match name {
-        "double_integrator" => Arc::new(DoubleIntegrator),
-        "unicycle" => Arc::new(Unicycle::generic()),
-        "burger" => Arc::new(Unicycle::burger()),
-        "waffle" => Arc::new(Unicycle::waffle()),
-        "planar_quadrotor" => Arc::new(PlanarQuadrotor::default()),
-        _ => return None,
-    })
+    MODELS
+        .iter()
+        .find(|(n, _)| *n == name)
+        .map(|(_, make)| make())
 }
 
-/// Names of the built-in models.
-pub const BUILTIN_MODELS: &[&str] = &[
-    "double_integrator",
-    "unicycle",
-    "burger",
-    "waffle",
-    "planar_quadrotor",
-];
+/// Names of the built-in models (from the registry above).
+pub const BUILTIN_MODELS: &[&str] = &{
+    let mut names = [""; MODELS.len()];
+    let mut k = 0;
+    while k < MODELS.len() {
+        names[k] = MODELS[k].0;
+        k += 1;
+    }
+    names
+};
