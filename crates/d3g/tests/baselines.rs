@@ -311,7 +311,7 @@ fn gt_irl_dense_and_sparse_and_d3g_learn_the_same_parameters() {
             &init,
             &d,
             &gt_settings(dense, newton_forward(), iters),
-            &mut |_, _| true,
+            &mut |_| true,
         )
         .unwrap();
         let secs = t0.elapsed().as_secs_f64();
@@ -360,7 +360,7 @@ fn gt_irl_with_the_centralized_gradient_forward_descends() {
         20,
     );
     let t0 = Instant::now();
-    let res = gt_irl(&truth, &init, &d, &settings, &mut |_, _| true).unwrap();
+    let res = gt_irl(&truth, &init, &d, &settings, &mut |_| true).unwrap();
     let first = res.history[0].total;
     let last = res.history.last().unwrap().total;
     let fwd_iters: usize = res.history.iter().map(|h| h.forward_iterations).sum();
@@ -387,10 +387,7 @@ fn bad_inputs_are_errors_not_panics() {
         "{err}"
     );
     let init = truth.thetas();
-    let err = gt_irl(&truth, &init, &d, &GtIrlSettings::default(), &mut |_, _| {
-        true
-    })
-    .unwrap_err();
+    let err = gt_irl(&truth, &init, &d, &GtIrlSettings::default(), &mut |_| true).unwrap_err();
     assert!(
         err.to_string().contains("robot 1 has 10 time steps"),
         "{err}"
@@ -402,7 +399,7 @@ fn bad_inputs_are_errors_not_panics() {
         &init[..1],
         &d,
         &GtIrlSettings::default(),
-        &mut |_, _| true,
+        &mut |_| true,
     )
     .unwrap_err();
     assert!(

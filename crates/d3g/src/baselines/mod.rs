@@ -1,4 +1,4 @@
-//! Baselines the paper compares D3G to (DESIGN.md §2 "Baselines"):
+//! Baselines the paper compares D3G to:
 //!
 //! - [`ikkt()`] — Inverse KKT (Englert, Vien, Toussaint 2017): per robot, find θ_i and the
 //!   co-states λ_i that minimise the squared KKT residual of the *demonstrated*
@@ -18,7 +18,7 @@ pub mod ikkt;
 
 pub use gt_irl::{
     central_gradient_solve, gt_irl, CentralForward, CentralGradientSettings, CentralSolution,
-    GtIrl, GtIrlEvaluation, GtIrlRecord, GtIrlResult, GtIrlSettings,
+    GtIrl, GtIrlSettings,
 };
 pub use ikkt::{ikkt, IkktMethod, IkktResult, IkktRobotReport, IkktSettings};
 

@@ -1,0 +1,147 @@
+//! One demonstration's gradient contribution from the diff-KKT system at its equilibrium,
+//! through the backward solver, for the learnable columns of [`Theta`] only:
+//!
+//! - [`full`]: `dL/dθ_i = −w_iᵀ C_i` with `Aᵀ w = ∂L/∂z` (one right-hand side);
+//! - [`local`]: `dL_i/dθ_i = (∂L_i/∂z_i) Y_i` with `A Y = −C` over every learnable column,
+//!   plus each robot's Gauss–Newton matrix `J_iᵀ W J_i` over its own columns.
+
+use super::theta::Theta;
+use crate::backward::{self, BackwardReport, BackwardSettings, BackwardWorkspace, Side};
+use crate::error::GameError;
+use crate::forward::Status;
+use crate::game::{Game, Layout};
+use crate::kkt::Kkt;
+use crate::runtime::Traffic;
+
+/// One demonstration's system: its game (initial states), the KKT blocks at its
+/// equilibrium, and the backward solver with its workspace.
+pub(crate) struct System<'a> {
+    /// The demonstration's game.
+    pub game: &'a Game,
+    /// Its layout.
+    pub layout: &'a Layout,
+    /// KKT blocks (`Order::Full`) at the equilibrium.
+    pub kkt: &'a Kkt,
+    /// Backward settings.
+    pub settings: &'a BackwardSettings,
+    /// The demonstration's backward workspace.
+    pub ws: &'a mut BackwardWorkspace,
+}
+
+/// Adds `−w_iᵀ C_i` (with `Aᵀ w = ∂L/∂z`) to `grads` on the learnable columns.
+pub(crate) fn full(
+    sys: System<'_>,
+    theta: &Theta,
+    dl: &[Vec<f64>],
+    grads: &mut [Vec<f64>],
+) -> Result<BackwardReport, GameError> {
+    let (w, report) = backward::solve(
+        sys.game,
+        sys.kkt,
+        Side::Transposed,
+        dl.to_vec(),
+        1,
+        sys.settings,
+        sys.ws,
+    )?;
+    for &(i, k) in theta.columns() {
+        let size = sys.layout.size(i);
+        let col = &sys.kkt.robots[i].c[k * size..(k + 1) * size];
+        grads[i][k] -= col.iter().zip(&w[i]).map(|(a, b)| a * b).sum::<f64>();
+    }
+    Ok(report)
+}
+
+/// Adds `(∂L_i/∂z_i) Y_i` to `grads` and `Σ J_iᵀ W J_i` to `normal` (with `A Y = −C` over
+/// the learnable columns); `weights` are the loss weights of every ξ entry.
+pub(crate) fn local(
+    sys: System<'_>,
+    theta: &Theta,
+    dl: &[Vec<f64>],
+    weights: &[Vec<f64>],
+    grads: &mut [Vec<f64>],
+    normal: &mut [Vec<f64>],
+) -> Result<BackwardReport, GameError> {
+    let cols = theta.columns();
+    let c = cols.len();
+    if c == 0 {
+        return Ok(BackwardReport {
+            solver: sys.settings.solver.name(),
+            status: Status::Converged,
+            rounds: 0,
+            residual: 0.0,
+            contraction: None,
+            delta: None,
+            traffic: Traffic::default(),
+            seconds: 0.0,
+        });
+    }
+    let layout = sys.layout;
+    let rhs = minus_c(sys.kkt, layout, cols);
+    let (y, report) = backward::solve(
+        sys.game,
+        sys.kkt,
+        Side::Forward,
+        rhs,
+        c,
+        sys.settings,
+        sys.ws,
+    )?;
+    for (col, &(i, k)) in cols.iter().enumerate() {
+        let size = layout.size(i);
+        let yc = &y[i][col * size..(col + 1) * size];
+        grads[i][k] += dl[i].iter().zip(yc).map(|(a, b)| a * b).sum::<f64>();
+    }
+    add_normal(layout, theta, &y, weights, normal);
+    Ok(report)
+}
+
+/// Per robot, `−C` restricted to the columns (column-major, zero where the column is
+/// another robot's parameter).
+fn minus_c(kkt: &Kkt, layout: &Layout, cols: &[(usize, usize)]) -> Vec<Vec<f64>> {
+    let c = cols.len();
+    (0..layout.n.len())
+        .map(|i| {
+            let size = layout.size(i);
+            let mut r = vec![0.0; size * c];
+            for (col, &(ri, k)) in cols.iter().enumerate() {
+                if ri == i {
+                    let ck = &kkt.robots[i].c[k * size..(k + 1) * size];
+                    r[col * size..(col + 1) * size]
+                        .iter_mut()
+                        .zip(ck)
+                        .for_each(|(a, b)| *a = -b);
+                }
+            }
+            r
+        })
+        .collect()
+}
+
+/// Adds `J_iᵀ W J_i` over robot i's own columns and own ξ rows of `Y` to `normal[i]`.
+fn add_normal(
+    layout: &Layout,
+    theta: &Theta,
+    y: &[Vec<f64>],
+    weights: &[Vec<f64>],
+    normal: &mut [Vec<f64>],
+) {
+    let cols = theta.columns();
+    for (ca, &(i, ka)) in cols.iter().enumerate() {
+        let size = layout.size(i);
+        let r = theta.len(i);
+        let ya = &y[i][ca * size..(ca + 1) * size];
+        for (cb, &(ib, kb)) in cols.iter().enumerate() {
+            if ib != i {
+                continue;
+            }
+            let yb = &y[i][cb * size..(cb + 1) * size];
+            let v: f64 = weights[i]
+                .iter()
+                .zip(ya.iter().zip(yb))
+                .map(|(w, (a, b))| w * a * b)
+                .sum();
+            normal[i][ka * r + kb] += v;
+        }
+    }
+}

@@ -1,0 +1,218 @@
+//! D3G's learner: per demonstration a distributed forward solve at Θ, the loss against the
+//! demonstration and the gradient through the distributed backward solver; the loop is
+//! the [driver](super::driver)'s.
+
+use super::driver::{self, Objective};
+use super::gradient::{self, System};
+use super::loss::loss_gradient;
+use super::record::{Evaluation, IterationRecord, LearnResult};
+use super::theta::Theta;
+use super::{GradientMode, LearnSettings, OptimizerKind};
+use crate::backward::BackwardWorkspace;
+use crate::demo::Demo;
+use crate::error::GameError;
+use crate::forward::{self, Status};
+use crate::game::{Game, Layout};
+use crate::kkt::{Kkt, Order};
+use std::time::Instant;
+
+/// Holds the demonstrations, warm starts and workspaces across iterations.
+pub struct Learner {
+    game: Game,
+    layout: Layout,
+    /// The parameters' learnable mask and bounds (values: the game's, as given).
+    theta: Theta,
+    demos: Vec<Demo>,
+    /// One game per demonstration: only their initial states differ.
+    games: Vec<Game>,
+    warm: Vec<Option<Vec<Vec<f64>>>>,
+    workspaces: Vec<BackwardWorkspace>,
+    forward_ws: Vec<forward::ForwardWorkspace>,
+    kkt: Kkt,
+    /// Settings.
+    pub settings: LearnSettings,
+}
+
+impl Learner {
+    /// Checks the demonstrations against the game and prepares one game per demonstration.
+    pub fn new(game: &Game, demos: Vec<Demo>, settings: LearnSettings) -> Result<Self, GameError> {
+        game.validate()?;
+        if demos.is_empty() {
+            return Err(GameError::Invalid(
+                "learning needs at least one demonstration".into(),
+            ));
+        }
+        for (d, demo) in demos.iter().enumerate() {
+            demo.check(game)
+                .map_err(|e| GameError::Invalid(format!("demonstration {d}: {e}")))?;
+        }
+        if !(settings.lr > 0.0 && settings.lr.is_finite()) {
+            return Err(GameError::Invalid("learning rate must be positive".into()));
+        }
+        if settings.optimizer == OptimizerKind::GaussNewton && settings.mode != GradientMode::Local
+        {
+            return Err(GameError::Invalid(
+                "the gauss-newton optimizer needs the local gradient mode (it uses each robot's \
+                 own sensitivities ∂ξ_i/∂θ_i)"
+                    .into(),
+            ));
+        }
+        let games: Vec<Game> = demos.iter().map(|d| d.game_for(game)).collect();
+        let n = demos.len();
+        Ok(Learner {
+            game: game.clone(),
+            layout: game.layout(),
+            theta: Theta::from_game(game),
+            demos,
+            games,
+            warm: vec![None; n],
+            workspaces: (0..n).map(|_| BackwardWorkspace::default()).collect(),
+            forward_ws: (0..n)
+                .map(|_| forward::ForwardWorkspace::default())
+                .collect(),
+            kkt: Kkt::default(),
+            settings,
+        })
+    }
+
+    /// The game the learner was built from (its initial states and parameters; the
+    /// parameters of every evaluation are in its records).
+    pub fn game(&self) -> &Game {
+        &self.game
+    }
+
+    /// The parameters of the game as given, with their learnable mask and bounds.
+    pub fn theta(&self) -> &Theta {
+        &self.theta
+    }
+
+    /// Starts demonstration d's next forward solve at `z` (one vector of unknowns per
+    /// robot, e.g. built from the demonstration itself) instead of the last solution or a
+    /// cold start. Ignored if `d` is out of range or the shapes do not fit the game.
+    pub fn warm_start(&mut self, d: usize, z: Vec<Vec<f64>>) {
+        let layout = &self.layout;
+        let fits = z.len() == self.game.robots.len()
+            && z.iter()
+                .enumerate()
+                .all(|(i, zi)| zi.len() == layout.size(i));
+        if fits && d < self.warm.len() {
+            self.warm[d] = Some(z);
+        }
+    }
+
+    /// Losses only (forward solves, no gradient), at parameters `thetas`.
+    pub fn loss(&mut self, thetas: &[Vec<f64>]) -> Result<(Vec<f64>, Status), GameError> {
+        let theta = self.at(thetas);
+        let e = self.evaluate_theta(&theta, false)?;
+        Ok((e.losses, e.forward_status))
+    }
+
+    /// Losses and gradients at parameters `thetas`.
+    pub fn evaluate(&mut self, thetas: &[Vec<f64>]) -> Result<Evaluation, GameError> {
+        let theta = self.at(thetas);
+        self.evaluate_theta(&theta, true)
+    }
+
+    /// Runs Algorithm 1 from `init` (the [driver](super::driver)'s loop with the settings'
+    /// optimizer). The observer sees every record and may return `false` to stop.
+    pub fn run(
+        &mut self,
+        init: &[Vec<f64>],
+        observer: &mut dyn FnMut(&IterationRecord) -> bool,
+    ) -> Result<LearnResult, GameError> {
+        let theta = self.at(init);
+        let mut optimizer = self.settings.optimizer.build(&theta);
+        let s = self.settings.loop_settings();
+        driver::run(self, theta, optimizer.as_mut(), &s, observer)
+    }
+
+    /// Θ with the mask and bounds of the game and the values `thetas`.
+    fn at(&self, thetas: &[Vec<f64>]) -> Theta {
+        let mut theta = self.theta.clone();
+        theta.set_values(thetas);
+        theta
+    }
+
+    fn evaluate_theta(
+        &mut self,
+        theta: &Theta,
+        with_gradient: bool,
+    ) -> Result<Evaluation, GameError> {
+        let mut eval = Evaluation::zero(theta);
+        let local = with_gradient && self.settings.mode == GradientMode::Local;
+        if local {
+            eval.normal = (0..theta.robots())
+                .map(|i| vec![0.0; theta.len(i) * theta.len(i)])
+                .collect();
+        }
+        let weights = self.settings.weights.entries(&self.layout);
+        for d in 0..self.demos.len() {
+            theta.apply(&mut self.games[d]);
+            let t0 = Instant::now();
+            let sol = forward::solve_with(
+                &self.games[d],
+                &self.settings.forward,
+                self.warm[d].as_deref(),
+                &mut self.forward_ws[d],
+            )?;
+            eval.forward_seconds += t0.elapsed().as_secs_f64();
+            eval.traffic.add(&sol.traffic);
+            eval.add_forward(sol.status, sol.iterations, sol.residual);
+            let dl = loss_gradient(
+                &self.layout,
+                &self.demos[d],
+                &sol.z,
+                &weights,
+                &mut eval.losses,
+            );
+            if with_gradient {
+                self.backward(d, theta, &sol.z, &dl, &weights, &mut eval)?;
+            }
+            self.warm[d] = if sol.residual.is_finite() {
+                Some(sol.z)
+            } else {
+                None
+            };
+        }
+        Ok(eval)
+    }
+
+    /// Adds demonstration d's gradient at its equilibrium `z` (loss gradient `dl`) to
+    /// `eval`, with the time and the backward outcome.
+    fn backward(
+        &mut self,
+        d: usize,
+        theta: &Theta,
+        z: &[Vec<f64>],
+        dl: &[Vec<f64>],
+        weights: &[Vec<f64>],
+        eval: &mut Evaluation,
+    ) -> Result<(), GameError> {
+        let t1 = Instant::now();
+        let game = &self.games[d];
+        self.kkt.evaluate(game, &self.layout, z, Order::Full);
+        let sys = System {
+            game,
+            layout: &self.layout,
+            kkt: &self.kkt,
+            settings: &self.settings.backward,
+            ws: &mut self.workspaces[d],
+        };
+        let report = match self.settings.mode {
+            GradientMode::Full => gradient::full(sys, theta, dl, &mut eval.grads)?,
+            GradientMode::Local => {
+                gradient::local(sys, theta, dl, weights, &mut eval.grads, &mut eval.normal)?
+            }
+        };
+        eval.backward_seconds += t1.elapsed().as_secs_f64();
+        eval.traffic.add(&report.traffic);
+        eval.add_backward(report.status, report.rounds, report.residual);
+        Ok(())
+    }
+}
+
+impl Objective for Learner {
+    fn evaluate_at(&mut self, theta: &Theta) -> Result<Evaluation, GameError> {
+        self.evaluate_theta(theta, true)
+    }
+}

@@ -1,0 +1,81 @@
+//! The imitation loss `L_i = Σ_d Σ_t ||x_i^t − x_i^{t,d}||²_{W_x} + ||u_i^t − u_i^{t,d}||²_{W_u}`
+//! (paper eq. 3) and its gradient with respect to the unknowns.
+
+use crate::demo::Demo;
+use crate::game::Layout;
+
+/// Weights of the loss `L_i = Σ_d Σ_t ||x_i^t − x_i^{t,d}||²_{W_x} + ||u_i^t − u_i^{t,d}||²_{W_u}`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LossWeights {
+    /// Weight of every state component.
+    pub state: f64,
+    /// Weight of every control component.
+    pub control: f64,
+    /// Optional per-component state weights (multiplying `state`), by component index.
+    pub state_components: Vec<f64>,
+    /// Optional per-component control weights (multiplying `control`).
+    pub control_components: Vec<f64>,
+}
+
+impl Default for LossWeights {
+    fn default() -> Self {
+        LossWeights {
+            state: 1.0,
+            control: 1.0,
+            state_components: Vec::new(),
+            control_components: Vec::new(),
+        }
+    }
+}
+
+impl LossWeights {
+    /// Per robot, the weight of every entry of `ξ_i = (x^{1..T}, u^{0..T-1})`.
+    pub fn entries(&self, layout: &Layout) -> Vec<Vec<f64>> {
+        (0..layout.n.len())
+            .map(|i| {
+                (0..layout.xi_size(i))
+                    .map(|k| entry_weight(layout, i, k, self))
+                    .collect()
+            })
+            .collect()
+    }
+}
+
+/// Adds demonstration `demo`'s losses to `losses` and returns `∂L/∂z_i` per robot (zero on
+/// the co-state rows). `weights` are [`LossWeights::entries`].
+pub(crate) fn loss_gradient(
+    layout: &Layout,
+    demo: &Demo,
+    z: &[Vec<f64>],
+    weights: &[Vec<f64>],
+    losses: &mut [f64],
+) -> Vec<Vec<f64>> {
+    (0..z.len())
+        .map(|i| {
+            let target = demo.xi(layout, i);
+            let mut g = vec![0.0; layout.size(i)];
+            for (k, &tv) in target.iter().enumerate() {
+                let wk = weights[i][k];
+                let e = z[i][k] - tv;
+                losses[i] += wk * e * e;
+                g[k] = 2.0 * wk * e;
+            }
+            g
+        })
+        .collect()
+}
+
+/// Loss weight of entry `k` of robot i's `ξ_i = (x^{1..T}, u^{0..T-1})`.
+fn entry_weight(layout: &Layout, i: usize, k: usize, w: &LossWeights) -> f64 {
+    let (n, mu) = (layout.n[i], layout.m[i]);
+    let nx = layout.horizon * n;
+    if k < nx {
+        w.state * w.state_components.get(k % n).copied().unwrap_or(1.0)
+    } else {
+        w.control
+            * w.control_components
+                .get((k - nx) % mu)
+                .copied()
+                .unwrap_or(1.0)
+    }
+}

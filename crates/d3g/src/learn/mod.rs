@@ -1,0 +1,155 @@
+//! Learning from demonstrations (paper Algorithm 1): per robot
+//! `θ_i ← Π(θ_i − η ∂L_i/∂θ_i)`, with the gradient from the diff-KKT system at the current
+//! equilibrium.
+//!
+//! - `local` (paper eq. 4–5): `dL_i/dθ_i = (∂L_i/∂ξ_i)(∂ξ_i/∂θ_i)`, from `A Y = −C`;
+//! - `full` (adjoint): `dL/dθ_i = −w_iᵀ C_i` with `Aᵀ w = ∂L/∂z`, the exact gradient of
+//!   `L = Σ_i L_i` with one right-hand side.
+
+//!
+//! The pieces: [`Theta`] (values, learnable mask and bounds, built once from the game),
+//! [`loss`] (paper eq. 3), [`gradient`] (one demonstration's contribution through the
+//! backward solver), [`Optimizer`] (gd, adam, Levenberg–Marquardt: each writes only its
+//! step), [`driver`] (the one loop, its stop rules and the observer, shared with the
+//! GT-IRL baseline) and [`record`] (evaluation, iteration record, stop reason).
+
+pub mod driver;
+mod gradient;
+mod learner;
+pub mod loss;
+pub mod optimizer;
+pub mod record;
+pub mod theta;
+
+pub use driver::{LoopSettings, Objective};
+pub use learner::Learner;
+pub(crate) use loss::loss_gradient;
+pub use loss::LossWeights;
+pub use optimizer::{Adam, GradientDescent, LevenbergMarquardt, Optimizer};
+pub use record::{Evaluation, IterationRecord, LearnResult, StopReason};
+pub use theta::Theta;
+
+use crate::backward::BackwardSettings;
+use crate::forward::ForwardSettings;
+use std::fmt;
+use std::str::FromStr;
+
+/// Which gradient each robot descends.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum GradientMode {
+    /// The paper's: robot i's own loss through the network's response to θ_i.
+    Local,
+    /// The exact gradient of the total loss (adjoint).
+    Full,
+}
+
+impl FromStr for GradientMode {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "local" => Ok(GradientMode::Local),
+            "full" => Ok(GradientMode::Full),
+            _ => Err(format!(
+                "unknown gradient mode `{s}`; expected local or full"
+            )),
+        }
+    }
+}
+
+impl fmt::Display for GradientMode {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            GradientMode::Local => "local",
+            GradientMode::Full => "full",
+        })
+    }
+}
+
+/// The parameter update rule.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum OptimizerKind {
+    /// Projected gradient descent (the paper's).
+    Gd,
+    /// Projected Adam (β1 = 0.9, β2 = 0.999, ε = 1e-8).
+    Adam,
+    /// Per-robot Levenberg–Marquardt on robot i's own loss L_i, with the Jacobian
+    /// `∂ξ_i/∂θ_i` from the same local sensitivities `A Y = −C` as the paper's local
+    /// gradient (so it needs `GradientMode::Local`). `lr` caps the relative change of a
+    /// parameter per iteration. Each robot uses only its own rows of Y: still distributed.
+    GaussNewton,
+}
+
+impl FromStr for OptimizerKind {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "gd" => Ok(OptimizerKind::Gd),
+            "adam" => Ok(OptimizerKind::Adam),
+            "gauss-newton" => Ok(OptimizerKind::GaussNewton),
+            _ => Err(format!(
+                "unknown optimizer `{s}`; expected gd, adam or gauss-newton"
+            )),
+        }
+    }
+}
+
+impl fmt::Display for OptimizerKind {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            OptimizerKind::Gd => "gd",
+            OptimizerKind::Adam => "adam",
+            OptimizerKind::GaussNewton => "gauss-newton",
+        })
+    }
+}
+
+/// Learning settings.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LearnSettings {
+    /// Forward solver settings.
+    pub forward: ForwardSettings,
+    /// Backward solver settings.
+    pub backward: BackwardSettings,
+    /// Gradient mode.
+    pub mode: GradientMode,
+    /// Update rule.
+    pub optimizer: OptimizerKind,
+    /// Learning rate η.
+    pub lr: f64,
+    /// Iteration limit.
+    pub max_iters: usize,
+    /// Stop when the total loss is at most this.
+    pub loss_tol: f64,
+    /// Stop when no parameter changes by more than this (relative to max(1, |θ|)).
+    pub param_tol: f64,
+    /// Loss weights.
+    pub weights: LossWeights,
+}
+
+impl Default for LearnSettings {
+    fn default() -> Self {
+        LearnSettings {
+            forward: ForwardSettings::default(),
+            backward: BackwardSettings::default(),
+            mode: GradientMode::Full,
+            optimizer: OptimizerKind::Adam,
+            lr: 0.05,
+            max_iters: 200,
+            loss_tol: 0.0,
+            param_tol: 0.0,
+            weights: LossWeights::default(),
+        }
+    }
+}
+
+impl LearnSettings {
+    /// The loop's step size, limits and tolerances.
+    pub fn loop_settings(&self) -> LoopSettings {
+        LoopSettings {
+            lr: self.lr,
+            max_iters: self.max_iters,
+            loss_tol: self.loss_tol,
+            param_tol: self.param_tol,
+        }
+    }
+}
