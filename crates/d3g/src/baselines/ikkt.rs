@@ -531,10 +531,7 @@ impl RobotProblem {
         let mut lambdas = vec![vec![0.0; p]; games.len()];
         let (mut blocks, mut merit) = self.assemble(games, zs, layout, &theta, &lambdas);
         let initial_residual = merit.sqrt();
-        let mut residual_inf = blocks
-            .iter()
-            .flat_map(|b| (0..b.k.nrows()).map(move |r| b.k[(r, 0)].abs()))
-            .fold(0.0, f64::max);
+        let mut residual_inf = k_inf(&blocks);
         let mut status = Status::MaxIterations;
         let mut iterations = 0;
         if !merit.is_finite() {
@@ -609,10 +606,7 @@ impl RobotProblem {
                 lambdas = trial_lambdas;
                 blocks = trial_blocks;
                 merit = trial_merit;
-                residual_inf = blocks
-                    .iter()
-                    .flat_map(|b| (0..b.k.nrows()).map(move |r| b.k[(r, 0)].abs()))
-                    .fold(0.0, f64::max);
+                residual_inf = k_inf(&blocks);
                 mu = if mu < 1e-12 { 0.0 } else { mu / 10.0 };
             } else {
                 mu = if mu == 0.0 { 1e-6 } else { mu * 10.0 };
@@ -640,6 +634,14 @@ impl RobotProblem {
             costates: lambdas,
         }
     }
+}
+
+/// `||K||∞` over the demonstrations' blocks.
+fn k_inf(blocks: &[DemoBlock]) -> f64 {
+    blocks
+        .iter()
+        .flat_map(|b| (0..b.k.nrows()).map(move |r| b.k[(r, 0)].abs()))
+        .fold(0.0, f64::max)
 }
 
 /// Minimum-norm least-squares solution of `m x = rhs` by a thin SVD, singular values below
