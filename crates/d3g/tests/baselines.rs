@@ -418,3 +418,34 @@ fn bad_inputs_are_errors_not_panics() {
     .expect("refused");
     assert!(err.to_string().contains("dense gt-irl backward"), "{err}");
 }
+
+#[test]
+fn gt_irl_runs_in_the_learners_loop_and_refuses_gauss_newton() {
+    let truth = common::lq_game(2, 10);
+    let d = demos(&truth, 1, 0);
+    let init = init_off(&truth, 1.5);
+    let res = gt_irl(
+        &truth,
+        &init,
+        &d,
+        &gt_settings(false, newton_forward(), 50),
+        &mut |r| r.iter < 2,
+    )
+    .unwrap();
+    assert_eq!(res.stop, d3g::learn::StopReason::Interrupted);
+    assert_eq!(res.history.len(), 3);
+    assert_eq!(res.history[0].params, init);
+    assert!(res.history[0].forward_iterations > 0);
+    assert!(res.history[2].total < res.history[0].total);
+    let err = GtIrl::new(
+        &truth,
+        &d,
+        &GtIrlSettings {
+            optimizer: OptimizerKind::GaussNewton,
+            ..Default::default()
+        },
+    )
+    .err()
+    .expect("refused");
+    assert!(err.to_string().contains("gauss-newton"), "{err}");
+}

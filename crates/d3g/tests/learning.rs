@@ -188,3 +188,37 @@ fn demonstrations_of_the_wrong_shape_are_refused() {
         "{err}"
     );
 }
+
+#[test]
+fn parameter_change_stop_ends_on_a_record_at_the_returned_parameters() {
+    let truth = common::lq_game(2, 10);
+    let demos = generate(
+        &truth,
+        &DemoSpec {
+            count: 1,
+            perturbation: 0.0,
+            noise: 0.0,
+            seed: 0,
+        },
+        &ForwardSettings::default(),
+    )
+    .unwrap();
+    // Adam's first step changes no parameter by more than lr = 0.1 (relative): below 1.
+    let mut s = settings(GradientMode::Full, 100);
+    s.param_tol = 1.0;
+    let mut learner = Learner::new(&truth, demos, s).unwrap();
+    let init = init_off(&truth, 1.5);
+    let mut seen = 0;
+    let res = learner
+        .run(&init, &mut |_| {
+            seen += 1;
+            true
+        })
+        .unwrap();
+    assert_eq!(res.stop, d3g::learn::StopReason::ParameterChange);
+    assert_eq!(res.history.len(), 2);
+    assert_eq!(seen, 1, "the extra record is not shown to the observer");
+    assert_eq!(res.history[1].iter, 1);
+    assert_eq!(res.params, res.history[1].params);
+    assert_ne!(res.params, init);
+}
