@@ -1,0 +1,189 @@
+"""Type stubs of the d3g extension module (see the docstrings for the details)."""
+
+from os import PathLike
+from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple, Union
+
+import numpy as np
+import numpy.typing as npt
+
+__version__: str
+
+Array = npt.NDArray[np.float64]
+# Robots of different dimensions come as one array per robot.
+Arrays = Union[Array, List[Array]]
+ArrayLike = Union[npt.ArrayLike, Sequence[npt.ArrayLike]]
+Path = Union[str, "PathLike[str]"]
+
+class ScenarioError(ValueError):
+    """A scenario that cannot be loaded; the message names the origin and the key."""
+
+class SolverError(RuntimeError):
+    """A solve or learning run that failed (non-convergence is a status, not this)."""
+
+class FormatError(ValueError):
+    """A demonstration file that cannot be read or written (names the file and place)."""
+
+def builtins() -> List[str]:
+    """The names of the built-in scenarios."""
+
+class Solution:
+    """A forward solve: the open-loop Nash equilibrium."""
+
+    @property
+    def states(self) -> Arrays:
+        """(m, T+1, n): x^0..x^T of every robot (list of (T+1, n_i) if dimensions differ)."""
+    @property
+    def controls(self) -> Arrays:
+        """(m, T, n_u): u^0..u^{T-1} (list of (T, n_u_i) if dimensions differ)."""
+    @property
+    def status(self) -> str:
+        """converged, max_iterations, diverged, singular or stalled."""
+    @property
+    def converged(self) -> bool: ...
+    @property
+    def solver(self) -> str: ...
+    @property
+    def iterations(self) -> int: ...
+    @property
+    def residual(self) -> float:
+        """Final max_i ||K_i||_inf."""
+    @property
+    def costs(self) -> List[float]: ...
+    @property
+    def seconds(self) -> float: ...
+    @property
+    def traffic(self) -> Dict[str, int]:
+        """messages, bytes, consensus_messages, rounds (distributed solvers)."""
+    @property
+    def z(self) -> Array:
+        """Stacked unknowns (z_1..z_m), z_i = (x^1..x^T, u^0..u^{T-1}, lambda^1..lambda^T)."""
+
+class Scenario:
+    """A multi-robot dynamic game with its learning settings."""
+
+    @staticmethod
+    def load(name_or_path: str) -> "Scenario":
+        """A built-in scenario by name or a TOML file by path (raises ScenarioError)."""
+    @staticmethod
+    def from_toml(text: str, origin: str = "<text>") -> "Scenario":
+        """Parses scenario TOML text (raises ScenarioError)."""
+    def to_toml(self) -> str:
+        """The scenario's TOML text (a learned scenario's has the learned values)."""
+    @property
+    def name(self) -> str: ...
+    @property
+    def description(self) -> str: ...
+    @property
+    def origin(self) -> str:
+        """builtin:NAME, the path, or <text>."""
+    @property
+    def robots(self) -> int:
+        """Number of robots m."""
+    @property
+    def horizon(self) -> int:
+        """Horizon T (steps)."""
+    @property
+    def dt(self) -> float:
+        """Step length (s)."""
+    @property
+    def state_names(self) -> List[List[str]]: ...
+    @property
+    def control_names(self) -> List[List[str]]: ...
+    @property
+    def initial_states(self) -> Arrays:
+        """(m, n) (list of (n_i,) if dimensions differ)."""
+    def parameters(self) -> List[Dict[str, Any]]:
+        """Dicts: robot, name, value, learnable, bounds (lower, upper), init."""
+    def solve(
+        self, solver: str = "newton", tol: Optional[float] = None, max_iters: Optional[int] = None
+    ) -> Solution:
+        """The equilibrium from a cold start (newton, best-response, gradient-play)."""
+    def demonstrations(
+        self, count: int = 3, noise: float = 0.0, seed: int = 0, perturbation: Optional[float] = None
+    ) -> "Demonstrations":
+        """Equilibria at the true parameters from perturbed starts, plus noise."""
+    def kkt(
+        self, z: Optional[npt.ArrayLike] = None
+    ) -> Tuple[npt.NDArray[np.int64], npt.NDArray[np.int64], Array, Array, Array]:
+        """(rows, cols, values, residual, z): the KKT Jacobian (triplets) and residual at z."""
+
+class Demonstrations:
+    """D recordings of every robot's states and controls.
+
+    states (D, m, T+1, n), or (D, m, T, n) with initial_states (D, m, n); controls
+    (D, m, T, n_u) or None (learning then fits the states only). Lists with one array per
+    robot for robots of different dimensions.
+    """
+
+    def __init__(
+        self,
+        states: ArrayLike,
+        controls: Optional[ArrayLike] = None,
+        initial_states: Optional[ArrayLike] = None,
+    ) -> None: ...
+    @staticmethod
+    def load(path: Path, scenario: Scenario) -> "Demonstrations":
+        """Reads .csv/.json/.npy/.npz (raises FormatError)."""
+    def save(self, path: Path, scenario: Optional[Scenario] = None) -> None:
+        """Writes .csv/.json/.npy/.npz, the command-line tool's layouts."""
+    @property
+    def states(self) -> Arrays: ...
+    @property
+    def controls(self) -> Optional[Arrays]: ...
+    @property
+    def initial_states(self) -> Arrays: ...
+    def __len__(self) -> int: ...
+
+class LearnResult:
+    """What learn returns."""
+
+    @property
+    def history(self) -> List[Dict[str, Any]]:
+        """Per evaluation: iter, total, losses, params, forward_seconds, backward_seconds,
+        messages, bytes, forward_status, backward_status."""
+    @property
+    def parameters(self) -> List[Dict[str, Any]]:
+        """As Scenario.parameters(), value = learned, plus true."""
+    @property
+    def learned(self) -> Scenario: ...
+    @property
+    def status(self) -> str:
+        """max_iterations, loss_tolerance, parameter_change, interrupted, solver_failure."""
+    @property
+    def converged(self) -> bool: ...
+    @property
+    def record(self) -> Dict[str, Any]:
+        """The learn.json record of the command-line tool."""
+    def fit(self) -> Tuple[Arrays, Arrays]:
+        """The learned game's (states, controls) from the first demonstration's start."""
+
+def learn(
+    scenario: Scenario,
+    demos: Demonstrations,
+    grad: Optional[str] = None,
+    optimizer: Optional[str] = None,
+    iters: Optional[int] = None,
+    lr: Optional[float] = None,
+    backward: str = "direct",
+    solver: Optional[str] = None,
+    callback: Optional[Callable[[Dict[str, Any]], Optional[bool]]] = None,
+    loss_tol: float = 0.0,
+    param_tol: float = 0.0,
+) -> LearnResult:
+    """Learns the parameters from demos (None: the scenario's [learning] value)."""
+
+def run(
+    name_or_path: str,
+    out: Optional[Path] = None,
+    count: Optional[int] = None,
+    noise: Optional[float] = None,
+    seed: Optional[int] = None,
+    perturbation: Optional[float] = None,
+    grad: Optional[str] = None,
+    optimizer: Optional[str] = None,
+    iters: Optional[int] = None,
+    lr: Optional[float] = None,
+    backward: str = "direct",
+    solver: Optional[str] = None,
+) -> Dict[str, Any]:
+    """The d3g run experiment; returns report.json as a dict (files only with out)."""
