@@ -1,71 +1,14 @@
 //! `d3g bench forward` and `d3g bench learn` on tiny sizes: the files they write, their
 //! headers and row counts. No test here asserts a wall-clock time.
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+mod common;
 
-fn d3g(args: &[&str], cwd: &Path) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_d3g"))
-        .args(args)
-        .current_dir(cwd)
-        .output()
-        .expect("run d3g")
-}
-
-fn scratch(name: &str) -> PathBuf {
-    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("d3g-bench-{name}"));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
-}
-
-fn text(bytes: &[u8]) -> String {
-    String::from_utf8_lossy(bytes).into_owned()
-}
-
-/// Runs `d3g args…` in `dir` and insists on exit code 0.
-fn run_ok(args: &[&str], dir: &Path) -> String {
-    let out = d3g(args, dir);
-    assert_eq!(
-        out.status.code(),
-        Some(0),
-        "stdout: {}\nstderr: {}",
-        text(&out.stdout),
-        text(&out.stderr)
-    );
-    text(&out.stdout)
-}
-
-/// The header and the data rows of a CSV file.
-fn read_csv(path: &Path) -> (Vec<String>, Vec<Vec<String>>) {
-    let mut r = csv::Reader::from_path(path).unwrap_or_else(|e| panic!("{path:?}: {e}"));
-    let header = r.headers().unwrap().iter().map(String::from).collect();
-    let rows = r
-        .records()
-        .map(|rec| rec.unwrap().iter().map(String::from).collect())
-        .collect();
-    (header, rows)
-}
-
-fn column<'a>(header: &[String], rows: &'a [Vec<String>], name: &str) -> Vec<&'a str> {
-    let k = header
-        .iter()
-        .position(|h| h == name)
-        .unwrap_or_else(|| panic!("no column {name} in {header:?}"));
-    rows.iter().map(|r| r[k].as_str()).collect()
-}
-
-fn assert_nonempty(path: &Path) {
-    let len = std::fs::metadata(path)
-        .unwrap_or_else(|e| panic!("{path:?}: {e}"))
-        .len();
-    assert!(len > 0, "{path:?} is empty");
-}
+use common::{assert_nonempty, column, d3g, json, read_csv, run_ok, scratch, text};
+use std::path::Path;
 
 /// The machine description and the rows in a benchmark JSON file.
 fn check_json(path: &Path, rows: usize) {
-    let v: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
+    let v: serde_json::Value = json(path);
     let machine = &v["machine"];
     assert!(machine["nproc"].as_u64().unwrap() >= 1, "{machine}");
     assert!(
@@ -78,7 +21,7 @@ fn check_json(path: &Path, rows: usize) {
 
 #[test]
 fn bench_forward_writes_csv_json_and_plots() {
-    let dir = scratch("forward");
+    let dir = scratch("bench-forward");
     let out = dir.join("bench");
     let stdout = run_ok(
         &[
@@ -140,7 +83,7 @@ fn bench_forward_writes_csv_json_and_plots() {
 
 #[test]
 fn bench_learn_writes_csv_json_and_plots() {
-    let dir = scratch("learn");
+    let dir = scratch("bench-learn");
     let out = dir.join("bench");
     let stdout = run_ok(
         &[
@@ -212,7 +155,7 @@ fn bench_learn_writes_csv_json_and_plots() {
 
 #[test]
 fn bench_learn_skips_network_flow_above_its_size_limit() {
-    let dir = scratch("learn-skip");
+    let dir = scratch("bench-learn-skip");
     let out = dir.join("bench");
     let stdout = run_ok(
         &[
@@ -241,14 +184,13 @@ fn bench_learn_skips_network_flow_above_its_size_limit() {
         stdout.contains("skipped: network-flow only up to 2 robots"),
         "{stdout}"
     );
-    let v: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("learn.json")).unwrap()).unwrap();
+    let v: serde_json::Value = json(&out.join("learn.json"));
     assert_eq!(v["skipped"].as_array().unwrap().len(), 1, "{v}");
 }
 
 #[test]
 fn bench_refuses_unknown_names() {
-    let dir = scratch("bad");
+    let dir = scratch("bench-bad");
     for args in [
         &["bench", "forward", "--solvers", "simplex"][..],
         &["bench", "forward", "--model", "tank"][..],
@@ -263,7 +205,7 @@ fn bench_refuses_unknown_names() {
 
 #[test]
 fn bench_forward_skips_larger_sizes_over_budget() {
-    let dir = scratch("forward-budget");
+    let dir = scratch("bench-forward-budget");
     let out = dir.join("bench");
     // Any solve takes longer than a nanosecond: every size after the first is skipped.
     let stdout = run_ok(
@@ -295,14 +237,13 @@ fn bench_forward_skips_larger_sizes_over_budget() {
             .any(|l| l.starts_with("newton") && l.contains("4 skipped: over budget")),
         "{stdout}"
     );
-    let v: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("forward.json")).unwrap()).unwrap();
+    let v: serde_json::Value = json(&out.join("forward.json"));
     assert_eq!(v["skipped"][0]["robots"], 4, "{v}");
 }
 
 #[test]
 fn bench_scale_writes_csv_json_and_plots_with_every_method() {
-    let dir = scratch("scale");
+    let dir = scratch("bench-scale");
     let out = dir.join("bench");
     let stdout = run_ok(
         &[
@@ -389,7 +330,7 @@ fn bench_scale_writes_csv_json_and_plots_with_every_method() {
 
 #[test]
 fn bench_scale_says_why_a_configuration_is_skipped() {
-    let dir = scratch("scale-skip");
+    let dir = scratch("bench-scale-skip");
     let out = dir.join("bench");
     let stdout = run_ok(
         &[
@@ -430,7 +371,7 @@ fn bench_scale_says_why_a_configuration_is_skipped() {
 
 #[test]
 fn bench_scale_refuses_bad_arguments() {
-    let dir = scratch("scale-bad");
+    let dir = scratch("bench-scale-bad");
     for args in [
         &["bench", "scale", "--robots", "1"][..],
         &["bench", "scale", "--methods", "nope"][..],
@@ -450,7 +391,7 @@ fn bench_scale_refuses_bad_arguments() {
 
 #[test]
 fn bench_loss_skips_unknown_scenarios_with_a_message() {
-    let dir = scratch("loss");
+    let dir = scratch("bench-loss");
     let out = dir.join("bench");
     let stdout = run_ok(
         &[
@@ -469,8 +410,7 @@ fn bench_loss_skips_unknown_scenarios_with_a_message() {
         stdout.contains("no-such-scenario: not a built-in scenario"),
         "{stdout}"
     );
-    let v: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("loss.json")).unwrap()).unwrap();
+    let v: serde_json::Value = json(&out.join("loss.json"));
     assert_eq!(v["scenarios"].as_array().unwrap().len(), 1);
     assert_eq!(v["skipped"].as_array().unwrap().len(), 1);
     let s = &v["scenarios"][0];

@@ -1,31 +1,13 @@
 //! End-to-end tests of the `d3g` binary: commands, output files, error lines, exit codes.
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+mod common;
 
-fn d3g(args: &[&str], cwd: &Path) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_d3g"))
-        .args(args)
-        .current_dir(cwd)
-        .output()
-        .expect("run d3g")
-}
-
-/// A fresh, empty scratch directory for one test.
-fn scratch(name: &str) -> PathBuf {
-    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("d3g-cli-{name}"));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
-}
-
-fn text(bytes: &[u8]) -> String {
-    String::from_utf8_lossy(bytes).into_owned()
-}
+use common::{d3g, json, scratch, text};
+use std::path::PathBuf;
 
 #[test]
 fn scenarios_lists_the_default_builtin() {
-    let out = d3g(&["scenarios"], &scratch("scenarios"));
+    let out = d3g(&["scenarios"], &scratch("cli-scenarios"));
     assert!(out.status.success(), "{}", text(&out.stderr));
     let stdout = text(&out.stdout);
     assert!(
@@ -41,7 +23,7 @@ fn scenarios_lists_the_default_builtin() {
 
 #[test]
 fn solve_writes_trajectory_solution_and_plots() {
-    let dir = scratch("solve");
+    let dir = scratch("cli-solve");
     let out_dir = dir.join("result");
     let out = d3g(
         &["solve", "lq-formation", "--out", out_dir.to_str().unwrap()],
@@ -60,9 +42,7 @@ fn solve_writes_trajectory_solution_and_plots() {
         text(&out.stdout)
     );
 
-    let json: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out_dir.join("solution.json")).unwrap())
-            .unwrap();
+    let json: serde_json::Value = json(&out_dir.join("solution.json"));
     assert_eq!(json["scenario"], "lq-formation");
     assert_eq!(json["solver"], "newton");
     assert_eq!(json["status"], "converged");
@@ -107,7 +87,7 @@ fn solve_writes_trajectory_solution_and_plots() {
 
 #[test]
 fn solve_defaults_to_lq_formation_in_out_dir() {
-    let dir = scratch("default");
+    let dir = scratch("cli-default");
     let out = d3g(&["solve", "--solver", "best-response"], &dir);
     assert_eq!(out.status.code(), Some(0), "{}", text(&out.stderr));
     let json = std::fs::read_to_string(dir.join("out/lq-formation/solution.json")).unwrap();
@@ -117,7 +97,7 @@ fn solve_defaults_to_lq_formation_in_out_dir() {
 
 #[test]
 fn iteration_limit_still_writes_files_and_exits_with_2() {
-    let dir = scratch("maxiter");
+    let dir = scratch("cli-maxiter");
     let out = d3g(
         &[
             "solve",
@@ -177,7 +157,7 @@ goal = [2.0, 1.0]
 
 /// Runs `d3g solve FILE` on a scenario file and returns (exit code, stderr).
 fn solve_file(name: &str, contents: &str) -> (Option<i32>, String, PathBuf) {
-    let dir = scratch(&format!("bad-{name}"));
+    let dir = scratch(&format!("cli-bad-{name}"));
     let file = dir.join(format!("{name}.toml"));
     std::fs::write(&file, contents).unwrap();
     let out = d3g(&["solve", file.to_str().unwrap(), "--out", "o"], &dir);
@@ -250,7 +230,7 @@ fn disconnected_graph_is_one_error_line() {
 
 #[test]
 fn missing_file_and_unknown_builtin_are_errors() {
-    let dir = scratch("missing");
+    let dir = scratch("cli-missing");
     for spec in ["nope/missing.toml", "no-such-scenario"] {
         let out = d3g(&["solve", spec], &dir);
         assert_eq!(out.status.code(), Some(1), "{spec}");
@@ -265,7 +245,7 @@ fn missing_file_and_unknown_builtin_are_errors() {
 
 #[test]
 fn bad_options_exit_with_1() {
-    let dir = scratch("options");
+    let dir = scratch("cli-options");
     for args in [
         &["solve", "--tol", "0"][..],
         &["solve", "--solver", "magic"],

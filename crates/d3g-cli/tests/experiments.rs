@@ -4,9 +4,10 @@
 //! the sum of the two footprint radii, every robot outside every obstacle, and the payload
 //! above its clearance). No timing is asserted.
 
+mod common;
+
+use common::{d3g, json, scratch, text};
 use serde_json::Value;
-use std::path::{Path, PathBuf};
-use std::process::Command;
 
 const EXPERIMENTS: [&str; 5] = [
     "swap",
@@ -15,13 +16,6 @@ const EXPERIMENTS: [&str; 5] = [
     "formation-hetero",
     "quadrotor-line",
 ];
-
-fn scratch(name: &str) -> PathBuf {
-    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("d3g-exp-{name}"));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
-}
 
 fn num(v: &Value, path: &[&str]) -> f64 {
     let mut x = v;
@@ -34,14 +28,9 @@ fn num(v: &Value, path: &[&str]) -> f64 {
 
 #[test]
 fn run_all_learns_every_experiment_and_generalises_safely() {
-    let dir = scratch("all");
-    let out = Command::new(env!("CARGO_BIN_EXE_d3g"))
-        .args(["run", "all", "--out", "res"])
-        .current_dir(&dir)
-        .output()
-        .expect("run d3g");
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    let stderr = String::from_utf8_lossy(&out.stderr);
+    let dir = scratch("exp-all");
+    let out = d3g(&["run", "all", "--out", "res"], &dir);
+    let (stdout, stderr) = (text(&out.stdout), text(&out.stderr));
     assert_eq!(
         out.status.code(),
         Some(0),
@@ -58,8 +47,7 @@ fn run_all_learns_every_experiment_and_generalises_safely() {
         }
         let gif = std::fs::read(d.join("motion.gif")).expect("motion.gif");
         assert_eq!(&gif[..6], b"GIF89a", "{name}/motion.gif");
-        let report: Value =
-            serde_json::from_str(&std::fs::read_to_string(d.join("report.json")).unwrap()).unwrap();
+        let report: Value = json(&d.join("report.json"));
         let drop = num(&report, &["loss_drop"]);
         assert!(drop >= 100.0, "{name}: loss drop {drop} < 100");
         assert!(
@@ -90,11 +78,10 @@ fn run_all_learns_every_experiment_and_generalises_safely() {
     }
     // The generalisation scenes are the new ones the issue asks for.
     let robots = |name: &str| -> f64 {
-        let r: Value = serde_json::from_str(
-            &std::fs::read_to_string(res.join(name).join("report.json")).unwrap(),
+        num(
+            &json(&res.join(name).join("report.json")),
+            &["generalize", "robots"],
         )
-        .unwrap();
-        num(&r, &["generalize", "robots"])
     };
     assert_eq!(robots("swap"), 16.0);
     assert_eq!(robots("formation-hetero"), 8.0);

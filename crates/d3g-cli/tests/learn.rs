@@ -1,45 +1,14 @@
 //! End-to-end tests of `d3g demo`, `d3g learn` and `d3g run`: output files, demonstration
 //! formats, and the refusal of bad demonstration files.
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+mod common;
 
-fn d3g(args: &[&str], cwd: &Path) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_d3g"))
-        .args(args)
-        .current_dir(cwd)
-        .output()
-        .expect("run d3g")
-}
-
-fn scratch(name: &str) -> PathBuf {
-    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("d3g-learn-{name}"));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
-}
-
-fn text(bytes: &[u8]) -> String {
-    String::from_utf8_lossy(bytes).into_owned()
-}
-
-fn ok(out: &Output, what: &str) {
-    assert_eq!(
-        out.status.code(),
-        Some(0),
-        "{what}\nstdout: {}\nstderr: {}",
-        text(&out.stdout),
-        text(&out.stderr)
-    );
-}
-
-fn json(path: &Path) -> serde_json::Value {
-    serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
-}
+use common::{d3g, json, ok, scratch, text};
+use std::path::Path;
 
 #[test]
 fn run_writes_every_file_and_recovers_the_parameters() {
-    let dir = scratch("run");
+    let dir = scratch("learn-run");
     let out = d3g(&["run", "lq-formation", "--out", "res"], &dir);
     ok(&out, "d3g run");
     let stdout = text(&out.stdout);
@@ -134,7 +103,7 @@ fn run_writes_every_file_and_recovers_the_parameters() {
 /// give the same initial loss, and learning runs.
 #[test]
 fn demo_and_learn_round_trip_in_every_format() {
-    let dir = scratch("formats");
+    let dir = scratch("learn-formats");
     let mut initial = Vec::new();
     for ext in ["csv", "json", "npy", "npz"] {
         let file = format!("demos.{ext}");
@@ -230,7 +199,7 @@ fn refused(dir: &Path, file: &str, contents: &[u8], place: &str) {
 
 #[test]
 fn bad_demonstration_files_are_refused_with_the_place() {
-    let dir = scratch("bad");
+    let dir = scratch("learn-bad");
     ok(
         &d3g(&["demo", "--count", "2", "-o", "good.csv"], &dir),
         "demo csv",
@@ -424,7 +393,7 @@ fn builtin_text() -> String {
 
 #[test]
 fn bad_learning_options_exit_with_1() {
-    let dir = scratch("options");
+    let dir = scratch("learn-options");
     for args in [
         &["run", "--lr", "0"][..],
         &["run", "--backward", "magic"],

@@ -9,7 +9,6 @@
 
 pub mod backward;
 pub mod baselines;
-pub mod bench;
 pub mod cost;
 pub mod demo;
 pub mod error;

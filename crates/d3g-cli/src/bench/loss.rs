@@ -9,7 +9,6 @@ use anyhow::{anyhow, bail, Result};
 use clap::Args;
 use d3g::backward::{BackwardKind, BackwardSettings};
 use d3g::baselines::{ikkt, IkktSettings};
-use d3g::bench::scale::warm_from_demo;
 use d3g::demo::{generate, DemoSpec};
 use d3g::forward::ForwardSettings;
 use d3g::game::Game;
@@ -164,7 +163,7 @@ fn one(spec: &str, args: &LossArgs) -> Result<ScenarioResult> {
     // As `d3g learn`/`d3g run`: the first solves start from the demonstrations.
     let layout = truth_game.layout();
     for (d, demo) in demos.iter().enumerate() {
-        learner.warm_start(d, warm_from_demo(demo, &layout));
+        learner.warm_start(d, demo.warm_start(&layout));
     }
     let t = Instant::now();
     let res = learner.run(&sc.init, &mut |rec| {

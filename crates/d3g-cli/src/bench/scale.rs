@@ -5,14 +5,18 @@
 use super::alloc;
 use super::{
     at_least_one, command_line, human_time, load_average, model_arg, peak_rss_mib, positive,
-    robots_arg, sizes, Machine,
+    robots_arg, write_rows, Machine,
 };
-use crate::io::{cell, ensure_dir, write_csv, write_json};
+use crate::io::{ensure_dir, write_json};
 use crate::plot::{plot_loglog, LogLogChart};
 use anyhow::{bail, Context, Result};
 use clap::Args;
-use d3g::bench::scale::{measure, skip_reason, Case, Method, ScaleRow, ScaleSettings};
 use d3g::graph::GraphKind;
+use d3g_bench::graph_name;
+use d3g_bench::scale::{
+    measure, skip_reason, Case, Method, ScaleCsvRow, ScaleRow, ScaleSettings, StudyRow,
+};
+use d3g_bench::sweep::{sizes, Outcome, Sweep, SweepJob};
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -104,23 +108,6 @@ pub struct CommonArgs {
     pub out: PathBuf,
 }
 
-/// One row of the study's files: a measurement or a skipped configuration.
-#[derive(Debug, Clone, Serialize)]
-pub struct Row {
-    /// Method name.
-    pub method: String,
-    /// Graph name.
-    pub graph: String,
-    /// Robots.
-    pub robots: usize,
-    /// Heap peak of the configuration above what was live before it (MiB).
-    pub peak_mib: Option<f64>,
-    /// Why it was not run.
-    pub skipped: Option<String>,
-    /// The measurement, if it was run.
-    pub measured: Option<ScaleRow>,
-}
-
 /// What setting up one size cost (untimed in the rows).
 #[derive(Debug, Clone, Serialize)]
 struct CaseInfo {
@@ -136,6 +123,25 @@ struct CaseInfo {
     dense_a_gib: f64,
 }
 
+impl CaseInfo {
+    fn of(case: &Case) -> Self {
+        let gib = |b: f64| b / (1u64 << 30) as f64;
+        CaseInfo {
+            graph: case.graph.clone(),
+            robots: case.robots(),
+            unknowns: case.game.layout().total,
+            edges: case.game.graph.edge_count(),
+            max_degree: case.max_degree(),
+            demo_seconds: case.demo_seconds,
+            equilibrium_rounds: case.warm_rounds,
+            network_flow_local_gib: gib(case.network_flow_bytes(case.learnable())),
+            network_flow_full_gib: gib(case.network_flow_bytes(1)),
+            dense_a_gib: gib(case.dense_bytes()),
+        }
+    }
+}
+
+/// `scale.json` / `large.json`.
 #[derive(Serialize)]
 struct Report<'a> {
     command: String,
@@ -147,98 +153,17 @@ struct Report<'a> {
     settings: &'a ScaleSettings,
     methods: Vec<(&'static str, &'static str)>,
     cases: &'a [CaseInfo],
-    rows: &'a [Row],
+    rows: &'a [StudyRow],
     total_seconds: f64,
     load_average_at_end: Option<[f64; 3]>,
     peak_rss_mib: Option<f64>,
 }
-
-/// Header of `scale.csv` / `large.csv`.
-pub const HEADER: [&str; 27] = [
-    "method",
-    "graph",
-    "robots",
-    "horizon",
-    "max_degree",
-    "unknowns",
-    "total_median_s",
-    "total_min_s",
-    "total_max_s",
-    "forward_median_s",
-    "backward_median_s",
-    "forward_status",
-    "backward_status",
-    "backward_rounds",
-    "backward_residual",
-    "messages_per_robot",
-    "bytes_per_robot",
-    "robot_max_s",
-    "robot_mean_s",
-    "outside_agents_s",
-    "peak_mib",
-    "runs",
-    "skipped",
-    "note",
-    "forward_iterations",
-    "consensus_messages_per_robot",
-    "rounds",
-];
 
 const WARM: &str = "every method starts from the equilibrium at the true parameters (one \
     cold best-response solve, untimed; the demonstration is that equilibrium plus noise \
     sigma = 0.01); each timed iteration \
     moves the parameters by 0.1-0.3 % and warm-starts its forward solve from the previous \
     iterate";
-
-fn opt(v: Option<f64>) -> String {
-    v.map(cell).unwrap_or_default()
-}
-
-fn csv_rows(rows: &[Row]) -> Vec<Vec<String>> {
-    rows.iter()
-        .map(|r| match &r.measured {
-            Some(x) => vec![
-                x.method.to_string(),
-                x.graph.clone(),
-                x.robots.to_string(),
-                x.horizon.to_string(),
-                x.max_degree.to_string(),
-                x.unknowns.to_string(),
-                cell(x.total.median),
-                cell(x.total.min),
-                cell(x.total.max),
-                opt(x.forward_median),
-                opt(x.backward_median),
-                x.forward_status.name().into(),
-                x.backward_status.name().into(),
-                x.backward_rounds.to_string(),
-                cell(x.backward_residual),
-                opt(x.messages_per_robot),
-                opt(x.bytes_per_robot),
-                opt(x.robot_max),
-                opt(x.robot_mean),
-                opt(x.outside_agents),
-                opt(r.peak_mib),
-                x.runs.to_string(),
-                String::new(),
-                x.note.clone(),
-                x.forward_iterations
-                    .map(|v| v.to_string())
-                    .unwrap_or_default(),
-                opt(x.consensus_messages_per_robot),
-                x.rounds.map(|v| v.to_string()).unwrap_or_default(),
-            ],
-            None => {
-                let mut v = vec![String::new(); HEADER.len()];
-                v[0] = r.method.clone();
-                v[1] = r.graph.clone();
-                v[2] = r.robots.to_string();
-                v[22] = r.skipped.clone().unwrap_or_default();
-                v
-            }
-        })
-        .collect()
-}
 
 fn settings_of(c: &CommonArgs) -> ScaleSettings {
     ScaleSettings {
@@ -252,102 +177,133 @@ fn settings_of(c: &CommonArgs) -> ScaleSettings {
     }
 }
 
-/// Runs the study over `(graph, robots)` configurations; returns rows and case infos.
-fn study(
-    configs: &[(GraphKind, usize)],
-    methods: &[Method],
-    model: &str,
+/// The study on one graph: per size a [`Case`] (its setup recorded in `infos`), then
+/// each method, with its heap peak and a progress line.
+struct Study<'a> {
+    kind: GraphKind,
+    model: &'a str,
     horizon: usize,
-    s: &ScaleSettings,
-    tag: &str,
-) -> Result<(Vec<Row>, Vec<CaseInfo>)> {
-    let mut rows = Vec::new();
-    let mut infos = Vec::new();
-    // (graph, method) -> size at which one iteration went over budget.
-    let mut over: Vec<(String, Method, usize)> = Vec::new();
-    for (kind, m) in configs {
+    s: &'a ScaleSettings,
+    tag: &'a str,
+    infos: Vec<CaseInfo>,
+}
+
+impl SweepJob for Study<'_> {
+    type Key = Method;
+    type Setup = Case;
+    type Row = StudyRow;
+    type Error = anyhow::Error;
+
+    fn setup(&mut self, m: usize) -> Result<Case> {
+        let (kind, tag) = (&self.kind, self.tag);
         let t = Instant::now();
-        let case = Case::new(model, *m, horizon, kind)
+        let case = Case::new(self.model, m, self.horizon, kind)
             .with_context(|| format!("setting up {m} robots ({kind:?})"))?;
-        let gib = |b: f64| b / (1u64 << 30) as f64;
-        infos.push(CaseInfo {
-            graph: case.graph.clone(),
-            robots: *m,
-            unknowns: case.game.layout().total,
-            edges: case.game.graph.edge_count(),
-            max_degree: (0..*m)
-                .map(|i| case.game.graph.neighbours(i).len())
-                .max()
-                .unwrap_or(0),
-            demo_seconds: case.demo_seconds,
-            equilibrium_rounds: case.warm_rounds,
-            network_flow_local_gib: gib(case.network_flow_bytes(case.learnable())),
-            network_flow_full_gib: gib(case.network_flow_bytes(1)),
-            dense_a_gib: gib(case.dense_bytes()),
-        });
+        self.infos.push(CaseInfo::of(&case));
         eprintln!(
             "bench {tag}: {} {m} robots: setup {:.1} s (equilibrium: {} best-response rounds)",
             case.graph,
             t.elapsed().as_secs_f64(),
             case.warm_rounds
         );
-        for &method in methods {
-            let budget_skip = over
-                .iter()
-                .find(|(g, me, _)| *g == case.graph && *me == method)
-                .map(|(_, _, at)| {
-                    format!(
-                        "over budget: one iteration at {at} robots took more than {} s",
-                        s.budget
-                    )
-                });
-            let reasons: Vec<String> = budget_skip
-                .into_iter()
-                .chain(skip_reason(method, &case, s))
-                .collect();
-            if !reasons.is_empty() {
-                let reason = reasons.join("; and ");
-                eprintln!("bench {tag}: {method:>13}, {m:>4} robots: skipped ({reason})");
-                rows.push(Row {
-                    measured: None,
-                    method: method.name().into(),
-                    graph: case.graph.clone(),
-                    robots: *m,
+        Ok(case)
+    }
+
+    fn run(&mut self, case: &Case, &method: &Method, m: usize) -> Result<StudyRow> {
+        let base = alloc::reset_peak();
+        let r = measure(method, case, self.s)
+            .with_context(|| format!("{method} at {m} robots ({})", case.graph))?;
+        let peak = (alloc::peak().saturating_sub(base)) as f64 / (1u64 << 20) as f64;
+        eprintln!(
+            "bench {}: {method:>13}, {m:>4} robots: {} (forward {}, backward {}, {}/{}), peak {:.0} MiB",
+            self.tag,
+            human_time(r.total.median),
+            human_time(r.forward_median.unwrap_or(f64::NAN)),
+            human_time(r.backward_median.unwrap_or(f64::NAN)),
+            r.forward_status,
+            r.backward_status,
+            peak
+        );
+        Ok(StudyRow {
+            method: method.name().into(),
+            graph: case.graph.clone(),
+            robots: m,
+            peak_mib: Some(peak),
+            skipped: None,
+            measured: Some(r),
+        })
+    }
+
+    fn seconds(row: &StudyRow) -> f64 {
+        row.measured.as_ref().map_or(0.0, |x| x.total.min)
+    }
+
+    fn skip(
+        &self,
+        case: &Case,
+        &method: &Method,
+        _: usize,
+        over: Option<String>,
+    ) -> Option<String> {
+        let reasons: Vec<String> = over
+            .into_iter()
+            .chain(skip_reason(method, case, self.s))
+            .collect();
+        (!reasons.is_empty()).then(|| reasons.join("; and "))
+    }
+
+    fn skipped(&mut self, method: &Method, m: usize, reason: &str) {
+        eprintln!(
+            "bench {}: {method:>13}, {m:>4} robots: skipped ({reason})",
+            self.tag
+        );
+    }
+}
+
+/// Runs the study on each `(graph, robot counts)` in turn; returns rows and case infos.
+fn study(
+    graphs: &[(GraphKind, &[usize])],
+    methods: &[Method],
+    model: &str,
+    horizon: usize,
+    s: &ScaleSettings,
+    tag: &str,
+) -> Result<(Vec<StudyRow>, Vec<CaseInfo>)> {
+    let sweep = Sweep {
+        budget: s.budget,
+        what: "iteration",
+    };
+    let mut rows = Vec::new();
+    let mut infos = Vec::new();
+    for (kind, robots) in graphs {
+        let mut job = Study {
+            kind: kind.clone(),
+            model,
+            horizon,
+            s,
+            tag,
+            infos: Vec::new(),
+        };
+        let graph = graph_name(kind);
+        for e in sweep.run(&mut job, robots, methods)? {
+            rows.push(match e.outcome {
+                Outcome::Ran(row) => row,
+                Outcome::Skipped(reason) => StudyRow {
+                    method: e.key.name().into(),
+                    graph: graph.clone(),
+                    robots: e.robots,
                     peak_mib: None,
                     skipped: Some(reason),
-                });
-                continue;
-            }
-            let base = alloc::reset_peak();
-            let r = measure(method, &case, s)
-                .with_context(|| format!("{method} at {m} robots ({})", case.graph))?;
-            let peak = (alloc::peak().saturating_sub(base)) as f64 / (1u64 << 20) as f64;
-            eprintln!(
-                "bench {tag}: {method:>13}, {m:>4} robots: {} (forward {}, backward {}, {}/{}), peak {:.0} MiB",
-                human_time(r.total.median),
-                human_time(r.forward_median.unwrap_or(f64::NAN)),
-                human_time(r.backward_median.unwrap_or(f64::NAN)),
-                r.forward_status,
-                r.backward_status,
-                peak
-            );
-            if r.total.min > s.budget {
-                over.push((case.graph.clone(), method, *m));
-            }
-            rows.push(Row {
-                method: method.name().into(),
-                graph: case.graph.clone(),
-                robots: *m,
-                peak_mib: Some(peak),
-                skipped: None,
-                measured: Some(r),
+                    measured: None,
+                },
             });
         }
+        infos.extend(job.infos);
     }
     Ok((rows, infos))
 }
 
-fn find<'a>(rows: &'a [Row], method: Method, graph: &str, m: usize) -> Option<&'a Row> {
+fn find<'a>(rows: &'a [StudyRow], method: Method, graph: &str, m: usize) -> Option<&'a StudyRow> {
     rows.iter()
         .find(|r| r.method == method.name() && r.graph == graph && r.robots == m)
 }
@@ -369,7 +325,7 @@ fn short_skip(reason: &str) -> String {
     }
 }
 
-fn print_tables(rows: &[Row], methods: &[Method], graph: &str, robots: &[usize]) {
+fn print_tables(rows: &[StudyRow], methods: &[Method], graph: &str, robots: &[usize]) {
     let ok = |m: Method, n: usize| find(rows, m, graph, n);
     let mut header = format!("{:<14}", "method");
     for &n in robots {
@@ -381,7 +337,7 @@ fn print_tables(rows: &[Row], methods: &[Method], graph: &str, robots: &[usize])
         let mut line = format!("{:<14}", me.name());
         for &n in robots {
             let c = match ok(me, n) {
-                Some(Row {
+                Some(StudyRow {
                     measured: Some(x), ..
                 }) => {
                     let capped =
@@ -392,7 +348,7 @@ fn print_tables(rows: &[Row], methods: &[Method], graph: &str, robots: &[usize])
                         if capped { "*" } else { "" }
                     )
                 }
-                Some(Row {
+                Some(StudyRow {
                     skipped: Some(s), ..
                 }) => short_skip(s),
                 _ => "-".into(),
@@ -419,7 +375,7 @@ fn print_tables(rows: &[Row], methods: &[Method], graph: &str, robots: &[usize])
     );
     for &me in methods {
         for &n in robots {
-            if let Some(Row {
+            if let Some(StudyRow {
                 measured: Some(x),
                 peak_mib,
                 ..
@@ -449,7 +405,7 @@ fn print_tables(rows: &[Row], methods: &[Method], graph: &str, robots: &[usize])
     }
     for &me in methods {
         for &n in robots {
-            if let Some(Row {
+            if let Some(StudyRow {
                 skipped: Some(s), ..
             }) = ok(me, n)
             {
@@ -461,7 +417,7 @@ fn print_tables(rows: &[Row], methods: &[Method], graph: &str, robots: &[usize])
 
 fn plot(
     path: &Path,
-    rows: &[Row],
+    rows: &[StudyRow],
     methods: &[Method],
     graph: &str,
     title: &str,
@@ -505,6 +461,51 @@ fn plot(
     )
 }
 
+const GAME: &str = "grid_game: unicycles on a grid driving 3 m forward in formation with \
+    collision avoidance; learnable goal and formation weights (2 per robot)";
+
+/// What `scale.json` / `large.json` hold besides the rows.
+struct Run<'a> {
+    machine: &'a Machine,
+    model: &'a str,
+    horizon: usize,
+    settings: &'a ScaleSettings,
+    methods: &'a [Method],
+    total_seconds: f64,
+}
+
+/// Writes `stem.csv` and `stem.json` into `dir`.
+fn write_files(
+    dir: &Path,
+    stem: &str,
+    run: &Run,
+    rows: &[StudyRow],
+    infos: &[CaseInfo],
+) -> Result<()> {
+    let csv: Vec<ScaleCsvRow> = rows.iter().map(ScaleCsvRow::from).collect();
+    write_rows(&dir.join(format!("{stem}.csv")), &csv)?;
+    let report = Report {
+        command: command_line(),
+        machine: run.machine,
+        game: GAME.into(),
+        model: run.model,
+        horizon: run.horizon,
+        warm_start: WARM,
+        settings: run.settings,
+        methods: run
+            .methods
+            .iter()
+            .map(|m| (m.name(), m.description()))
+            .collect(),
+        cases: infos,
+        rows,
+        total_seconds: run.total_seconds,
+        load_average_at_end: load_average(),
+        peak_rss_mib: peak_rss_mib(),
+    };
+    write_json(&dir.join(format!("{stem}.json")), &report)
+}
+
 /// Runs `d3g bench scale`.
 pub fn scale(args: &ScaleArgs) -> Result<()> {
     let c = &args.common;
@@ -516,79 +517,26 @@ pub fn scale(args: &ScaleArgs) -> Result<()> {
     let start = Instant::now();
     let s = settings_of(c);
     let robots = sizes(&args.robots);
-    let mut configs: Vec<(GraphKind, usize)> =
-        robots.iter().map(|&m| (GraphKind::Knn(4), m)).collect();
     let complete: Vec<usize> = robots
         .iter()
         .copied()
         .filter(|&m| m <= args.complete_max_robots)
         .collect();
-    configs.extend(complete.iter().map(|&m| (GraphKind::Complete, m)));
-    let (rows, infos) = study(&configs, &c.methods, &c.model, c.horizon, &s, "scale")?;
-    let total_seconds = start.elapsed().as_secs_f64();
-    write_csv(&c.out.join("scale.csv"), &HEADER, &csv_rows(&rows))?;
-    let report = Report {
-        command: command_line(),
+    let graphs = [
+        (GraphKind::Knn(4), robots.as_slice()),
+        (GraphKind::Complete, complete.as_slice()),
+    ];
+    let (rows, infos) = study(&graphs, &c.methods, &c.model, c.horizon, &s, "scale")?;
+    let run = Run {
         machine: &machine,
-        game: "grid_game: unicycles on a grid driving 3 m forward in formation with collision \
-               avoidance; learnable goal and formation weights (2 per robot)"
-            .into(),
         model: &c.model,
         horizon: c.horizon,
-        warm_start: WARM,
         settings: &s,
-        methods: c
-            .methods
-            .iter()
-            .map(|m| (m.name(), m.description()))
-            .collect(),
-        cases: &infos,
-        rows: &rows,
-        total_seconds,
-        load_average_at_end: load_average(),
-        peak_rss_mib: peak_rss_mib(),
+        methods: &c.methods,
+        total_seconds: start.elapsed().as_secs_f64(),
     };
-    write_json(&c.out.join("scale.json"), &report)?;
-    for ext in ["png", "svg"] {
-        plot(
-            &c.out.join(format!("scale.{ext}")),
-            &rows,
-            &c.methods,
-            "knn4",
-            &format!(
-                "One learning iteration, {} grid game, k-NN graph (k = 4), T = {}",
-                c.model, c.horizon
-            ),
-            "median time per iteration (s)",
-            |x| Some(x.total.median),
-        )?;
-        plot(
-            &c.out.join(format!("scale-robot.{ext}")),
-            &rows,
-            &c.methods,
-            "knn4",
-            &format!(
-                "Per-robot compute per iteration (slowest robot), k-NN graph (k = 4), T = {}",
-                c.horizon
-            ),
-            "time inside one robot's steps (s)",
-            |x| x.robot_max,
-        )?;
-        if !complete.is_empty() {
-            plot(
-                &c.out.join(format!("scale-complete.{ext}")),
-                &rows,
-                &c.methods,
-                "complete",
-                &format!(
-                    "One learning iteration, {} grid game, complete graph, T = {}",
-                    c.model, c.horizon
-                ),
-                "median time per iteration (s)",
-                |x| Some(x.total.median),
-            )?;
-        }
-    }
+    write_files(&c.out, "scale", &run, &rows, &infos)?;
+    plot_scale(c, &rows, !complete.is_empty())?;
     println!(
         "Scalability: {} grid game, T = {}, one demonstration; {WARM}.",
         c.model, c.horizon
@@ -618,8 +566,54 @@ pub fn scale(args: &ScaleArgs) -> Result<()> {
         "wrote {} in {} (total {:.0} s)",
         files.join(", "),
         c.out.display(),
-        total_seconds
+        run.total_seconds
     );
+    Ok(())
+}
+
+/// `scale.png`, `scale-robot.png` and (with the complete graph) `scale-complete.png`,
+/// each also as `.svg`.
+fn plot_scale(c: &CommonArgs, rows: &[StudyRow], complete: bool) -> Result<()> {
+    for ext in ["png", "svg"] {
+        plot(
+            &c.out.join(format!("scale.{ext}")),
+            rows,
+            &c.methods,
+            "knn4",
+            &format!(
+                "One learning iteration, {} grid game, k-NN graph (k = 4), T = {}",
+                c.model, c.horizon
+            ),
+            "median time per iteration (s)",
+            |x| Some(x.total.median),
+        )?;
+        plot(
+            &c.out.join(format!("scale-robot.{ext}")),
+            rows,
+            &c.methods,
+            "knn4",
+            &format!(
+                "Per-robot compute per iteration (slowest robot), k-NN graph (k = 4), T = {}",
+                c.horizon
+            ),
+            "time inside one robot's steps (s)",
+            |x| x.robot_max,
+        )?;
+        if complete {
+            plot(
+                &c.out.join(format!("scale-complete.{ext}")),
+                rows,
+                &c.methods,
+                "complete",
+                &format!(
+                    "One learning iteration, {} grid game, complete graph, T = {}",
+                    c.model, c.horizon
+                ),
+                "median time per iteration (s)",
+                |x| Some(x.total.median),
+            )?;
+        }
+    }
     Ok(())
 }
 
@@ -638,39 +632,24 @@ pub fn large(args: &LargeArgs) -> Result<()> {
         ..Default::default()
     };
     let robots = sizes(&args.robots);
-    let configs: Vec<(GraphKind, usize)> = robots.iter().map(|&m| (GraphKind::Knn(4), m)).collect();
+    let graphs = [(GraphKind::Knn(4), robots.as_slice())];
     let (rows, infos) = study(
-        &configs,
+        &graphs,
         &args.methods,
         &args.model,
         args.horizon,
         &s,
         "large",
     )?;
-    let total_seconds = start.elapsed().as_secs_f64();
-    write_csv(&args.out.join("large.csv"), &HEADER, &csv_rows(&rows))?;
-    let report = Report {
-        command: command_line(),
+    let run = Run {
         machine: &machine,
-        game: "grid_game: unicycles on a grid driving 3 m forward in formation with collision \
-               avoidance; learnable goal and formation weights (2 per robot)"
-            .into(),
         model: &args.model,
         horizon: args.horizon,
-        warm_start: WARM,
         settings: &s,
-        methods: args
-            .methods
-            .iter()
-            .map(|m| (m.name(), m.description()))
-            .collect(),
-        cases: &infos,
-        rows: &rows,
-        total_seconds,
-        load_average_at_end: load_average(),
-        peak_rss_mib: peak_rss_mib(),
+        methods: &args.methods,
+        total_seconds: start.elapsed().as_secs_f64(),
     };
-    write_json(&args.out.join("large.json"), &report)?;
+    write_files(&args.out, "large", &run, &rows, &infos)?;
     println!(
         "Large scale: {} grid game, T = {}, k-NN graph (k = 4); {WARM}.",
         args.model, args.horizon
@@ -696,7 +675,7 @@ pub fn large(args: &LargeArgs) -> Result<()> {
     println!(
         "wrote large.csv, large.json in {} (total {:.0} s)",
         args.out.display(),
-        total_seconds
+        run.total_seconds
     );
     Ok(())
 }

@@ -1,3 +1,12 @@
+//! Every forward solver on one game: the open-loop Nash equilibrium sought by the
+//! centralized `newton` and the distributed `best-response` and `gradient-play`, with each
+//! one's status, iterations, residual, time, costs and messages.
+//!
+//! Four robots of one built-in model (default `double_integrator`, or the model named as
+//! the first argument) in a line, driving 3 m forward in formation past an obstacle, on a
+//! path communication graph.
+//! Run with `cargo run --release -p d3g --example forward_solvers [model]`.
+
 use d3g::cost::{Collision, Control, Formation, Goal, Obstacle, ObstacleTerm};
 use d3g::forward::{solve, ForwardSettings, SolverKind};
 use d3g::model::builtin;
@@ -7,11 +16,11 @@ use std::sync::Arc;
 fn main() {
     let kind = std::env::args()
         .nth(1)
-        .unwrap_or("double_integrator".into());
+        .unwrap_or_else(|| "double_integrator".into());
     let m = 4;
     let mut robots = Vec::new();
     for i in 0..m {
-        let model = builtin(&kind).unwrap();
+        let model = builtin(&kind).expect("a built-in model name");
         let mut x0 = vec![0.0; model.state_names().len()];
         x0[0] = i as f64;
         x0[1] = 0.0;
@@ -28,7 +37,7 @@ fn main() {
     let game = Game {
         horizon: 30,
         dt: 0.1,
-        graph: Graph::build(&GraphKind::Path, m, &pos).unwrap(),
+        graph: Graph::build(&GraphKind::Path, m, &pos).expect("a connected graph"),
         robots,
         obstacles: vec![Obstacle {
             center: [1.5, 1.5],
@@ -36,7 +45,7 @@ fn main() {
         }],
     };
     for s in SolverKind::ALL {
-        let sol = solve(&game, &ForwardSettings::for_solver(s), None).unwrap();
+        let sol = solve(&game, &ForwardSettings::for_solver(s), None).expect("a valid game");
         println!(
             "{s}: {} iters {} res {:.3e} t {:.4}s costs {:?} traffic {:?}",
             sol.status, sol.iterations, sol.residual, sol.seconds, sol.costs, sol.traffic
