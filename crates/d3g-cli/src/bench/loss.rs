@@ -9,10 +9,11 @@ use anyhow::{anyhow, bail, Result};
 use clap::Args;
 use d3g::backward::{BackwardKind, BackwardSettings};
 use d3g::baselines::{ikkt, IkktSettings};
-use d3g::demo::{generate, DemoSpec};
+use d3g::demo::{generate, Demo, DemoSpec};
 use d3g::forward::ForwardSettings;
 use d3g::game::Game;
 use d3g::learn::{LearnSettings, Learner};
+use d3g::scenario::Scenario;
 use plotters::coord::Shift;
 use plotters::element::DashedPathElement;
 use plotters::prelude::*;
@@ -134,9 +135,7 @@ fn rel_error(a: &[f64], truth: &[f64]) -> f64 {
 
 fn one(spec: &str, args: &LossArgs) -> Result<ScenarioResult> {
     let sc = crate::load::load(spec)?.scenario;
-    let name = sc.name.as_str();
     let l = &sc.learning;
-    let forward = ForwardSettings::for_solver(l.solver);
     let spec = DemoSpec {
         count: l.demos,
         noise: l.noise,
@@ -144,12 +143,28 @@ fn one(spec: &str, args: &LossArgs) -> Result<ScenarioResult> {
         perturbation: l.perturbation,
     };
     let cold = ForwardSettings::for_solver(l.cold_solver);
-    let truth_game = sc.game.clone();
-    let demos = generate(&truth_game, &spec, &cold)?;
-    let (names, truth) = learnable(&truth_game, &truth_game.thetas());
-    let (_, init) = learnable(&truth_game, &sc.init);
+    let demos = generate(&sc.game, &spec, &cold)?;
+    let (names, truth) = learnable(&sc.game, &sc.game.thetas());
+    let (_, init) = learnable(&sc.game, &sc.init);
+    Ok(ScenarioResult {
+        scenario: sc.name.clone(),
+        robots: sc.game.robots.len(),
+        horizon: sc.game.horizon,
+        demonstrations: demos.len(),
+        noise: l.noise,
+        learnable: names,
+        d3g: d3g_curve(&sc, &demos, &truth, args)?,
+        ikkt: ikkt_outcome(&sc, &demos, &cold, &truth)?,
+        truth,
+        init,
+    })
+}
 
-    // D3G (paper Algorithm 1) from the scenario's initial values.
+/// D3G (paper Algorithm 1) from the scenario's initial values: its loss and parameter
+/// error per iteration.
+fn d3g_curve(sc: &Scenario, demos: &[Demo], truth: &[f64], args: &LossArgs) -> Result<D3gResult> {
+    let (name, l, game) = (sc.name.as_str(), &sc.learning, &sc.game);
+    let forward = ForwardSettings::for_solver(l.solver);
     let settings = LearnSettings {
         forward: forward.clone(),
         backward: BackwardSettings::for_solver(args.backward),
@@ -159,9 +174,9 @@ fn one(spec: &str, args: &LossArgs) -> Result<ScenarioResult> {
         max_iters: args.iters.unwrap_or(l.iters),
         ..Default::default()
     };
-    let mut learner = Learner::new(&truth_game, demos.clone(), settings.clone())?;
+    let mut learner = Learner::new(game, demos.to_vec(), settings.clone())?;
     // As `d3g learn`/`d3g run`: the first solves start from the demonstrations.
-    let layout = truth_game.layout();
+    let layout = game.layout();
     for (d, demo) in demos.iter().enumerate() {
         learner.warm_start(d, demo.warm_start(&layout));
     }
@@ -175,70 +190,66 @@ fn one(spec: &str, args: &LossArgs) -> Result<ScenarioResult> {
         }
         true
     })?;
-    let d3g_seconds = t.elapsed().as_secs_f64();
+    let seconds = t.elapsed().as_secs_f64();
     let loss: Vec<f64> = res.history.iter().map(|r| r.total).collect();
-    let robot_losses: Vec<Vec<f64>> = (0..truth_game.robots.len())
+    let robot_losses: Vec<Vec<f64>> = (0..game.robots.len())
         .map(|i| res.history.iter().map(|r| r.losses[i]).collect())
         .collect();
     let param_error: Vec<f64> = res
         .history
         .iter()
-        .map(|r| rel_error(&learnable(&truth_game, &r.params).1, &truth))
+        .map(|r| rel_error(&learnable(game, &r.params).1, truth))
         .collect();
-    let (_, learned) = learnable(&truth_game, &res.params);
+    let (_, learned) = learnable(game, &res.params);
+    Ok(D3gResult {
+        mode: settings.mode.to_string(),
+        optimizer: settings.optimizer.to_string(),
+        lr: settings.lr,
+        forward: forward.solver.name(),
+        backward: args.backward.name(),
+        iterations: res.history.len().saturating_sub(1),
+        stop: format!("{:?}", res.stop),
+        initial_loss: loss.first().copied().unwrap_or(f64::NAN),
+        final_loss: loss.last().copied().unwrap_or(f64::NAN),
+        final_param_error: param_error.last().copied().unwrap_or(f64::NAN),
+        learned,
+        seconds,
+        loss,
+        robot_losses,
+        param_error,
+    })
+}
 
-    // IKKT from the same initial values (they matter only for nonlinear parameters).
-    let mut start_game = truth_game.clone();
+/// IKKT from the same initial values (they matter only for nonlinear parameters), its
+/// learned θ's loss by cold forward solves.
+fn ikkt_outcome(
+    sc: &Scenario,
+    demos: &[Demo],
+    cold: &ForwardSettings,
+    truth: &[f64],
+) -> Result<IkktOutcome> {
+    let mut start_game = sc.game.clone();
     start_game.set_thetas(&sc.init);
     let ik = ikkt(
         &start_game,
-        &demos,
+        demos,
         &IkktSettings {
             // Its θ's loss: forward solves from a cold start.
             loss: Some(cold.clone()),
             ..Default::default()
         },
     )?;
-    // Its own time, without the forward solves that evaluate its loss.
-    let ik_seconds = ik.seconds;
-    let (_, ik_learned) = learnable(&truth_game, &ik.params);
-
-    Ok(ScenarioResult {
-        scenario: name.to_string(),
-        robots: truth_game.robots.len(),
-        horizon: truth_game.horizon,
-        demonstrations: demos.len(),
-        noise: l.noise,
-        learnable: names,
-        d3g: D3gResult {
-            mode: settings.mode.to_string(),
-            optimizer: settings.optimizer.to_string(),
-            lr: settings.lr,
-            forward: forward.solver.name(),
-            backward: args.backward.name(),
-            iterations: res.history.len().saturating_sub(1),
-            stop: format!("{:?}", res.stop),
-            initial_loss: loss.first().copied().unwrap_or(f64::NAN),
-            final_loss: loss.last().copied().unwrap_or(f64::NAN),
-            final_param_error: param_error.last().copied().unwrap_or(f64::NAN),
-            learned,
-            seconds: d3g_seconds,
-            loss,
-            robot_losses,
-            param_error,
-        },
-        ikkt: IkktOutcome {
-            status: ik.status.to_string(),
-            iterations: ik.robots.iter().map(|r| r.iterations).max().unwrap_or(0),
-            kkt_residual: ik.residual,
-            loss: ik.loss.as_ref().map(|l| l.total),
-            robot_losses: ik.loss.as_ref().map(|l| l.losses.clone()),
-            param_error: rel_error(&ik_learned, &truth),
-            learned: ik_learned,
-            seconds: ik_seconds,
-        },
-        truth,
-        init,
+    let (_, learned) = learnable(&sc.game, &ik.params);
+    Ok(IkktOutcome {
+        status: ik.status.to_string(),
+        iterations: ik.robots.iter().map(|r| r.iterations).max().unwrap_or(0),
+        kkt_residual: ik.residual,
+        loss: ik.loss.as_ref().map(|l| l.total),
+        robot_losses: ik.loss.as_ref().map(|l| l.losses.clone()),
+        param_error: rel_error(&learned, truth),
+        learned,
+        // Its own time, without the forward solves that evaluate its loss.
+        seconds: ik.seconds,
     })
 }
 
@@ -426,16 +437,27 @@ fn draw<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, r: &ScenarioResult) -
         (FONT, 24),
     )?;
     let (left, right) = root.split_horizontally(SIZE.0 as i32 * 56 / 100);
-    let n = r.d3g.loss.len().max(2) - 1;
-    let xmax = n as f64;
-    let positive = |v: f64| v.is_finite() && v > 0.0;
+    draw_losses(&left, r)?;
+    draw_param_errors(&right, r)
+}
 
-    // Left: losses.
+/// The last iteration (the x range of both panels).
+fn last_iteration(r: &ScenarioResult) -> f64 {
+    (r.d3g.loss.len().max(2) - 1) as f64
+}
+
+fn positive(v: f64) -> bool {
+    v.is_finite() && v > 0.0
+}
+
+/// Left panel: D3G's total and per-robot losses per iteration, IKKT's total dashed.
+fn draw_losses<DB: DrawingBackend>(left: &DrawingArea<DB, Shift>, r: &ScenarioResult) -> Res<DB> {
+    let xmax = last_iteration(r);
     let mut all: Vec<f64> = r.d3g.loss.clone();
     all.extend(r.d3g.robot_losses.iter().flatten());
     all.extend(r.ikkt.loss);
     let (y0, y1) = log_range(all.into_iter());
-    let mut chart = ChartBuilder::on(&left)
+    let mut chart = ChartBuilder::on(left)
         .margin(15)
         .x_label_area_size(45)
         .y_label_area_size(80)
@@ -498,12 +520,19 @@ fn draw<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, r: &ScenarioResult) -
         .background_style(WHITE.mix(0.85))
         .border_style(RGBColor(200, 200, 200))
         .draw()?;
+    Ok(())
+}
 
-    // Right: parameter error.
+/// Right panel: both methods' parameter error.
+fn draw_param_errors<DB: DrawingBackend>(
+    right: &DrawingArea<DB, Shift>,
+    r: &ScenarioResult,
+) -> Res<DB> {
+    let xmax = last_iteration(r);
     let mut errs = r.d3g.param_error.clone();
     errs.push(r.ikkt.param_error);
     let (e0, e1) = log_range(errs.into_iter());
-    let mut chart = ChartBuilder::on(&right)
+    let mut chart = ChartBuilder::on(right)
         .margin(15)
         .x_label_area_size(45)
         .y_label_area_size(80)
