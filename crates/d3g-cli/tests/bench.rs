@@ -150,7 +150,7 @@ fn bench_learn_writes_csv_json_and_plots() {
     check_json(&out.join("learn.json"), 8);
     assert_nonempty(&out.join("learn.png"));
     assert_nonempty(&out.join("learn.svg"));
-    assert!(stdout.contains("target (DESIGN.md"), "{stdout}");
+    assert!(stdout.contains("target (docs/maths.md"), "{stdout}");
 }
 
 #[test]

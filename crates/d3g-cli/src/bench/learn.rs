@@ -352,7 +352,7 @@ fn print_table(
     }
     match (&report.target.best, report.target.met) {
         (Some(best), Some(met)) => println!(
-            "target (DESIGN.md §6): 6 robots, T = 50, whole iteration < 10 ms: fastest converged \
+            "target (docs/maths.md §6): 6 robots, T = 50, whole iteration < 10 ms: fastest converged \
              configuration {}/{} takes {}: {}",
             best.backward,
             best.mode,
@@ -360,7 +360,7 @@ fn print_table(
             if met { "met" } else { "not met" }
         ),
         _ => println!(
-            "target (DESIGN.md §6): 6 robots, T = 50, whole iteration < 10 ms: not measured here"
+            "target (docs/maths.md §6): 6 robots, T = 50, whole iteration < 10 ms: not measured here"
         ),
     }
 }
