@@ -6,8 +6,8 @@ use crate::output::{solution_scene, trajectories, trajectory_table, SolutionReco
 use crate::plot::plot_trajectories;
 use anyhow::{anyhow, Context, Result};
 use clap::{Args, ValueEnum};
-use d3g::forward::{solve, ForwardSettings, SolverKind};
-use std::path::PathBuf;
+use d3g::forward::{solve, ForwardSettings, Solution, SolverKind};
+use std::path::{Path, PathBuf};
 
 /// Forward solver names on the command line.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -116,13 +116,32 @@ pub fn run(args: &SolveArgs) -> Result<bool> {
         plot_trajectories(f, &scene).with_context(|| format!("plotting {}", f.display()))?;
     }
 
+    print_summary(&sc.name, origin, &settings, &sol, &files, &out);
+    if !sol.status.is_converged() {
+        eprintln!(
+            "warning: {origin}: {} did not converge ({}; ||K||∞ = {:.3e} > tol {:.1e}); files written anyway",
+            sol.solver, sol.status, sol.residual, settings.tol()
+        );
+    }
+    Ok(sol.status.is_converged())
+}
+
+/// The summary `d3g solve` prints: status, costs, traffic and the files written.
+fn print_summary(
+    name: &str,
+    origin: &str,
+    settings: &ForwardSettings,
+    sol: &Solution,
+    files: &[PathBuf],
+    out: &Path,
+) {
     let unit = match (sol.solver.is_distributed(), sol.iterations == 1) {
         (true, true) => "round",
         (true, false) => "rounds",
         (false, true) => "iteration",
         (false, false) => "iterations",
     };
-    println!("{} ({origin}), solver {}", sc.name, sol.solver);
+    println!("{name} ({origin}), solver {}", sol.solver);
     println!(
         "  status: {} ({} {unit}), ||K||∞ = {:.3e} (tol {:.1e}), {:.3} s",
         sol.status,
@@ -163,11 +182,4 @@ pub fn run(args: &SolveArgs) -> Result<bool> {
         })
         .collect();
     println!("  wrote: {} in {}", names.join(", "), out.display());
-    if !sol.status.is_converged() {
-        eprintln!(
-            "warning: {origin}: {} did not converge ({}; ||K||∞ = {:.3e} > tol {:.1e}); files written anyway",
-            sol.solver, sol.status, sol.residual, settings.tol()
-        );
-    }
-    Ok(sol.status.is_converged())
 }

@@ -384,6 +384,23 @@ fn neighbour_groups(robot: &Robot, nbrs: &[usize]) -> Vec<Vec<Vec<(usize, usize)
         .collect()
 }
 
+/// One evaluation of a cost term: the term, its context, robot i's slot, the number of
+/// its controls among the variables and the partners' slots.
+struct TermCall<'a> {
+    tr: &'a dyn DynTerm,
+    ctx: TermContext<'a>,
+    me: Slot<'a>,
+    mu: usize,
+    partners: Vec<Slot<'a>>,
+}
+
+impl TermCall<'_> {
+    /// `w · feature` at the variables `v`.
+    fn value<D: Ad>(&self, v: &[D]) -> D {
+        term_value::<D>(self.tr, &self.ctx, &self.me, self.mu, &self.partners, v)
+    }
+}
+
 /// One robot's evaluation: what every step reads.
 struct Eval<'a> {
     game: &'a Game,
@@ -510,18 +527,41 @@ impl Eval<'_> {
                 )
             })
             .collect();
-        let ctx = match group {
-            [(_, j)] => context(game, self.robot, t, Some(&game.robots[*j])),
-            _ => *ctx0,
+        let call = TermCall {
+            tr,
+            ctx: match group {
+                [(_, j)] => context(game, self.robot, t, Some(&game.robots[*j])),
+                _ => *ctx0,
+            },
+            me,
+            mu,
+            partners,
         };
+        self.term_inputs(t, term, w_idx, &call, group, scratch);
+        self.differentiate_term(&call, term.params.len(), scratch, out);
+    }
+
+    /// The term's variables `[me | u_i | partners… | w | params]` into `scratch.at` and
+    /// where each goes into `scratch.targets`.
+    fn term_inputs(
+        &self,
+        t: usize,
+        term: &TermInstance,
+        w_idx: usize,
+        call: &TermCall,
+        group: &[(usize, usize)],
+        scratch: &mut Scratch,
+    ) {
+        let (layout, i, mu) = (self.layout, self.i, call.mu);
         scratch.at.clear();
         scratch.targets.clear();
-        me.push(&mut scratch.at, &mut scratch.targets, |k| self.own_x(t, k));
+        call.me
+            .push(&mut scratch.at, &mut scratch.targets, |k| self.own_x(t, k));
         scratch.at.extend_from_slice(&self.ui(t)[..mu]);
         scratch
             .targets
             .extend((0..mu).map(|k| Target::Own(layout.u(i, t) + k)));
-        for (&(s, j), p) in group.iter().zip(&partners) {
+        for (&(s, j), p) in group.iter().zip(&call.partners) {
             p.push(&mut scratch.at, &mut scratch.targets, |k| {
                 if t == 0 {
                     Target::Fixed
@@ -536,11 +576,22 @@ impl Eval<'_> {
             scratch.at.push(self.theta[p]);
             scratch.targets.push(Target::Param(p));
         }
-        let rows = me.vars() + mu;
+    }
+
+    /// The term's value into the cost and its derivatives (first for `Residual`, second
+    /// otherwise; the `n_params` term parameters' columns only for `Full`) into `out`.
+    fn differentiate_term(
+        &self,
+        call: &TermCall,
+        n_params: usize,
+        scratch: &mut Scratch,
+        out: &mut RobotKkt,
+    ) {
+        let rows = call.me.vars() + call.mu;
         match self.order {
             Order::Residual => {
                 let (v, g) = gradient(&scratch.at, rows, &mut scratch.dual, |v| {
-                    term_value::<Dual64>(tr, &ctx, &me, mu, &partners, v)
+                    call.value::<Dual64>(v)
                 });
                 out.cost += v;
                 scatter_grad(&g, &scratch.targets, out);
@@ -549,7 +600,7 @@ impl Eval<'_> {
                 let cols = if self.order == Order::Full {
                     scratch.at.len()
                 } else {
-                    scratch.at.len() - 1 - term.params.len()
+                    scratch.at.len() - 1 - n_params
                 };
                 second_derivatives_cols(
                     &scratch.at,
@@ -557,7 +608,7 @@ impl Eval<'_> {
                     cols,
                     &mut scratch.hyper,
                     &mut scratch.local,
-                    |v| term_value::<HyperDual64>(tr, &ctx, &me, mu, &partners, v),
+                    |v| call.value::<HyperDual64>(v),
                 );
                 out.cost += scratch.local.value;
                 scatter_full(&scratch.local, &scratch.targets, rows, self.size, out);
