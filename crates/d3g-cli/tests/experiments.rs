@@ -9,13 +9,8 @@ mod common;
 use common::{d3g, json, scratch, text};
 use serde_json::Value;
 
-const EXPERIMENTS: [&str; 5] = [
-    "swap",
-    "formation-gap",
-    "payload",
-    "formation-hetero",
-    "quadrotor-line",
-];
+/// The experiments `d3g run all` runs (the library's list).
+use ::d3g::pipeline::EXPERIMENTS;
 
 fn num(v: &Value, path: &[&str]) -> f64 {
     let mut x = v;
@@ -38,7 +33,7 @@ fn run_all_learns_every_experiment_and_generalises_safely() {
     );
     let res = dir.join("res");
     let summary = std::fs::read_to_string(res.join("summary.md")).expect("summary.md");
-    for name in EXPERIMENTS {
+    for &name in EXPERIMENTS {
         assert!(summary.contains(&format!("| {name} |")), "{summary}");
         let d = res.join(name);
         for f in ["learn.png", "generalize.png", "loss.png"] {
