@@ -3,29 +3,11 @@
 //! a half-written file and an interrupted run leaves the previous version intact.
 
 use anyhow::{Context, Result};
+use d3g_formats::temp_path;
 use serde::Serialize;
 use std::fs;
 use std::io::Write;
-use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicUsize, Ordering};
-
-static COUNTER: AtomicUsize = AtomicUsize::new(0);
-
-/// A fresh temporary path next to `path` that keeps its extension (`.x.png.<pid>.<n>.tmp.png`
-/// for `x.png`), so writers that pick a format from the extension still work.
-fn temp_path(path: &Path) -> PathBuf {
-    let name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    let n = COUNTER.fetch_add(1, Ordering::Relaxed);
-    let mut tmp = format!(".{name}.{}.{n}.tmp", std::process::id());
-    if let Some(ext) = path.extension() {
-        tmp.push('.');
-        tmp.push_str(&ext.to_string_lossy());
-    }
-    path.with_file_name(tmp)
-}
+use std::path::Path;
 
 /// Creates `dir` and its parents if needed.
 pub fn ensure_dir(dir: &Path) -> Result<()> {
@@ -90,7 +72,7 @@ pub use d3g_formats::table::cell;
 mod tests {
     use super::*;
 
-    fn scratch(name: &str) -> PathBuf {
+    fn scratch(name: &str) -> std::path::PathBuf {
         let dir = std::env::temp_dir().join(format!("d3g-io-{}-{name}", std::process::id()));
         let _ = fs::remove_dir_all(&dir);
         fs::create_dir_all(&dir).unwrap();

@@ -9,8 +9,10 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 
 static COUNTER: AtomicUsize = AtomicUsize::new(0);
 
-/// A fresh temporary path next to `path` that keeps its extension.
-fn temp_path(path: &Path) -> PathBuf {
+/// A fresh temporary path next to `path` that keeps its extension (`.x.png.<pid>.<n>.tmp.png`
+/// for `x.png`), so writers that pick a format from the extension still work; shared with
+/// the CLI's atomic writes.
+pub fn temp_path(path: &Path) -> PathBuf {
     let name = path
         .file_name()
         .map(|n| n.to_string_lossy().into_owned())

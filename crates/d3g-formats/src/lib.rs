@@ -14,6 +14,8 @@ mod json_file;
 mod numpy;
 pub mod table;
 
+pub use fsio::temp_path;
+
 use d3g::demo::Demo;
 use d3g::Game;
 use std::path::Path;
