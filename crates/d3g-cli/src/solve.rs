@@ -95,7 +95,7 @@ pub fn run(args: &SolveArgs) -> Result<bool> {
     let out = args
         .out
         .clone()
-        .unwrap_or_else(|| PathBuf::from("out").join(&sc.name));
+        .unwrap_or_else(|| PathBuf::from("out").join(crate::outdir::safe_name(&sc.name)));
     ensure_dir(&out)?;
     let trajs = trajectories(game, &sol);
     let (header, rows) = trajectory_table(game, &trajs);
