@@ -18,8 +18,9 @@ use crate::output::solution_scene;
 use crate::plot::{animate, plot_trajectories};
 use crate::Verdict;
 use anyhow::{anyhow, Context, Result};
+use d3g::learn::StopReason;
 use d3g::pipeline::experiment::{generated_source, reproduced, Generalized};
-use d3g::pipeline::report::Times;
+use d3g::pipeline::report::{stop_name, Times};
 use d3g::pipeline::{generalize, Experiment, Report, EXPERIMENTS};
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
@@ -37,13 +38,10 @@ pub fn run(args: &RunArgs) -> Result<Verdict> {
 }
 
 fn report_verdict(report: &Report) -> Verdict {
-    if report.learning.stop == "interrupted" {
-        Verdict::Interrupted
-    } else if report.converged {
-        Verdict::Converged
-    } else {
-        Verdict::NotConverged
-    }
+    Verdict::of(
+        report.learning.stop == stop_name(StopReason::Interrupted),
+        report.converged,
+    )
 }
 
 /// One experiment into the folder `target` (written as a set); returns the report and the

@@ -11,7 +11,7 @@ use anyhow::{anyhow, Result};
 use clap::{Args, ValueEnum};
 use d3g::backward::BackwardKind;
 use d3g::demo::{Demo, DemoSpec};
-use d3g::learn::{GradientMode, IterationRecord, OptimizerKind};
+use d3g::learn::{GradientMode, IterationRecord, OptimizerKind, StopReason};
 use d3g::pipeline::{self, DemoOptions, DemoSource, LearnOptions, Learned};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use std::io::IsTerminal;
@@ -294,7 +294,10 @@ pub fn run_learn(args: &LearnArgs) -> Result<Verdict> {
     let summary = write_learning(&loaded, &mut learned, &out, &[], fit)?;
     out.commit()?;
     summary.print(args.quiet);
-    Ok(Verdict::of(&learned, learned.converged()))
+    Ok(Verdict::of(
+        learned.result.stop == StopReason::Interrupted,
+        learned.converged(),
+    ))
 }
 
 /// The checks to make before any work, with the scenario's origin in the message.

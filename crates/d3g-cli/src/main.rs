@@ -69,11 +69,12 @@ pub enum Verdict {
 }
 
 impl Verdict {
-    /// The verdict of a learning run whose solves all converged if `ok`.
-    pub fn of(learned: &d3g::pipeline::Learned, ok: bool) -> Verdict {
-        if learned.result.stop == d3g::learn::StopReason::Interrupted {
+    /// The verdict of a learning run: Ctrl-C ended it if `interrupted`; its solves all
+    /// converged if `converged`.
+    pub fn of(interrupted: bool, converged: bool) -> Verdict {
+        if interrupted {
             Verdict::Interrupted
-        } else if ok {
+        } else if converged {
             Verdict::Converged
         } else {
             Verdict::NotConverged
