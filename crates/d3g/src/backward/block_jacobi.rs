@@ -7,9 +7,8 @@ use super::{BackwardSettings, BackwardWorkspace, LinearOutcome, LinearProblem, L
 use crate::forward::Status;
 use crate::game::Game;
 use crate::graph::Graph;
-use crate::runtime::{
-    for_each_agent, max_consensus, InProcess, Message, Traffic, Transport, TransportError,
-};
+use crate::runtime::legacy::{max_consensus, InProcess, Message, Transport, TransportError};
+use crate::runtime::{for_each_agent, Traffic};
 
 /// Robot i's agent: copies of its neighbours' blocks `X_j` (received), its own `X_i`.
 struct Agent {

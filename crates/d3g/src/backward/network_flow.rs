@@ -20,9 +20,8 @@ use super::{BackwardSettings, BackwardWorkspace, LinearOutcome, LinearProblem, L
 use crate::forward::Status;
 use crate::game::Game;
 use crate::graph::Graph;
-use crate::runtime::{
-    for_each_agent, max_consensus, InProcess, Message, Traffic, Transport, TransportError,
-};
+use crate::runtime::legacy::{max_consensus, InProcess, Message, Transport, TransportError};
+use crate::runtime::{for_each_agent, Traffic};
 
 /// The `network-flow` solver; `preconditioned` first scales each robot's rows by `A_ii⁻¹`
 /// (`network-flow`), otherwise runs on the plain rows (`network-flow-plain`).

@@ -4,14 +4,13 @@
 
 use super::ilqr::LocalIlqr;
 use super::newton::MAX_BACKTRACKS;
-use super::share_states;
-use super::{finish, require_at_least_one, require_positive};
-use super::{ForwardSolver, ForwardWorkspace, Solution, SolverKind, Status, Sweep};
+use super::{own_copy, require_at_least_one, require_positive, share_states, solve_in_process};
+use super::{ForwardSolver, ForwardWorkspace, RobotSolution, Solution, SolverKind, Status, Sweep};
 use crate::error::GameError;
 use crate::game::{Game, Layout};
 use crate::kkt::{evaluate_robot, Order, RobotKkt, Scratch};
 use crate::linalg::SparseLu;
-use crate::runtime::{for_each_agent, max_consensus, Execution, InProcess, Transport};
+use crate::runtime::{Endpoint, Execution, Kind, NetError};
 
 /// One robot's agent state: its factorisation (pattern analysed once) and buffers.
 pub(crate) struct LocalNewton {
@@ -126,16 +125,6 @@ pub(crate) fn inf_norm(v: &[f64]) -> f64 {
         .unwrap_or(f64::NAN)
 }
 
-/// One robot's agent: its own unknowns, its copies of its neighbours' states (received in
-/// messages; other robots' entries stay empty) and its local Newton solver.
-struct Agent {
-    z: Vec<Vec<f64>>,
-    newton: LocalNewton,
-    ilqr: LocalIlqr,
-    residual: f64,
-    previous: Vec<f64>,
-}
-
 /// `best-response`'s settings.
 #[derive(Debug, Clone, PartialEq)]
 pub struct BestResponseSettings {
@@ -195,77 +184,91 @@ impl ForwardSolver for BestResponseSettings {
     ) -> Solution {
         solve(game, layout, self, z)
     }
+
+    fn agent(
+        &self,
+        game: &Game,
+        layout: &Layout,
+        zi: Vec<f64>,
+        ep: &mut Endpoint,
+    ) -> Option<Result<RobotSolution, NetError>> {
+        Some(agent(game, layout, self, zi, ep))
+    }
 }
 
-/// Every robot's `||K_i||∞` with its neighbours' latest states (also kept in the agent).
-fn own_residuals(
-    game: &Game,
-    layout: &Layout,
-    s: &BestResponseSettings,
-    agents: &mut [Agent],
-) -> Vec<f64> {
-    for_each_agent(agents, s.execution, |i, a| {
-        a.residual = a.newton.residual(game, layout, i, &a.z);
-        a.residual
-    })
+/// One robot's agent: its copy of the unknowns (its own, and its neighbours' states as
+/// received; everyone else's entries stay empty), its local solvers and its last
+/// own-row residual.
+struct Agent<'a> {
+    game: &'a Game,
+    layout: &'a Layout,
+    s: &'a BestResponseSettings,
+    i: usize,
+    z: Vec<Vec<f64>>,
+    newton: LocalNewton,
+    ilqr: LocalIlqr,
+    residual: f64,
+    previous: Vec<f64>,
 }
 
 /// Below this own-row residual a robot takes Newton steps on its KKT rows (quadratic
 /// convergence); above it, iLQR steps on its own cost (robust far from the solution).
 const NEWTON_ZONE: f64 = 1e-2;
 
-/// What every round reads: the game, its layout, the settings and the response phases.
-struct Rounds<'a> {
-    game: &'a Game,
-    layout: &'a Layout,
-    s: &'a BestResponseSettings,
-    phases: Vec<Vec<usize>>,
-}
+/// A team flag agreed by max-consensus after every response: a robot's own block was
+/// singular (stop), or its residual is not finite (damp the responses).
+const SINGULAR: f64 = 2.0;
+const NOT_FINITE: f64 = 1.0;
 
+/// `best-response` with one agent per robot in this process.
 pub(super) fn solve(
     game: &Game,
     layout: &Layout,
     s: &BestResponseSettings,
     z: Vec<Vec<f64>>,
 ) -> Solution {
-    let m = game.robots.len();
-    let graph = &game.graph;
-    let mut transport = InProcess::new(graph);
-    let mut agents: Vec<Agent> = z
-        .into_iter()
-        .enumerate()
-        .map(|(i, zi)| {
-            let mut own = vec![Vec::new(); m];
-            own[i] = zi;
-            Agent {
-                z: own,
-                newton: LocalNewton::new(),
-                ilqr: LocalIlqr::new(),
-                residual: f64::INFINITY,
-                previous: Vec::new(),
-            }
-        })
-        .collect();
-    let r = Rounds {
+    solve_in_process(
+        game,
+        layout,
+        SolverKind::BestResponse,
+        s.execution,
+        z,
+        |_, zi, ep| agent(game, layout, s, zi, ep),
+    )
+}
+
+/// Robot `ep.robot()`'s part of `best-response`.
+pub(super) fn agent(
+    game: &Game,
+    layout: &Layout,
+    s: &BestResponseSettings,
+    zi: Vec<f64>,
+    ep: &mut Endpoint,
+) -> Result<RobotSolution, NetError> {
+    let i = ep.robot();
+    let mut a = Agent {
         game,
         layout,
         s,
-        phases: match s.sweep {
-            Sweep::Jacobi => vec![(0..m).collect()],
-            Sweep::Colored => graph_colouring(graph, m),
-        },
+        i,
+        z: own_copy(game.robots.len(), i, zi),
+        newton: LocalNewton::new(),
+        ilqr: LocalIlqr::new(),
+        residual: f64::INFINITY,
+        previous: Vec::new(),
     };
+    // Who responds when: everyone at once (Jacobi) or colour class by colour class.
+    let (my_phase, phases) = match s.sweep {
+        Sweep::Jacobi => (0, 1),
+        Sweep::Colored => distributed_colouring(ep)?,
+    };
+    share_states(ep, layout, &mut a.z)?;
+    a.update_residual();
     let mut status = Status::MaxIterations;
     let mut rounds = 0;
-    let ok = share_states(&mut transport, layout, graph, &mut agents, |a| &mut a.z).is_ok();
-    let mut residuals = if ok {
-        own_residuals(game, layout, s, &mut agents)
-    } else {
-        vec![f64::NAN]
-    };
     loop {
         // The network agrees on the largest own-row residual by max-consensus.
-        let worst = max_consensus(&mut transport, graph, &residuals).unwrap_or(f64::NAN);
+        let worst = ep.max(a.residual)?;
         if !worst.is_finite() || worst > s.divergence {
             status = Status::Diverged;
             break;
@@ -278,129 +281,125 @@ pub(super) fn solve(
             break;
         }
         rounds += 1;
-        if let Err(st) = r.round(&mut agents, &mut transport, &mut residuals) {
+        if let Err(st) = a.round(ep, my_phase, phases) {
             status = st;
             break;
         }
     }
-    let traffic = transport.traffic().clone();
-    let z: Vec<Vec<f64>> = agents
-        .into_iter()
-        .enumerate()
-        .map(|(i, mut a)| std::mem::take(&mut a.z[i]))
-        .collect();
-    finish(
-        game,
-        layout,
-        SolverKind::BestResponse,
+    Ok(RobotSolution {
+        z: std::mem::take(&mut a.z[i]),
         status,
-        rounds,
-        traffic,
-        z,
-    )
+        iterations: rounds,
+    })
 }
 
-impl Rounds<'_> {
-    /// One round: phase by phase, the phase's robots respond and everyone shares states;
-    /// leaves the own-row residuals in `residuals`. `Err` stops with that status.
-    fn round(
-        &self,
-        agents: &mut [Agent],
-        transport: &mut InProcess,
-        residuals: &mut Vec<f64>,
-    ) -> Result<(), Status> {
-        let (game, layout, s) = (self.game, self.layout, self.s);
-        for phase in &self.phases {
+impl Agent<'_> {
+    fn update_residual(&mut self) {
+        self.residual = self
+            .newton
+            .residual(self.game, self.layout, self.i, &self.z);
+    }
+
+    /// One round: phase by phase, the phase's robots respond and everyone shares states.
+    /// `Err` stops with that status.
+    fn round(&mut self, ep: &mut Endpoint, my_phase: usize, phases: usize) -> Result<(), Status> {
+        for phase in 0..phases {
             // Robots of this phase respond to their neighbours' latest states; the others
             // keep theirs (Jacobi: one phase with every robot).
-            let failures = for_each_agent(agents, s.execution, |i, a| {
-                a.previous.clone_from(&a.z[i]);
-                if !phase.contains(&i) {
-                    return None;
-                }
-                respond(game, layout, s, i, a)
-            });
-            if failures.contains(&Some(Status::Singular)) {
-                // A robot's own block is singular: report instead of looping.
-                return Err(Status::Singular);
-            }
-            *residuals = self.share_damped(agents, transport)?;
+            self.previous.clone_from(&self.z[self.i]);
+            let failure = if phase == my_phase {
+                self.respond()
+            } else {
+                None
+            };
+            let singular = failure == Some(Status::Singular);
+            self.share_damped(ep, singular)?;
         }
         Ok(())
     }
 
     /// Shares the new states. Simultaneous responses can collide (a barrier becomes
     /// infinite for some robot); then every robot moves only halfway back towards its
-    /// previous trajectory, agreed by max-consensus, up to 20 times. Returns the own-row
-    /// residuals.
-    fn share_damped(
-        &self,
-        agents: &mut [Agent],
-        transport: &mut InProcess,
-    ) -> Result<Vec<f64>, Status> {
-        let (game, layout, s) = (self.game, self.layout, self.s);
-        let graph = &game.graph;
-        let mut shared = share_states(transport, layout, graph, agents, |a| &mut a.z);
-        let mut residuals = own_residuals(game, layout, s, agents);
+    /// previous trajectory, agreed by max-consensus, up to 20 times. A robot whose own
+    /// block was singular stops the team (the flag rides on the same consensus).
+    fn share_damped(&mut self, ep: &mut Endpoint, singular: bool) -> Result<(), Status> {
+        let lost = |_| Status::Diverged;
+        share_states(ep, self.layout, &mut self.z).map_err(lost)?;
+        self.update_residual();
+        let flag = |r: f64| if r.is_finite() { 0.0 } else { NOT_FINITE };
+        let first = if singular {
+            SINGULAR
+        } else {
+            flag(self.residual)
+        };
+        let mut team = ep.max(first).map_err(lost)?;
+        if team >= SINGULAR {
+            // A robot's own block is singular: report instead of looping.
+            return Err(Status::Singular);
+        }
         for _ in 0..20 {
-            let any_bad = residuals
-                .iter()
-                .map(|r| if r.is_finite() { 0.0 } else { 1.0 })
-                .collect::<Vec<f64>>();
-            if shared.is_err() || max_consensus(transport, graph, &any_bad).unwrap_or(1.0) == 0.0 {
+            if team == 0.0 {
                 break;
             }
-            for_each_agent(agents, s.execution, |i, a| {
-                let prev = std::mem::take(&mut a.previous);
-                for (v, p) in a.z[i].iter_mut().zip(&prev) {
-                    *v = 0.5 * (*v + p);
-                }
-                a.previous = prev;
-            });
-            shared = share_states(transport, layout, graph, agents, |a| &mut a.z);
-            residuals = own_residuals(game, layout, s, agents);
+            let i = self.i;
+            for (v, p) in self.z[i].iter_mut().zip(&self.previous) {
+                *v = 0.5 * (*v + p);
+            }
+            share_states(ep, self.layout, &mut self.z).map_err(lost)?;
+            self.update_residual();
+            team = ep.max(flag(self.residual)).map_err(lost)?;
         }
-        shared.map(|()| residuals)
+        Ok(())
+    }
+
+    /// This robot's response: `inner_iters` steps, iLQR far from the solution (or when
+    /// Newton fails), Newton near it; a non-finite result is undone. Returns the failure.
+    fn respond(&mut self) -> Option<Status> {
+        let (game, layout, i) = (self.game, self.layout, self.i);
+        let failure = (0..self.s.inner_iters).find_map(|_| {
+            if self.residual > NEWTON_ZONE && self.ilqr.step(game, layout, i, &mut self.z) {
+                return None;
+            }
+            match self.newton.step(game, layout, i, &mut self.z) {
+                Err(_) if self.ilqr.step(game, layout, i, &mut self.z) => None,
+                other => other.err(),
+            }
+        });
+        if self.z[i].iter().any(|v| !v.is_finite()) {
+            self.z[i].clone_from(&self.previous);
+        }
+        failure
     }
 }
 
-/// Robot i's response: `inner_iters` steps, iLQR far from the solution (or when Newton
-/// fails), Newton near it; a non-finite result is undone. Returns the failure, if any.
-fn respond(
-    game: &Game,
-    layout: &Layout,
-    s: &BestResponseSettings,
-    i: usize,
-    a: &mut Agent,
-) -> Option<Status> {
-    let failure = (0..s.inner_iters).find_map(|_| {
-        if a.residual > NEWTON_ZONE && a.ilqr.step(game, layout, i, &mut a.z) {
-            return None;
+/// Greedy colouring in index order, by messages: every round each robot sends its colour
+/// (−1 while undecided) and takes the smallest colour none of its lower-index neighbours
+/// has once all of them have decided; a max-consensus tells when everyone has. Robots of
+/// one colour are pairwise non-adjacent, so they may respond at the same time. Returns
+/// this robot's colour and the number of colours.
+pub fn distributed_colouring(ep: &mut Endpoint) -> Result<(usize, usize), NetError> {
+    let me = ep.robot();
+    let lower: Vec<usize> = (0..ep.neighbours().len())
+        .filter(|&k| ep.neighbours()[k] < me)
+        .collect();
+    let mut colour: Option<usize> = None;
+    let mut seen: Vec<Option<usize>> = vec![None; ep.neighbours().len()];
+    loop {
+        if colour.is_none() && lower.iter().all(|&k| seen[k].is_some()) {
+            let used: Vec<usize> = lower.iter().filter_map(|&k| seen[k]).collect();
+            colour = (0..).find(|c| !used.contains(c));
         }
-        match a.newton.step(game, layout, i, &mut a.z) {
-            Err(_) if a.ilqr.step(game, layout, i, &mut a.z) => None,
-            other => other.err(),
+        let mine = colour.map_or(-1.0, |c| c as f64);
+        for (k, v) in ep.exchange(Kind::Colour, &[mine])?.into_iter().enumerate() {
+            let c = v.first().copied().unwrap_or(-1.0);
+            seen[k] = (c >= 0.0).then_some(c as usize);
         }
-    });
-    if a.z[i].iter().any(|v| !v.is_finite()) {
-        a.z[i].clone_from(&a.previous);
+        let undecided = if colour.is_none() { 1.0 } else { 0.0 };
+        if ep.max(undecided)? == 0.0 {
+            break;
+        }
     }
-    failure
-}
-
-/// Greedy colouring in index order: robots of one colour are pairwise non-adjacent, so
-/// they may respond at the same time without reading each other's new states.
-fn graph_colouring(graph: &crate::graph::Graph, m: usize) -> Vec<Vec<usize>> {
-    let mut colour = vec![usize::MAX; m];
-    let mut classes: Vec<Vec<usize>> = Vec::new();
-    for i in 0..m {
-        let used: Vec<usize> = graph.neighbours(i).iter().map(|&j| colour[j]).collect();
-        let c = (0..).find(|c| !used.contains(c)).unwrap_or(0);
-        colour[i] = c;
-        if c == classes.len() {
-            classes.push(Vec::new());
-        }
-        classes[c].push(i);
-    }
-    classes
+    let c = colour.expect("decided");
+    let colours = ep.max(c as f64)? as usize + 1;
+    Ok((c, colours))
 }

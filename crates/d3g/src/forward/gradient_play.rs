@@ -3,13 +3,13 @@
 //! neighbours' last states (Jacobi). Stops when `max_i max_t |u_i^{τ+1} − u_i^τ| < ε_u`
 //! (a max-consensus over the graph).
 
-use super::share_states;
-use super::{finish, require_at_least_one, require_positive, rollout};
-use super::{ForwardSolver, ForwardWorkspace, Solution, SolverKind, Status};
+use super::{own_copy, require_at_least_one, require_positive, rollout, share_states};
+use super::{solve_in_process, ForwardSolver, ForwardWorkspace, RobotSolution, Solution};
+use super::{SolverKind, Status};
 use crate::error::GameError;
 use crate::game::{Game, Layout};
 use crate::kkt::{evaluate_robot, state, Order, RobotKkt, Scratch};
-use crate::runtime::{for_each_agent, max_consensus, Execution, InProcess, Transport};
+use crate::runtime::{Endpoint, Execution, NetError};
 use crate::scalar::jacobian;
 
 /// `gradient-play`'s settings.
@@ -81,6 +81,16 @@ impl ForwardSolver for GradientPlaySettings {
     ) -> Solution {
         solve(game, layout, self, z)
     }
+
+    fn agent(
+        &self,
+        game: &Game,
+        layout: &Layout,
+        zi: Vec<f64>,
+        ep: &mut Endpoint,
+    ) -> Option<Result<RobotSolution, NetError>> {
+        Some(agent(game, layout, self, zi, ep))
+    }
 }
 
 /// One robot's reduced-gradient computation with its buffers.
@@ -150,145 +160,138 @@ impl Agent {
     }
 }
 
-/// Stacked reduced gradients of all robots at the controls in `z` (states and co-states of
-/// `z` are overwritten consistently).
-fn all_gradients(
-    game: &Game,
-    layout: &Layout,
-    agents: &mut [Agent],
-    z: &mut [Vec<f64>],
-) -> Vec<Vec<f64>> {
-    // Roll everyone out first so each robot sees its neighbours' states of these controls.
-    for i in 0..z.len() {
-        rollout(game, layout, i, &mut z[i]);
-    }
-    (0..z.len())
-        .map(|i| agents[i].reduced_gradient(game, layout, i, z))
-        .collect()
+/// Robot i's controls in its unknowns.
+fn controls(layout: &Layout, i: usize) -> std::ops::Range<usize> {
+    let u0 = layout.u(i, 0);
+    u0..u0 + layout.horizon * layout.m[i]
 }
 
-fn set_controls(layout: &Layout, z: &mut [Vec<f64>], u: &[Vec<f64>]) {
-    for (i, zi) in z.iter_mut().enumerate() {
-        let u0 = layout.u(i, 0);
-        zi[u0..u0 + u[i].len()].copy_from_slice(&u[i]);
-    }
-}
-
-fn controls(layout: &Layout, z: &[Vec<f64>]) -> Vec<Vec<f64>> {
-    z.iter()
-        .enumerate()
-        .map(|(i, zi)| zi[layout.u(i, 0)..layout.u(i, 0) + layout.horizon * layout.m[i]].to_vec())
-        .collect()
+/// `Σ_i ||v_i||²` over the team: every robot's own sum, gathered, added in robot order.
+fn team_sum_of_squares(ep: &mut Endpoint, v: &[f64]) -> Result<f64, NetError> {
+    let own = v.iter().map(|x| x * x).sum::<f64>();
+    Ok(ep.gather(&[own])?.iter().flatten().sum())
 }
 
 /// Estimates a stable step for gradient play: `κ = 1 / (1.2 ρ)`, with ρ the spectral
-/// radius of the pseudo-gradient's Jacobian at `z` from 30 power iterations on
-/// central finite differences (step 1e-6).
+/// radius of the pseudo-gradient's Jacobian at `z` from 30 power iterations on central
+/// finite differences (step 1e-6). Runs the distributed estimate ([`kappa_agent`]) with
+/// one agent per robot in this process.
 pub fn estimate_kappa(game: &Game, z: &[Vec<f64>]) -> f64 {
     let layout = game.layout();
-    let mut agents: Vec<Agent> = (0..z.len()).map(|_| Agent::default()).collect();
-    let u0 = controls(&layout, z);
-    let mut v: Vec<Vec<f64>> = u0
-        .iter()
-        .enumerate()
-        .map(|(i, u)| {
-            u.iter()
-                .enumerate()
-                .map(|(k, _)| 1.0 + 0.1 * ((i * 31 + k * 7) % 11) as f64)
-                .collect()
-        })
+    let run = crate::runtime::run_in_process(&game.graph, Execution::Sequential, |i, ep| {
+        kappa_agent(game, &layout, own_copy(z.len(), i, z[i].clone()), ep)
+    });
+    run.results
+        .into_iter()
+        .next()
+        .and_then(Result::ok)
+        .unwrap_or(f64::NAN)
+}
+
+/// Robot `ep.robot()`'s part of the κ estimate: a power iteration in which each robot
+/// holds its block of the direction, perturbs its own controls, shares its states, and the
+/// norms are team sums (a gather: the set-up's message cost, counted). `z` is the robot's
+/// copy of the unknowns (its own entry filled).
+pub fn kappa_agent(
+    game: &Game,
+    layout: &Layout,
+    mut z: Vec<Vec<f64>>,
+    ep: &mut Endpoint,
+) -> Result<f64, NetError> {
+    let i = ep.robot();
+    let mut core = Agent::default();
+    let range = controls(layout, i);
+    let u0: Vec<f64> = z[i][range.clone()].to_vec();
+    let mut v: Vec<f64> = (0..u0.len())
+        .map(|k| 1.0 + 0.1 * ((i * 31 + k * 7) % 11) as f64)
         .collect();
     let mut rho = 1.0;
-    let mut work = z.to_vec();
+    let mut norm = team_sum_of_squares(ep, &v)?.sqrt();
+    let h = 1e-6;
     for _ in 0..30 {
-        let norm = v.iter().flatten().map(|x| x * x).sum::<f64>().sqrt();
         if !(norm > 0.0 && norm.is_finite()) {
             break;
         }
-        v.iter_mut().flatten().for_each(|x| *x /= norm);
-        let h = 1e-6;
-        let shifted = |sign: f64| -> Vec<Vec<f64>> {
-            u0.iter()
-                .zip(&v)
-                .map(|(u, d)| u.iter().zip(d).map(|(a, b)| a + sign * h * b).collect())
-                .collect()
+        v.iter_mut().for_each(|x| *x /= norm);
+        let mut gradient_at = |sign: f64, z: &mut Vec<Vec<f64>>| -> Result<Vec<f64>, NetError> {
+            for (k, c) in range.clone().enumerate() {
+                z[i][c] = u0[k] + sign * h * v[k];
+            }
+            // Everyone rolls out first, so each robot sees its neighbours' shifted states.
+            rollout(game, layout, i, &mut z[i]);
+            share_states(ep, layout, z)?;
+            Ok(core.reduced_gradient(game, layout, i, z))
         };
-        set_controls(&layout, &mut work, &shifted(1.0));
-        let gp = all_gradients(game, &layout, &mut agents, &mut work);
-        set_controls(&layout, &mut work, &shifted(-1.0));
-        let gm = all_gradients(game, &layout, &mut agents, &mut work);
+        let gp = gradient_at(1.0, &mut z)?;
+        let gm = gradient_at(-1.0, &mut z)?;
         v = gp
             .iter()
             .zip(&gm)
-            .map(|(a, b)| a.iter().zip(b).map(|(x, y)| (x - y) / (2.0 * h)).collect())
+            .map(|(x, y)| (x - y) / (2.0 * h))
             .collect();
-        rho = v.iter().flatten().map(|x| x * x).sum::<f64>().sqrt();
+        rho = team_sum_of_squares(ep, &v)?.sqrt();
+        norm = rho;
     }
-    1.0 / (1.2 * rho.max(1e-12))
+    Ok(1.0 / (1.2 * rho.max(1e-12)))
 }
 
-/// Robot i's agent: its copy of the unknowns (own, and neighbours' states as received)
-/// and its reduced-gradient buffers.
-struct PlayAgent {
-    z: Vec<Vec<f64>>,
-    core: Agent,
-}
-
+/// `gradient-play` with one agent per robot in this process.
 pub(super) fn solve(
     game: &Game,
     layout: &Layout,
     s: &GradientPlaySettings,
     z: Vec<Vec<f64>>,
 ) -> Solution {
-    let m = game.robots.len();
-    let graph = &game.graph;
-    // κ is a global set-up step (power iteration on the stacked game), reported as such.
-    let kappa = s.kappa.unwrap_or_else(|| estimate_kappa(game, &z));
+    solve_in_process(
+        game,
+        layout,
+        SolverKind::GradientPlay,
+        s.execution,
+        z,
+        |_, zi, ep| agent(game, layout, s, zi, ep),
+    )
+}
+
+/// Robot `ep.robot()`'s part of `gradient-play`. κ, when not given, is the distributed
+/// power-iteration estimate at the start (a set-up step, its messages counted).
+pub(super) fn agent(
+    game: &Game,
+    layout: &Layout,
+    s: &GradientPlaySettings,
+    zi: Vec<f64>,
+    ep: &mut Endpoint,
+) -> Result<RobotSolution, NetError> {
+    let i = ep.robot();
+    let mut z = own_copy(game.robots.len(), i, zi);
+    let kappa = match s.kappa {
+        Some(k) => k,
+        None => kappa_agent(game, layout, z.clone(), ep)?,
+    };
     let eps_u = s.eps_u.unwrap_or(kappa * s.tol);
-    let mut transport = InProcess::new(graph);
-    let mut agents: Vec<PlayAgent> = z
-        .into_iter()
-        .enumerate()
-        .map(|(i, zi)| {
-            let mut own = vec![Vec::new(); m];
-            own[i] = zi;
-            rollout(game, layout, i, &mut own[i]);
-            PlayAgent {
-                z: own,
-                core: Agent::default(),
-            }
-        })
-        .collect();
+    let mut core = Agent::default();
+    rollout(game, layout, i, &mut z[i]);
+    share_states(ep, layout, &mut z)?;
     let mut status = Status::MaxIterations;
     let mut iters = 0;
-    if share_states(&mut transport, layout, graph, &mut agents, |a| &mut a.z).is_err() {
-        status = Status::Diverged;
-    }
     while status == Status::MaxIterations && iters < s.max_iters {
         // Jacobi: every robot steps against the neighbour states of the last round.
-        let steps = for_each_agent(&mut agents, s.execution, |i, a| {
-            let g = a.core.reduced_gradient(game, layout, i, &mut a.z);
-            let u0 = layout.u(i, 0);
-            let mut du_max: f64 = 0.0;
-            for (k, gk) in g.iter().enumerate() {
-                let du = kappa * gk;
-                a.z[i][u0 + k] -= du;
-                du_max = if du.is_finite() {
-                    du_max.max(du.abs())
-                } else {
-                    f64::NAN
-                };
-            }
-            rollout(game, layout, i, &mut a.z[i]);
-            du_max
-        });
-        iters += 1;
-        if share_states(&mut transport, layout, graph, &mut agents, |a| &mut a.z).is_err() {
-            status = Status::Diverged;
-            break;
+        let g = core.reduced_gradient(game, layout, i, &mut z);
+        let u0 = layout.u(i, 0);
+        let mut du_max: f64 = 0.0;
+        for (k, gk) in g.iter().enumerate() {
+            let du = kappa * gk;
+            z[i][u0 + k] -= du;
+            du_max = if du.is_finite() {
+                du_max.max(du.abs())
+            } else {
+                f64::NAN
+            };
         }
+        rollout(game, layout, i, &mut z[i]);
+        iters += 1;
+        share_states(ep, layout, &mut z)?;
         // The paper's stopping rule max_i max_t |Δu_i| < ε_u, by max-consensus.
-        let du_max = max_consensus(&mut transport, graph, &steps).unwrap_or(f64::NAN);
+        let du_max = ep.max(du_max)?;
         if !du_max.is_finite() || du_max / kappa > s.divergence {
             status = Status::Diverged;
         } else if du_max < eps_u {
@@ -296,22 +299,10 @@ pub(super) fn solve(
         }
     }
     // Make the co-states consistent with the final controls before reporting.
-    for_each_agent(&mut agents, s.execution, |i, a| {
-        a.core.reduced_gradient(game, layout, i, &mut a.z);
-    });
-    let traffic = transport.traffic().clone();
-    let z: Vec<Vec<f64>> = agents
-        .into_iter()
-        .enumerate()
-        .map(|(i, mut a)| std::mem::take(&mut a.z[i]))
-        .collect();
-    finish(
-        game,
-        layout,
-        SolverKind::GradientPlay,
+    core.reduced_gradient(game, layout, i, &mut z);
+    Ok(RobotSolution {
+        z: std::mem::take(&mut z[i]),
         status,
-        iters,
-        traffic,
-        z,
-    )
+        iterations: iters,
+    })
 }

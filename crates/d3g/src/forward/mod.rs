@@ -9,6 +9,7 @@ mod gradient_play;
 mod ilqr;
 mod newton;
 
+pub use best_response::distributed_colouring;
 pub use best_response::BestResponseSettings;
 pub use gradient_play::{estimate_kappa, GradientPlaySettings};
 pub use newton::NewtonSettings;
@@ -17,7 +18,7 @@ use crate::error::GameError;
 use crate::game::{Game, Layout};
 use crate::kkt::{state, Kkt, Order};
 use crate::linalg::SparseLu;
-use crate::runtime::{Execution, Message, Traffic, Transport};
+use crate::runtime::{run_in_process, Endpoint, Execution, Kind, NetError, Traffic};
 use std::fmt;
 use std::str::FromStr;
 use std::time::Instant;
@@ -109,6 +110,18 @@ pub trait ForwardSolver {
         z: Vec<Vec<f64>>,
         ws: &mut ForwardWorkspace,
     ) -> Solution;
+    /// Robot `ep.robot()`'s part of a distributed solve from its own unknowns `zi`, talking
+    /// only through its endpoint (the same code runs in-process and one process per
+    /// robot); `None` for a centralized solver.
+    fn agent(
+        &self,
+        _game: &Game,
+        _layout: &Layout,
+        _zi: Vec<f64>,
+        _ep: &mut Endpoint,
+    ) -> Option<Result<RobotSolution, NetError>> {
+        None
+    }
 }
 
 /// Order of the responses within a `best-response` round.
@@ -495,41 +508,72 @@ pub(crate) fn finish(
     }
 }
 
-/// One round in which every robot sends its states `x_i^{1..T}` to each neighbour, who
-/// stores them in its copy of the neighbour's unknowns (`z_of(agent)[j]`; only the state
-/// rows are filled, which is all a robot's KKT rows read of a neighbour).
-pub(crate) fn share_states<A>(
-    transport: &mut dyn Transport,
+/// Sends robot i's states to its neighbours (one round) and stores theirs in its copy
+/// `z` of the unknowns (neighbours' entries grow to their size on first receipt).
+pub(crate) fn share_states(
+    ep: &mut Endpoint,
     layout: &Layout,
-    graph: &crate::graph::Graph,
-    agents: &mut [A],
-    z_of: impl Fn(&mut A) -> &mut Vec<Vec<f64>>,
-) -> Result<(), Status> {
-    let outboxes: Vec<Vec<Message>> = (0..agents.len())
-        .map(|i| {
-            let states = z_of(&mut agents[i])[i][..layout.horizon * layout.n[i]].to_vec();
-            graph
-                .neighbours(i)
-                .iter()
-                .map(|&j| Message {
-                    from: i,
-                    to: j,
-                    tag: "states".into(),
-                    data: states.clone(),
-                })
-                .collect()
-        })
-        .collect();
-    let inboxes = transport.exchange(outboxes).map_err(|_| Status::Diverged)?;
-    for (i, inbox) in inboxes.into_iter().enumerate() {
-        let z = z_of(&mut agents[i]);
-        for msg in inbox {
-            let copy = &mut z[msg.from];
-            copy.resize(layout.size(msg.from), 0.0);
-            copy[..msg.data.len()].copy_from_slice(&msg.data);
-        }
+    z: &mut [Vec<f64>],
+) -> Result<(), NetError> {
+    let i = ep.robot();
+    let got = ep.exchange(Kind::States, &z[i][..layout.horizon * layout.n[i]])?;
+    for (&j, data) in ep.neighbours().iter().zip(got) {
+        let copy = &mut z[j];
+        copy.resize(layout.size(j), 0.0);
+        let n = data.len().min(copy.len());
+        copy[..n].copy_from_slice(&data[..n]);
     }
     Ok(())
+}
+
+/// What one robot ends a distributed forward solve with: its own unknowns and the
+/// outcome the team agreed on.
+#[derive(Debug, Clone)]
+pub struct RobotSolution {
+    /// Robot i's unknowns `z_i`.
+    pub z: Vec<f64>,
+    /// The team's outcome (every robot reaches the same one).
+    pub status: Status,
+    /// Rounds of the solver's main loop.
+    pub iterations: usize,
+}
+
+/// Robot i's copy of the unknowns at the start of a distributed solve: its own `z_i`,
+/// empty entries for everyone else (filled by its neighbours' messages).
+pub(crate) fn own_copy(m: usize, i: usize, zi: Vec<f64>) -> Vec<Vec<f64>> {
+    let mut z = vec![Vec::new(); m];
+    z[i] = zi;
+    z
+}
+
+/// Runs a distributed solver's agents in this process, one per robot, and assembles the
+/// team's solution. A failed run (an agent panicked or was interrupted) is `Diverged` at
+/// the starting point.
+pub(crate) fn solve_in_process(
+    game: &Game,
+    layout: &Layout,
+    kind: SolverKind,
+    execution: Execution,
+    z: Vec<Vec<f64>>,
+    agent: impl Fn(usize, Vec<f64>, &mut Endpoint) -> Result<RobotSolution, NetError> + Sync,
+) -> Solution {
+    let start = z.clone();
+    let slots: Vec<std::sync::Mutex<Vec<f64>>> = z.into_iter().map(std::sync::Mutex::new).collect();
+    let run = run_in_process(&game.graph, execution, |i, ep| {
+        let zi = std::mem::take(&mut *slots[i].lock().unwrap_or_else(|e| e.into_inner()));
+        agent(i, zi, ep)
+    });
+    let traffic = run.total_traffic();
+    let mut results = Vec::with_capacity(run.results.len());
+    for r in run.results {
+        match r {
+            Ok(r) => results.push(r),
+            Err(_) => return finish(game, layout, kind, Status::Diverged, 0, traffic, start),
+        }
+    }
+    let (status, iterations) = (results[0].status, results[0].iterations);
+    let z = results.into_iter().map(|r| r.z).collect();
+    finish(game, layout, kind, status, iterations, traffic, z)
 }
 
 #[cfg(test)]
