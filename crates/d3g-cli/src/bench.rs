@@ -20,6 +20,7 @@ mod forward;
 mod learn;
 mod loss;
 mod machine;
+mod processes;
 mod scale;
 
 pub(crate) use crate::solve::at_least_one;
@@ -55,6 +56,11 @@ pub enum BenchCommand {
     /// iteration, IKKT's learned parameters evaluated by forward solves, parameter errors.
     /// Writes DIR/loss-<scenario>.png (+svg, csv) and loss.json.
     Loss(loss::LossArgs),
+    /// One distributed forward solve of the grid game in-process (threads) against one
+    /// `d3g agent` process per robot over zenoh, with and without a per-link delay
+    /// injected in the transport: wall clock, rounds, messages and bytes per robot, share
+    /// of time waiting on the network. Writes DIR/processes.csv, .json and .txt.
+    Processes(processes::ProcessesArgs),
 }
 
 /// Runs `d3g bench …`.
@@ -65,6 +71,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         BenchCommand::Scale(a) => scale::scale(a),
         BenchCommand::Large(a) => scale::large(a),
         BenchCommand::Loss(a) => loss::loss(a),
+        BenchCommand::Processes(a) => processes::processes(a),
     }
 }
 

@@ -2,8 +2,10 @@
 //!
 //! Commands and output files are documented in `docs/cli.md`. Exit codes: 0 success,
 //! 1 error (bad usage, bad scenario, I/O), 2 the solver did not converge (files still
-//! written), 130 Ctrl-C ended learning (the results reached are written).
+//! written), 3 a robot was lost or unreachable (`d3g agent`, `--transport zenoh`; no result
+//! files), 130 Ctrl-C ended learning (the results reached are written).
 
+mod agent;
 mod bench;
 mod demo_io;
 mod experiment;
@@ -15,6 +17,7 @@ mod load;
 mod outdir;
 mod output;
 mod plot;
+mod processes;
 mod solve;
 
 use clap::{Parser, Subcommand};
@@ -49,6 +52,9 @@ enum Command {
     Run(learn_cmd::RunArgs),
     /// Benchmarks: forward-solve and learning-iteration time against the number of robots.
     Bench(bench::BenchArgs),
+    /// Run one robot of a distributed solve as this process, talking zenoh (TCP) to its
+    /// graph neighbours; writes only this robot's results (agent.json, trajectory.csv).
+    Agent(agent::AgentArgs),
 }
 
 /// Exit code when a solver stopped without converging.
@@ -124,6 +130,10 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             outdir::catch_ctrl_c();
             Ok(experiment::run(&args)?.code())
         }
+        Command::Agent(args) => {
+            agent::run(&args)?;
+            Ok(ExitCode::SUCCESS)
+        }
         Command::Scenarios => {
             list_scenarios();
             Ok(ExitCode::SUCCESS)
@@ -162,7 +172,11 @@ fn main() -> ExitCode {
         Ok(code) => code,
         Err(e) => {
             eprintln!("error: {e:#}");
-            ExitCode::from(1)
+            if e.downcast_ref::<agent::NetFailure>().is_some() {
+                ExitCode::from(agent::NETWORK_FAILURE)
+            } else {
+                ExitCode::from(1)
+            }
         }
     }
 }

@@ -46,18 +46,12 @@ pub(crate) fn at_least_one(s: &str) -> Result<usize, String> {
     }
 }
 
-/// Options of `d3g solve`.
-#[derive(Debug, Args)]
-pub struct SolveArgs {
-    /// Built-in scenario name (see `d3g scenarios`) or path to a scenario TOML file.
-    #[arg(default_value = "lq-formation")]
-    pub scenario: String,
+/// The forward solver and its settings, as `d3g solve` and `d3g agent` take them.
+#[derive(Debug, Clone, Args)]
+pub struct SolverOptions {
     /// Forward solver.
     #[arg(long, value_enum, default_value_t = SolverArg::Newton)]
     pub solver: SolverArg,
-    /// Output directory [default: out/<scenario name>].
-    #[arg(long, value_name = "DIR")]
-    pub out: Option<PathBuf>,
     /// Iteration (newton) or round (distributed solvers) limit [default: per solver].
     #[arg(long, value_name = "N", value_parser = at_least_one)]
     pub max_iters: Option<usize>,
@@ -71,6 +65,78 @@ pub struct SolveArgs {
     pub sweep: Option<d3g::forward::Sweep>,
 }
 
+impl SolverOptions {
+    /// The forward settings these options select.
+    pub fn settings(&self) -> ForwardSettings {
+        let mut settings = ForwardSettings::for_solver(self.solver.into());
+        if let Some(n) = self.max_iters {
+            settings = settings.with_max_iters(n);
+        }
+        if let Some(t) = self.tol {
+            settings = settings.with_tol(t);
+        }
+        if let Some(w) = self.sweep {
+            settings = settings.with_sweep(w);
+        }
+        settings
+    }
+
+    /// The same options as command-line arguments (for `d3g agent` children).
+    pub fn to_args(&self) -> Vec<String> {
+        let mut a = vec![
+            "--solver".to_string(),
+            SolverKind::from(self.solver).name().to_string(),
+        ];
+        if let Some(n) = self.max_iters {
+            a.extend(["--max-iters".into(), n.to_string()]);
+        }
+        if let Some(t) = self.tol {
+            // `{:e}` of an f64 parses back to the same value.
+            a.extend(["--tol".into(), format!("{t:e}")]);
+        }
+        if let Some(w) = self.sweep {
+            let name = match w {
+                d3g::forward::Sweep::Jacobi => "jacobi",
+                d3g::forward::Sweep::Colored => "colored",
+            };
+            a.extend(["--sweep".into(), name.into()]);
+        }
+        a
+    }
+}
+
+/// How the robots of a distributed solve run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ValueEnum)]
+pub enum TransportArg {
+    /// Every robot an agent on a thread of this process.
+    #[default]
+    InProcess,
+    /// One `d3g agent` child process per robot, talking zenoh over loopback TCP.
+    Zenoh,
+}
+
+/// Options of `d3g solve`.
+#[derive(Debug, Args)]
+pub struct SolveArgs {
+    /// Built-in scenario name (see `d3g scenarios`) or path to a scenario TOML file.
+    #[arg(default_value = "lq-formation")]
+    pub scenario: String,
+    /// The forward solver and its settings.
+    #[command(flatten)]
+    pub solver: SolverOptions,
+    /// Output directory [default: out/<scenario name>].
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+    /// `in-process` (robots on threads of this process) or `zenoh` (one `d3g agent`
+    /// process per robot on this machine, loopback TCP; distributed solvers only).
+    #[arg(long, value_enum, default_value_t = TransportArg::InProcess)]
+    pub transport: TransportArg,
+    /// With `--transport zenoh`: seconds a robot waits for a neighbour's message (and for
+    /// the start-up handshake) before it declares the neighbour lost.
+    #[arg(long, value_name = "SECONDS", value_parser = positive_finite, default_value_t = 5.0)]
+    pub timeout: f64,
+}
+
 fn parse_sweep(s: &str) -> Result<d3g::forward::Sweep, String> {
     s.parse()
 }
@@ -80,17 +146,26 @@ pub fn run(args: &SolveArgs) -> Result<bool> {
     let loaded = load(&args.scenario)?;
     let (sc, origin) = (&loaded.scenario, loaded.origin.as_str());
     let game = &sc.game;
-    let mut settings = ForwardSettings::for_solver(args.solver.into());
-    if let Some(n) = args.max_iters {
-        settings = settings.with_max_iters(n);
-    }
-    if let Some(t) = args.tol {
-        settings = settings.with_tol(t);
-    }
-    if let Some(w) = args.sweep {
-        settings = settings.with_sweep(w);
-    }
-    let sol = solve(game, &settings, None).map_err(|e| anyhow!("{origin}: {e}"))?;
+    let settings = args.solver.settings();
+    let sol = match args.transport {
+        TransportArg::InProcess => {
+            solve(game, &settings, None).map_err(|e| anyhow!("{origin}: {e}"))?
+        }
+        TransportArg::Zenoh => {
+            // Refuse what cannot run before starting any process.
+            let out = args.out.clone().unwrap_or_else(|| {
+                PathBuf::from("out").join(crate::outdir::safe_name(&sc.name))
+            });
+            crate::outdir::check_dir_path(&out)?;
+            crate::processes::solve(
+                &args.scenario,
+                &loaded,
+                &settings,
+                &args.solver,
+                std::time::Duration::from_secs_f64(args.timeout),
+            )?
+        }
+    };
 
     let out = args
         .out

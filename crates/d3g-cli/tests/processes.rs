@@ -1,0 +1,290 @@
+//! One OS process per robot (`--transport zenoh`, `d3g agent`): the same results as in
+//! process, and the faults — a robot killed mid-run, a message delayed by seconds,
+//! duplicated and stale messages, an unreachable neighbour at start-up. Every wait polls
+//! with a deadline; nothing sleeps a fixed time for a process.
+
+mod common;
+
+use common::{d3g, json, scratch, text};
+use std::io::{BufRead, BufReader};
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::sync::mpsc::{channel, Receiver};
+use std::time::{Duration, Instant};
+
+fn solve(dir: &Path, out: &str, extra: &[&str], env: &[(&str, &str)]) -> std::process::Output {
+    let mut args = vec!["solve", "lq-formation", "--out", out];
+    args.extend_from_slice(extra);
+    Command::new(env!("CARGO_BIN_EXE_d3g"))
+        .args(&args)
+        .envs(env.iter().copied())
+        .current_dir(dir)
+        .output()
+        .expect("run d3g")
+}
+
+/// The files of an in-process and a zenoh run agree: the trajectory byte for byte, the
+/// solution record in everything but the wall time.
+fn same_results(a: &Path, b: &Path) {
+    let ta = std::fs::read_to_string(a.join("trajectory.csv")).unwrap();
+    let tb = std::fs::read_to_string(b.join("trajectory.csv")).unwrap();
+    assert!(ta == tb, "trajectories differ");
+    let (mut ja, mut jb) = (json(&a.join("solution.json")), json(&b.join("solution.json")));
+    for j in [&mut ja, &mut jb] {
+        j.as_object_mut().unwrap().remove("seconds");
+    }
+    assert_eq!(ja, jb);
+    for f in ["trajectories.png", "trajectories.svg"] {
+        assert!(b.join(f).is_file(), "{f}");
+    }
+}
+
+fn check_equal(name: &str, solver: &[&str], code: i32, env: &[(&str, &str)]) -> String {
+    let dir = scratch(name);
+    let inproc = solve(&dir, "inproc", solver, &[]);
+    assert_eq!(inproc.status.code(), Some(code), "{}", text(&inproc.stderr));
+    let mut args = solver.to_vec();
+    args.extend(["--transport", "zenoh", "--timeout", "10"]);
+    let zenoh = solve(&dir, "zenoh", &args, env);
+    assert_eq!(
+        zenoh.status.code(),
+        Some(code),
+        "stdout: {}\nstderr: {}",
+        text(&zenoh.stdout),
+        text(&zenoh.stderr)
+    );
+    same_results(&dir.join("inproc"), &dir.join("zenoh"));
+    text(&zenoh.stdout)
+}
+
+#[test]
+fn best_response_over_processes_equals_in_process() {
+    let stdout = check_equal("proc-br", &["--solver", "best-response"], 0, &[]);
+    assert!(stdout.contains("4 robot processes"), "{stdout}");
+}
+
+#[test]
+fn gradient_play_over_processes_equals_in_process() {
+    // 300 iterations (not converged: exit 2, files written) keep the test short.
+    check_equal(
+        "proc-gp",
+        &["--solver", "gradient-play", "--max-iters", "300"],
+        2,
+        &[],
+    );
+}
+
+#[test]
+fn a_message_delayed_by_seconds_does_not_change_the_result() {
+    let t = Instant::now();
+    check_equal(
+        "proc-delay",
+        &["--solver", "best-response"],
+        0,
+        &[("D3G_TEST_DELAY_MS", "2000@3"), ("D3G_TEST_ROBOT", "1")],
+    );
+    assert!(t.elapsed() >= Duration::from_secs(2), "the delay was not applied");
+}
+
+#[test]
+fn duplicated_and_stale_messages_are_ignored_and_counted() {
+    let stdout = check_equal(
+        "proc-dup",
+        &["--solver", "best-response", "--sweep", "colored"],
+        0,
+        &[("D3G_TEST_FAULTS", "duplicate,stale"), ("D3G_TEST_ROBOT", "1")],
+    );
+    // Robot 1's neighbours (0 and 2 on the path) dropped its extra copies.
+    for i in [0, 2] {
+        let line = stdout
+            .lines()
+            .find(|l| l.trim_start().starts_with(&format!("robot {i}:")))
+            .unwrap_or_else(|| panic!("no line for robot {i}: {stdout}"));
+        let dup: u64 = field(line, "duplicate");
+        let stale: u64 = field(line, "stale");
+        assert!(dup > 0 && dup + stale > 10, "{line}");
+    }
+}
+
+/// The number before ` NAME` in a summary line.
+fn field(line: &str, name: &str) -> u64 {
+    let words: Vec<&str> = line.split_whitespace().collect();
+    let k = words
+        .iter()
+        .position(|w| w.trim_end_matches(',') == name)
+        .unwrap_or_else(|| panic!("no `{name}` in {line}"));
+    words[k - 1].parse().unwrap()
+}
+
+fn lines_of(child: &mut std::process::Child) -> Receiver<String> {
+    let (tx, rx) = channel();
+    let stderr = child.stderr.take().unwrap();
+    std::thread::spawn(move || {
+        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
+            if tx.send(line).is_err() {
+                break;
+            }
+        }
+    });
+    rx
+}
+
+#[test]
+fn a_robot_killed_mid_run_stops_everyone_with_its_name_and_no_files() {
+    let dir = scratch("proc-kill");
+    // A solve that does not end by itself: gradient-play with an unreachable tolerance.
+    let mut launcher = Command::new(env!("CARGO_BIN_EXE_d3g"))
+        .args([
+            "solve",
+            "lq-formation",
+            "--out",
+            "out",
+            "--solver",
+            "gradient-play",
+            "--tol",
+            "1e-300",
+            "--max-iters",
+            "100000000",
+            "--transport",
+            "zenoh",
+            "--timeout",
+            "2",
+        ])
+        .current_dir(&dir)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let lines = lines_of(&mut launcher);
+    let mut seen = Vec::new();
+    let mut pid = None;
+    let mut running = 0;
+    let deadline = Instant::now() + Duration::from_secs(30);
+    // Wait until every robot runs its rounds, then kill robot 2.
+    while running < 4 {
+        let line = lines
+            .recv_timeout(deadline.saturating_duration_since(Instant::now()))
+            .unwrap_or_else(|_| panic!("robots did not start: {seen:#?}"));
+        if let Some(rest) = line.strip_prefix("[robot 2] pid ") {
+            pid = rest.split_whitespace().next().map(str::to_string);
+        }
+        if line.contains(": connected to ") {
+            running += 1;
+        }
+        seen.push(line);
+    }
+    let pid = pid.expect("robot 2's pid");
+    let killed = Command::new("kill").args(["-KILL", &pid]).status().unwrap();
+    assert!(killed.success());
+    let t = Instant::now();
+    let status = loop {
+        if let Some(s) = launcher.try_wait().unwrap() {
+            break s;
+        }
+        if t.elapsed() > Duration::from_secs(15) {
+            let _ = launcher.kill();
+            panic!("the launcher did not stop");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    // Timeout 2 s: the neighbours notice, the rest hear the abort; all well within 2 + 3 s.
+    assert!(t.elapsed() < Duration::from_secs(8), "{:?}", t.elapsed());
+    assert_eq!(status.code(), Some(3));
+    let stderr: Vec<String> = seen.into_iter().chain(lines.try_iter()).collect();
+    let all = stderr.join("\n");
+    let head = stderr
+        .iter()
+        .find(|l| l.starts_with("error: "))
+        .unwrap_or_else(|| panic!("{all}"));
+    assert!(head.contains("robot 2 was lost in round "), "{all}");
+    assert!(all.contains("robot 2 (killed by signal 9)"), "{all}");
+    for i in [0, 1, 3] {
+        let line = stderr
+            .iter()
+            .find(|l| l.trim_start().starts_with(&format!("robot {i} (exit code 3)")))
+            .unwrap_or_else(|| panic!("robot {i}: {all}"));
+        assert!(
+            line.contains("robot 2 was lost in round"),
+            "robot {i} must name the lost robot and round: {line}"
+        );
+    }
+    assert!(!dir.join("out").exists(), "no result files on failure");
+}
+
+#[test]
+fn an_unreachable_neighbour_at_start_up_is_a_clear_error() {
+    let dir = scratch("proc-unreachable");
+    // Robot 1 of the path 0 - 1 - 2 - 3; nobody listens on its neighbours' ports.
+    let ports: Vec<u16> = {
+        let l: Vec<_> = (0..3)
+            .map(|_| std::net::TcpListener::bind("127.0.0.1:0").unwrap())
+            .collect();
+        l.iter().map(|l| l.local_addr().unwrap().port()).collect()
+    };
+    let ep = |p: u16| format!("tcp/127.0.0.1:{p}");
+    let t = Instant::now();
+    let out = d3g(
+        &[
+            "agent",
+            "lq-formation",
+            "--robot",
+            "1",
+            "--listen",
+            &ep(ports[0]),
+            "--peer",
+            &format!("0={}", ep(ports[1])),
+            "--peer",
+            &format!("2={}", ep(ports[2])),
+            "--timeout",
+            "1",
+            "--solver",
+            "best-response",
+            "-o",
+            "robot1",
+        ],
+        &dir,
+    );
+    assert!(t.elapsed() < Duration::from_secs(6), "{:?}", t.elapsed());
+    assert_eq!(out.status.code(), Some(3), "{}", text(&out.stderr));
+    let err = text(&out.stderr);
+    assert!(
+        err.contains(&format!("cannot reach robot 0 at {}", ep(ports[1]))),
+        "{err}"
+    );
+    let files: Vec<String> = std::fs::read_dir(dir.join("robot1"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    assert_eq!(files, vec!["failure.json".to_string()]);
+    let report = json(&dir.join("robot1/failure.json"));
+    assert_eq!(report["lost"], 0);
+    // A wrong peer list is refused before any networking.
+    let out = d3g(
+        &[
+            "agent",
+            "lq-formation",
+            "--robot",
+            "1",
+            "--listen",
+            &ep(ports[0]),
+            "--peer",
+            &format!("3={}", ep(ports[1])),
+            "--solver",
+            "best-response",
+            "-o",
+            "bad",
+        ],
+        &dir,
+    );
+    assert_eq!(out.status.code(), Some(1));
+    assert!(text(&out.stderr).contains("neighbours are [0, 2]"));
+}
+
+#[test]
+fn newton_cannot_run_as_processes() {
+    let dir = scratch("proc-newton");
+    let out = solve(&dir, "x", &["--transport", "zenoh"], &[]);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(text(&out.stderr).contains("centralised"), "{}", text(&out.stderr));
+    assert!(!dir.join("x").exists());
+}
