@@ -102,7 +102,9 @@ fn duplicated_and_stale_messages_are_ignored_and_counted() {
             .unwrap_or_else(|| panic!("no line for robot {i}: {stdout}"));
         let dup: u64 = field(line, "duplicate");
         let stale: u64 = field(line, "stale");
-        assert!(dup > 0 && dup + stale > 10, "{line}");
+        // An extra copy is a duplicate if it comes while its round is still being
+        // collected, stale once the robot has moved on: which one depends on timing.
+        assert!(dup + stale > 10, "{line}");
     }
 }
 

@@ -94,8 +94,9 @@ fn rounds_over_zenoh_ignore_duplicates_and_stale_copies() {
             assert_eq!(dropped.duplicate + dropped.stale, 0, "robot 1 sent the faults");
         } else {
             // Robot 1 sent every message twice and each again one round late.
-            assert!(dropped.duplicate > 0, "robot {i}: {dropped:?}");
-            assert!(dropped.duplicate + dropped.stale >= 2 * 9, "{dropped:?}");
+            // 9 rounds: 9 second copies and 8 late re-sends, each a duplicate or (once its
+            // round is over) stale; the last round's two may come after the endpoint is done.
+            assert!(dropped.duplicate + dropped.stale >= 9 + 8 - 2, "{dropped:?}");
         }
         assert_eq!(dropped.refused, 0);
     }
