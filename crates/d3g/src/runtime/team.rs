@@ -204,7 +204,9 @@ mod tests {
                 ep.abort(&e);
                 return Err(e);
             }
+            // A robot two hops away may complete the round robot 1 left; the next one not.
             ep.exchange(Kind::States, &[2.0])?;
+            ep.exchange(Kind::States, &[3.0])?;
             Ok(())
         });
         for (i, r) in run.results.iter().enumerate() {
