@@ -10,6 +10,7 @@ mod ilqr;
 mod newton;
 
 pub use best_response::distributed_colouring;
+pub(crate) use best_response::inf_norm;
 pub use best_response::BestResponseSettings;
 pub use gradient_play::{estimate_kappa, GradientPlaySettings};
 pub use newton::NewtonSettings;
@@ -223,6 +224,15 @@ impl ForwardSettings {
         self.best_response.sweep = sweep;
         self.newton.warm_up.sweep = sweep;
         self
+    }
+
+    /// How the selected solver runs its agents (newton: its best-response warm-up's).
+    pub fn execution(&self) -> Execution {
+        match self.solver {
+            SolverKind::Newton => self.newton.warm_up.execution,
+            SolverKind::BestResponse => self.best_response.execution,
+            SolverKind::GradientPlay => self.gradient_play.execution,
+        }
     }
 
     /// Sets how every distributed run executes its agents (best-response, newton's

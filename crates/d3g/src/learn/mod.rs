@@ -13,6 +13,7 @@
 //! step), [`driver`] (the one loop, its stop rules and the observer, shared with the
 //! GT-IRL baseline) and [`record`] (evaluation, iteration record, stop reason).
 
+pub mod agent;
 pub mod driver;
 mod gradient;
 mod learner;

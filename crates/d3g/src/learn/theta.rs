@@ -51,6 +51,19 @@ impl Theta {
         }
     }
 
+    /// The same parameters with only robot i's learnable: what robot i's own optimizer
+    /// moves (the other robots' entries are never read).
+    pub fn only(&self, i: usize) -> Self {
+        let mut t = self.clone();
+        for (j, l) in t.learnable.iter_mut().enumerate() {
+            if j != i {
+                l.iter_mut().for_each(|on| *on = false);
+            }
+        }
+        t.columns.retain(|&(j, _)| j == i);
+        t
+    }
+
     /// Per-robot values θ_i (all parameters, fixed ones included).
     pub fn values(&self) -> &[Vec<f64>] {
         &self.values

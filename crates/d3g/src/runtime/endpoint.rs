@@ -292,15 +292,23 @@ impl Endpoint {
     /// Max-consensus: after `diameter` rounds every robot holds the largest value. NaN
     /// wins (a non-finite value anywhere must stop everyone).
     pub fn max(&mut self, value: f64) -> Result<f64, NetError> {
-        let mut current = value;
+        Ok(self.max_all(&[value])?[0])
+    }
+
+    /// Max-consensus on several numbers at once (entry by entry, NaN wins): one
+    /// consensus' messages for all of them.
+    pub fn max_all(&mut self, values: &[f64]) -> Result<Vec<f64>, NetError> {
+        let mut current = values.to_vec();
         for _ in 0..self.place.diameter {
-            for v in self.exchange(Kind::Max, &[current])? {
-                let v = v.first().copied().unwrap_or(f64::NAN);
-                current = if v.is_nan() || current.is_nan() {
-                    f64::NAN
-                } else {
-                    current.max(v)
-                };
+            for v in self.exchange(Kind::Max, &current)? {
+                for (k, c) in current.iter_mut().enumerate() {
+                    let v = v.get(k).copied().unwrap_or(f64::NAN);
+                    *c = if v.is_nan() || c.is_nan() {
+                        f64::NAN
+                    } else {
+                        c.max(v)
+                    };
+                }
             }
         }
         Ok(current)

@@ -9,7 +9,9 @@ mod team;
 
 pub use endpoint::{Dropped, Endpoint, Gate, Link, NetError, Place};
 pub use message::{Kind, Message, WireError};
-pub use team::{first_error, places, run_in_process, TeamRun, IN_PROCESS_TIMEOUT};
+pub use team::{
+    first_error, places, run_in_process, run_in_process_led, TeamRun, IN_PROCESS_TIMEOUT,
+};
 
 use crate::graph::Graph;
 use std::sync::atomic::{AtomicBool, Ordering};

@@ -86,6 +86,17 @@ pub fn run_in_process<R: Send>(
     exec: Execution,
     agent: impl Fn(usize, &mut Endpoint) -> Result<R, NetError> + Sync,
 ) -> TeamRun<Result<R, NetError>> {
+    run_in_process_led(graph, exec, |ep| agent(0, ep), |i, ep| agent(i, ep))
+}
+
+/// [`run_in_process`] with robot 0's agent `lead` on the calling thread (so that it may
+/// hold what cannot cross threads, e.g. a progress observer) and robots 1.. on threads.
+pub fn run_in_process_led<R: Send>(
+    graph: &Graph,
+    exec: Execution,
+    lead: impl FnOnce(&mut Endpoint) -> Result<R, NetError>,
+    agent: impl Fn(usize, &mut Endpoint) -> Result<R, NetError> + Sync,
+) -> TeamRun<Result<R, NetError>> {
     let m = graph.len();
     let permits = match exec {
         Execution::Sequential => 1,
@@ -93,17 +104,32 @@ pub fn run_in_process<R: Send>(
     };
     let gate = Gate::new(permits);
     let (senders, receivers): (Vec<_>, Vec<_>) = (0..m).map(|_| channel::<Message>()).unzip();
-    let places = places(graph);
+    let mut links: Vec<(Place, ChannelLink)> = receivers
+        .into_iter()
+        .zip(places(graph))
+        .map(|(inbox, place)| {
+            let link = ChannelLink {
+                to: senders.clone(),
+                inbox,
+            };
+            (place, link)
+        })
+        .collect();
+    drop(senders);
+    let endpoint = |(place, link): (Place, ChannelLink)| {
+        Endpoint::new(
+            place,
+            Box::new(link),
+            IN_PROCESS_TIMEOUT,
+            Some(gate.clone()),
+        )
+    };
     let agent = &agent;
     let outcomes: Vec<(Result<R, NetError>, Traffic, f64)> = std::thread::scope(|scope| {
-        let handles: Vec<_> = receivers
+        let rest: Vec<(Place, ChannelLink)> = links.drain(1.min(m)..).collect();
+        let handles: Vec<_> = rest
             .into_iter()
-            .zip(places)
-            .map(|(inbox, place)| {
-                let link = ChannelLink {
-                    to: senders.clone(),
-                    inbox,
-                };
+            .map(|(place, link)| {
                 let gate = gate.clone();
                 std::thread::Builder::new()
                     .name(format!("robot-{}", place.robot))
@@ -111,35 +137,51 @@ pub fn run_in_process<R: Send>(
                         let i = place.robot;
                         let mut ep =
                             Endpoint::new(place, Box::new(link), IN_PROCESS_TIMEOUT, Some(gate));
-                        let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-                            agent(i, &mut ep)
-                        }));
-                        let r = match r {
-                            Ok(r) => r,
-                            Err(panic) => {
-                                ep.abort(&NetError::Transport(format!("robot {i} panicked")));
-                                std::panic::resume_unwind(panic)
-                            }
-                        };
-                        let compute = ep.times().0;
-                        (r, ep.traffic().clone(), compute)
+                        let r = guarded(&mut ep, |ep| agent(i, ep));
+                        finished(r, &ep)
                     })
                     .expect("spawn an agent thread")
             })
             .collect();
-        drop(senders);
-        handles
-            .into_iter()
-            .map(|h| match h.join() {
-                Ok(v) => v,
+        let mut out = Vec::with_capacity(m);
+        if let Some(first) = links.pop() {
+            let mut ep = endpoint(first);
+            let r = guarded(&mut ep, lead);
+            out.push(finished(r, &ep));
+        }
+        for h in handles {
+            match h.join() {
+                Ok(v) => out.push(v),
                 Err(panic) => std::panic::resume_unwind(panic),
-            })
-            .collect()
+            }
+        }
+        out
     });
     let compute: Vec<f64> = outcomes.iter().map(|o| o.2).collect();
     agent_clock::record(&compute);
     let (results, traffic) = outcomes.into_iter().map(|(r, t, _)| (r, t)).unzip();
     TeamRun { results, traffic }
+}
+
+/// Runs an agent; if it panics, tells its neighbours (so that they stop instead of waiting
+/// for it) and resumes the panic.
+fn guarded<R>(
+    ep: &mut Endpoint,
+    agent: impl FnOnce(&mut Endpoint) -> Result<R, NetError>,
+) -> Result<R, NetError> {
+    match std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| agent(ep))) {
+        Ok(r) => r,
+        Err(panic) => {
+            let i = ep.robot();
+            ep.abort(&NetError::Transport(format!("robot {i} panicked")));
+            std::panic::resume_unwind(panic)
+        }
+    }
+}
+
+/// An agent's result with what its endpoint sent and its compute time.
+fn finished<R>(r: Result<R, NetError>, ep: &Endpoint) -> (Result<R, NetError>, Traffic, f64) {
+    (r, ep.traffic().clone(), ep.times().0)
 }
 
 /// The first error of a team run, preferring the one that names the lost robot first-hand.

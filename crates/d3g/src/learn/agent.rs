@@ -1,0 +1,554 @@
+//! One robot's learning loop (Algorithm 1 as robot i runs it): its own parameters θ_i,
+//! its own rows of every demonstration, its own optimizer, and its endpoint.
+//!
+//! Per iteration and demonstration: the distributed forward solve (the robot's part of
+//! it), one exchange of states at the equilibrium so that the robot can evaluate its own
+//! KKT rows, its own loss and loss gradient, and its part of the distributed backward
+//! solve (local mode: `A Y = −C` over every learnable column of the team; full mode:
+//! `Aᵀ w = ∂L/∂z`). Then one gather carries every robot's loss, message counts and
+//! parameters (the team's record, which every robot keeps), the stop rules are agreed by
+//! max-consensus, and the robot moves θ_i with its own optimizer. The arithmetic is the
+//! centralized [`Learner`](super::Learner)'s, robot by robot, so the two agree bit for bit.
+
+use super::record::{Evaluation, IterationRecord, LearnResult, StopReason};
+use super::theta::Theta;
+use super::{GradientMode, LearnSettings};
+use crate::backward::Side;
+use crate::error::GameError;
+use crate::forward::{cold_start, own_copy, share_states, Status};
+use crate::game::{Game, Layout};
+use crate::kkt::{evaluate_robot, Order, RobotKkt, Scratch};
+use crate::runtime::{Endpoint, Kind, NetError, Traffic};
+use crate::trajectory::Trajectory;
+use std::time::Instant;
+
+/// What robot i brings to learning: the scenario's game (everyone's static description;
+/// only its own parameters are its to change), its own rows of each demonstration, its
+/// initial parameters and, per demonstration, its own warm start.
+pub struct RobotTask<'a> {
+    /// The game as every robot reads it from the scenario.
+    pub game: &'a Game,
+    /// Robot i's trajectory in each demonstration (`states[0]` is its initial state).
+    pub demos: Vec<Trajectory>,
+    /// Robot i's initial parameter values θ_i (all its parameters).
+    pub init: Vec<f64>,
+    /// Robot i's unknowns to start each demonstration's first forward solve from (e.g. its
+    /// demonstration with zero co-states); `None`: a cold start.
+    pub warm: Vec<Option<Vec<f64>>>,
+}
+
+/// What robot i learned: its parameters, the team's history (the same at every robot,
+/// except its own timings) and why learning stopped.
+#[derive(Debug, Clone)]
+pub struct RobotLearned {
+    /// The robot.
+    pub robot: usize,
+    /// Its learned parameters θ_i.
+    pub params: Vec<f64>,
+    /// The team's learning result as this robot saw it (every robot's parameters per
+    /// iteration, from the gathers).
+    pub result: LearnResult,
+    /// Its unknowns at the last evaluation, per demonstration.
+    pub z: Vec<Vec<f64>>,
+}
+
+/// Robot i's evaluation at its current parameters.
+struct RobotEval {
+    loss: f64,
+    grad: Vec<f64>,
+    normal: Vec<f64>,
+    forward_status: Status,
+    forward_iterations: usize,
+    forward_residual: f64,
+    backward_status: Status,
+    backward_residual: f64,
+    backward_rounds: usize,
+    forward_seconds: f64,
+    backward_seconds: f64,
+}
+
+/// Robot i's state across iterations.
+struct RobotLearner<'a> {
+    i: usize,
+    layout: Layout,
+    s: &'a LearnSettings,
+    /// One game per demonstration: the robot's and its neighbours' initial states.
+    games: Vec<Game>,
+    targets: Vec<Vec<f64>>,
+    weights: Vec<f64>,
+    /// Every learnable column of the team (static: the scenario says what is learnable).
+    columns: Vec<(usize, usize)>,
+    warm: Vec<Option<Vec<f64>>>,
+    scratch: Scratch,
+    kkt: RobotKkt,
+    backward: Vec<pending::RobotWorkspace>,
+}
+
+/// Runs robot `ep.robot()`'s learning loop (the [driver](super::driver)'s stop rules,
+/// agreed over the network). `observer` sees the team's record of every iteration and may
+/// return `false` to stop everyone.
+pub fn learn_agent(
+    task: RobotTask<'_>,
+    s: &LearnSettings,
+    ep: &mut Endpoint,
+    observer: &mut dyn FnMut(&IterationRecord) -> bool,
+) -> Result<RobotLearned, NetError> {
+    let i = ep.robot();
+    let game = task.game;
+    let layout = game.layout();
+    let n_demos = task.demos.len();
+    // The initial states of the neighbours in each demonstration: set-up messages.
+    let mut games = Vec::with_capacity(n_demos);
+    for tr in &task.demos {
+        let mut g = game.clone();
+        g.robots[i].x0 = tr.states[0].clone();
+        for (&j, x0) in ep
+            .neighbours()
+            .to_vec()
+            .iter()
+            .zip(ep.exchange(Kind::Setup, &tr.states[0])?)
+        {
+            g.robots[j].x0 = x0;
+        }
+        games.push(g);
+    }
+    let full_theta = Theta::from_game(game);
+    let mut theta = full_theta.only(i);
+    let mut values = theta.values().to_vec();
+    values[i].clone_from(&task.init);
+    theta.set_values(&values);
+    let mut me = RobotLearner {
+        i,
+        s,
+        targets: task.demos.iter().map(|d| d.xi(&layout, i)).collect(),
+        weights: s.weights.entries(&layout).swap_remove(i),
+        columns: full_theta.columns().to_vec(),
+        warm: task.warm,
+        games,
+        layout,
+        scratch: Scratch::default(),
+        kkt: RobotKkt::default(),
+        backward: (0..n_demos).map(|_| Default::default()).collect(),
+    };
+    me.warm.resize(n_demos, None);
+    let mut optimizer = s.optimizer.build(&theta);
+    let mut history = Vec::new();
+    let mut stop = StopReason::MaxIterations;
+    for iter in 0..=s.max_iters {
+        let (e, record) = me.evaluate_team(&theta, ep, iter)?;
+        let keep_going = observer(&record);
+        history.push(record);
+        let go = ep.max(if keep_going { 0.0 } else { 1.0 })? == 0.0;
+        if let Some(reason) = stop_after(&e, go, s) {
+            stop = reason;
+            break;
+        }
+        if iter == s.max_iters {
+            break;
+        }
+        let change = ep.max(optimizer.step(&mut theta, &e, s.lr))?;
+        if change <= s.param_tol {
+            let (_, record) = me.evaluate_team(&theta, ep, iter + 1)?;
+            history.push(record);
+            stop = StopReason::ParameterChange;
+            break;
+        }
+    }
+    let params = history.last().map_or_else(
+        || theta.values().to_vec(),
+        |r: &IterationRecord| r.params.clone(),
+    );
+    let z = me
+        .warm
+        .iter()
+        .map(|w| w.clone().unwrap_or_default())
+        .collect();
+    Ok(RobotLearned {
+        robot: i,
+        params: params[i].clone(),
+        result: LearnResult {
+            params,
+            history,
+            stop,
+        },
+        z,
+    })
+}
+
+/// The driver's stop rules on the team's evaluation.
+fn stop_after(e: &Evaluation, keep_going: bool, s: &LearnSettings) -> Option<StopReason> {
+    let total = e.total();
+    if !total.is_finite() || matches!(e.forward_status, Status::Diverged | Status::Singular) {
+        Some(StopReason::SolverFailure)
+    } else if total <= s.loss_tol {
+        Some(StopReason::LossTolerance)
+    } else if !keep_going {
+        Some(StopReason::Interrupted)
+    } else {
+        None
+    }
+}
+
+impl RobotLearner<'_> {
+    /// Evaluates robot i and gathers the team: the evaluation the optimizer reads (robot
+    /// i's entries and everyone's losses) and the team's record of iteration `iter`.
+    fn evaluate_team(
+        &mut self,
+        theta: &Theta,
+        ep: &mut Endpoint,
+        iter: usize,
+    ) -> Result<(Evaluation, IterationRecord), NetError> {
+        let i = self.i;
+        let before = ep.traffic().clone();
+        let mine = self.evaluate(theta, ep)?;
+        let sent = sent_since(ep.traffic(), &before);
+        let mut packet = vec![mine.loss, sent.messages as f64, sent.bytes as f64];
+        packet.extend_from_slice(&theta.values()[i]);
+        let team = ep.gather(&packet)?;
+        let losses: Vec<f64> = team.iter().map(|p| p[0]).collect();
+        let mut params: Vec<Vec<f64>> = team.iter().map(|p| p[3..].to_vec()).collect();
+        params[i] = theta.values()[i].clone();
+        let mut e = Evaluation::zero(theta);
+        e.losses.clone_from(&losses);
+        e.grads[i].clone_from(&mine.grad);
+        if !mine.normal.is_empty() {
+            e.normal = theta.zeros().iter().map(|_| Vec::new()).collect();
+            e.normal[i].clone_from(&mine.normal);
+        }
+        e.forward_status = mine.forward_status;
+        e.forward_iterations = mine.forward_iterations;
+        e.forward_residual = mine.forward_residual;
+        e.backward_status = mine.backward_status;
+        e.backward_residual = mine.backward_residual;
+        e.backward_rounds = mine.backward_rounds;
+        e.forward_seconds = mine.forward_seconds;
+        e.backward_seconds = mine.backward_seconds;
+        e.traffic = sent;
+        let record = IterationRecord {
+            iter,
+            total: losses.iter().sum(),
+            losses,
+            params,
+            forward_seconds: mine.forward_seconds,
+            backward_seconds: mine.backward_seconds,
+            forward_iterations: mine.forward_iterations,
+            messages: team.iter().map(|p| p[1] as u64).sum(),
+            bytes: team.iter().map(|p| p[2] as u64).sum(),
+            forward_status: mine.forward_status,
+            backward_status: mine.backward_status,
+        };
+        Ok((e, record))
+    }
+
+    /// Robot i's loss, gradient (and Gauss–Newton matrix) at θ, demonstration by
+    /// demonstration.
+    fn evaluate(&mut self, theta: &Theta, ep: &mut Endpoint) -> Result<RobotEval, NetError> {
+        let (i, s) = (self.i, self.s);
+        let r = theta.len(i);
+        let local = s.mode == GradientMode::Local;
+        let mut ev = RobotEval {
+            loss: 0.0,
+            grad: vec![0.0; r],
+            normal: if local { vec![0.0; r * r] } else { Vec::new() },
+            forward_status: Status::Converged,
+            forward_iterations: 0,
+            forward_residual: 0.0,
+            backward_status: Status::Converged,
+            backward_residual: 0.0,
+            backward_rounds: 0,
+            forward_seconds: 0.0,
+            backward_seconds: 0.0,
+        };
+        for d in 0..self.games.len() {
+            for (p, &v) in self.games[d].robots[i]
+                .params
+                .iter_mut()
+                .zip(&theta.values()[i])
+            {
+                p.value = v;
+            }
+            let z = self.forward(d, ep, &mut ev)?;
+            let dl = self.loss(d, &z[i], &mut ev);
+            self.backward(d, theta, dl, ep, &mut ev)?;
+        }
+        Ok(ev)
+    }
+
+    /// Demonstration d's forward solve (robot i's part), then one exchange of states at
+    /// the equilibrium and robot i's own KKT rows there. Returns robot i's copy of the
+    /// unknowns (its own and its neighbours' states).
+    fn forward(
+        &mut self,
+        d: usize,
+        ep: &mut Endpoint,
+        ev: &mut RobotEval,
+    ) -> Result<Vec<Vec<f64>>, NetError> {
+        let (i, game, layout) = (self.i, &self.games[d], &self.layout);
+        let zi = match self.warm[d].take() {
+            Some(w) => w,
+            None => cold_start(game).swap_remove(i),
+        };
+        let t0 = Instant::now();
+        let solver = self.s.forward.active();
+        let sol = solver.agent(game, layout, zi, ep).ok_or_else(|| {
+            NetError::Transport(format!(
+                "the {} forward solver is centralized: robots learning as separate agents \
+                 need best-response or gradient-play",
+                solver.kind().name()
+            ))
+        })??;
+        let mut z = own_copy(game.robots.len(), i, sol.z);
+        share_states(ep, layout, &mut z)?;
+        evaluate_robot(
+            game,
+            layout,
+            i,
+            &z,
+            Order::Full,
+            &mut self.scratch,
+            &mut self.kkt,
+        );
+        let own = crate::forward::inf_norm(&self.kkt.residual);
+        let residual = ep.max(own)?;
+        ev.forward_seconds += t0.elapsed().as_secs_f64();
+        ev.forward_iterations += sol.iterations;
+        ev.forward_residual = if residual.is_nan() {
+            f64::NAN
+        } else {
+            ev.forward_residual.max(residual)
+        };
+        let status = if residual.is_finite() {
+            sol.status
+        } else {
+            Status::Diverged
+        };
+        if status != Status::Converged {
+            ev.forward_status = status;
+        }
+        self.warm[d] = residual.is_finite().then(|| z[i].clone());
+        Ok(z)
+    }
+
+    /// Adds demonstration d's loss of robot i to `ev` and returns `∂L_i/∂z_i`.
+    fn loss(&self, d: usize, zi: &[f64], ev: &mut RobotEval) -> Vec<f64> {
+        let mut g = vec![0.0; self.layout.size(self.i)];
+        for (k, &tv) in self.targets[d].iter().enumerate() {
+            let wk = self.weights[k];
+            let e = zi[k] - tv;
+            ev.loss += wk * e * e;
+            g[k] = 2.0 * wk * e;
+        }
+        g
+    }
+
+    /// Robot i's part of demonstration d's backward solve and its gradient contribution.
+    fn backward(
+        &mut self,
+        d: usize,
+        theta: &Theta,
+        dl: Vec<f64>,
+        ep: &mut Endpoint,
+        ev: &mut RobotEval,
+    ) -> Result<(), NetError> {
+        let (i, layout) = (self.i, &self.layout);
+        let size = layout.size(i);
+        let t1 = Instant::now();
+        let c_own = &self.kkt.c;
+        let own_cols: Vec<(usize, usize)> = self
+            .columns
+            .iter()
+            .enumerate()
+            .filter(|(_, &(j, _))| j == i)
+            .map(|(col, &(_, k))| (col, k))
+            .collect();
+        match self.s.mode {
+            GradientMode::Full => {
+                let out = pending::agent(
+                    &self.s.backward,
+                    Side::Transposed,
+                    &self.kkt,
+                    dl,
+                    1,
+                    layout,
+                    &mut self.backward[d],
+                    ep,
+                )?;
+                for &(_, k) in &own_cols {
+                    let col = &c_own[k * size..(k + 1) * size];
+                    ev.grad[k] -= col.iter().zip(&out.x).map(|(a, b)| a * b).sum::<f64>();
+                }
+                fold_backward(ev, out.status, out.rounds, out.residual);
+            }
+            GradientMode::Local => {
+                let c = self.columns.len();
+                if c == 0 {
+                    ev.backward_seconds += t1.elapsed().as_secs_f64();
+                    return Ok(());
+                }
+                let mut rhs = vec![0.0; size * c];
+                for &(col, k) in &own_cols {
+                    let ck = &c_own[k * size..(k + 1) * size];
+                    rhs[col * size..(col + 1) * size]
+                        .iter_mut()
+                        .zip(ck)
+                        .for_each(|(a, b)| *a = -b);
+                }
+                let out = pending::agent(
+                    &self.s.backward,
+                    Side::Forward,
+                    &self.kkt,
+                    rhs,
+                    c,
+                    layout,
+                    &mut self.backward[d],
+                    ep,
+                )?;
+                let y = &out.x;
+                for &(col, k) in &own_cols {
+                    let yc = &y[col * size..(col + 1) * size];
+                    ev.grad[k] += dl.iter().zip(yc).map(|(a, b)| a * b).sum::<f64>();
+                }
+                let r = theta.len(i);
+                for &(ca, ka) in &own_cols {
+                    let ya = &y[ca * size..(ca + 1) * size];
+                    for &(cb, kb) in &own_cols {
+                        let yb = &y[cb * size..(cb + 1) * size];
+                        let v: f64 = self
+                            .weights
+                            .iter()
+                            .zip(ya.iter().zip(yb))
+                            .map(|(w, (a, b))| w * a * b)
+                            .sum();
+                        ev.normal[ka * r + kb] += v;
+                    }
+                }
+                fold_backward(ev, out.status, out.rounds, out.residual);
+            }
+        }
+        ev.backward_seconds += t1.elapsed().as_secs_f64();
+        Ok(())
+    }
+}
+
+fn fold_backward(ev: &mut RobotEval, status: Status, rounds: usize, residual: f64) {
+    ev.backward_rounds += rounds;
+    ev.backward_residual = if residual.is_nan() {
+        f64::NAN
+    } else {
+        ev.backward_residual.max(residual)
+    };
+    if status != Status::Converged {
+        ev.backward_status = status;
+    }
+}
+
+/// What an endpoint sent between two snapshots of its traffic.
+fn sent_since(now: &Traffic, before: &Traffic) -> Traffic {
+    Traffic {
+        messages: now.messages - before.messages,
+        bytes: now.bytes - before.bytes,
+        consensus_messages: now.consensus_messages - before.consensus_messages,
+        rounds: now.rounds - before.rounds,
+    }
+}
+
+/// Checks what a robot's learning needs before any message is sent.
+pub fn check_task(task: &RobotTask<'_>, robot: usize) -> Result<(), GameError> {
+    if task.demos.is_empty() {
+        return Err(GameError::Invalid(format!(
+            "robot {robot} has no demonstration rows"
+        )));
+    }
+    for (d, tr) in task.demos.iter().enumerate() {
+        if tr.states.len() != task.game.horizon + 1 || tr.controls.len() != task.game.horizon {
+            return Err(GameError::Invalid(format!(
+                "demonstration {d}: robot {robot}'s rows do not span the horizon {}",
+                task.game.horizon
+            )));
+        }
+    }
+    Ok(())
+}
+
+/// Stand-in until the backward solvers run as per-robot agents.
+mod pending {
+    use crate::backward::{BackwardSettings, Side};
+    use crate::forward::Status;
+    use crate::game::Layout;
+    use crate::kkt::RobotKkt;
+    use crate::runtime::{Endpoint, NetError};
+
+    #[derive(Default)]
+    pub struct RobotWorkspace;
+
+    pub struct Out {
+        pub x: Vec<f64>,
+        pub status: Status,
+        pub rounds: usize,
+        pub residual: f64,
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    pub fn agent(
+        _s: &BackwardSettings,
+        _side: Side,
+        _own: &RobotKkt,
+        _rhs: Vec<f64>,
+        _c: usize,
+        _layout: &Layout,
+        _ws: &mut RobotWorkspace,
+        _ep: &mut Endpoint,
+    ) -> Result<Out, NetError> {
+        Err(NetError::Transport(
+            "backward agents are not wired yet".into(),
+        ))
+    }
+}
+
+/// Learns with one [`learn_agent`] per robot in this process (robot 0's on the calling
+/// thread, with the observer), from every robot's rows of `demos` and the initial values
+/// `init`; `warm[d]` (if any) starts demonstration d's first forward solve. Returns the
+/// team's result (robot 0's copy of it) and each robot's final unknowns per
+/// demonstration.
+pub fn learn_in_process(
+    game: &Game,
+    demos: &[crate::demo::Demo],
+    init: &[Vec<f64>],
+    warm: &[Option<Vec<Vec<f64>>>],
+    s: &LearnSettings,
+    observer: &mut dyn FnMut(&IterationRecord) -> bool,
+) -> Result<LearnResult, GameError> {
+    let task = |i: usize| RobotTask {
+        game,
+        demos: demos.iter().map(|d| d.robots[i].clone()).collect(),
+        init: init
+            .get(i)
+            .cloned()
+            .unwrap_or_else(|| game.robots[i].params.iter().map(|p| p.value).collect()),
+        warm: (0..demos.len())
+            .map(|d| warm.get(d).and_then(|w| w.as_ref()).map(|z| z[i].clone()))
+            .collect(),
+    };
+    for i in 0..game.robots.len() {
+        check_task(&task(i), i)?;
+    }
+    let exec = s.forward.execution();
+    let run = crate::runtime::run_in_process_led(
+        &game.graph,
+        exec,
+        |ep| learn_agent(task(0), s, ep, observer),
+        |i, ep| learn_agent(task(i), s, ep, &mut |_| true),
+    );
+    if let Some(e) = crate::runtime::first_error(&run.results) {
+        return Err(GameError::Invalid(format!(
+            "learning as robot agents failed: {e}"
+        )));
+    }
+    let lead = run
+        .results
+        .into_iter()
+        .next()
+        .and_then(Result::ok)
+        .ok_or_else(|| GameError::Invalid("a game without robots".into()))?;
+    Ok(lead.result)
+}
