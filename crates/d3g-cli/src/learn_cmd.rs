@@ -161,6 +161,10 @@ pub struct LearnOpts {
     /// Stop when no parameter moves by more than this (relative to max(1, |θ|)).
     #[arg(long, value_name = "X", value_parser = nonnegative, default_value_t = 0.0, allow_negative_numbers = true)]
     pub param_tol: f64,
+    /// Robots' agents computing at once (distributed solvers; the results do not depend
+    /// on it) [default: the machine's cores].
+    #[arg(long, value_name = "N", value_parser = at_least_one)]
+    pub threads: Option<usize>,
 }
 
 impl LearnOpts {
@@ -175,6 +179,7 @@ impl LearnOpts {
             solver: self.solver.map(Into::into),
             loss_tol: self.loss_tol,
             param_tol: self.param_tol,
+            threads: self.threads,
         }
     }
 }

@@ -69,6 +69,10 @@ pub struct SolveArgs {
     /// colour class of the graph, Gauss–Seidel) [default: jacobi].
     #[arg(long, value_name = "SWEEP", value_parser = parse_sweep)]
     pub sweep: Option<d3g::forward::Sweep>,
+    /// Robots' agents computing at once (distributed solvers; the result does not depend
+    /// on it) [default: the machine's cores].
+    #[arg(long, value_name = "N", value_parser = at_least_one)]
+    pub threads: Option<usize>,
 }
 
 fn parse_sweep(s: &str) -> Result<d3g::forward::Sweep, String> {
@@ -80,7 +84,8 @@ pub fn run(args: &SolveArgs) -> Result<bool> {
     let loaded = load(&args.scenario)?;
     let (sc, origin) = (&loaded.scenario, loaded.origin.as_str());
     let game = &sc.game;
-    let mut settings = ForwardSettings::for_solver(args.solver.into());
+    let mut settings = ForwardSettings::for_solver(args.solver.into())
+        .with_execution(d3g::pipeline::execution(args.threads));
     if let Some(n) = args.max_iters {
         settings = settings.with_max_iters(n);
     }

@@ -76,6 +76,7 @@ fn options(
         solver: solver.map(solver_kind).transpose()?,
         loss_tol,
         param_tol,
+        ..Default::default()
     })
 }
 

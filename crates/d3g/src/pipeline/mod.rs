@@ -19,7 +19,7 @@ pub use experiment::{
     experiment, generalize, generate_demos, Experiment, Generalized, EXPERIMENTS,
 };
 pub use learning::{learn, Learned, FIT_DEMOS};
-pub use options::{cold_settings, DemoOptions, LearnOptions};
+pub use options::{cold_settings, execution, DemoOptions, LearnOptions};
 pub use report::{DemoSource, LearnRecord, MotionReport, ParamRecord, Report};
 pub use strategy::{cold_solve, fit_solutions, Fit};
 

@@ -5,6 +5,7 @@ use crate::backward::{BackwardKind, BackwardSettings};
 use crate::demo::DemoSpec;
 use crate::forward::{ForwardSettings, SolverKind};
 use crate::learn::{GradientMode, LearnSettings, OptimizerKind};
+use crate::runtime::Execution;
 use crate::scenario::Scenario;
 
 /// How demonstrations are generated; `None` takes the scenario's `[learning]` value.
@@ -52,6 +53,9 @@ pub struct LearnOptions {
     pub loss_tol: f64,
     /// Stop when no parameter moves by more than this (relative to max(1, |θ|)).
     pub param_tol: f64,
+    /// How many robots' agents compute at once in this process (distributed solvers);
+    /// `None`: the machine's cores. The results do not depend on it.
+    pub threads: Option<usize>,
 }
 
 impl Default for LearnOptions {
@@ -65,6 +69,7 @@ impl Default for LearnOptions {
             solver: None,
             loss_tol: 0.0,
             param_tol: 0.0,
+            threads: None,
         }
     }
 }
@@ -73,10 +78,15 @@ impl LearnOptions {
     /// The learning settings for scenario `sc`.
     pub fn settings(&self, sc: &Scenario) -> LearnSettings {
         let l = &sc.learning;
+        let execution = execution(self.threads);
         LearnSettings {
             forward: ForwardSettings::for_solver(self.solver.unwrap_or(l.solver))
-                .with_sweep(l.sweep),
-            backward: BackwardSettings::for_solver(self.backward),
+                .with_sweep(l.sweep)
+                .with_execution(execution),
+            backward: BackwardSettings {
+                execution,
+                ..BackwardSettings::for_solver(self.backward)
+            },
             mode: self.grad.unwrap_or(l.grad),
             optimizer: self.optimizer.unwrap_or(l.optimizer),
             lr: self.lr.unwrap_or(l.lr),
@@ -85,6 +95,18 @@ impl LearnOptions {
             param_tol: self.param_tol,
             ..Default::default()
         }
+    }
+}
+
+/// Agents on `threads` threads (`None`: the machine's cores; 1: one after the other).
+pub fn execution(threads: Option<usize>) -> Execution {
+    let n = threads.unwrap_or_else(|| {
+        std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get)
+    });
+    if n <= 1 {
+        Execution::Sequential
+    } else {
+        Execution::Threads(n)
     }
 }
 
