@@ -1,81 +1,34 @@
 //! `block-jacobi`: `X_i ← B_ii⁻¹ (R_i − Σ_j B_ij X_j)` with neighbours' `X_j` from the last
 //! round. Converges iff the spectral radius of `D⁻¹(B − D)` is below 1; the contraction is
 //! estimated from successive update norms and a run that is not contracting stops and says so.
+//!
+//! Robot i's agent holds its rows ([`Rows`]), its factorisation of `A_ii` and its copies of
+//! its neighbours' blocks. What it sends, with `d` its degree and `D` the graph's diameter:
+//!
+//! - set-up, `Aᵀ` only: one `Setup` round, `A_ij` to each neighbour j (16 bytes an entry);
+//! - every round: its new `X_i` to each neighbour (`Iterate`, `8 · size_i · c` bytes), then
+//!   a max-consensus (`D` rounds of `d` `Max` messages) of `(failure flag, ||ΔX_i||∞)` —
+//!   every robot gets the same update maximum, hence the same contraction ratios — which
+//!   on every `check_every`-th round also carries its own rows' relative residual (the
+//!   residual check);
+//! - a round whose update maximum is 0 off the check rhythm: one more consensus for the
+//!   residual check;
+//! - at the end: one consensus of `(own rows' residual, ||R_i||∞)` for the reported
+//!   relative residual.
+//!
+//! A robot whose `A_ii` cannot be factored (or solved with) raises the failure flag of the
+//! first round's consensus, and every robot stops `Singular`.
 
-use super::blocks::{DiagonalFactors, RowSystem, Side};
-use super::{BackwardSettings, BackwardWorkspace, LinearOutcome, LinearProblem, LinearSolver};
+use super::blocks::{DiagonalFactor, Rows, Side};
+use super::{final_status, own_rows, share, team_max, team_residual, zero_copy};
+use super::{Problem, RobotBackward};
 use crate::forward::Status;
-use crate::game::Game;
-use crate::graph::Graph;
-use crate::runtime::legacy::{max_consensus, InProcess, Message, Transport, TransportError};
-use crate::runtime::{for_each_agent, Traffic};
+use crate::runtime::{Endpoint, NetError};
 
-/// Robot i's agent: copies of its neighbours' blocks `X_j` (received), its own `X_i`.
-struct Agent {
-    x: Vec<Vec<f64>>,
-}
-
-/// Every robot sends its `X_i` to each neighbour.
-fn share(
-    transport: &mut dyn Transport,
-    graph: &Graph,
-    agents: &mut [Agent],
-) -> Result<(), TransportError> {
-    let outboxes: Vec<Vec<Message>> = (0..agents.len())
-        .map(|i| {
-            graph
-                .neighbours(i)
-                .iter()
-                .map(|&j| Message {
-                    from: i,
-                    to: j,
-                    tag: "block".into(),
-                    data: agents[i].x[i].clone(),
-                })
-                .collect()
-        })
-        .collect();
-    for (i, inbox) in transport.exchange(outboxes)?.into_iter().enumerate() {
-        for msg in inbox {
-            agents[i].x[msg.from] = msg.data;
-        }
-    }
-    Ok(())
-}
-
-/// The `block-jacobi` solver: factors every `A_ii` (kept in the workspace), then iterates.
-pub(super) struct BlockJacobi;
-
-impl LinearSolver for BlockJacobi {
-    fn solve(
-        &self,
-        p: &LinearProblem,
-        ws: &mut BackwardWorkspace,
-        traffic: &mut Traffic,
-    ) -> LinearOutcome {
-        if ws.diag.factor(p.kkt, p.layout).is_err() {
-            return LinearOutcome::stopped(p.system, Status::Singular);
-        }
-        let (x, run) = iterate(p.game, p.system, &ws.diag, p.side, p.settings, traffic);
-        LinearOutcome {
-            x,
-            status: run.status,
-            rounds: run.rounds,
-            contraction: Some(contraction(&run.ratios)),
-            delta: None,
-        }
-    }
-}
-
-/// What every round reads: the graph, the system, the factors and the settings.
-#[derive(Clone, Copy)]
-struct Ctx<'a> {
-    graph: &'a Graph,
-    sys: &'a RowSystem,
-    factors: &'a DiagonalFactors,
-    transpose: bool,
-    s: &'a BackwardSettings,
-}
+/// The failure flag of a round's consensus: robot i's `A_ii` could not be factored (stop
+/// before iterating, zero blocks) or a solve with it failed (stop where it is).
+const NOT_FACTORED: f64 = 2.0;
+const SOLVE_FAILED: f64 = 1.0;
 
 /// The iteration's progress: status, rounds, the ratios of successive update norms and
 /// the residual at the last check.
@@ -87,35 +40,17 @@ struct Run {
     last_residual: f64,
 }
 
-/// Jacobi rounds until converged, not contracting or out of rounds.
-fn iterate(
-    game: &Game,
-    sys: &RowSystem,
-    factors: &DiagonalFactors,
-    side: Side,
-    s: &BackwardSettings,
-    traffic: &mut Traffic,
-) -> (Vec<Vec<f64>>, Run) {
-    let m = sys.sizes.len();
-    let graph = &game.graph;
-    let ctx = Ctx {
-        graph,
-        sys,
-        factors,
-        transpose: side == Side::Transposed,
-        s,
-    };
-    let mut transport = InProcess::new(graph);
-    let mut agents: Vec<Agent> = (0..m)
-        .map(|i| {
-            let mut x = vec![Vec::new(); m];
-            x[i] = vec![0.0; sys.rhs[i].len()];
-            for &j in graph.neighbours(i) {
-                x[j] = vec![0.0; sys.rhs[j].len()];
-            }
-            Agent { x }
-        })
-        .collect();
+/// Robot `ep.robot()`'s part of `block-jacobi`.
+pub(super) fn agent(
+    p: &Problem,
+    rhs: Vec<f64>,
+    factor: &mut DiagonalFactor,
+    ep: &mut Endpoint,
+) -> Result<RobotBackward, NetError> {
+    let (i, s) = (ep.robot(), p.settings);
+    let rows = own_rows(p, rhs, ep)?;
+    let factored = factor.factor(&p.own.a_own, rows.size).is_ok();
+    let mut x = zero_copy(ep, |j| p.layout.size(j) * p.c);
     let mut run = Run {
         status: Status::MaxIterations,
         rounds: 0,
@@ -123,102 +58,98 @@ fn iterate(
         ratios: Vec::new(),
         last_residual: f64::INFINITY,
     };
+    // A singular A_jj somewhere, found before iterating: zero blocks, no rounds.
+    let mut stopped = false;
     while run.rounds < s.max_rounds {
         run.rounds += 1;
-        if let Err(status) = round(&ctx, &mut run, &mut agents, &mut transport) {
-            run.status = status;
+        // X_i ← B_ii⁻¹ (R_i − Σ_j B_ij X_j) with the X_j it last received.
+        let (flag, change) = match factored.then(|| update(&rows, factor, p.side, &mut x)) {
+            None => (NOT_FACTORED, 0.0),
+            Some(None) => (SOLVE_FAILED, 0.0),
+            Some(Some(change)) => (0.0, change),
+        };
+        share(ep, &mut x)?;
+        let check = run.rounds.is_multiple_of(s.check_every);
+        let mut mine = vec![flag, if change.is_finite() { change } else { f64::NAN }];
+        if check {
+            mine.push(local_residual(&rows, &x));
+        }
+        let team = team_max(ep, &mine)?;
+        if team[0] >= SOLVE_FAILED {
+            stopped = team[0] >= NOT_FACTORED;
+            run.status = Status::Singular;
             break;
         }
-        if run.status == Status::Converged {
+        let update = team[1];
+        if !update.is_finite() {
+            run.status = Status::Diverged;
             break;
         }
-    }
-    traffic.add(transport.traffic());
-    let x = agents
-        .into_iter()
-        .enumerate()
-        .map(|(i, mut a)| std::mem::take(&mut a.x[i]))
-        .collect();
-    (x, run)
-}
-
-/// One round: every robot updates its block, the blocks are shared, and every
-/// `check_every` rounds (or when nothing moved) the residual is checked. `Err` stops the
-/// iteration with that status; convergence sets `run.status`.
-fn round(
-    ctx: &Ctx,
-    run: &mut Run,
-    agents: &mut [Agent],
-    transport: &mut InProcess,
-) -> Result<(), Status> {
-    let Ctx {
-        graph,
-        sys,
-        factors,
-        transpose,
-        s,
-    } = *ctx;
-    let c = sys.c;
-    // Each robot: X_i ← B_ii⁻¹ (R_i − Σ_j B_ij X_j) with the X_j it last received.
-    let updates = for_each_agent(agents, s.execution, |i, a| {
-        let mut r = sys.rhs[i].clone();
-        let mut coupling = vec![0.0; r.len()];
-        for (j, b) in &sys.off[i] {
-            b.mul_add(&a.x[*j], c, &mut coupling, false);
+        if run.prev_update > 0.0 && update > 0.0 {
+            run.ratios.push(update / run.prev_update);
         }
-        r.iter_mut().zip(&coupling).for_each(|(a, b)| *a -= b);
-        factors.solve(i, &mut r, transpose).ok()?;
-        let change = r
-            .iter()
-            .zip(&a.x[i])
-            .fold(0.0f64, |u, (p, q)| u.max((p - q).abs()));
-        a.x[i] = r;
-        Some(change)
-    });
-    if updates.iter().any(Option::is_none) {
-        return Err(Status::Singular);
-    }
-    share(transport, graph, agents).map_err(|_| Status::Diverged)?;
-    let update = updates.iter().flatten().fold(0.0f64, |u, &v| {
-        if v.is_finite() && u.is_finite() {
-            u.max(v)
+        run.prev_update = update;
+        let residual = if check {
+            Some(team[2])
+        } else if update == 0.0 {
+            Some(ep.max(local_residual(&rows, &x))?)
         } else {
-            f64::NAN
+            None
+        };
+        if let Some(r) = residual {
+            if let Err(status) = judge(&mut run, r, s.tol) {
+                run.status = status;
+                break;
+            }
+            if run.status == Status::Converged {
+                break;
+            }
         }
-    });
-    if !update.is_finite() {
-        return Err(Status::Diverged);
     }
-    if run.prev_update > 0.0 && update > 0.0 {
-        run.ratios.push(update / run.prev_update);
+    if stopped {
+        x.iter_mut().flatten().for_each(|v| *v = 0.0);
     }
-    run.prev_update = update;
-    if run.rounds.is_multiple_of(s.check_every) || update == 0.0 {
-        check(ctx, run, agents, transport)?;
-    }
-    Ok(())
+    let (residual, _) = team_residual(ep, &rows, &x, &[])?;
+    Ok(RobotBackward {
+        x: std::mem::take(&mut x[i]),
+        status: final_status(run.status, residual),
+        rounds: if stopped { 0 } else { run.rounds },
+        residual,
+        contraction: (!stopped).then(|| contraction(&run.ratios)),
+        delta: None,
+    })
 }
 
-/// The residual check: each robot's own rows with its neighbours' latest blocks, then
-/// max-consensus. Sets `Converged` at the tolerance; `Err(Diverged)` when not contracting.
-fn check(
-    ctx: &Ctx,
-    run: &mut Run,
-    agents: &[Agent],
-    transport: &mut InProcess,
-) -> Result<(), Status> {
-    let Ctx { graph, sys, s, .. } = *ctx;
-    let local: Vec<f64> = (0..agents.len())
-        .map(|i| {
-            let scale = sys.rhs[i].iter().fold(1.0f64, |a, v| a.max(v.abs()));
-            sys.row_residual(i, &agents[i].x)
-                .iter()
-                .fold(0.0f64, |a, v| a.max(v.abs()))
-                / scale
-        })
-        .collect();
-    let residual = max_consensus(transport, graph, &local).map_err(|_| Status::Diverged)?;
-    if residual <= s.tol {
+/// Robot i's update with the neighbours' blocks it last received; returns `||ΔX_i||∞`, or
+/// `None` when the solve with `A_ii` failed (then `X_i` is kept).
+fn update(rows: &Rows, factor: &DiagonalFactor, side: Side, x: &mut [Vec<f64>]) -> Option<f64> {
+    let c = rows.c;
+    let mut r = rows.rhs.clone();
+    let mut coupling = vec![0.0; r.len()];
+    for (j, b) in &rows.off {
+        b.mul_add(&x[*j], c, &mut coupling, false);
+    }
+    r.iter_mut().zip(&coupling).for_each(|(a, b)| *a -= b);
+    factor.solve(&mut r, side == Side::Transposed).ok()?;
+    let own = &mut x[rows.robot];
+    let change = r
+        .iter()
+        .zip(own.iter())
+        .fold(0.0f64, |u, (p, q)| u.max((p - q).abs()));
+    *own = r;
+    Some(change)
+}
+
+/// Robot i's rows' residual relative to `max(1, ||R_i||∞)`, with its neighbours' latest
+/// blocks.
+fn local_residual(rows: &Rows, x: &[Vec<f64>]) -> f64 {
+    rows.residual(x).iter().fold(0.0f64, |a, v| a.max(v.abs())) / rows.scale()
+}
+
+/// The residual check on the team's residual `r`: `Converged` at the tolerance;
+/// `Err(Diverged)` when not contracting.
+fn judge(run: &mut Run, residual: f64, tol: f64) -> Result<(), Status> {
+    if residual <= tol {
         run.status = Status::Converged;
         return Ok(());
     }

@@ -1,11 +1,13 @@
 //! Per-robot block form of a linear system `Σ_j B_ij X_j = R_i` built from the KKT blocks:
 //! either `A` itself or `Aᵀ`, optionally preconditioned row-wise by the diagonal block.
+//!
+//! [`Rows`] is one robot's part: what its agent holds. [`RowSystem`] puts every robot's
+//! rows in one place, for the centralized `direct` solve and its residual.
 
 use crate::game::Layout;
 use crate::graph::Graph;
-use crate::kkt::{Kkt, Triplets};
+use crate::kkt::{Kkt, RobotKkt, Triplets};
 use crate::linalg::{FactorError, SparseLu};
-use crate::runtime::Traffic;
 
 /// A sparse or dense block (`nrows × ncols`), acting on `c` right-hand sides at once
 /// (column-major `ncols × c` in, `nrows × c` out).
@@ -117,7 +119,8 @@ impl Block {
             }
             Block::Sparse { t, transposed, .. } => {
                 // Sum duplicates first: |a + b| ≠ |a| + |b|.
-                let mut summed = std::collections::HashMap::new();
+                // (In a fixed order, so that the sums are the same on every run.)
+                let mut summed = std::collections::BTreeMap::new();
                 for k in 0..t.len() {
                     *summed.entry((t.rows[k], t.cols[k])).or_insert(0.0) += t.vals[k];
                 }
@@ -144,6 +147,26 @@ impl Block {
         (rows, cols)
     }
 
+    /// The numbers that carry this block (as used) to a neighbour who knows its size:
+    /// sparse entries as `(row · ncols + col, value)` pairs of the stored triplets, dense
+    /// values column-major, nothing for the identity.
+    pub fn encode(&self) -> Vec<f64> {
+        match self {
+            Block::Sparse {
+                t,
+                transposed,
+                nrows,
+                ncols,
+            } => {
+                // The stored triplets' column count.
+                let stored_cols = if *transposed { *nrows } else { *ncols };
+                encode_triplets(t, stored_cols)
+            }
+            Block::Dense { data, .. } => data.clone(),
+            Block::Identity(_) => Vec::new(),
+        }
+    }
+
     fn to_dense(&self) -> Vec<f64> {
         let (nr, nc) = (self.nrows(), self.ncols());
         let mut out = vec![0.0; nr * nc];
@@ -157,6 +180,38 @@ impl Block {
     }
 }
 
+/// Sparse entries as `(row · ncols + col, value)` pairs (16 bytes an entry; the index is
+/// exact in an f64 while `nrows · ncols < 2⁵³`), in their stored order.
+pub fn encode_triplets(t: &Triplets, ncols: usize) -> Vec<f64> {
+    let mut out = Vec::with_capacity(2 * t.len());
+    for k in 0..t.len() {
+        out.push((t.rows[k] as usize * ncols + t.cols[k] as usize) as f64);
+        out.push(t.vals[k]);
+    }
+    out
+}
+
+/// Reads [`encode_triplets`] back (same order, bit-exact values); `None` when the numbers
+/// are not entries of an `nrows × ncols` block.
+pub fn decode_triplets(data: &[f64], nrows: usize, ncols: usize) -> Option<Triplets> {
+    if !data.len().is_multiple_of(2) {
+        return None;
+    }
+    let mut t = Triplets::default();
+    let cells = (nrows * ncols) as f64;
+    for pair in data.chunks_exact(2) {
+        let idx = pair[0];
+        if !(idx >= 0.0 && idx < cells && idx.fract() == 0.0) {
+            return None;
+        }
+        let idx = idx as usize;
+        t.rows.push((idx / ncols) as u32);
+        t.cols.push((idx % ncols) as u32);
+        t.vals.push(pair[1]);
+    }
+    Some(t)
+}
+
 /// Which matrix the row system is built from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Side {
@@ -166,62 +221,164 @@ pub enum Side {
     Transposed,
 }
 
-/// The system in per-robot row form: robot i knows `B_ii`, `B_ij` (j ∈ N_i) and `R_i`.
-#[derive(Clone)]
-pub struct RowSystem {
-    /// Block sizes.
-    pub sizes: Vec<usize>,
+/// One robot's rows of the system, `B_ii X_i + Σ_{j∈N_i} B_ij X_j = R_i`: what robot i's
+/// agent holds. For `A`, all of it is robot i's own KKT data; for `Aᵀ`, `B_ij = A_jiᵀ` is
+/// neighbour j's block for i, received once.
+#[derive(Debug, Clone)]
+pub struct Rows {
+    /// The robot.
+    pub robot: usize,
+    /// Its block size.
+    pub size: usize,
     /// Right-hand-side columns.
     pub c: usize,
-    /// Diagonal blocks.
-    pub diag: Vec<Block>,
-    /// Off-diagonal blocks `(j, B_ij)` in neighbour order.
-    pub off: Vec<Vec<(usize, Block)>>,
-    /// Right-hand sides, `size_i × c` column-major.
-    pub rhs: Vec<Vec<f64>>,
-    /// Whether rows were multiplied by the diagonal block's inverse (then `diag` is `I`).
+    /// `B_ii`.
+    pub diag: Block,
+    /// `(j, B_ij)` in neighbour order.
+    pub off: Vec<(usize, Block)>,
+    /// `R_i`, `size × c` column-major.
+    pub rhs: Vec<f64>,
+    /// Whether the rows were multiplied by `B_ii⁻¹` (then `diag` is `I`).
     pub preconditioned: bool,
 }
 
-/// Per-robot factorisations of the diagonal KKT blocks `A_ii`, with symbolic analyses
-/// kept across calls (the pattern is fixed for a game).
-#[derive(Default)]
-pub struct DiagonalFactors {
-    lus: Vec<Option<SparseLu>>,
-}
-
-impl DiagonalFactors {
-    /// Factors every `A_ii` at the current KKT values.
-    pub fn factor(&mut self, kkt: &Kkt, layout: &Layout) -> Result<(), FactorError> {
-        self.lus.resize_with(kkt.robots.len(), || None);
-        for (i, rk) in kkt.robots.iter().enumerate() {
-            if self.lus[i].is_none() {
-                let rows: Vec<usize> = rk.a_own.rows.iter().map(|&r| r as usize).collect();
-                let cols: Vec<usize> = rk.a_own.cols.iter().map(|&c| c as usize).collect();
-                self.lus[i] = Some(SparseLu::new(layout.size(i), &rows, &cols)?);
-            }
-            self.lus[i]
-                .as_mut()
-                .expect("set above")
-                .factor(&rk.a_own.vals)?;
+impl Rows {
+    /// Robot i's rows of `A`: its own `A_ii` and `A_ij` (`own.a_nbr`, neighbour order).
+    pub fn forward(
+        i: usize,
+        own: &RobotKkt,
+        neighbours: &[usize],
+        layout: &Layout,
+        rhs: Vec<f64>,
+        c: usize,
+    ) -> Self {
+        let size = layout.size(i);
+        let off = neighbours
+            .iter()
+            .zip(&own.a_nbr)
+            .map(|(&j, t)| {
+                let b = Block::Sparse {
+                    t: t.clone(),
+                    transposed: false,
+                    nrows: size,
+                    ncols: layout.size(j),
+                };
+                (j, b)
+            })
+            .collect();
+        Rows {
+            robot: i,
+            size,
+            c,
+            diag: Block::Sparse {
+                t: own.a_own.clone(),
+                transposed: false,
+                nrows: size,
+                ncols: size,
+            },
+            off,
+            rhs,
+            preconditioned: false,
         }
+    }
+
+    /// Robot i's rows of `Aᵀ`: `A_iiᵀ` (its own) and `B_ij = A_jiᵀ`, where `a_ji[k]` is the
+    /// block `A_ji` that its k-th neighbour j sent it.
+    pub fn transposed(
+        i: usize,
+        own: &RobotKkt,
+        neighbours: &[usize],
+        a_ji: Vec<Triplets>,
+        layout: &Layout,
+        rhs: Vec<f64>,
+        c: usize,
+    ) -> Self {
+        let size = layout.size(i);
+        let off = neighbours
+            .iter()
+            .zip(a_ji)
+            .map(|(&j, t)| {
+                let b = Block::Sparse {
+                    t,
+                    transposed: true,
+                    nrows: size,
+                    ncols: layout.size(j),
+                };
+                (j, b)
+            })
+            .collect();
+        Rows {
+            robot: i,
+            size,
+            c,
+            diag: Block::Sparse {
+                t: own.a_own.clone(),
+                transposed: true,
+                nrows: size,
+                ncols: size,
+            },
+            off,
+            rhs,
+            preconditioned: false,
+        }
+    }
+
+    /// Multiplies the rows by the diagonal block's inverse (no communication):
+    /// `B_ij ← B_ii⁻¹ B_ij` (dense), `R_i ← B_ii⁻¹ R_i`, `B_ii ← I`.
+    pub fn precondition(&mut self, factor: &DiagonalFactor, side: Side) -> Result<(), FactorError> {
+        let transpose = side == Side::Transposed;
+        for (_, b) in self.off.iter_mut() {
+            let mut d = b.to_dense();
+            factor.solve(&mut d, transpose)?;
+            *b = Block::Dense {
+                data: d,
+                nrows: self.size,
+                ncols: b.ncols(),
+            };
+        }
+        factor.solve(&mut self.rhs, transpose)?;
+        self.diag = Block::Identity(self.size);
+        self.preconditioned = true;
         Ok(())
     }
 
-    /// Solves `A_ii x = b` (or `A_iiᵀ x = b`) in place.
-    pub fn solve(&self, i: usize, rhs: &mut [f64], transpose: bool) -> Result<(), FactorError> {
-        let lu = self.lus[i].as_ref().ok_or(FactorError::Singular)?;
-        if transpose {
-            lu.solve_transpose_in_place(rhs)
-        } else {
-            lu.solve_in_place(rhs)
+    /// These rows of `B X − R`, with `x[i]` this robot's block and `x[j]` its copies of the
+    /// neighbours' (nothing else is read).
+    pub fn residual(&self, x: &[Vec<f64>]) -> Vec<f64> {
+        let mut r: Vec<f64> = self.rhs.iter().map(|v| -v).collect();
+        self.diag.mul_add(&x[self.robot], self.c, &mut r, false);
+        for (j, b) in &self.off {
+            b.mul_add(&x[*j], self.c, &mut r, false);
         }
+        r
+    }
+
+    /// `||R_i||∞`, at least 1: the scale of this robot's part of the relative residual.
+    pub fn scale(&self) -> f64 {
+        self.rhs.iter().fold(1.0f64, |m, v| m.max(v.abs()))
     }
 }
 
+/// `||v||∞`, NaN when an entry is not finite.
+pub(crate) fn inf_norm_or_nan(v: &[f64]) -> f64 {
+    v.iter().fold(0.0f64, |m, x| {
+        if x.is_finite() && m.is_finite() {
+            m.max(x.abs())
+        } else {
+            f64::NAN
+        }
+    })
+}
+
+/// The whole system in one place: every robot's [`Rows`] (centralized; for `direct`).
+#[derive(Clone)]
+pub struct RowSystem {
+    /// Robot i's rows.
+    pub rows: Vec<Rows>,
+}
+
 impl RowSystem {
-    /// Builds the row form of `A` or `Aᵀ` from the KKT blocks. For `Aᵀ`, robot i receives
-    /// `A_ji` from each neighbour j once (counted in `traffic`).
+    /// Every robot's rows of `A` or `Aᵀ`, read from all the KKT blocks at once.
     pub fn new(
         kkt: &Kkt,
         graph: &Graph,
@@ -229,114 +386,75 @@ impl RowSystem {
         side: Side,
         rhs: Vec<Vec<f64>>,
         c: usize,
-        traffic: &mut Traffic,
     ) -> Self {
-        let m = kkt.robots.len();
-        let sizes: Vec<usize> = (0..m).map(|i| layout.size(i)).collect();
-        let mut diag = Vec::with_capacity(m);
-        let mut off = Vec::with_capacity(m);
-        let mut setup = 0u64;
-        for i in 0..m {
-            let transposed = side == Side::Transposed;
-            diag.push(Block::Sparse {
-                t: kkt.robots[i].a_own.clone(),
-                transposed,
-                nrows: sizes[i],
-                ncols: sizes[i],
-            });
-            let mut row = Vec::new();
-            for (s, &j) in graph.neighbours(i).iter().enumerate() {
-                let b = match side {
-                    Side::Forward => Block::Sparse {
-                        t: kkt.robots[i].a_nbr[s].clone(),
-                        transposed: false,
-                        nrows: sizes[i],
-                        ncols: sizes[j],
-                    },
+        let rows = rhs
+            .into_iter()
+            .enumerate()
+            .map(|(i, r)| {
+                let nbrs = graph.neighbours(i);
+                match side {
+                    Side::Forward => Rows::forward(i, &kkt.robots[i], nbrs, layout, r, c),
                     Side::Transposed => {
-                        // B_ij = A_jiᵀ: robot j's block for neighbour i, sent to i.
-                        let sj = graph
-                            .neighbours(j)
+                        let a_ji = nbrs
                             .iter()
-                            .position(|&x| x == i)
-                            .expect("undirected graph");
-                        let b = Block::Sparse {
-                            t: kkt.robots[j].a_nbr[sj].clone(),
-                            transposed: true,
-                            nrows: sizes[i],
-                            ncols: sizes[j],
-                        };
-                        setup += b.bytes();
-                        traffic.messages += 1;
-                        b
+                            .map(|&j| {
+                                let s = graph
+                                    .neighbours(j)
+                                    .iter()
+                                    .position(|&x| x == i)
+                                    .expect("undirected graph");
+                                kkt.robots[j].a_nbr[s].clone()
+                            })
+                            .collect();
+                        Rows::transposed(i, &kkt.robots[i], nbrs, a_ji, layout, r, c)
                     }
-                };
-                row.push((j, b));
-            }
-            off.push(row);
-        }
-        traffic.bytes += setup;
-        RowSystem {
-            sizes,
-            c,
-            diag,
-            off,
-            rhs,
-            preconditioned: false,
-        }
-    }
-
-    /// Multiplies every robot's rows by its diagonal block's inverse (no communication):
-    /// `B_ij ← B_ii⁻¹ B_ij` (dense), `R_i ← B_ii⁻¹ R_i`, `B_ii ← I`.
-    pub fn precondition(
-        &mut self,
-        factors: &DiagonalFactors,
-        side: Side,
-    ) -> Result<(), FactorError> {
-        let transpose = side == Side::Transposed;
-        for i in 0..self.sizes.len() {
-            for (_, b) in self.off[i].iter_mut() {
-                let mut d = b.to_dense();
-                factors.solve(i, &mut d, transpose)?;
-                *b = Block::Dense {
-                    data: d,
-                    nrows: self.sizes[i],
-                    ncols: b.ncols(),
-                };
-            }
-            factors.solve(i, &mut self.rhs[i], transpose)?;
-            self.diag[i] = Block::Identity(self.sizes[i]);
-        }
-        self.preconditioned = true;
-        Ok(())
-    }
-
-    /// Robot i's rows of `B X − R` given everyone's `X` (reads only neighbours').
-    pub fn row_residual(&self, i: usize, x: &[Vec<f64>]) -> Vec<f64> {
-        let mut r: Vec<f64> = self.rhs[i].iter().map(|v| -v).collect();
-        self.diag[i].mul_add(&x[i], self.c, &mut r, false);
-        for (j, b) in &self.off[i] {
-            b.mul_add(&x[*j], self.c, &mut r, false);
-        }
-        r
-    }
-
-    /// `max_i ||B X − R||∞ / max(1, ||R||∞)`.
-    pub fn relative_residual(&self, x: &[Vec<f64>]) -> f64 {
-        let scale = self
-            .rhs
-            .iter()
-            .flatten()
-            .fold(1.0f64, |m, v| m.max(v.abs()));
-        let worst = (0..self.sizes.len())
-            .flat_map(|i| self.row_residual(i, x))
-            .fold(0.0f64, |m, v| {
-                if v.is_finite() && m.is_finite() {
-                    m.max(v.abs())
-                } else {
-                    f64::NAN
                 }
-            });
+            })
+            .collect();
+        RowSystem { rows }
+    }
+
+    /// `max_i ||B X − R||∞ / max(1, ||R||∞)` (NaN when an entry is not finite).
+    pub fn relative_residual(&self, x: &[Vec<f64>]) -> f64 {
+        let scale = self.rows.iter().fold(1.0f64, |m, r| m.max(r.scale()));
+        let worst = self.rows.iter().fold(0.0f64, |m, r| {
+            let v = inf_norm_or_nan(&r.residual(x));
+            if v.is_finite() && m.is_finite() {
+                m.max(v)
+            } else {
+                f64::NAN
+            }
+        });
         worst / scale
+    }
+}
+
+/// One robot's factorisation of its diagonal KKT block `A_ii`, with the symbolic analysis
+/// kept across calls (the pattern is fixed for a game).
+#[derive(Default)]
+pub struct DiagonalFactor {
+    lu: Option<SparseLu>,
+}
+
+impl DiagonalFactor {
+    /// Factors `A_ii` (`size × size`, the robot's `a_own`) at its current values.
+    pub fn factor(&mut self, a_own: &Triplets, size: usize) -> Result<(), FactorError> {
+        if self.lu.as_ref().is_none_or(|lu| lu.dim() != size) {
+            self.lu = None;
+            let rows: Vec<usize> = a_own.rows.iter().map(|&r| r as usize).collect();
+            let cols: Vec<usize> = a_own.cols.iter().map(|&c| c as usize).collect();
+            self.lu = Some(SparseLu::new(size, &rows, &cols)?);
+        }
+        self.lu.as_mut().expect("set above").factor(&a_own.vals)
+    }
+
+    /// Solves `A_ii x = b` (or `A_iiᵀ x = b`) in place, column-major right-hand sides.
+    pub fn solve(&self, rhs: &mut [f64], transpose: bool) -> Result<(), FactorError> {
+        let lu = self.lu.as_ref().ok_or(FactorError::Singular)?;
+        if transpose {
+            lu.solve_transpose_in_place(rhs)
+        } else {
+            lu.solve_in_place(rhs)
+        }
     }
 }

@@ -1,23 +1,36 @@
 //! Backward pass: the diff-KKT linear systems at an equilibrium.
 //!
 //! Sensitivities `A Y = −C` (paper eq. 6–9) and the adjoint `Aᵀ w = ∂L/∂z`, solved by one of
-//! three solvers behind one interface: `network-flow` (paper Algorithm 2, plain or locally
+//! three solvers behind [`solve`]: `network-flow` (paper Algorithm 2, plain or locally
 //! preconditioned), `block-jacobi` and `direct`.
+//!
+//! The distributed solvers (`block-jacobi`, `network-flow`, `network-flow-plain`) are
+//! written as one robot's [`agent`]: robot i holds its own KKT rows (`A_ii`, `A_ij` for its
+//! neighbours, `C_i`), its right-hand side `R_i`, its own factorisation of `A_ii` (kept in
+//! its [`RobotWorkspace`]) and what its neighbours send through its
+//! [`Endpoint`](crate::runtime::Endpoint); it knows the layout (every robot's block size
+//! and offset), the graph and the settings from the scenario. Every block it needs from a
+//! neighbour is a `Setup` message, every global quantity (update maxima, residual checks,
+//! steps, failure flags, the final residual) a max-consensus over the graph (`diameter`
+//! rounds, one message per directed edge each); the solvers' modules list what each round
+//! sends. [`solve`] runs the agents in this process and assembles the team's solution;
+//! `direct` (one sparse LU of the whole `A`) is centralized.
 
 mod block_jacobi;
 pub mod blocks;
 mod network_flow;
 
-pub use blocks::{Block, DiagonalFactors, RowSystem, Side};
+pub use blocks::{Block, DiagonalFactor, RowSystem, Rows, Side};
 
 use crate::error::GameError;
 use crate::forward::Status;
 use crate::game::{Game, Layout};
-use crate::kkt::Kkt;
+use crate::kkt::{Kkt, RobotKkt, Triplets};
 use crate::linalg::SparseLu;
-use crate::runtime::{Execution, Traffic};
+use crate::runtime::{run_in_process, Endpoint, Execution, Kind, NetError, Traffic};
 use std::fmt;
 use std::str::FromStr;
+use std::sync::Mutex;
 use std::time::Instant;
 
 /// Which linear solver.
@@ -41,6 +54,11 @@ impl BackwardKind {
         BackwardKind::BlockJacobi,
         BackwardKind::Direct,
     ];
+    /// Whether the solver runs as per-robot agents ([`agent`]); `direct` does not.
+    pub fn is_distributed(self) -> bool {
+        self != BackwardKind::Direct
+    }
+
     /// CLI name.
     pub fn name(self) -> &'static str {
         match self {
@@ -85,7 +103,7 @@ pub struct BackwardSettings {
     pub delta: Option<f64>,
     /// `network-flow`: the paper's stopping rule `max_i |Y_i^{τ+1} − Y_i^τ| < eps_y` as well.
     pub eps_y: Option<f64>,
-    /// How the distributed solvers run their agents within a round.
+    /// How [`solve`] runs the distributed solvers' agents in this process.
     pub execution: Execution,
 }
 
@@ -153,23 +171,51 @@ pub struct BackwardReport {
     pub contraction: Option<f64>,
     /// For network-flow: the step δ used.
     pub delta: Option<f64>,
-    /// Messages and bytes.
+    /// Messages and bytes the robots sent (nothing for direct).
     pub traffic: Traffic,
     /// Wall time (s).
     pub seconds: f64,
 }
 
+/// One robot's reusable state across backward solves of the same game: the symbolic
+/// analysis and numeric factorisation of its own `A_ii`.
+#[derive(Default)]
+pub struct RobotWorkspace {
+    /// `A_ii`'s factorisation (block-jacobi; network-flow's preconditioning).
+    pub diag: DiagonalFactor,
+}
+
 /// Reusable state across backward solves of the same game (symbolic factorisations).
 #[derive(Default)]
 pub struct BackwardWorkspace {
-    /// Per-robot `A_ii` factors (block-jacobi, preconditioning).
-    pub diag: DiagonalFactors,
+    /// Robot i's workspace (the distributed solvers; grown on first use).
+    pub robots: Vec<RobotWorkspace>,
     /// The global LU (direct).
     pub global: Option<SparseLu>,
 }
 
+/// What one robot ends a distributed backward solve with: its block of the solution and
+/// the outcome, which every robot of the team reaches alike (it is agreed by messages).
+#[derive(Debug, Clone, PartialEq)]
+pub struct RobotBackward {
+    /// Robot i's block `X_i`, `size_i × c` column-major.
+    pub x: Vec<f64>,
+    /// The team's outcome.
+    pub status: Status,
+    /// Rounds of the iteration (0 when it stopped before iterating, e.g. a singular `A_jj`).
+    pub rounds: usize,
+    /// The team's relative residual `||B X − R||∞ / max(1, ||R||∞)` of the original system.
+    pub residual: f64,
+    /// block-jacobi: the estimated contraction factor.
+    pub contraction: Option<f64>,
+    /// network-flow: the step δ used.
+    pub delta: Option<f64>,
+}
+
 /// Solves `A X = R` (`Side::Forward`) or `Aᵀ X = R` (`Side::Transposed`) with the KKT blocks
-/// in `kkt` (evaluated with `Order::Full`). `rhs[i]` is `size_i × c`, column-major.
+/// in `kkt` (evaluated with `Order::Full`). `rhs[i]` is `size_i × c`, column-major. The
+/// distributed solvers run as one [`agent`] per robot in this process
+/// (`settings.execution`); their report's traffic is what the agents sent.
 pub fn solve(
     game: &Game,
     kkt: &Kkt,
@@ -188,148 +234,292 @@ pub fn solve(
             )));
         }
     }
-    let start = Instant::now();
-    // Building the row system reads each neighbour's block once; the distributed solvers
-    // count that traffic, the centralized direct solve does not.
-    let mut setup = Traffic::default();
-    let system = RowSystem::new(kkt, &game.graph, &layout, side, rhs, c, &mut setup);
-    let mut traffic = Traffic::default();
-    if settings.solver != BackwardKind::Direct {
-        traffic.add(&setup);
+    if rhs.len() != game.robots.len() || kkt.robots.len() != game.robots.len() {
+        return Err(GameError::Invalid(
+            "backward rhs and KKT blocks must have one entry per robot".into(),
+        ));
     }
-    let problem = LinearProblem {
-        game,
-        kkt,
-        layout: &layout,
-        side,
-        system: &system,
-        settings,
-    };
-    let out = settings
-        .solver
-        .linear_solver()
-        .solve(&problem, ws, &mut traffic);
-    let residual = system.relative_residual(&out.x);
-    let status = if out.status == Status::Converged && !residual.is_finite() {
-        Status::Diverged
+    let start = Instant::now();
+    let (x, mut report) = if settings.solver.is_distributed() {
+        in_process(game, kkt, side, rhs, c, settings, ws, &layout)
     } else {
-        out.status
-    };
-    let report = BackwardReport {
-        solver: settings.solver.name(),
-        status,
-        rounds: out.rounds,
-        residual,
-        contraction: out.contraction,
-        delta: out.delta,
-        traffic,
-        seconds: start.elapsed().as_secs_f64(),
-    };
-    Ok((out.x, report))
-}
-
-/// What a linear solver is handed: the KKT blocks, the (unpreconditioned) row system of
-/// the side being solved and the settings.
-pub(crate) struct LinearProblem<'a> {
-    game: &'a Game,
-    kkt: &'a Kkt,
-    layout: &'a Layout,
-    side: Side,
-    system: &'a RowSystem,
-    settings: &'a BackwardSettings,
-}
-
-/// How one linear solver's run ended (before the common check of the true residual).
-pub(crate) struct LinearOutcome {
-    /// The solution blocks `X_i`.
-    pub(crate) x: Vec<Vec<f64>>,
-    /// Outcome of the iteration (or factorisation).
-    pub(crate) status: Status,
-    /// Rounds (0 for direct).
-    pub(crate) rounds: usize,
-    /// block-jacobi: estimated contraction factor.
-    pub(crate) contraction: Option<f64>,
-    /// network-flow: the step δ used.
-    pub(crate) delta: Option<f64>,
-}
-
-impl LinearOutcome {
-    /// A solve that stopped before iterating (e.g. a singular block): zero blocks.
-    fn stopped(sys: &RowSystem, status: Status) -> Self {
-        LinearOutcome {
-            x: zeros(sys),
+        let system = RowSystem::new(kkt, &game.graph, &layout, side, rhs, c);
+        let (x, status) = match direct(game, kkt, &layout, side, &system, c, ws) {
+            Ok(x) => (x, Status::Converged),
+            Err(status) => (zeros(&system), status),
+        };
+        let residual = system.relative_residual(&x);
+        let status = if status == Status::Converged && !residual.is_finite() {
+            Status::Diverged
+        } else {
+            status
+        };
+        let report = BackwardReport {
+            solver: settings.solver.name(),
             status,
             rounds: 0,
+            residual,
             contraction: None,
             delta: None,
+            traffic: Traffic::default(),
+            seconds: 0.0,
+        };
+        (x, report)
+    };
+    report.seconds = start.elapsed().as_secs_f64();
+    Ok((x, report))
+}
+
+/// The distributed solvers' agents in this process, one thread per robot; assembles the
+/// team's blocks and report. A run that failed (an agent was interrupted) is `Diverged`
+/// at zero.
+#[allow(clippy::too_many_arguments)]
+fn in_process(
+    game: &Game,
+    kkt: &Kkt,
+    side: Side,
+    rhs: Vec<Vec<f64>>,
+    c: usize,
+    settings: &BackwardSettings,
+    ws: &mut BackwardWorkspace,
+    layout: &Layout,
+) -> (Vec<Vec<f64>>, BackwardReport) {
+    let m = rhs.len();
+    let zero: Vec<Vec<f64>> = rhs.iter().map(|r| vec![0.0; r.len()]).collect();
+    let at_zero = {
+        let scale = rhs.iter().flatten().fold(1.0f64, |a, v| a.max(v.abs()));
+        blocks::inf_norm_or_nan(&rhs.concat()) / scale
+    };
+    if ws.robots.len() < m {
+        ws.robots.resize_with(m, RobotWorkspace::default);
+    }
+    let slots: Vec<Mutex<(Vec<f64>, &mut RobotWorkspace)>> = rhs
+        .into_iter()
+        .zip(ws.robots.iter_mut())
+        .map(Mutex::new)
+        .collect();
+    let run = run_in_process(&game.graph, settings.execution, |i, ep| {
+        let mut slot = slots[i].lock().unwrap_or_else(|e| e.into_inner());
+        let (rhs_i, ws_i) = &mut *slot;
+        let rhs_i = std::mem::take(rhs_i);
+        agent(settings, side, &kkt.robots[i], rhs_i, c, layout, ws_i, ep)
+    });
+    let traffic = run.total_traffic();
+    let mut report = BackwardReport {
+        solver: settings.solver.name(),
+        status: Status::Diverged,
+        rounds: 0,
+        residual: at_zero,
+        contraction: None,
+        delta: None,
+        traffic,
+        seconds: 0.0,
+    };
+    let Ok(results) = run.results.into_iter().collect::<Result<Vec<_>, _>>() else {
+        return (zero, report);
+    };
+    let first = &results[0];
+    debug_assert!(results
+        .iter()
+        .all(|r| (r.status, r.rounds, r.residual.to_bits())
+            == (first.status, first.rounds, first.residual.to_bits())));
+    report.status = first.status;
+    report.rounds = first.rounds;
+    report.residual = first.residual;
+    report.contraction = first.contraction;
+    report.delta = first.delta;
+    (results.into_iter().map(|r| r.x).collect(), report)
+}
+
+/// Robot `ep.robot()`'s part of a distributed backward solve (`block-jacobi`,
+/// `network-flow`, `network-flow-plain`): what one robot's process calls.
+///
+/// - `own`: the robot's own KKT rows `kkt.robots[i]` (`Order::Full`): `a_own`, `a_nbr` in
+///   the order of `ep.neighbours()`. Nothing of any other robot is passed.
+/// - `rhs_i`: its block `R_i` of the right-hand side, `size_i × c` column-major.
+/// - `layout`: every robot's block size and offset (from the scenario).
+/// - `ws`: its workspace (its `A_ii` factorisation, reused across calls).
+///
+/// Every robot of the team must call it with the same `settings`, `side` and `c`. Returns
+/// its block `X_i` and the team's outcome (the same at every robot); `Err` only when the
+/// rounds could not be completed (a lost neighbour, Ctrl-C), or, before any message, with
+/// [`NetError::Transport`] when the settings are not those of a distributed solver
+/// (`direct`, or refused by [`BackwardSettings::validate`]) or `rhs_i` has the wrong size
+/// (then the neighbours are told to stop).
+#[allow(clippy::too_many_arguments)]
+pub fn agent(
+    settings: &BackwardSettings,
+    side: Side,
+    own: &RobotKkt,
+    rhs_i: Vec<f64>,
+    c: usize,
+    layout: &Layout,
+    ws: &mut RobotWorkspace,
+    ep: &mut Endpoint,
+) -> Result<RobotBackward, NetError> {
+    let i = ep.robot();
+    let refuse = |ep: &mut Endpoint, why: String| {
+        let e = NetError::Transport(format!("robot {i}: {why}"));
+        ep.abort(&e);
+        Err(e)
+    };
+    if let Err(e) = settings.validate() {
+        return refuse(ep, e.to_string());
+    }
+    if rhs_i.len() != layout.size(i) * c {
+        return refuse(ep, "backward rhs has the wrong size".into());
+    }
+    if own.a_nbr.len() != ep.neighbours().len() {
+        return refuse(ep, "KKT rows do not match the neighbours".into());
+    }
+    let problem = Problem {
+        settings,
+        side,
+        own,
+        layout,
+        c,
+    };
+    match settings.solver {
+        BackwardKind::BlockJacobi => block_jacobi::agent(&problem, rhs_i, &mut ws.diag, ep),
+        BackwardKind::NetworkFlow => network_flow::agent(&problem, rhs_i, true, &mut ws.diag, ep),
+        BackwardKind::NetworkFlowPlain => {
+            network_flow::agent(&problem, rhs_i, false, &mut ws.diag, ep)
+        }
+        BackwardKind::Direct => refuse(
+            ep,
+            "backward solver `direct` is centralized: it has no per-robot agent".into(),
+        ),
+    }
+}
+
+/// What every agent of one solve is given besides its right-hand side and workspace.
+pub(crate) struct Problem<'a> {
+    settings: &'a BackwardSettings,
+    side: Side,
+    own: &'a RobotKkt,
+    layout: &'a Layout,
+    c: usize,
+}
+
+/// Robot i's rows of the system being solved. For `Aᵀ` its rows need `A_ji` from every
+/// neighbour j: one `Setup` round in which robot i sends `A_ij` to neighbour j (sparse
+/// entries, 16 bytes each).
+pub(crate) fn own_rows(p: &Problem, rhs: Vec<f64>, ep: &mut Endpoint) -> Result<Rows, NetError> {
+    let i = ep.robot();
+    let nbrs = ep.neighbours().to_vec();
+    match p.side {
+        Side::Forward => Ok(Rows::forward(i, p.own, &nbrs, p.layout, rhs, p.c)),
+        Side::Transposed => {
+            let size = p.layout.size(i);
+            let out = p
+                .own
+                .a_nbr
+                .iter()
+                .map(|t| blocks::encode_triplets(t, size))
+                .collect();
+            let got = ep.exchange_each(Kind::Setup, out)?;
+            let mut a_ji: Vec<Triplets> = Vec::with_capacity(nbrs.len());
+            for (&j, data) in nbrs.iter().zip(&got) {
+                match blocks::decode_triplets(data, p.layout.size(j), size) {
+                    Some(t) => a_ji.push(t),
+                    None => return Err(malformed(ep, j)),
+                }
+            }
+            Ok(Rows::transposed(i, p.own, &nbrs, a_ji, p.layout, rhs, p.c))
         }
     }
 }
 
-/// One backward linear solver; [`BackwardKind::linear_solver`] picks it.
-pub(crate) trait LinearSolver {
-    /// Solves the problem's row system, reusing the workspace's factorisations and adding
-    /// its messages to `traffic`.
-    fn solve(
-        &self,
-        p: &LinearProblem,
-        ws: &mut BackwardWorkspace,
-        traffic: &mut Traffic,
-    ) -> LinearOutcome;
+/// A neighbour sent numbers that are not the block it should have sent: stop everyone.
+pub(crate) fn malformed(ep: &mut Endpoint, from: usize) -> NetError {
+    let e = NetError::Transport(format!(
+        "robot {} received a malformed block from robot {from}",
+        ep.robot()
+    ));
+    ep.abort(&e);
+    e
 }
 
-impl BackwardKind {
-    /// The solver this kind names.
-    pub(crate) fn linear_solver(self) -> &'static dyn LinearSolver {
-        match self {
-            BackwardKind::Direct => &Direct,
-            BackwardKind::BlockJacobi => &block_jacobi::BlockJacobi,
-            BackwardKind::NetworkFlow => &network_flow::NetworkFlow {
-                preconditioned: true,
-            },
-            BackwardKind::NetworkFlowPlain => &network_flow::NetworkFlow {
-                preconditioned: false,
-            },
+/// Robot i's copy of the blocks: its own (zero) and its neighbours' (zero until they
+/// send theirs); everyone else's entries stay empty. `len(j)` is robot j's block length.
+pub(crate) fn zero_copy(ep: &Endpoint, len: impl Fn(usize) -> usize) -> Vec<Vec<f64>> {
+    let mut x = vec![Vec::new(); ep.robots()];
+    x[ep.robot()] = vec![0.0; len(ep.robot())];
+    for &j in ep.neighbours() {
+        x[j] = vec![0.0; len(j)];
+    }
+    x
+}
+
+/// One `Iterate` round: robot i sends its block `x[i]` to every neighbour and stores
+/// theirs in its copy.
+pub(crate) fn share(ep: &mut Endpoint, x: &mut [Vec<f64>]) -> Result<(), NetError> {
+    let i = ep.robot();
+    let got = ep.exchange(Kind::Iterate, &x[i])?;
+    for (&j, data) in ep.neighbours().iter().zip(got) {
+        x[j] = data;
+    }
+    Ok(())
+}
+
+/// Element-wise max-consensus on a few numbers at once (`diameter` rounds of `Max`
+/// messages, one per directed edge, each carrying the running maxima); NaN wins.
+pub(crate) fn team_max(ep: &mut Endpoint, values: &[f64]) -> Result<Vec<f64>, NetError> {
+    let mut current = values.to_vec();
+    for _ in 0..ep.diameter() {
+        for v in ep.exchange(Kind::Max, &current)? {
+            for (k, c) in current.iter_mut().enumerate() {
+                let v = v.get(k).copied().unwrap_or(f64::NAN);
+                *c = if v.is_nan() || c.is_nan() {
+                    f64::NAN
+                } else {
+                    c.max(v)
+                };
+            }
         }
     }
+    Ok(current)
 }
 
-/// `direct`: one sparse LU of the whole `A`.
-struct Direct;
+/// The team's relative residual of the original rows, `||B X − R||∞ / max(1, ||R||∞)`,
+/// from robot i's own rows with its current copies of the neighbours' blocks: one
+/// max-consensus of `(own rows' ||·||∞, ||R_i||∞, extra…)`. Returns the residual and the
+/// agreed `extra` values.
+pub(crate) fn team_residual(
+    ep: &mut Endpoint,
+    rows: &Rows,
+    x: &[Vec<f64>],
+    extra: &[f64],
+) -> Result<(f64, Vec<f64>), NetError> {
+    let mut v = vec![blocks::inf_norm_or_nan(&rows.residual(x)), rows.scale()];
+    v.extend_from_slice(extra);
+    let team = team_max(ep, &v)?;
+    Ok((team[0] / team[1], team[2..].to_vec()))
+}
 
-impl LinearSolver for Direct {
-    fn solve(
-        &self,
-        p: &LinearProblem,
-        ws: &mut BackwardWorkspace,
-        _traffic: &mut Traffic,
-    ) -> LinearOutcome {
-        match direct(p.game, p.kkt, p.layout, p.side, p.system, ws) {
-            Ok(x) => LinearOutcome {
-                x,
-                status: Status::Converged,
-                rounds: 0,
-                contraction: None,
-                delta: None,
-            },
-            Err(status) => LinearOutcome::stopped(p.system, status),
-        }
+/// A converged run whose final residual is not finite is reported diverged.
+pub(crate) fn final_status(status: Status, residual: f64) -> Status {
+    if status == Status::Converged && !residual.is_finite() {
+        Status::Diverged
+    } else {
+        status
     }
 }
 
 fn zeros(sys: &RowSystem) -> Vec<Vec<f64>> {
-    sys.rhs.iter().map(|r| vec![0.0; r.len()]).collect()
+    sys.rows.iter().map(|r| vec![0.0; r.rhs.len()]).collect()
 }
 
+/// `direct`: one sparse LU of the whole `A` (centralized).
 fn direct(
     game: &Game,
     kkt: &Kkt,
     layout: &Layout,
     side: Side,
     sys: &RowSystem,
+    c: usize,
     ws: &mut BackwardWorkspace,
 ) -> Result<Vec<Vec<f64>>, Status> {
-    let c = sys.c;
     if ws.global.as_ref().is_none_or(|lu| lu.dim() != layout.total) {
         let (rows, cols) = kkt.pattern(game, layout);
         match SparseLu::new(layout.total, &rows, &cols) {
@@ -346,8 +536,8 @@ fn direct(
     // Stack the right-hand sides: total × c, column-major.
     let n = layout.total;
     let mut stacked = vec![0.0; n * c];
-    for (i, r) in sys.rhs.iter().enumerate() {
-        let (o, s) = (layout.offset[i], layout.size(i));
+    for (i, rows) in sys.rows.iter().enumerate() {
+        let (o, s, r) = (layout.offset[i], layout.size(i), &rows.rhs);
         for col in 0..c {
             stacked[col * n + o..col * n + o + s].copy_from_slice(&r[col * s..(col + 1) * s]);
         }
@@ -359,7 +549,7 @@ fn direct(
     if ok.is_err() {
         return Err(Status::Singular);
     }
-    let x = (0..sys.sizes.len())
+    let x = (0..sys.rows.len())
         .map(|i| {
             let (o, s) = (layout.offset[i], layout.size(i));
             let mut xi = vec![0.0; s * c];

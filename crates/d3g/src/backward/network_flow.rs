@@ -14,229 +14,238 @@
 //! The non-zero eigenvalues of G are those of `RQ = PPᵀ + L̃`, real and at most
 //! `max_i ||Ψ_i||² + λ_max(L) ≤ max_i ||Ψ_i||₁||Ψ_i||∞ + 2 d_max`. We take δ as the inverse of that
 //! bound (both maxima by max-consensus), so that `δλ ≤ 1` for every eigenvalue.
+//!
+//! What robot i sends (`d` its degree, `D` the graph's diameter, `n` the size of the whole
+//! system, `c` right-hand sides):
+//!
+//! - set-up: for `Aᵀ`, one `Setup` round with `A_ij` to each neighbour j (its rows need
+//!   `B_ji = A_ijᵀ`; 16 bytes an entry); for `Ψ`, one `Setup` round with its row block
+//!   `B_iℓ` to each neighbour ℓ (plain `A`: the sparse `A_iℓ`, 16 bytes an entry;
+//!   preconditioned: the dense `B_ii⁻¹ B_iℓ`, 8 bytes an entry; nothing for plain `Aᵀ`,
+//!   where `B_ℓi = A_iℓᵀ` is robot i's own block); then one max-consensus of
+//!   `(singular flag, ||Ψ_i||₁||Ψ_i||∞, d_i)` — the flag only when preconditioning, the step
+//!   bound only without a given δ, no consensus when neither;
+//! - every round: `Z_i` to each neighbour (`Iterate`, `8 n c` bytes); with `eps_y`, a
+//!   max-consensus of `max |ΔY_i|` (the paper's rule, and the divergence test);
+//! - every `check_every` rounds: `Y_i` to each neighbour and one max-consensus of its own
+//!   rows' relative residual and a flag "ΔY_i was not finite since the last check";
+//! - at the end: `Y_i` again unless the last round was a check, and one consensus of
+//!   `(own rows' residual of the original system, ||R_i||∞, not-finite flag)` for the
+//!   report.
+//!
+//! Without `eps_y` no consensus runs between checks, so a non-finite update stops the team
+//! (`Diverged`) at the next check, not in the round it happened.
 
-use super::blocks::{Block, RowSystem};
-use super::{BackwardSettings, BackwardWorkspace, LinearOutcome, LinearProblem, LinearSolver};
+use super::blocks::{decode_triplets, Block, DiagonalFactor, Rows, Side};
+use super::{final_status, malformed, own_rows, share, team_max, team_residual, zero_copy};
+use super::{Problem, RobotBackward};
 use crate::forward::Status;
-use crate::game::Game;
-use crate::graph::Graph;
-use crate::runtime::legacy::{max_consensus, InProcess, Message, Transport, TransportError};
-use crate::runtime::{for_each_agent, Traffic};
+use crate::game::Layout;
+use crate::runtime::{Endpoint, Kind, NetError};
 
-/// The `network-flow` solver; `preconditioned` first scales each robot's rows by `A_ii⁻¹`
-/// (`network-flow`), otherwise runs on the plain rows (`network-flow-plain`).
-pub(super) struct NetworkFlow {
-    pub(super) preconditioned: bool,
-}
-
-impl LinearSolver for NetworkFlow {
-    fn solve(
-        &self,
-        p: &LinearProblem,
-        ws: &mut BackwardWorkspace,
-        traffic: &mut Traffic,
-    ) -> LinearOutcome {
-        let mut sys = p.system.clone();
-        if self.preconditioned
-            && !(ws.diag.factor(p.kkt, p.layout).is_ok()
-                && sys.precondition(&ws.diag, p.side).is_ok())
-        {
-            return LinearOutcome::stopped(p.system, Status::Singular);
-        }
-        let run = iterate(p.game, &sys, p.settings, traffic);
-        LinearOutcome {
-            x: run.y,
-            status: run.status,
-            rounds: run.rounds,
-            contraction: None,
-            delta: Some(run.delta),
-        }
+/// Robot `ep.robot()`'s part of `network-flow` (`preconditioned`: rows scaled by `A_ii⁻¹`
+/// first) or `network-flow-plain`.
+pub(super) fn agent(
+    p: &Problem,
+    rhs: Vec<f64>,
+    preconditioned: bool,
+    factor: &mut DiagonalFactor,
+    ep: &mut Endpoint,
+) -> Result<RobotBackward, NetError> {
+    let (i, s, layout, c) = (ep.robot(), p.settings, p.layout, p.c);
+    let original = own_rows(p, rhs, ep)?;
+    let mut rows = original.clone();
+    let singular = preconditioned
+        && !(factor.factor(&p.own.a_own, rows.size).is_ok()
+            && rows.precondition(factor, p.side).is_ok());
+    let psi = psi_column(p, &rows, preconditioned, singular, ep)?;
+    // The team agrees on a singular block anywhere and on the step bound.
+    let mut mine = Vec::new();
+    if preconditioned {
+        mine.push(if singular { 1.0 } else { 0.0 });
     }
-}
-
-/// How the iteration ended: the blocks `Y_i`, status, rounds and the step δ used.
-struct FlowRun {
-    y: Vec<Vec<f64>>,
-    status: Status,
-    rounds: usize,
-    delta: f64,
-}
-
-/// What every robot's update reads: the system, its column blocks `Ψ_i`, the offsets of the
-/// blocks in the stacked unknowns, the graph and the step.
-struct Flow<'a> {
-    sys: &'a RowSystem,
-    psi: Vec<Vec<(usize, &'a Block)>>,
-    offsets: Vec<usize>,
-    total: usize,
-    graph: &'a Graph,
-    delta: f64,
-}
-
-/// Network-flow rounds until a stopping rule holds or the rounds run out.
-fn iterate(game: &Game, sys: &RowSystem, s: &BackwardSettings, traffic: &mut Traffic) -> FlowRun {
-    let m = sys.sizes.len();
-    let graph = &game.graph;
-    let offsets: Vec<usize> = sys
-        .sizes
-        .iter()
-        .scan(0, |acc, &n| {
-            let o = *acc;
-            *acc += n;
-            Some(o)
-        })
-        .collect();
-    let total: usize = sys.sizes.iter().sum();
-    let psi = psi_columns(sys, graph, traffic);
-    let delta = s
-        .delta
-        .unwrap_or_else(|| default_step(&psi, graph, traffic));
+    if s.delta.is_none() {
+        let bound = step_bound(&psi);
+        mine.push(if bound.is_nan() { 0.0 } else { bound });
+        mine.push(ep.neighbours().len() as f64);
+    }
+    let team = if mine.is_empty() {
+        Vec::new()
+    } else {
+        team_max(ep, &mine)?
+    };
+    let team_singular = preconditioned && team[0] > 0.0;
+    let delta = s.delta.unwrap_or_else(|| {
+        let k = usize::from(preconditioned);
+        1.0 / (team[k] + 2.0 * team[k + 1])
+    });
     let flow = Flow {
-        sys,
+        rows,
         psi,
-        offsets,
-        total,
-        graph,
+        layout,
+        degree: ep.neighbours().len(),
         delta,
     };
-    let mut transport = InProcess::new(graph);
     // The paper initialises Y, Z randomly; zero is a valid (deterministic) choice.
-    let mut agents: Vec<FlowAgent> = (0..m)
-        .map(|i| {
-            let mut z = vec![Vec::new(); m];
-            let mut y = vec![Vec::new(); m];
-            z[i] = vec![0.0; total * sys.c];
-            y[i] = vec![0.0; sys.sizes[i] * sys.c];
-            for &l in graph.neighbours(i) {
-                z[l] = vec![0.0; total * sys.c];
-                y[l] = vec![0.0; sys.sizes[l] * sys.c];
-            }
-            FlowAgent { z, y }
-        })
-        .collect();
+    let mut z = zero_copy(ep, |_| layout.total * c);
+    let mut y = zero_copy(ep, |j| layout.size(j) * c);
     let mut status = Status::MaxIterations;
     let mut rounds = 0;
-    while rounds < s.max_rounds {
-        rounds += 1;
-        if let Some(st) = flow.round(rounds, &mut agents, &mut transport, s) {
-            status = st;
-            break;
+    // Whether the copies of the neighbours' Y are those of this round.
+    let mut y_shared = true;
+    let mut not_finite = false;
+    if team_singular {
+        status = Status::Singular;
+    } else {
+        while rounds < s.max_rounds {
+            rounds += 1;
+            let dy = flow.update(i, &mut y, &mut z);
+            y_shared = false;
+            // Exchange Z_i with the neighbours (each message is the size of the whole system).
+            share(ep, &mut z)?;
+            not_finite |= !dy.is_finite();
+            if let Some(eps) = s.eps_y {
+                // The paper's rule: max_i |Y_i^{τ+1} − Y_i^τ| < ε_Y, by max-consensus.
+                let dy_max = ep.max(dy)?;
+                if !dy_max.is_finite() {
+                    status = Status::Diverged;
+                    break;
+                }
+                if dy_max < eps {
+                    status = Status::Converged;
+                    break;
+                }
+            }
+            if rounds.is_multiple_of(s.check_every) {
+                share(ep, &mut y)?;
+                y_shared = true;
+                if let Some(st) = flow.check(ep, &y, not_finite, s.tol)? {
+                    status = st;
+                    break;
+                }
+            }
         }
     }
-    traffic.add(transport.traffic());
-    let y = agents
-        .into_iter()
-        .enumerate()
-        .map(|(i, mut a)| std::mem::take(&mut a.y[i]))
-        .collect();
-    FlowRun {
-        y,
-        status,
-        rounds,
-        delta,
+    if !y_shared {
+        share(ep, &mut y)?;
     }
+    let flag = if not_finite { 1.0 } else { 0.0 };
+    let (residual, team) = team_residual(ep, &original, &y, &[flag])?;
+    if team[0] > 0.0 {
+        status = Status::Diverged;
+    }
+    Ok(RobotBackward {
+        x: std::mem::take(&mut y[i]),
+        status: final_status(status, residual),
+        rounds,
+        residual,
+        contraction: None,
+        delta: (!team_singular).then_some(delta),
+    })
 }
 
-/// Ψ_i: column block i, entries (row robot ℓ, B_ℓi). Robot i receives B_ℓi from ℓ ∈ N_i.
-fn psi_columns<'a>(
-    sys: &'a RowSystem,
-    graph: &Graph,
-    traffic: &mut Traffic,
-) -> Vec<Vec<(usize, &'a Block)>> {
-    (0..sys.sizes.len())
-        .map(|i| {
-            let mut col = vec![(i, &sys.diag[i])];
-            for &l in graph.neighbours(i) {
-                let b = sys.off[l]
-                    .iter()
-                    .find(|(j, _)| *j == i)
-                    .map(|(_, b)| b)
-                    .expect("undirected graph");
-                traffic.messages += 1;
-                traffic.bytes += b.bytes();
-                col.push((l, b));
-            }
-            col
-        })
-        .collect()
-}
-
-/// The step `δ = 1 / (max_i ||Ψ_i||₁||Ψ_i||∞ + 2 d_max)`: each robot bounds
-/// `||Ψ_i||₂² ≤ ||Ψ_i||₁ ||Ψ_i||∞` locally; the network takes the max.
-fn default_step(psi: &[Vec<(usize, &Block)>], graph: &Graph, traffic: &mut Traffic) -> f64 {
-    let psi_norm = psi
+/// Ψ_i: column block i of `B`, entries (row robot ℓ, `B_ℓi`) — its own `B_ii`, then one
+/// block per neighbour ℓ, which ℓ sends (one `Setup` round; a robot whose preconditioning
+/// failed sends nothing). For plain `Aᵀ`, `B_ℓi = A_iℓᵀ` is robot i's own block and nothing
+/// is sent.
+fn psi_column(
+    p: &Problem,
+    rows: &Rows,
+    preconditioned: bool,
+    singular: bool,
+    ep: &mut Endpoint,
+) -> Result<Vec<(usize, Block)>, NetError> {
+    let i = rows.robot;
+    let size = rows.size;
+    let nbrs = ep.neighbours().to_vec();
+    let mut col = vec![(i, rows.diag.clone())];
+    if !preconditioned && p.side == Side::Transposed {
+        for (&l, t) in nbrs.iter().zip(&p.own.a_nbr) {
+            let b = Block::Sparse {
+                t: t.clone(),
+                transposed: true,
+                nrows: p.layout.size(l),
+                ncols: size,
+            };
+            col.push((l, b));
+        }
+        return Ok(col);
+    }
+    let out = rows
+        .off
         .iter()
-        .map(|col| {
-            let mut col_sums = vec![0.0; col[0].1.ncols()];
-            let mut row_max: f64 = 0.0;
-            for (_, b) in col {
-                let (r, c) = b.abs_sums();
-                row_max = r.iter().fold(row_max, |a, &v| a.max(v));
-                col_sums.iter_mut().zip(&c).for_each(|(a, v)| *a += v);
+        .map(|(_, b)| if singular { Vec::new() } else { b.encode() })
+        .collect();
+    let got = ep.exchange_each(Kind::Setup, out)?;
+    for (&l, data) in nbrs.iter().zip(got) {
+        let nrows = p.layout.size(l);
+        let b = if preconditioned {
+            let data = if data.len() == nrows * size {
+                data
+            } else {
+                // Its preconditioning failed: the team stops `Singular` after the consensus.
+                vec![f64::NAN; nrows * size]
+            };
+            Block::Dense {
+                data,
+                nrows,
+                ncols: size,
             }
-            row_max * col_sums.iter().fold(0.0f64, |a, &v| a.max(v))
-        })
-        .fold(0.0, f64::max);
-    let dmax = (0..psi.len())
-        .map(|i| graph.neighbours(i).len())
-        .max()
-        .unwrap_or(0) as f64;
-    traffic.max_consensus(graph, graph.diameter());
-    1.0 / (psi_norm + 2.0 * dmax)
+        } else {
+            let Some(t) = decode_triplets(&data, nrows, size) else {
+                return Err(malformed(ep, l));
+            };
+            Block::Sparse {
+                t,
+                transposed: false,
+                nrows,
+                ncols: size,
+            }
+        };
+        col.push((l, b));
+    }
+    Ok(col)
+}
+
+/// Robot i's part of the step bound: `||Ψ_i||₂² ≤ ||Ψ_i||₁ ||Ψ_i||∞`; the network takes the
+/// max, and `δ = 1 / (max_i ||Ψ_i||₁||Ψ_i||∞ + 2 d_max)`.
+fn step_bound(psi: &[(usize, Block)]) -> f64 {
+    let mut col_sums = vec![0.0; psi[0].1.ncols()];
+    let mut row_max: f64 = 0.0;
+    for (_, b) in psi {
+        let (r, c) = b.abs_sums();
+        row_max = r.iter().fold(row_max, |a, &v| a.max(v));
+        col_sums.iter_mut().zip(&c).for_each(|(a, v)| *a += v);
+    }
+    row_max * col_sums.iter().fold(0.0f64, |a, &v| a.max(v))
+}
+
+/// What robot i's update reads: its (possibly preconditioned) rows, its column block `Ψ_i`,
+/// the layout (offsets of every block in the stacked unknowns), its degree and the step.
+struct Flow<'a> {
+    rows: Rows,
+    psi: Vec<(usize, Block)>,
+    layout: &'a Layout,
+    degree: usize,
+    delta: f64,
 }
 
 impl Flow<'_> {
-    /// One round: every robot updates, `Z` is shared, then the stopping rules. `Some` ends
-    /// the iteration with that status.
-    fn round(
-        &self,
-        rounds: usize,
-        agents: &mut [FlowAgent],
-        transport: &mut InProcess,
-        s: &BackwardSettings,
-    ) -> Option<Status> {
-        let graph = self.graph;
-        let changes = for_each_agent(agents, s.execution, |i, a| self.update(i, a));
-        // Exchange Z_i with the neighbours (each message is the size of the whole system).
-        if share(transport, graph, agents, "z", |a| &mut a.z).is_err() {
-            return Some(Status::Diverged);
-        }
-        let dy_max = changes.iter().fold(0.0f64, |d, &v| {
-            if v.is_nan() || d.is_nan() {
-                f64::NAN
-            } else {
-                d.max(v)
-            }
-        });
-        if !dy_max.is_finite() {
-            return Some(Status::Diverged);
-        }
-        if let Some(eps) = s.eps_y {
-            // The paper's rule: max_i |Y_i^{τ+1} − Y_i^τ| < ε_Y, by max-consensus.
-            if max_consensus(transport, graph, &changes).unwrap_or(f64::NAN) < eps {
-                return Some(Status::Converged);
-            }
-        }
-        if rounds.is_multiple_of(s.check_every) {
-            return self.check(agents, transport, s);
-        }
-        None
-    }
-
-    /// Robot i's update; returns `max |ΔY_i|` (NaN if not finite).
-    fn update(&self, i: usize, a: &mut FlowAgent) -> f64 {
-        let (sys, total, c) = (self.sys, self.total, self.sys.c);
-        let ni = sys.sizes[i];
+    /// Robot i's update of `y[i]` and `z[i]` with its neighbours' `z` as last received;
+    /// returns `max |ΔY_i|` (NaN if not finite).
+    fn update(&self, i: usize, y: &mut [Vec<f64>], z: &mut [Vec<f64>]) -> f64 {
+        let (rows, layout) = (&self.rows, self.layout);
+        let (total, c, ni) = (layout.total, rows.c, rows.size);
         // v_i = −Σ_ℓ (Z_i − Z_ℓ) + Ψ_i Y_i − R (R at i's rows: Ĉ_i = −R_i)
-        let deg = self.graph.neighbours(i).len() as f64;
-        let mut v: Vec<f64> = a.z[i].iter().map(|zi| -deg * zi).collect();
-        for &l in self.graph.neighbours(i) {
-            v.iter_mut().zip(&a.z[l]).for_each(|(vv, zl)| *vv += zl);
+        let deg = self.degree as f64;
+        let mut v: Vec<f64> = z[i].iter().map(|zi| -deg * zi).collect();
+        for &(l, _) in &self.psi[1..] {
+            v.iter_mut().zip(&z[l]).for_each(|(vv, zl)| *vv += zl);
         }
-        for &(l, b) in &self.psi[i] {
-            let (o, n) = (self.offsets[l], sys.sizes[l]);
+        for (l, b) in &self.psi {
+            let (o, n) = (layout.offset[*l], layout.size(*l));
             let mut part = vec![0.0; n * c];
-            b.mul_add(&a.y[i], c, &mut part, false);
+            b.mul_add(&y[i], c, &mut part, false);
             for col in 0..c {
                 let dst = &mut v[col * total + o..col * total + o + n];
                 dst.iter_mut()
@@ -244,17 +253,17 @@ impl Flow<'_> {
                     .for_each(|(d, p)| *d += p);
             }
         }
-        let oi = self.offsets[i];
+        let oi = layout.offset[i];
         for col in 0..c {
             let dst = &mut v[col * total + oi..col * total + oi + ni];
             dst.iter_mut()
-                .zip(&sys.rhs[i][col * ni..(col + 1) * ni])
+                .zip(&rows.rhs[col * ni..(col + 1) * ni])
                 .for_each(|(d, r)| *d -= r);
         }
         // Y_i ← Y_i − δ Ψ_iᵀ v_i (only the rows of v_i that Ψ_i touches matter).
         let mut grad = vec![0.0; ni * c];
-        for &(l, b) in &self.psi[i] {
-            let (o, n) = (self.offsets[l], sys.sizes[l]);
+        for (l, b) in &self.psi {
+            let (o, n) = (layout.offset[*l], layout.size(*l));
             let mut vl = vec![0.0; n * c];
             for col in 0..c {
                 vl[col * n..(col + 1) * n]
@@ -264,7 +273,7 @@ impl Flow<'_> {
         }
         let delta = self.delta;
         let mut dy: f64 = 0.0;
-        for (yk, g) in a.y[i].iter_mut().zip(&grad) {
+        for (yk, g) in y[i].iter_mut().zip(&grad) {
             let step = delta * g;
             *yk -= step;
             dy = if step.is_finite() {
@@ -273,80 +282,38 @@ impl Flow<'_> {
                 f64::NAN
             };
         }
-        a.z[i]
-            .iter_mut()
+        z[i].iter_mut()
             .zip(&v)
             .for_each(|(zk, vk)| *zk += delta * vk);
         dy
     }
 
-    /// Residual of each robot's own rows with its neighbours' `Y`, then max-consensus.
+    /// The residual check: robot i's own rows with its neighbours' `Y` (just received),
+    /// relative to `max(1, ||R_i||∞)`, and its not-finite flag, by max-consensus. `Some`
+    /// ends the iteration with that status.
     fn check(
         &self,
-        agents: &mut [FlowAgent],
-        transport: &mut InProcess,
-        s: &BackwardSettings,
-    ) -> Option<Status> {
-        let (graph, sys) = (self.graph, self.sys);
-        if share(transport, graph, agents, "y", |a| &mut a.y).is_err() {
-            return Some(Status::Diverged);
-        }
-        let local: Vec<f64> = (0..agents.len())
-            .map(|i| {
-                let scale = sys.rhs[i].iter().fold(1.0f64, |a, v| a.max(v.abs()));
-                sys.row_residual(i, &agents[i].y)
-                    .iter()
-                    .fold(
-                        0.0f64,
-                        |a, v| if v.is_nan() { f64::NAN } else { a.max(v.abs()) },
-                    )
-                    / scale
-            })
-            .collect();
-        let r = max_consensus(transport, graph, &local).unwrap_or(f64::NAN);
-        if r <= s.tol {
-            return Some(Status::Converged);
-        }
-        if r.is_nan() || r >= 1e12 {
-            return Some(Status::Diverged);
-        }
-        None
-    }
-}
-
-/// Robot i's state: its `Y_i` and `Z_i`, and the copies of its neighbours' it last received.
-struct FlowAgent {
-    z: Vec<Vec<f64>>,
-    y: Vec<Vec<f64>>,
-}
-
-/// Every robot sends its own entry of `field` to each neighbour, who stores it.
-fn share(
-    transport: &mut dyn Transport,
-    graph: &Graph,
-    agents: &mut [FlowAgent],
-    tag: &str,
-    field: impl Fn(&mut FlowAgent) -> &mut Vec<Vec<f64>>,
-) -> Result<(), TransportError> {
-    let outboxes: Vec<Vec<Message>> = (0..agents.len())
-        .map(|i| {
-            let own = field(&mut agents[i])[i].clone();
-            graph
-                .neighbours(i)
-                .iter()
-                .map(|&j| Message {
-                    from: i,
-                    to: j,
-                    tag: tag.into(),
-                    data: own.clone(),
-                })
-                .collect()
+        ep: &mut Endpoint,
+        y: &[Vec<f64>],
+        not_finite: bool,
+        tol: f64,
+    ) -> Result<Option<Status>, NetError> {
+        let rows = &self.rows;
+        let local = rows.residual(y).iter().fold(0.0f64, |a, v| {
+            if v.is_nan() {
+                f64::NAN
+            } else {
+                a.max(v.abs())
+            }
+        }) / rows.scale();
+        let team = team_max(ep, &[local, if not_finite { 1.0 } else { 0.0 }])?;
+        let r = team[0];
+        Ok(if team[1] > 0.0 || r.is_nan() || r >= 1e12 {
+            Some(Status::Diverged)
+        } else if r <= tol {
+            Some(Status::Converged)
+        } else {
+            None
         })
-        .collect();
-    for (i, inbox) in transport.exchange(outboxes)?.into_iter().enumerate() {
-        for msg in inbox {
-            field(&mut agents[i])[msg.from] = msg.data;
-        }
     }
-    Ok(())
 }

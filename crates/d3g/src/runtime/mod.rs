@@ -3,7 +3,6 @@
 //! agents on threads ([`run_in_process`]), and the accounting of what crosses each edge.
 
 mod endpoint;
-pub(crate) mod legacy;
 mod message;
 mod team;
 
@@ -86,10 +85,10 @@ pub enum Execution {
     Threads(usize),
 }
 
-/// Per-robot compute clock: while started (on the calling thread), [`for_each_agent`]
-/// times every agent's step and adds it to that agent's total, so that a benchmark can
-/// report what one robot's processor spends (the time inside its own steps, excluding
-/// the transport and whatever the caller does between rounds).
+/// Per-robot compute clock: while started (on the calling thread), [`run_in_process`]
+/// adds every robot's compute time (its time between rounds, excluding the waits for its
+/// neighbours) to that robot's total, so that a benchmark can report what one robot's
+/// processor spends.
 pub mod agent_clock {
     use std::cell::RefCell;
 
@@ -158,84 +157,20 @@ pub mod agent_clock {
     }
 }
 
-/// Runs `f(i, agent)` for every agent, sequentially or on threads. While the
-/// [`agent_clock`] runs on the calling thread, each call is timed and added to agent i's
-/// total.
-pub fn for_each_agent<A: Send, R: Send>(
-    agents: &mut [A],
-    exec: Execution,
-    f: impl Fn(usize, &mut A) -> R + Sync,
-) -> Vec<R> {
-    if agent_clock::running() {
-        let timed = run_agents(agents, exec, |i, a| {
-            let t = std::time::Instant::now();
-            let r = f(i, a);
-            (r, t.elapsed().as_secs_f64())
-        });
-        let (results, times): (Vec<R>, Vec<f64>) = timed.into_iter().unzip();
-        agent_clock::record(&times);
-        results
-    } else {
-        run_agents(agents, exec, f)
-    }
-}
-
-fn run_agents<A: Send, R: Send>(
-    agents: &mut [A],
-    exec: Execution,
-    f: impl Fn(usize, &mut A) -> R + Sync,
-) -> Vec<R> {
-    match exec {
-        Execution::Sequential | Execution::Threads(0) | Execution::Threads(1) => agents
-            .iter_mut()
-            .enumerate()
-            .map(|(i, a)| f(i, a))
-            .collect(),
-        Execution::Threads(n) => {
-            let chunk = agents.len().div_ceil(n).max(1);
-            let f = &f;
-            std::thread::scope(|scope| {
-                let handles: Vec<_> = agents
-                    .chunks_mut(chunk)
-                    .enumerate()
-                    .map(|(c, part)| {
-                        scope.spawn(move || {
-                            part.iter_mut()
-                                .enumerate()
-                                .map(|(k, a)| f(c * chunk + k, a))
-                                .collect::<Vec<R>>()
-                        })
-                    })
-                    .collect();
-                handles
-                    .into_iter()
-                    .flat_map(|h| h.join().expect("agent thread panicked"))
-                    .collect()
-            })
-        }
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
 
     #[test]
-    fn threads_and_sequential_agree() {
-        let mut a: Vec<usize> = (0..7).collect();
-        let seq = for_each_agent(&mut a.clone(), Execution::Sequential, |i, v| i * 10 + *v);
-        let par = for_each_agent(&mut a, Execution::Threads(3), |i, v| i * 10 + *v);
-        assert_eq!(seq, par);
-    }
-
-    #[test]
     fn agent_clock_times_each_agent_only_while_started() {
-        let mut a: Vec<usize> = (0..4).collect();
-        let _ = for_each_agent(&mut a, Execution::Sequential, |i, v| i + *v);
+        use crate::graph::{Graph, GraphKind};
+        let g = Graph::build(&GraphKind::Path, 4, &[]).unwrap();
+        let step = |i: usize, ep: &mut Endpoint| ep.exchange(Kind::States, &[i as f64]);
+        let _ = run_in_process(&g, Execution::Sequential, step);
         assert!(agent_clock::stop().is_none());
         agent_clock::start();
         for _ in 0..3 {
-            let _ = for_each_agent(&mut a, Execution::Threads(2), |i, v| i + *v);
+            let _ = run_in_process(&g, Execution::Threads(2), step);
         }
         let t = agent_clock::stop().unwrap();
         assert_eq!(t.steps, vec![3; 4]);
