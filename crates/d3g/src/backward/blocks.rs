@@ -458,3 +458,58 @@ impl DiagonalFactor {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn triplets() -> Triplets {
+        Triplets {
+            rows: vec![0, 2, 2, 1],
+            cols: vec![4, 0, 0, 3],
+            vals: vec![1.5, -0.0, f64::MIN_POSITIVE, 1e300],
+        }
+    }
+
+    #[test]
+    fn sparse_blocks_travel_bit_exactly_in_their_order() {
+        let t = triplets();
+        let data = encode_triplets(&t, 5);
+        assert_eq!(data.len(), 2 * t.len());
+        let back = decode_triplets(&data, 3, 5).unwrap();
+        assert_eq!((back.rows, back.cols), (t.rows.clone(), t.cols.clone()));
+        let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&back.vals), bits(&t.vals));
+        // A transposed block sends its stored triplets (columns of the stored form).
+        let b = Block::Sparse {
+            t: t.clone(),
+            transposed: true,
+            nrows: 5,
+            ncols: 3,
+        };
+        assert_eq!(b.encode(), data);
+    }
+
+    #[test]
+    fn malformed_sparse_blocks_are_refused() {
+        let data = encode_triplets(&triplets(), 5);
+        assert!(decode_triplets(&data[..3], 3, 5).is_none(), "odd length");
+        assert!(decode_triplets(&data, 2, 5).is_none(), "row out of range");
+        assert!(decode_triplets(&[0.5, 1.0], 3, 5).is_none(), "not an index");
+        assert!(decode_triplets(&[f64::NAN, 1.0], 3, 5).is_none());
+        assert!(decode_triplets(&[], 3, 5).is_some_and(|t| t.is_empty()));
+    }
+
+    #[test]
+    fn abs_sums_sum_duplicates_first() {
+        let b = Block::Sparse {
+            t: triplets(),
+            transposed: false,
+            nrows: 3,
+            ncols: 5,
+        };
+        let (rows, cols) = b.abs_sums();
+        assert_eq!(rows, vec![1.5, 1e300, f64::MIN_POSITIVE]);
+        assert_eq!(cols, vec![f64::MIN_POSITIVE, 0.0, 0.0, 1e300, 1.5]);
+    }
+}

@@ -1,0 +1,308 @@
+//! The distributed backward solvers as per-robot agents: threads against sequential, a
+//! robot's agent against a KKT system in which everyone else's rows are poisoned, the
+//! singular flag reaching every robot, and the traffic counted from the messages.
+
+mod common;
+
+use d3g::backward::{
+    self, BackwardKind, BackwardReport, BackwardSettings, BackwardWorkspace, RobotBackward,
+    RobotWorkspace, Side,
+};
+use d3g::forward::{self, ForwardSettings, Status};
+use d3g::kkt::{Kkt, Order, RobotKkt};
+use d3g::runtime::{run_in_process, Execution, TeamRun};
+use d3g::Game;
+
+const DISTRIBUTED: [BackwardKind; 3] = [
+    BackwardKind::BlockJacobi,
+    BackwardKind::NetworkFlow,
+    BackwardKind::NetworkFlowPlain,
+];
+
+const SIDES: [Side; 2] = [Side::Forward, Side::Transposed];
+
+/// The KKT blocks at the game's equilibrium, and right-hand sides for both sides (`c`
+/// columns for `A`, one for `Aᵀ`).
+struct Case {
+    game: Game,
+    kkt: Kkt,
+    rhs: Vec<Vec<f64>>,
+    g: Vec<Vec<f64>>,
+    c: usize,
+}
+
+impl Case {
+    fn new(game: Game) -> Self {
+        let sol = forward::solve(&game, &ForwardSettings::default().with_tol(1e-12), None).unwrap();
+        assert_eq!(sol.status, Status::Converged);
+        let layout = game.layout();
+        let mut kkt = Kkt::default();
+        kkt.evaluate(&game, &layout, &sol.z, Order::Full);
+        let c = 2;
+        let m = game.robots.len();
+        let rhs = (0..m)
+            .map(|i| {
+                (0..layout.size(i) * c)
+                    .map(|k| ((k * 7 + i) % 5) as f64 - 2.0)
+                    .collect()
+            })
+            .collect();
+        let g = (0..m)
+            .map(|i| {
+                (0..layout.size(i))
+                    .map(|k| ((k * 3 + i) % 4) as f64 - 1.5)
+                    .collect()
+            })
+            .collect();
+        Case {
+            game,
+            kkt,
+            rhs,
+            g,
+            c,
+        }
+    }
+
+    fn rhs(&self, side: Side) -> (Vec<Vec<f64>>, usize) {
+        match side {
+            Side::Forward => (self.rhs.clone(), self.c),
+            Side::Transposed => (self.g.clone(), 1),
+        }
+    }
+
+    fn solve(&self, side: Side, s: &BackwardSettings) -> (Vec<Vec<f64>>, BackwardReport) {
+        let (rhs, c) = self.rhs(side);
+        backward::solve(
+            &self.game,
+            &self.kkt,
+            side,
+            rhs,
+            c,
+            s,
+            &mut BackwardWorkspace::default(),
+        )
+        .unwrap()
+    }
+
+    /// Every robot's agent, robot i given `own(i)` as its KKT rows.
+    fn agents<'a>(
+        &'a self,
+        side: Side,
+        s: &BackwardSettings,
+        own: impl Fn(usize) -> &'a RobotKkt + Sync,
+    ) -> TeamRun<Result<RobotBackward, d3g::runtime::NetError>> {
+        let (rhs, c) = self.rhs(side);
+        let layout = self.game.layout();
+        run_in_process(&self.game.graph, s.execution, |i, ep| {
+            let mut ws = RobotWorkspace::default();
+            backward::agent(s, side, own(i), rhs[i].clone(), c, &layout, &mut ws, ep)
+        })
+    }
+}
+
+/// Settings that run long enough to exercise checks and consensus, short enough for a test.
+fn settings(kind: BackwardKind) -> BackwardSettings {
+    BackwardSettings {
+        max_rounds: if kind == BackwardKind::BlockJacobi {
+            200
+        } else {
+            300
+        },
+        check_every: 7,
+        ..BackwardSettings::for_solver(kind)
+    }
+}
+
+fn bits(x: &[Vec<f64>]) -> Vec<Vec<u64>> {
+    x.iter()
+        .map(|xi| xi.iter().map(|v| v.to_bits()).collect())
+        .collect()
+}
+
+fn same_report(a: &BackwardReport, b: &BackwardReport) -> bool {
+    (a.status, a.rounds, a.residual.to_bits(), &a.traffic)
+        == (b.status, b.rounds, b.residual.to_bits(), &b.traffic)
+        && a.contraction.map(f64::to_bits) == b.contraction.map(f64::to_bits)
+        && a.delta.map(f64::to_bits) == b.delta.map(f64::to_bits)
+}
+
+#[test]
+fn agents_on_three_threads_equal_sequential_bit_for_bit() {
+    // Path of 4 (diameter 3): consensus takes 3 rounds, robots have 1 or 2 neighbours.
+    let case = Case::new(common::lq_game(4, 6));
+    for kind in DISTRIBUTED {
+        for side in SIDES {
+            for eps_y in [None, Some(1e-6)] {
+                if eps_y.is_some() && kind == BackwardKind::BlockJacobi {
+                    continue;
+                }
+                let s = BackwardSettings {
+                    eps_y,
+                    ..settings(kind)
+                };
+                let (xs, rs) = case.solve(side, &s);
+                let par = BackwardSettings {
+                    execution: Execution::Threads(3),
+                    ..s.clone()
+                };
+                let (xp, rp) = case.solve(side, &par);
+                assert!(rs.rounds > 0, "{kind} {side:?}");
+                assert_eq!(bits(&xs), bits(&xp), "{kind} {side:?} {eps_y:?}");
+                assert!(same_report(&rs, &rp), "{kind} {side:?}: {rs:?} vs {rp:?}");
+            }
+        }
+    }
+}
+
+#[test]
+fn a_robots_agent_reads_only_its_own_rows() {
+    let case = Case::new(common::lq_game(3, 5));
+    // Robot i's copy of the KKT system: its own rows, everyone else's values NaN.
+    let poisoned: Vec<Kkt> = (0..case.kkt.robots.len())
+        .map(|i| {
+            let mut kkt = Kkt::default();
+            kkt.robots = case
+                .kkt
+                .robots
+                .iter()
+                .enumerate()
+                .map(|(j, rk)| {
+                    let mut rk = rk.clone();
+                    if j != i {
+                        rk.residual.iter_mut().for_each(|v| *v = f64::NAN);
+                        rk.cost = f64::NAN;
+                        rk.c.iter_mut().for_each(|v| *v = f64::NAN);
+                        rk.a_own.vals.iter_mut().for_each(|v| *v = f64::NAN);
+                        for t in &mut rk.a_nbr {
+                            t.vals.iter_mut().for_each(|v| *v = f64::NAN);
+                        }
+                    }
+                    rk
+                })
+                .collect();
+            kkt
+        })
+        .collect();
+    for kind in DISTRIBUTED {
+        for side in SIDES {
+            let s = settings(kind);
+            let (x, report) = case.solve(side, &s);
+            let run = case.agents(side, &s, |i| &poisoned[i].robots[i]);
+            assert_eq!(run.total_traffic(), report.traffic, "{kind} {side:?}");
+            for (i, r) in run.results.into_iter().enumerate() {
+                let r = r.unwrap();
+                assert_eq!(
+                    r.x.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+                    x[i].iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+                    "{kind} {side:?}: robot {i}"
+                );
+                assert_eq!(
+                    (r.status, r.rounds, r.residual.to_bits()),
+                    (report.status, report.rounds, report.residual.to_bits()),
+                    "{kind} {side:?}: robot {i}"
+                );
+                assert!(r.residual.is_finite());
+            }
+        }
+    }
+}
+
+#[test]
+fn a_singular_block_anywhere_stops_every_robot() {
+    let case = Case::new(common::lq_game(4, 4));
+    // NaN values: robot 2's A_22 cannot be factored (the team stops before iterating);
+    // zeros: it factors but cannot be solved with (block-jacobi stops in round 1).
+    for (value, bj_rounds) in [(f64::NAN, 0), (0.0, 1)] {
+        let mut broken = case.kkt.robots[2].clone();
+        broken.a_own.vals.iter_mut().for_each(|v| *v = value);
+        for kind in [BackwardKind::BlockJacobi, BackwardKind::NetworkFlow] {
+            for side in SIDES {
+                let s = settings(kind);
+                let run = case.agents(side, &s, |i| {
+                    if i == 2 {
+                        &broken
+                    } else {
+                        &case.kkt.robots[i]
+                    }
+                });
+                let rounds = if kind == BackwardKind::BlockJacobi {
+                    bj_rounds
+                } else {
+                    0
+                };
+                for (i, r) in run.results.into_iter().enumerate() {
+                    let r = r.unwrap();
+                    assert_eq!(r.status, Status::Singular, "{kind} {side:?} robot {i}");
+                    assert_eq!(r.rounds, rounds, "{kind} {side:?} robot {i}");
+                    if rounds == 0 {
+                        assert!(r.x.iter().all(|v| *v == 0.0));
+                        assert!(r.delta.is_none() && r.contraction.is_none());
+                    }
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn traffic_is_what_the_agents_sent() {
+    // Path of 4: 6 directed edges, diameter 3 (a consensus is 3 rounds of 6 messages).
+    let case = Case::new(common::lq_game(4, 6));
+    let layout = case.game.layout();
+    let sizes: Vec<u64> = (0..4).map(|i| layout.size(i) as u64).collect();
+    // Entries of the off-diagonal KKT blocks, summed over directed edges.
+    let entries: u64 = case
+        .kkt
+        .robots
+        .iter()
+        .flat_map(|rk| rk.a_nbr.iter().map(|t| t.len() as u64))
+        .sum();
+    let degree = [1u64, 2, 2, 1];
+    for side in SIDES {
+        let s = BackwardSettings::for_solver(BackwardKind::BlockJacobi);
+        let (_, r) = case.solve(side, &s);
+        assert_eq!(r.status, Status::Converged);
+        let t = &r.traffic;
+        let rounds = r.rounds as u64;
+        let (setup, setup_bytes) = match side {
+            Side::Forward => (0, 0),
+            Side::Transposed => (6, 16 * entries),
+        };
+        let c = if side == Side::Forward { 2 } else { 1 };
+        // Every round: X_i to each neighbour; then a consensus per round, one more for
+        // the final residual (the checks ride on the round's consensus when the update
+        // did not vanish).
+        assert_eq!(t.messages - t.consensus_messages, setup + 6 * rounds, "{side:?}");
+        assert_eq!(t.consensus_messages, 18 * (rounds + 1), "{side:?}");
+        let iterate: u64 = (0..4).map(|i| degree[i] * 8 * sizes[i] * c).sum();
+        // Round consensus: (flag, update), and the residual on check rounds; final: 2.
+        let checks = rounds / s.check_every as u64;
+        let consensus_bytes = 18 * 8 * (2 * rounds + checks + 2);
+        assert_eq!(
+            t.bytes,
+            setup_bytes + iterate * rounds + consensus_bytes,
+            "{side:?}"
+        );
+        assert_eq!(t.rounds, u64::from(setup > 0) + rounds * 4 + 3, "{side:?}");
+    }
+    // network-flow: Z_i every round, Y_i at every check and at the end (unless the last
+    // round was a check).
+    for side in SIDES {
+        let s = BackwardSettings {
+            max_rounds: 45,
+            ..settings(BackwardKind::NetworkFlow)
+        };
+        let (_, r) = case.solve(side, &s);
+        assert_eq!(r.status, Status::MaxIterations);
+        let t = &r.traffic;
+        let checks = 45 / 7;
+        let setup = if side == Side::Forward { 1 } else { 2 };
+        assert_eq!(
+            t.messages - t.consensus_messages,
+            6 * (setup + 45 + checks + 1),
+            "{side:?}"
+        );
+        // Setup (flag, bound, degree), every check, the end.
+        assert_eq!(t.consensus_messages, 18 * (1 + checks + 1), "{side:?}");
+    }
+}
