@@ -73,3 +73,78 @@ fn gradient_play_agents_read_only_their_own_parameters() {
         &ForwardSettings::for_solver(SolverKind::GradientPlay),
     );
 }
+
+/// The learner as one agent per robot (own θ_i, own demo rows, own optimizer, stop rules
+/// by consensus) against the centralized learner over the same distributed solvers: the
+/// same parameters and losses, bit for bit, at every iteration.
+fn learner_agents_equal_the_central_learner(
+    mode: d3g::learn::GradientMode,
+    optimizer: d3g::learn::OptimizerKind,
+    backward: d3g::backward::BackwardKind,
+) {
+    use d3g::backward::BackwardSettings;
+    use d3g::demo::{generate, DemoSpec};
+    use d3g::learn::{agent::learn_in_process, LearnSettings, Learner};
+    let truth = common::lq_game(3, 12);
+    let spec = DemoSpec {
+        count: 2,
+        perturbation: 0.2,
+        noise: 0.01,
+        seed: 5,
+    };
+    let demos = generate(&truth, &spec, &ForwardSettings::default()).unwrap();
+    let init: Vec<Vec<f64>> = truth
+        .robots
+        .iter()
+        .map(|r| {
+            r.params
+                .iter()
+                .map(|p| if p.learnable { 1.4 * p.value } else { p.value })
+                .collect()
+        })
+        .collect();
+    let s = LearnSettings {
+        forward: ForwardSettings::for_solver(SolverKind::BestResponse),
+        backward: BackwardSettings::for_solver(backward),
+        mode,
+        optimizer,
+        lr: 0.05,
+        max_iters: 6,
+        ..Default::default()
+    };
+    let mut central = Learner::new(&truth, demos.clone(), s.clone()).unwrap();
+    let want = central.run(&init, &mut |_| true).unwrap();
+    let mut seen = 0;
+    let got = learn_in_process(&truth, &demos, &init, &[], &s, &mut |_| {
+        seen += 1;
+        true
+    })
+    .unwrap();
+    assert_eq!(seen, got.history.len(), "the observer sees every record");
+    assert_eq!(want.stop, got.stop);
+    assert_eq!(want.history.len(), got.history.len());
+    for (a, b) in want.history.iter().zip(&got.history) {
+        assert_eq!(a.total.to_bits(), b.total.to_bits(), "iteration {}", a.iter);
+        assert_eq!(bits(&a.params), bits(&b.params), "iteration {}", a.iter);
+        assert_eq!(a.forward_iterations, b.forward_iterations);
+    }
+    assert_eq!(bits(&want.params), bits(&got.params));
+}
+
+#[test]
+fn learner_agents_equal_the_central_learner_local_gauss_newton() {
+    learner_agents_equal_the_central_learner(
+        d3g::learn::GradientMode::Local,
+        d3g::learn::OptimizerKind::GaussNewton,
+        d3g::backward::BackwardKind::BlockJacobi,
+    );
+}
+
+#[test]
+fn learner_agents_equal_the_central_learner_full_adam() {
+    learner_agents_equal_the_central_learner(
+        d3g::learn::GradientMode::Full,
+        d3g::learn::OptimizerKind::Adam,
+        d3g::backward::BackwardKind::BlockJacobi,
+    );
+}

@@ -218,13 +218,17 @@ fn a_singular_block_anywhere_stops_every_robot() {
         for kind in [BackwardKind::BlockJacobi, BackwardKind::NetworkFlow] {
             for side in SIDES {
                 let s = settings(kind);
-                let run = case.agents(side, &s, |i| {
-                    if i == 2 {
-                        &broken
-                    } else {
-                        &case.kkt.robots[i]
-                    }
-                });
+                let run = case.agents(
+                    side,
+                    &s,
+                    |i| {
+                        if i == 2 {
+                            &broken
+                        } else {
+                            &case.kkt.robots[i]
+                        }
+                    },
+                );
                 let rounds = if kind == BackwardKind::BlockJacobi {
                     bj_rounds
                 } else {
@@ -272,7 +276,11 @@ fn traffic_is_what_the_agents_sent() {
         // Every round: X_i to each neighbour; then a consensus per round, one more for
         // the final residual (the checks ride on the round's consensus when the update
         // did not vanish).
-        assert_eq!(t.messages - t.consensus_messages, setup + 6 * rounds, "{side:?}");
+        assert_eq!(
+            t.messages - t.consensus_messages,
+            setup + 6 * rounds,
+            "{side:?}"
+        );
         assert_eq!(t.consensus_messages, 18 * (rounds + 1), "{side:?}");
         let iterate: u64 = (0..4).map(|i| degree[i] * 8 * sizes[i] * c).sum();
         // Round consensus: (flag, update), and the residual on check rounds; final: 2.

@@ -81,7 +81,7 @@ struct RobotLearner<'a> {
     warm: Vec<Option<Vec<f64>>>,
     scratch: Scratch,
     kkt: RobotKkt,
-    backward: Vec<pending::RobotWorkspace>,
+    backward: Vec<crate::backward::RobotWorkspace>,
 }
 
 /// Runs robot `ep.robot()`'s learning loop (the [driver](super::driver)'s stop rules,
@@ -363,7 +363,7 @@ impl RobotLearner<'_> {
             .collect();
         match self.s.mode {
             GradientMode::Full => {
-                let out = pending::agent(
+                let out = crate::backward::agent(
                     &self.s.backward,
                     Side::Transposed,
                     &self.kkt,
@@ -393,7 +393,7 @@ impl RobotLearner<'_> {
                         .zip(ck)
                         .for_each(|(a, b)| *a = -b);
                 }
-                let out = pending::agent(
+                let out = crate::backward::agent(
                     &self.s.backward,
                     Side::Forward,
                     &self.kkt,
@@ -468,41 +468,6 @@ pub fn check_task(task: &RobotTask<'_>, robot: usize) -> Result<(), GameError> {
         }
     }
     Ok(())
-}
-
-/// Stand-in until the backward solvers run as per-robot agents.
-mod pending {
-    use crate::backward::{BackwardSettings, Side};
-    use crate::forward::Status;
-    use crate::game::Layout;
-    use crate::kkt::RobotKkt;
-    use crate::runtime::{Endpoint, NetError};
-
-    #[derive(Default)]
-    pub struct RobotWorkspace;
-
-    pub struct Out {
-        pub x: Vec<f64>,
-        pub status: Status,
-        pub rounds: usize,
-        pub residual: f64,
-    }
-
-    #[allow(clippy::too_many_arguments)]
-    pub fn agent(
-        _s: &BackwardSettings,
-        _side: Side,
-        _own: &RobotKkt,
-        _rhs: Vec<f64>,
-        _c: usize,
-        _layout: &Layout,
-        _ws: &mut RobotWorkspace,
-        _ep: &mut Endpoint,
-    ) -> Result<Out, NetError> {
-        Err(NetError::Transport(
-            "backward agents are not wired yet".into(),
-        ))
-    }
 }
 
 /// Learns with one [`learn_agent`] per robot in this process (robot 0's on the calling

@@ -132,13 +132,18 @@ pub fn learn(
     let mut learner =
         Learner::new(game, demos.clone(), settings.clone()).map_err(PipelineError::Setup)?;
     let layout = game.layout();
-    for (d, demo) in demos.iter().enumerate() {
-        learner.warm_start(d, demo.warm_start(&layout));
-    }
+    let warm: Vec<_> = demos.iter().map(|d| Some(d.warm_start(&layout))).collect();
     let t0 = Instant::now();
-    let result = learner
-        .run(&sc.init, observer)
-        .map_err(PipelineError::Learning)?;
+    let result = if runs_as_agents(settings) {
+        // Every robot its own learner (the same agents a robot process runs).
+        crate::learn::agent::learn_in_process(game, &demos, &sc.init, &warm, settings, observer)
+    } else {
+        for (d, w) in warm.into_iter().enumerate() {
+            learner.warm_start(d, w.expect("set above"));
+        }
+        learner.run(&sc.init, observer)
+    }
+    .map_err(PipelineError::Learning)?;
     let seconds = t0.elapsed().as_secs_f64();
     if result.history.is_empty() {
         return Err(PipelineError::NoIterations);
@@ -171,6 +176,13 @@ pub fn learn(
         initial,
         record,
     })
+}
+
+/// Whether learning runs as one learner agent per robot: when both the forward and the
+/// backward solver are distributed (else the centralized learner drives them; the two
+/// agree bit for bit, see `tests/agents.rs`).
+pub fn runs_as_agents(settings: &LearnSettings) -> bool {
+    settings.forward.solver.is_distributed() && settings.backward.solver.is_distributed()
 }
 
 /// The learn.json record of a learning run; `seconds` = [learning loop, fit solves].
