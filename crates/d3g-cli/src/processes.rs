@@ -276,6 +276,8 @@ fn failure(team: &Team, stderr: &[Vec<String>], stragglers: &[usize]) -> NetFail
             f.error.clone()
         } else if r.exit.is_some_and(|s| s.success()) {
             "finished".to_string()
+        } else if died.contains(&i) && r.exit.is_some_and(|s| s.code().is_none()) {
+            "died without a report".to_string()
         } else {
             stderr[i]
                 .iter()

@@ -131,6 +131,10 @@ pub struct SolveArgs {
     /// process per robot on this machine, loopback TCP; distributed solvers only).
     #[arg(long, value_enum, default_value_t = TransportArg::InProcess)]
     pub transport: TransportArg,
+    /// Robots' agents computing at once (distributed solvers, in-process; the result does
+    /// not depend on it) [default: the machine's cores].
+    #[arg(long, value_name = "N", value_parser = at_least_one)]
+    pub threads: Option<usize>,
     /// With `--transport zenoh`: seconds a robot waits for a neighbour's message (and for
     /// the start-up handshake) before it declares the neighbour lost.
     #[arg(long, value_name = "SECONDS", value_parser = positive_finite, default_value_t = 5.0)]
@@ -146,7 +150,10 @@ pub fn run(args: &SolveArgs) -> Result<bool> {
     let loaded = load(&args.scenario)?;
     let (sc, origin) = (&loaded.scenario, loaded.origin.as_str());
     let game = &sc.game;
-    let settings = args.solver.settings();
+    let settings = args
+        .solver
+        .settings()
+        .with_execution(d3g::pipeline::execution(args.threads));
     let sol = match args.transport {
         TransportArg::InProcess => {
             solve(game, &settings, None).map_err(|e| anyhow!("{origin}: {e}"))?

@@ -199,7 +199,10 @@ fn a_robot_killed_mid_run_stops_everyone_with_its_name_and_no_files() {
         .find(|l| l.starts_with("error: "))
         .unwrap_or_else(|| panic!("{all}"));
     assert!(head.contains("robot 2 was lost in round "), "{all}");
-    assert!(all.contains("robot 2 (killed by signal 9)"), "{all}");
+    assert!(
+        all.contains("robot 2 (killed by signal 9): died without a report"),
+        "{all}"
+    );
     for i in [0, 1, 3] {
         let line = stderr
             .iter()
