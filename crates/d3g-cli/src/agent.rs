@@ -6,6 +6,7 @@
 //! result files and leaves `failure.json` saying which robot was lost in which round.
 
 use crate::io::{write_csv, write_json};
+use crate::learn_cmd::{BackwardArg, GradArg, OptimizerArg};
 use crate::load::load;
 use crate::outdir::OutputDir;
 use crate::output::{trajectory_table, Trajectory};
@@ -53,6 +54,92 @@ pub struct AgentArgs {
     /// Output directory (this robot's files only).
     #[arg(short = 'o', long = "out", value_name = "DIR")]
     pub out: PathBuf,
+    /// Learn instead of solving: this robot's part of the learning loop, from its own rows
+    /// of the demonstrations in FILE (.csv, .json, .npy, .npz; the other robots' rows are
+    /// not used), starting from the scenario's `init` values.
+    #[arg(long, value_name = "FILE")]
+    pub demos: Option<PathBuf>,
+    /// Learning options (with --demos; every robot must get the same).
+    #[command(flatten)]
+    pub learning: AgentLearnOpts,
+}
+
+/// `d3g agent --demos`'s learning options (those of `d3g learn`; the forward solver is
+/// `--solver`, the backward one must be distributed).
+#[derive(Debug, Clone, Args)]
+pub struct AgentLearnOpts {
+    /// Gradient each robot descends [default: the scenario's learning.grad, else full].
+    #[arg(long, value_enum)]
+    pub grad: Option<GradArg>,
+    /// Update rule [default: learning.optimizer, else adam].
+    #[arg(long, value_enum)]
+    pub optimizer: Option<OptimizerArg>,
+    /// Learning rate η [default: the scenario's learning.lr].
+    #[arg(long, value_name = "ETA", value_parser = positive_finite)]
+    pub lr: Option<f64>,
+    /// Learning iterations [default: learning.iters].
+    #[arg(long, value_name = "K")]
+    pub iters: Option<usize>,
+    /// Backward (diff-KKT) solver: block-jacobi, network-flow or network-flow-plain.
+    #[arg(long, value_enum, default_value_t = BackwardArg::BlockJacobi)]
+    pub backward: BackwardArg,
+    /// Stop when the total loss is at most this.
+    #[arg(long, value_name = "X", default_value_t = 0.0)]
+    pub loss_tol: f64,
+    /// Stop when no parameter moves by more than this (relative to max(1, |θ|)).
+    #[arg(long, value_name = "X", default_value_t = 0.0)]
+    pub param_tol: f64,
+}
+
+/// One parameter of the robot as `agent.json` (learn mode) records it.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct LearnedParam {
+    /// Name, e.g. `goal.weight`.
+    pub name: String,
+    /// Whether learning could change it.
+    pub learnable: bool,
+    /// Initial value.
+    pub init: f64,
+    /// Learned value.
+    pub learned: f64,
+    /// The learned value bit for bit (`f64::to_bits`, hex).
+    pub learned_bits: String,
+}
+
+/// What `agent.json` holds in learn mode.
+#[derive(Debug, Clone, Serialize)]
+pub struct LearnAgentRecord<'a> {
+    /// Scenario name.
+    pub scenario: String,
+    /// This robot.
+    pub robot: usize,
+    /// Its neighbours.
+    pub neighbours: Vec<usize>,
+    /// `learn`.
+    pub mode: &'static str,
+    /// Forward and backward solvers.
+    pub solvers: [String; 2],
+    /// Its parameters: initial and learned.
+    pub parameters: Vec<LearnedParam>,
+    /// Why learning stopped.
+    pub stop: d3g::learn::StopReason,
+    /// Learning iterations run.
+    pub iterations: usize,
+    /// The team's record per iteration as this robot received it (every robot's loss and
+    /// parameters, from the gathers).
+    pub history: &'a [d3g::learn::IterationRecord],
+    /// What this robot sent.
+    pub traffic: Sent,
+    /// What its endpoint dropped.
+    pub dropped: DroppedRecord,
+    /// Seconds from the end of the handshake to the end of learning.
+    pub seconds: f64,
+    /// Of which computing.
+    pub compute_seconds: f64,
+    /// Of which waiting for messages.
+    pub waiting_seconds: f64,
+    /// Seconds the handshake took.
+    pub handshake_seconds: f64,
 }
 
 fn parse_peer(s: &str) -> Result<(usize, String), String> {
@@ -71,8 +158,7 @@ fn parse_peer(s: &str) -> Result<(usize, String), String> {
 
 fn parse_run_id(s: &str) -> Result<String, String> {
     if !s.is_empty()
-        && s
-            .chars()
+        && s.chars()
             .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
     {
         Ok(s.to_string())
@@ -299,6 +385,10 @@ pub fn run(args: &AgentArgs) -> Result<()> {
     }
     let settings = args.solver.settings();
     check_distributed(&settings)?;
+    let learning = match &args.demos {
+        Some(path) => Some(learn_setup(args, path, i)?),
+        None => None,
+    };
     let place = place(game, i);
     let mut given: Vec<usize> = args.peers.iter().map(|p| p.0).collect();
     given.sort_unstable();
@@ -342,6 +432,9 @@ pub fn run(args: &AgentArgs) -> Result<()> {
         settings.solver
     );
     let mut ep = Endpoint::new(place.clone(), Box::new(link), timeout, None);
+    if let Some(l) = learning {
+        return learn_run(l, &sc, game, place, ep, closer, out, handshake, timeout);
+    }
     let t1 = Instant::now();
     let result: Result<RobotSolution, NetError> = settings
         .active()
@@ -415,7 +508,10 @@ pub fn run(args: &AgentArgs) -> Result<()> {
 }
 
 fn list(v: &[usize]) -> String {
-    v.iter().map(|j| j.to_string()).collect::<Vec<_>>().join(", ")
+    v.iter()
+        .map(|j| j.to_string())
+        .collect::<Vec<_>>()
+        .join(", ")
 }
 
 /// Replaces the output folder by a lone `failure.json` and returns the error.
@@ -437,4 +533,152 @@ fn fail(out: OutputDir, robot: usize, e: &NetError, rounds: u64) -> Result<()> {
     write_json(&out.path().join("failure.json"), &report)?;
     out.commit()?;
     Err(NetFailure(format!("robot {robot}: {e}")).into())
+}
+
+/// What a learning robot needs, read and checked before any networking.
+pub struct LearnSetup {
+    settings: d3g::learn::LearnSettings,
+    demos: Vec<Trajectory>,
+    warm: Vec<Option<Vec<f64>>>,
+    init: Vec<f64>,
+}
+
+fn learn_setup(args: &AgentArgs, path: &std::path::Path, i: usize) -> Result<LearnSetup> {
+    if args.scenario.starts_with("bench-grid:") {
+        bail!(
+            "--demos needs a scenario with learning settings, not `{}`",
+            args.scenario
+        );
+    }
+    let loaded = load(&args.scenario)?;
+    let sc = &loaded.scenario;
+    d3g::pipeline::preflight(sc).map_err(|e| anyhow!("{}: {e}", loaded.origin))?;
+    let l = &args.learning;
+    let options = d3g::pipeline::LearnOptions {
+        grad: l.grad.map(Into::into),
+        optimizer: l.optimizer.map(Into::into),
+        lr: l.lr,
+        iters: l.iters,
+        backward: l.backward.into(),
+        solver: Some(args.solver.solver.into()),
+        loss_tol: l.loss_tol,
+        param_tol: l.param_tol,
+        threads: Some(1),
+    };
+    // The forward settings of `d3g learn` with this solver (`--max-iters`, `--tol` and
+    // `--sweep` are for solving only).
+    let settings = options.settings(sc);
+    if !d3g::pipeline::learning::runs_as_agents(&settings) {
+        bail!(
+            "--backward {}: a robot process needs a distributed backward solver \
+             (block-jacobi, network-flow, network-flow-plain)",
+            settings.backward.solver
+        );
+    }
+    let game = &sc.game;
+    let all = crate::demo_io::read(path, game)?;
+    let layout = game.layout();
+    // Only this robot's rows (and its own warm start) are kept.
+    let warm = all
+        .iter()
+        .map(|d| d.warm_start(&layout).into_iter().nth(i))
+        .collect();
+    let demos: Vec<Trajectory> = all.into_iter().map(|d| d.robots[i].clone()).collect();
+    let init = sc.init[i].clone();
+    Ok(LearnSetup {
+        settings,
+        demos,
+        warm,
+        init,
+    })
+}
+
+#[allow(clippy::too_many_arguments)]
+fn learn_run(
+    l: LearnSetup,
+    sc: &AgentScenario,
+    game: &Game,
+    place: Place,
+    mut ep: Endpoint,
+    closer: d3g_zenoh::Closer,
+    out: OutputDir,
+    handshake: f64,
+    timeout: Duration,
+) -> Result<()> {
+    let i = place.robot;
+    let task = d3g::learn::agent::RobotTask {
+        game,
+        demos: l.demos,
+        init: l.init.clone(),
+        warm: l.warm,
+    };
+    d3g::learn::agent::check_task(&task, i).map_err(|e| anyhow!("{}: {e}", sc.origin))?;
+    let t1 = Instant::now();
+    let result = d3g::learn::agent::learn_agent(task, &l.settings, &mut ep, &mut |_| true);
+    let seconds = t1.elapsed().as_secs_f64();
+    let (compute, waiting) = ep.times();
+    let traffic = ep.traffic().clone();
+    let dropped = ep.dropped().clone();
+    let rounds = ep.round();
+    drop(ep);
+    let learned = match result {
+        Ok(r) => r,
+        Err(e) => {
+            let lost = e.lost().map(|l| l.0);
+            let _ = closer.close(Instant::now() + timeout.min(Duration::from_secs(1)), lost);
+            return fail(out, i, &e, rounds);
+        }
+    };
+    let missing = closer.close(Instant::now() + timeout, None);
+    let parameters = game.robots[i]
+        .params
+        .iter()
+        .enumerate()
+        .map(|(k, p)| LearnedParam {
+            name: p.name.clone(),
+            learnable: p.learnable,
+            init: l.init.get(k).copied().unwrap_or(p.value),
+            learned: learned.params[k],
+            learned_bits: bits(&learned.params[k..k + 1]),
+        })
+        .collect();
+    let record = LearnAgentRecord {
+        scenario: sc.name.clone(),
+        robot: i,
+        neighbours: place.neighbours.clone(),
+        mode: "learn",
+        solvers: [
+            l.settings.forward.solver.name().to_string(),
+            l.settings.backward.solver.to_string(),
+        ],
+        parameters,
+        stop: learned.result.stop,
+        iterations: learned.result.history.len().saturating_sub(1),
+        history: &learned.result.history,
+        traffic: Sent::from(&traffic),
+        dropped: DroppedRecord::from(&dropped),
+        seconds,
+        compute_seconds: compute,
+        waiting_seconds: waiting,
+        handshake_seconds: handshake,
+    };
+    write_json(&out.path().join("agent.json"), &record)?;
+    let target = out.target().to_path_buf();
+    out.commit()?;
+    println!(
+        "robot {i}: learned in {} iterations ({:?}), {} messages sent, {:.3} s ({:.0} % \
+         waiting){}; wrote agent.json in {}",
+        record.iterations,
+        learned.result.stop,
+        record.traffic.messages,
+        seconds,
+        100.0 * waiting / (compute + waiting).max(1e-12),
+        if missing.is_empty() {
+            String::new()
+        } else {
+            format!("; no bye from {missing:?}")
+        },
+        target.display()
+    );
+    Ok(())
 }

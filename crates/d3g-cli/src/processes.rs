@@ -140,7 +140,11 @@ pub fn run_team(l: &Launch) -> Result<TeamOutput> {
             .spawn()
             .with_context(|| format!("cannot start robot {i}'s process"))?;
         if l.echo {
-            eprintln!("[robot {i}] pid {} listening on {}", child.id(), endpoint(i));
+            eprintln!(
+                "[robot {i}] pid {} listening on {}",
+                child.id(),
+                endpoint(i)
+            );
         }
         let stderr = child.stderr.take().expect("piped");
         let echo = l.echo;
@@ -165,7 +169,11 @@ pub fn run_team(l: &Launch) -> Result<TeamOutput> {
     let mut failed_at: Option<Instant> = None;
     loop {
         for r in team.0.iter_mut().filter(|r| r.exit.is_none()) {
-            if let Some(s) = r.child.try_wait().context("cannot poll a robot's process")? {
+            if let Some(s) = r
+                .child
+                .try_wait()
+                .context("cannot poll a robot's process")?
+            {
                 r.exit = Some(s);
                 if !s.success() && failed_at.is_none() {
                     failed_at = Some(Instant::now());
@@ -190,7 +198,12 @@ pub fn run_team(l: &Launch) -> Result<TeamOutput> {
     let stderr: Vec<Vec<String>> = team
         .0
         .iter_mut()
-        .map(|r| r.echo.take().and_then(|h| h.join().ok()).unwrap_or_default())
+        .map(|r| {
+            r.echo
+                .take()
+                .and_then(|h| h.join().ok())
+                .unwrap_or_default()
+        })
         .collect();
     if team.0.iter().all(|r| r.exit.is_some_and(|s| s.success())) {
         let records = team

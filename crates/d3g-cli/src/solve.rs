@@ -160,9 +160,10 @@ pub fn run(args: &SolveArgs) -> Result<bool> {
         }
         TransportArg::Zenoh => {
             // Refuse what cannot run before starting any process.
-            let out = args.out.clone().unwrap_or_else(|| {
-                PathBuf::from("out").join(crate::outdir::safe_name(&sc.name))
-            });
+            let out = args
+                .out
+                .clone()
+                .unwrap_or_else(|| PathBuf::from("out").join(crate::outdir::safe_name(&sc.name)));
             crate::outdir::check_dir_path(&out)?;
             crate::processes::solve(
                 &args.scenario,

@@ -29,7 +29,10 @@ fn same_results(a: &Path, b: &Path) {
     let ta = std::fs::read_to_string(a.join("trajectory.csv")).unwrap();
     let tb = std::fs::read_to_string(b.join("trajectory.csv")).unwrap();
     assert!(ta == tb, "trajectories differ");
-    let (mut ja, mut jb) = (json(&a.join("solution.json")), json(&b.join("solution.json")));
+    let (mut ja, mut jb) = (
+        json(&a.join("solution.json")),
+        json(&b.join("solution.json")),
+    );
     for j in [&mut ja, &mut jb] {
         j.as_object_mut().unwrap().remove("seconds");
     }
@@ -83,7 +86,10 @@ fn a_message_delayed_by_seconds_does_not_change_the_result() {
         0,
         &[("D3G_TEST_DELAY_MS", "2000@3"), ("D3G_TEST_ROBOT", "1")],
     );
-    assert!(t.elapsed() >= Duration::from_secs(2), "the delay was not applied");
+    assert!(
+        t.elapsed() >= Duration::from_secs(2),
+        "the delay was not applied"
+    );
 }
 
 #[test]
@@ -92,7 +98,10 @@ fn duplicated_and_stale_messages_are_ignored_and_counted() {
         "proc-dup",
         &["--solver", "best-response", "--sweep", "colored"],
         0,
-        &[("D3G_TEST_FAULTS", "duplicate,stale"), ("D3G_TEST_ROBOT", "1")],
+        &[
+            ("D3G_TEST_FAULTS", "duplicate,stale"),
+            ("D3G_TEST_ROBOT", "1"),
+        ],
     );
     // Robot 1's neighbours (0 and 2 on the path) dropped its extra copies.
     for i in [0, 2] {
@@ -206,7 +215,10 @@ fn a_robot_killed_mid_run_stops_everyone_with_its_name_and_no_files() {
     for i in [0, 1, 3] {
         let line = stderr
             .iter()
-            .find(|l| l.trim_start().starts_with(&format!("robot {i} (exit code 3)")))
+            .find(|l| {
+                l.trim_start()
+                    .starts_with(&format!("robot {i} (exit code 3)"))
+            })
             .unwrap_or_else(|| panic!("robot {i}: {all}"));
         assert!(
             line.contains("robot 2 was lost in round"),
@@ -290,6 +302,143 @@ fn newton_cannot_run_as_processes() {
     let dir = scratch("proc-newton");
     let out = solve(&dir, "x", &["--transport", "zenoh"], &[]);
     assert_eq!(out.status.code(), Some(1));
-    assert!(text(&out.stderr).contains("centralised"), "{}", text(&out.stderr));
+    assert!(
+        text(&out.stderr).contains("centralised"),
+        "{}",
+        text(&out.stderr)
+    );
     assert!(!dir.join("x").exists());
+}
+
+/// Polls `children` until all have exited (at most `limit`), killing them all on timeout.
+fn wait_all(
+    children: &mut [std::process::Child],
+    limit: Duration,
+) -> Vec<std::process::ExitStatus> {
+    let deadline = Instant::now() + limit;
+    let mut done: Vec<Option<std::process::ExitStatus>> = vec![None; children.len()];
+    while done.iter().any(Option::is_none) {
+        for (c, d) in children.iter_mut().zip(done.iter_mut()) {
+            if d.is_none() {
+                *d = c.try_wait().unwrap();
+            }
+        }
+        if Instant::now() > deadline {
+            for c in children.iter_mut() {
+                let _ = c.kill();
+            }
+            panic!("robot processes did not finish within {limit:?}");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    done.into_iter().map(Option::unwrap).collect()
+}
+
+#[test]
+fn robots_learning_as_processes_learn_what_the_in_process_team_learns() {
+    let dir = scratch("proc-learn");
+    common::run_ok(
+        &[
+            "demo",
+            "lq-formation",
+            "--count",
+            "2",
+            "--noise",
+            "0.01",
+            "-o",
+            "demos.csv",
+        ],
+        &dir,
+    );
+    let learn = [
+        "--solver",
+        "best-response",
+        "--backward",
+        "block-jacobi",
+        "--iters",
+        "3",
+    ];
+    let mut args = vec![
+        "learn",
+        "lq-formation",
+        "--demos",
+        "demos.csv",
+        "-o",
+        "inproc",
+        "-q",
+    ];
+    args.extend_from_slice(&learn);
+    let out = d3g(&args, &dir);
+    assert!(
+        matches!(out.status.code(), Some(0 | 2)),
+        "{}",
+        text(&out.stderr)
+    );
+    let report = json(&dir.join("inproc/learn.json"));
+    // Four robots on the path 0 - 1 - 2 - 3, each its own process.
+    let ports: Vec<u16> = {
+        let l: Vec<_> = (0..4)
+            .map(|_| std::net::TcpListener::bind("127.0.0.1:0").unwrap())
+            .collect();
+        l.iter().map(|l| l.local_addr().unwrap().port()).collect()
+    };
+    let ep = |i: usize| format!("tcp/127.0.0.1:{}", ports[i]);
+    let mut children: Vec<_> = (0..4usize)
+        .map(|i| {
+            let mut c = Command::new(env!("CARGO_BIN_EXE_d3g"));
+            c.args([
+                "agent",
+                "lq-formation",
+                "--robot",
+                &i.to_string(),
+                "--listen",
+                &ep(i),
+            ]);
+            for j in [i.wrapping_sub(1), i + 1] {
+                if j < 4 {
+                    c.args(["--peer", &format!("{j}={}", ep(j))]);
+                }
+            }
+            c.args([
+                "--demos",
+                "demos.csv",
+                "--timeout",
+                "10",
+                "--run-id",
+                "learn",
+            ])
+            .args(["-o", &format!("robot{i}")])
+            .args(learn)
+            .current_dir(&dir)
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap()
+        })
+        .collect();
+    let status = wait_all(&mut children, Duration::from_secs(120));
+    assert!(status.iter().all(|s| s.success()), "{status:?}");
+    let mut compared = 0;
+    for p in report["parameters"].as_array().unwrap() {
+        let robot = p["robot"].as_u64().unwrap() as usize;
+        let rec = json(&dir.join(format!("robot{robot}/agent.json")));
+        let mine = rec["parameters"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|q| q["name"] == p["name"])
+            .unwrap_or_else(|| panic!("robot {robot}: no {}", p["name"]));
+        let (a, b) = (
+            mine["learned"].as_f64().unwrap(),
+            p["learned"].as_f64().unwrap(),
+        );
+        assert!(
+            (a - b).abs() <= 1e-12 * b.abs().max(1.0),
+            "robot {robot} {}: {a} vs {b}",
+            p["name"]
+        );
+        assert_eq!(rec["iterations"], report["iterations"]);
+        compared += 1;
+    }
+    assert!(compared >= 4, "{report}");
 }

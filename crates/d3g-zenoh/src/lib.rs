@@ -132,8 +132,12 @@ enum Incoming {
         heard: bool,
         reply: bool,
     },
-    Bye { from: usize },
-    Gone { robot: usize },
+    Bye {
+        from: usize,
+    },
+    Gone {
+        robot: usize,
+    },
 }
 
 /// What the link and its [`Closer`] share.
@@ -252,7 +256,10 @@ impl ZenohLink {
         let config = zenoh_config(cfg)?;
         let session = zenoh::open(config).wait().map_err(|e| {
             transport(
-                &format!("robot {} cannot open its session on {}", cfg.robot, cfg.listen),
+                &format!(
+                    "robot {} cannot open its session on {}",
+                    cfg.robot, cfg.listen
+                ),
                 e,
             )
         })?;

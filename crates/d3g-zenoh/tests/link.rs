@@ -35,8 +35,11 @@ fn path_place(i: usize) -> Place {
     }
 }
 
+/// What [`program`] returns: the last states round, the max-consensus, the gather.
+type Outcome = (Vec<Vec<f64>>, f64, Vec<Vec<f64>>);
+
 /// A few rounds of every kind the solvers use.
-fn program(ep: &mut Endpoint) -> Result<(Vec<Vec<f64>>, f64, Vec<Vec<f64>>), NetError> {
+fn program(ep: &mut Endpoint) -> Result<Outcome, NetError> {
     let i = ep.robot() as f64;
     let mut got = Vec::new();
     for r in 0..5 {
@@ -59,7 +62,11 @@ fn rounds_over_zenoh_ignore_duplicates_and_stale_copies() {
                     let cfg = LinkConfig {
                         robot: i,
                         listen: ep(ports[i]),
-                        peers: place.neighbours.iter().map(|&j| (j, ep(ports[j]))).collect(),
+                        peers: place
+                            .neighbours
+                            .iter()
+                            .map(|&j| (j, ep(ports[j])))
+                            .collect(),
                         run_id: "faults".into(),
                         timeout: Duration::from_secs(10),
                         hooks: TestHooks {
@@ -88,15 +95,25 @@ fn rounds_over_zenoh_ignore_duplicates_and_stale_copies() {
             .collect();
         assert_eq!(got, &want, "robot {i}");
         assert_eq!(*max, 20.5, "robot {i}");
-        assert_eq!(all, &vec![vec![0.0, -0.0], vec![1.0, -1.0], vec![2.0, -2.0]]);
+        assert_eq!(
+            all,
+            &vec![vec![0.0, -0.0], vec![1.0, -1.0], vec![2.0, -2.0]]
+        );
         assert!(missing.is_empty(), "robot {i}: no bye from {missing:?}");
         if i == 1 {
-            assert_eq!(dropped.duplicate + dropped.stale, 0, "robot 1 sent the faults");
+            assert_eq!(
+                dropped.duplicate + dropped.stale,
+                0,
+                "robot 1 sent the faults"
+            );
         } else {
             // Robot 1 sent every message twice and each again one round late.
             // 9 rounds: 9 second copies and 8 late re-sends, each a duplicate or (once its
             // round is over) stale; the last round's two may come after the endpoint is done.
-            assert!(dropped.duplicate + dropped.stale >= 9 + 8 - 2, "{dropped:?}");
+            assert!(
+                dropped.duplicate + dropped.stale >= 9 + 8 - 2,
+                "{dropped:?}"
+            );
         }
         assert_eq!(dropped.refused, 0);
     }
@@ -162,7 +179,10 @@ fn a_message_from_a_non_neighbour_is_refused_and_counted() {
         let publisher = session.declare_publisher("d3g/refuse/0/2").wait().unwrap();
         let deadline = Instant::now() + Duration::from_secs(10);
         while !publisher.matching_status().wait().unwrap().matching() {
-            assert!(Instant::now() < deadline, "robot 0's subscriber never showed");
+            assert!(
+                Instant::now() < deadline,
+                "robot 0's subscriber never showed"
+            );
             std::thread::sleep(Duration::from_millis(10));
         }
         let forged = Message {
@@ -194,7 +214,9 @@ fn an_unreachable_neighbour_is_named_within_the_timeout() {
         hooks: TestHooks::default(),
     };
     let t = Instant::now();
-    let err = ZenohLink::open(&cfg).err().expect("nobody listens on robot 1's port");
+    let err = ZenohLink::open(&cfg)
+        .err()
+        .expect("nobody listens on robot 1's port");
     assert!(t.elapsed() < Duration::from_secs(5), "{:?}", t.elapsed());
     match err {
         NetError::Unreachable {
@@ -209,7 +231,10 @@ fn an_unreachable_neighbour_is_named_within_the_timeout() {
 }
 
 fn err_text(cfg: &LinkConfig) -> String {
-    ZenohLink::open(cfg).err().map(|e| e.to_string()).unwrap_or_default()
+    ZenohLink::open(cfg)
+        .err()
+        .map(|e| e.to_string())
+        .unwrap_or_default()
 }
 
 /// A link that delivers a fixed script of messages and swallows what is sent.

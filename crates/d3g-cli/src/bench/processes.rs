@@ -161,7 +161,10 @@ fn row_of(
 /// Runs `d3g bench processes`.
 pub fn processes(args: &ProcessesArgs) -> Result<()> {
     if !args.solver.is_distributed() {
-        bail!("--solver {}: only distributed solvers run as processes", args.solver);
+        bail!(
+            "--solver {}: only distributed solvers run as processes",
+            args.solver
+        );
     }
     if args.delays_ms.iter().any(|d| !(d.is_finite() && *d >= 0.0)) {
         bail!("--delays-ms: delays must be finite and at least 0");
