@@ -266,9 +266,10 @@ pub(super) fn agent(
     a.update_residual();
     let mut status = Status::MaxIterations;
     let mut rounds = 0;
+    // The network agrees on the largest own-row residual by max-consensus (after a round,
+    // on the same consensus as the round's failure flags).
+    let mut worst = ep.max(a.residual)?;
     loop {
-        // The network agrees on the largest own-row residual by max-consensus.
-        let worst = ep.max(a.residual)?;
         if !worst.is_finite() || worst > s.divergence {
             status = Status::Diverged;
             break;
@@ -281,9 +282,12 @@ pub(super) fn agent(
             break;
         }
         rounds += 1;
-        if let Err(st) = a.round(ep, my_phase, phases) {
-            status = st;
-            break;
+        match a.round(ep, my_phase, phases) {
+            Ok(w) => worst = w,
+            Err(st) => {
+                status = st;
+                break;
+            }
         }
     }
     Ok(RobotSolution {
@@ -301,8 +305,9 @@ impl Agent<'_> {
     }
 
     /// One round: phase by phase, the phase's robots respond and everyone shares states.
-    /// `Err` stops with that status.
-    fn round(&mut self, ep: &mut Endpoint, my_phase: usize, phases: usize) -> Result<(), Status> {
+    /// Returns the team's largest own-row residual after it; `Err` stops with that status.
+    fn round(&mut self, ep: &mut Endpoint, my_phase: usize, phases: usize) -> Result<f64, Status> {
+        let mut worst = f64::NAN;
         for phase in 0..phases {
             // Robots of this phase respond to their neighbours' latest states; the others
             // keep theirs (Jacobi: one phase with every robot).
@@ -313,32 +318,29 @@ impl Agent<'_> {
                 None
             };
             let singular = failure == Some(Status::Singular);
-            self.share_damped(ep, singular)?;
+            worst = self.share_damped(ep, singular)?;
         }
-        Ok(())
+        Ok(worst)
     }
 
     /// Shares the new states. Simultaneous responses can collide (a barrier becomes
     /// infinite for some robot); then every robot moves only halfway back towards its
     /// previous trajectory, agreed by max-consensus, up to 20 times. A robot whose own
-    /// block was singular stops the team (the flag rides on the same consensus).
-    fn share_damped(&mut self, ep: &mut Endpoint, singular: bool) -> Result<(), Status> {
+    /// block was singular stops the team. One max-consensus carries both the flag and the
+    /// own-row residual, so the team's largest residual (returned) costs no extra messages.
+    fn share_damped(&mut self, ep: &mut Endpoint, singular: bool) -> Result<f64, Status> {
         let lost = |_| Status::Diverged;
         share_states(ep, self.layout, &mut self.z).map_err(lost)?;
         self.update_residual();
         let flag = |r: f64| if r.is_finite() { 0.0 } else { NOT_FINITE };
-        let first = if singular {
-            SINGULAR
-        } else {
-            flag(self.residual)
-        };
-        let mut team = ep.max(first).map_err(lost)?;
-        if team >= SINGULAR {
+        let first = if singular { SINGULAR } else { flag(self.residual) };
+        let mut team = ep.max_all(&[first, self.residual]).map_err(lost)?;
+        if team[0] >= SINGULAR {
             // A robot's own block is singular: report instead of looping.
             return Err(Status::Singular);
         }
         for _ in 0..20 {
-            if team == 0.0 {
+            if team[0] == 0.0 {
                 break;
             }
             let i = self.i;
@@ -347,9 +349,11 @@ impl Agent<'_> {
             }
             share_states(ep, self.layout, &mut self.z).map_err(lost)?;
             self.update_residual();
-            team = ep.max(flag(self.residual)).map_err(lost)?;
+            team = ep
+                .max_all(&[flag(self.residual), self.residual])
+                .map_err(lost)?;
         }
-        Ok(())
+        Ok(team[1])
     }
 
     /// This robot's response: `inner_iters` steps, iLQR far from the solution (or when

@@ -3,13 +3,14 @@
 //! neighbours' last states (Jacobi). Stops when `max_i max_t |u_i^{τ+1} − u_i^τ| < ε_u`
 //! (a max-consensus over the graph).
 
-use super::{own_copy, require_at_least_one, require_positive, rollout, share_states};
+use super::{own_copy, require_at_least_one, require_positive, rollout};
+use super::{share_states, share_states_with};
 use super::{solve_in_process, ForwardSolver, ForwardWorkspace, RobotSolution, Solution};
 use super::{SolverKind, Status};
 use crate::error::GameError;
 use crate::game::{Game, Layout};
 use crate::kkt::{evaluate_robot, state, Order, RobotKkt, Scratch};
-use crate::runtime::{Endpoint, Execution, NetError};
+use crate::runtime::{Endpoint, Execution, Kind, NetError};
 use crate::scalar::jacobian;
 
 /// `gradient-play`'s settings.
@@ -254,6 +255,12 @@ pub(super) fn solve(
 
 /// Robot `ep.robot()`'s part of `gradient-play`. κ, when not given, is the distributed
 /// power-iteration estimate at the start (a set-up step, its messages counted).
+///
+/// The stopping rule `max_i max_t |Δu_i| < ε_u` costs no messages of its own: the running
+/// maxima of the last iterations ride on the states messages (see [`Pending`]); an
+/// iteration is decided once its maximum has crossed the graph's diameter, and robots that
+/// computed ahead go back to the decided iteration. The result is the one a max-consensus
+/// after every iteration gives, bit for bit.
 pub(super) fn agent(
     game: &Game,
     layout: &Layout,
@@ -268,12 +275,22 @@ pub(super) fn agent(
         None => kappa_agent(game, layout, z.clone(), ep)?,
     };
     let eps_u = s.eps_u.unwrap_or(kappa * s.tol);
+    let decide = |du: f64| {
+        if !du.is_finite() || du / kappa > s.divergence {
+            Some(Status::Diverged)
+        } else if du < eps_u {
+            Some(Status::Converged)
+        } else {
+            None
+        }
+    };
     let mut core = Agent::default();
     rollout(game, layout, i, &mut z[i]);
     share_states(ep, layout, &mut z)?;
-    let mut status = Status::MaxIterations;
+    let mut pending = Pending::new(ep.diameter());
+    let mut stop: Option<(usize, Status, Vec<f64>)> = None;
     let mut iters = 0;
-    while status == Status::MaxIterations && iters < s.max_iters {
+    while stop.is_none() && iters < s.max_iters {
         // Jacobi: every robot steps against the neighbour states of the last round.
         let g = core.reduced_gradient(game, layout, i, &mut z);
         let u0 = layout.u(i, 0);
@@ -289,15 +306,26 @@ pub(super) fn agent(
         }
         rollout(game, layout, i, &mut z[i]);
         iters += 1;
-        share_states(ep, layout, &mut z)?;
-        // The paper's stopping rule max_i max_t |Δu_i| < ε_u, by max-consensus.
-        let du_max = ep.max(du_max)?;
-        if !du_max.is_finite() || du_max / kappa > s.divergence {
-            status = Status::Diverged;
-        } else if du_max < eps_u {
-            status = Status::Converged;
-        }
+        pending.push(iters, du_max, z[i].clone());
+        let theirs = share_states_with(ep, layout, &mut z, &pending.values())?;
+        stop = pending.merge(&theirs, decide);
     }
+    // At the iteration limit the last iterations are still undecided: their maxima travel
+    // on alone (no states).
+    while stop.is_none() && !pending.is_empty() {
+        let theirs = ep.exchange(Kind::Max, &pending.values())?;
+        stop = pending.merge(&theirs, decide);
+    }
+    let status = match stop {
+        Some((p, st, zi)) => {
+            // Everyone goes back to the decided iteration and shares its states once more.
+            iters = p;
+            z[i] = zi;
+            share_states(ep, layout, &mut z)?;
+            st
+        }
+        None => Status::MaxIterations,
+    };
     // Make the co-states consistent with the final controls before reporting.
     core.reduced_gradient(game, layout, i, &mut z);
     Ok(RobotSolution {
@@ -305,4 +333,62 @@ pub(super) fn agent(
         status,
         iterations: iters,
     })
+}
+
+/// The iterations whose team maximum of `|Δu|` is still travelling: per iteration the
+/// running maximum so far, the hops it has made and the robot's unknowns after it.
+struct Pending {
+    diameter: usize,
+    slots: std::collections::VecDeque<(usize, f64, usize, Vec<f64>)>,
+}
+
+impl Pending {
+    fn new(diameter: usize) -> Self {
+        Pending {
+            diameter,
+            slots: Default::default(),
+        }
+    }
+
+    fn is_empty(&self) -> bool {
+        self.slots.is_empty()
+    }
+
+    fn push(&mut self, iteration: usize, own: f64, zi: Vec<f64>) {
+        self.slots.push_back((iteration, own, 0, zi));
+    }
+
+    /// The running maxima, oldest iteration first (what goes on the next message).
+    fn values(&self) -> Vec<f64> {
+        self.slots.iter().map(|s| s.1).collect()
+    }
+
+    /// Folds the neighbours' maxima in (NaN wins), one hop more for every slot; decides
+    /// the iterations whose maximum has crossed the diameter, oldest first, and returns
+    /// the first that stops: its iteration, status and the robot's unknowns after it.
+    fn merge(
+        &mut self,
+        theirs: &[Vec<f64>],
+        decide: impl Fn(f64) -> Option<Status>,
+    ) -> Option<(usize, Status, Vec<f64>)> {
+        for (k, slot) in self.slots.iter_mut().enumerate() {
+            for t in theirs {
+                let v = t.get(k).copied().unwrap_or(f64::NAN);
+                slot.1 = if v.is_nan() || slot.1.is_nan() {
+                    f64::NAN
+                } else {
+                    slot.1.max(v)
+                };
+            }
+            slot.2 += 1;
+        }
+        while self.slots.front().is_some_and(|s| s.2 >= self.diameter) {
+            let (iteration, du, _, zi) = self.slots.pop_front().expect("checked");
+            if let Some(st) = decide(du) {
+                self.slots.clear();
+                return Some((iteration, st, zi));
+            }
+        }
+        None
+    }
 }

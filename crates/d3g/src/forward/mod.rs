@@ -525,15 +525,32 @@ pub(crate) fn share_states(
     layout: &Layout,
     z: &mut [Vec<f64>],
 ) -> Result<(), NetError> {
+    share_states_with(ep, layout, z, &[]).map(drop)
+}
+
+/// [`share_states`] with `extra` numbers riding on the states message (e.g. running maxima
+/// of a stopping rule); returns each neighbour's extra numbers, in neighbour order.
+pub(crate) fn share_states_with(
+    ep: &mut Endpoint,
+    layout: &Layout,
+    z: &mut [Vec<f64>],
+    extra: &[f64],
+) -> Result<Vec<Vec<f64>>, NetError> {
     let i = ep.robot();
-    let got = ep.exchange(Kind::States, &z[i][..layout.horizon * layout.n[i]])?;
+    let own = layout.horizon * layout.n[i];
+    let mut payload = Vec::with_capacity(own + extra.len());
+    payload.extend_from_slice(&z[i][..own]);
+    payload.extend_from_slice(extra);
+    let got = ep.exchange(Kind::States, &payload)?;
+    let mut extras = Vec::with_capacity(got.len());
     for (&j, data) in ep.neighbours().iter().zip(got) {
         let copy = &mut z[j];
         copy.resize(layout.size(j), 0.0);
-        let n = data.len().min(copy.len());
+        let n = (layout.horizon * layout.n[j]).min(data.len());
         copy[..n].copy_from_slice(&data[..n]);
+        extras.push(data[n..].to_vec());
     }
-    Ok(())
+    Ok(extras)
 }
 
 /// What one robot ends a distributed forward solve with: its own unknowns and the
