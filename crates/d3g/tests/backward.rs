@@ -100,6 +100,56 @@ impl Case {
     }
 }
 
+/// A path of three robots of different sizes: double integrators around a planar
+/// quadrotor (6 states instead of 4), so that the blocks robots send are not square.
+fn mixed_game() -> Game {
+    use d3g::cost::{Control, Formation, Goal};
+    use std::sync::Arc;
+    let mut game = common::lq_game(3, 2);
+    let mut r = d3g::Robot::new(
+        d3g::model::builtin("planar_quadrotor").unwrap(),
+        vec![0.8, 0.1, 0.0, 0.0, 0.0, 0.0],
+        [0.8, 3.0],
+    );
+    r.slot = [0.8, 0.0];
+    r.add_term(Arc::new(Goal), 1.0, Some(5.0));
+    r.add_term(Arc::new(Control::default()), 0.1, None);
+    r.add_term(Arc::new(Formation), 0.5, None);
+    game.robots[1] = r;
+    game
+}
+
+#[test]
+fn blocks_between_robots_of_different_sizes() {
+    let case = Case::new(mixed_game());
+    let layout = case.game.layout();
+    assert_ne!(layout.size(0), layout.size(1));
+    let direct = BackwardSettings::for_solver(BackwardKind::Direct);
+    for side in SIDES {
+        let (reference, _) = case.solve(side, &direct);
+        let scale = reference
+            .iter()
+            .flatten()
+            .fold(1.0f64, |m, v| m.max(v.abs()));
+        for kind in [BackwardKind::BlockJacobi, BackwardKind::NetworkFlow] {
+            let s = BackwardSettings {
+                tol: 1e-11,
+                max_rounds: 400_000,
+                ..BackwardSettings::for_solver(kind)
+            };
+            let (x, r) = case.solve(side, &s);
+            assert_eq!(r.status, Status::Converged, "{kind} {side:?}: {r:?}");
+            let err = x
+                .iter()
+                .flatten()
+                .zip(reference.iter().flatten())
+                .fold(0.0f64, |m, (a, b)| m.max((a - b).abs()))
+                / scale;
+            assert!(err <= 1e-8, "{kind} {side:?}: {err:.2e} from direct");
+        }
+    }
+}
+
 /// Settings that run long enough to exercise checks and consensus, short enough for a test.
 fn settings(kind: BackwardKind) -> BackwardSettings {
     BackwardSettings {
@@ -156,7 +206,12 @@ fn agents_on_three_threads_equal_sequential_bit_for_bit() {
 
 #[test]
 fn a_robots_agent_reads_only_its_own_rows() {
-    let case = Case::new(common::lq_game(3, 5));
+    for game in [common::lq_game(3, 5), mixed_game()] {
+        reads_only_its_own_rows(&Case::new(game));
+    }
+}
+
+fn reads_only_its_own_rows(case: &Case) {
     // Robot i's copy of the KKT system: its own rows, everyone else's values NaN.
     let poisoned: Vec<Kkt> = (0..case.kkt.robots.len())
         .map(|i| {
@@ -218,13 +273,17 @@ fn a_singular_block_anywhere_stops_every_robot() {
         for kind in [BackwardKind::BlockJacobi, BackwardKind::NetworkFlow] {
             for side in SIDES {
                 let s = settings(kind);
-                let run = case.agents(side, &s, |i| {
-                    if i == 2 {
-                        &broken
-                    } else {
-                        &case.kkt.robots[i]
-                    }
-                });
+                let run = case.agents(
+                    side,
+                    &s,
+                    |i| {
+                        if i == 2 {
+                            &broken
+                        } else {
+                            &case.kkt.robots[i]
+                        }
+                    },
+                );
                 let rounds = if kind == BackwardKind::BlockJacobi {
                     bj_rounds
                 } else {
@@ -272,7 +331,11 @@ fn traffic_is_what_the_agents_sent() {
         // Every round: X_i to each neighbour; then a consensus per round, one more for
         // the final residual (the checks ride on the round's consensus when the update
         // did not vanish).
-        assert_eq!(t.messages - t.consensus_messages, setup + 6 * rounds, "{side:?}");
+        assert_eq!(
+            t.messages - t.consensus_messages,
+            setup + 6 * rounds,
+            "{side:?}"
+        );
         assert_eq!(t.consensus_messages, 18 * (rounds + 1), "{side:?}");
         let iterate: u64 = (0..4).map(|i| degree[i] * 8 * sizes[i] * c).sum();
         // Round consensus: (flag, update), and the residual on check rounds; final: 2.

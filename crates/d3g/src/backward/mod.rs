@@ -249,14 +249,9 @@ pub fn solve(
             Err(status) => (zeros(&system), status),
         };
         let residual = system.relative_residual(&x);
-        let status = if status == Status::Converged && !residual.is_finite() {
-            Status::Diverged
-        } else {
-            status
-        };
         let report = BackwardReport {
             solver: settings.solver.name(),
-            status,
+            status: final_status(status, residual),
             rounds: 0,
             residual,
             contraction: None,
@@ -318,7 +313,11 @@ fn in_process(
     let Ok(results) = run.results.into_iter().collect::<Result<Vec<_>, _>>() else {
         return (zero, report);
     };
-    let first = &results[0];
+    let Some(first) = results.first() else {
+        // No robots: nothing to solve.
+        report.status = Status::Converged;
+        return (Vec::new(), report);
+    };
     debug_assert!(results
         .iter()
         .all(|r| (r.status, r.rounds, r.residual.to_bits())
@@ -411,11 +410,11 @@ pub(crate) fn own_rows(p: &Problem, rhs: Vec<f64>, ep: &mut Endpoint) -> Result<
         Side::Forward => Ok(Rows::forward(i, p.own, &nbrs, p.layout, rhs, p.c)),
         Side::Transposed => {
             let size = p.layout.size(i);
-            let out = p
-                .own
-                .a_nbr
+            // A_ij's columns are robot j's unknowns.
+            let out = nbrs
                 .iter()
-                .map(|t| blocks::encode_triplets(t, size))
+                .zip(&p.own.a_nbr)
+                .map(|(&j, t)| blocks::encode_triplets(t, p.layout.size(j)))
                 .collect();
             let got = ep.exchange_each(Kind::Setup, out)?;
             let mut a_ji: Vec<Triplets> = Vec::with_capacity(nbrs.len());
