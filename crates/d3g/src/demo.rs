@@ -23,8 +23,13 @@ impl Demo {
         self.robots[i].xi(layout, i)
     }
 
-    /// Unknowns from the demonstration itself (zero co-states): the warm start of the first
-    /// forward solve of its game.
+    /// Whether every robot's every entry was observed.
+    pub fn is_complete(&self) -> bool {
+        self.robots.iter().all(Trajectory::is_complete)
+    }
+
+    /// Unknowns from the demonstration itself (zero co-states; unobserved entries filled
+    /// in): the warm start of the first forward solve of its game.
     pub fn warm_start(&self, layout: &Layout) -> Vec<Vec<f64>> {
         trajectory::warm_start(&self.robots, layout)
     }
@@ -38,8 +43,9 @@ impl Demo {
         g
     }
 
-    /// Checks robot count, horizon, dimensions and finiteness against a game. Errors name
-    /// the robot, the time step and what was expected.
+    /// Checks robot count, horizon, dimensions and values against a game: the initial
+    /// states finite, everything else finite or NaN (not observed: the loss skips it).
+    /// Errors name the robot, the time step and what was expected.
     pub fn check(&self, game: &Game) -> Result<(), String> {
         let m = game.robots.len();
         if self.robots.len() != m {
@@ -73,9 +79,18 @@ impl Demo {
                         r.n()
                     ));
                 }
-                if let Some(k) = x.iter().position(|v| !v.is_finite()) {
+                // Unobserved (NaN) is allowed after t = 0; infinities never.
+                if let Some(k) = x
+                    .iter()
+                    .position(|v| !v.is_finite() && (t == 0 || !v.is_nan()))
+                {
+                    let why = if t == 0 {
+                        "is not finite (the initial state must be known)"
+                    } else {
+                        "is infinite (an unobserved entry is NaN)"
+                    };
                     return Err(format!(
-                        "robot {i}, t = {t}: state `{}` is not finite",
+                        "robot {i}, t = {t}: state `{}` {why}",
                         r.model.state_names()[k]
                     ));
                 }
@@ -89,9 +104,9 @@ impl Demo {
                         r.m()
                     ));
                 }
-                if let Some(k) = u.iter().position(|v| !v.is_finite()) {
+                if let Some(k) = u.iter().position(|v| v.is_infinite()) {
                     return Err(format!(
-                        "robot {i}, t = {t}: control `{}` is not finite",
+                        "robot {i}, t = {t}: control `{}` is infinite (an unobserved entry is NaN)",
                         r.model.control_names()[k]
                     ));
                 }

@@ -40,11 +40,63 @@ impl Trajectory {
     }
 
     /// Unknowns `z_i` with this trajectory's states and controls and zero co-states: a warm
-    /// start for a forward solve (near the equilibrium when the parameters fit).
+    /// start for a forward solve (near the equilibrium when the parameters fit). Entries
+    /// that were not observed (NaN, see [`Trajectory::is_complete`]) are filled in first.
     pub fn unknowns(&self, layout: &Layout, i: usize) -> Vec<f64> {
-        let mut z = self.xi(layout, i);
+        let mut z = if self.is_complete() {
+            self.xi(layout, i)
+        } else {
+            self.filled().xi(layout, i)
+        };
         z.resize(layout.size(i), 0.0);
         z
+    }
+
+    /// Whether every entry was observed (no NaN). Demonstrations may leave states after
+    /// `t = 0` and controls unobserved (NaN): the loss skips them.
+    pub fn is_complete(&self) -> bool {
+        self.states
+            .iter()
+            .chain(&self.controls)
+            .flatten()
+            .all(|v| !v.is_nan())
+    }
+
+    /// The trajectory with every unobserved entry filled in, component by component: linear
+    /// in time between observed values, held beyond the last one (states start from the
+    /// known `x^0`); a control never observed is zero.
+    pub fn filled(&self) -> Trajectory {
+        let mut t = self.clone();
+        fill_in_time(&mut t.states, 0.0);
+        fill_in_time(&mut t.controls, 0.0);
+        t
+    }
+}
+
+/// Fills NaN entries of a series of vectors per component: linear between observed values,
+/// the nearest observed value before the first and after the last, `none` if never observed.
+fn fill_in_time(series: &mut [Vec<f64>], none: f64) {
+    let width = series.first().map_or(0, Vec::len);
+    for k in 0..width {
+        let seen: Vec<usize> = (0..series.len())
+            .filter(|&t| series[t].get(k).is_some_and(|v| !v.is_nan()))
+            .collect();
+        for t in 0..series.len() {
+            if k >= series[t].len() || !series[t][k].is_nan() {
+                continue;
+            }
+            let before = seen.iter().rev().find(|&&s| s < t);
+            let after = seen.iter().find(|&&s| s > t);
+            series[t][k] = match (before, after) {
+                (Some(&a), Some(&b)) => {
+                    let w = (t - a) as f64 / (b - a) as f64;
+                    series[a][k] + w * (series[b][k] - series[a][k])
+                }
+                (Some(&a), None) => series[a][k],
+                (None, Some(&b)) => series[b][k],
+                (None, None) => none,
+            };
+        }
     }
 }
 

@@ -177,14 +177,15 @@ fn demonstrations_of_the_wrong_shape_are_refused() {
             .contains("robot 1 has 10 time steps, expected 11"),
         "{err}"
     );
+    // NaN is an unobserved entry; an infinity is an error.
     demos[0].robots[1]
         .states
-        .push(vec![f64::NAN, 0.0, 0.0, 0.0]);
+        .push(vec![f64::INFINITY, 0.0, 0.0, 0.0]);
     let err = Learner::new(&truth, demos, LearnSettings::default())
         .err()
         .expect("refused");
     assert!(
-        err.to_string().contains("t = 10: state `px` is not finite"),
+        err.to_string().contains("t = 10: state `px` is infinite"),
         "{err}"
     );
 }

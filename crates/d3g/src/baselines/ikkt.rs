@@ -189,6 +189,11 @@ pub struct IkktResult {
 /// reads only its own and its neighbours' demonstrated data) and are solved in sequence.
 pub fn ikkt(game: &Game, demos: &[Demo], settings: &IkktSettings) -> Result<IkktResult, GameError> {
     check_inputs(game, demos)?;
+    if let Some(d) = demos.iter().position(|d| !d.is_complete()) {
+        return Err(GameError::Invalid(format!(
+            "demonstration {d} has unobserved entries (NaN): IKKT needs every state and              control observed (D3G and GT-IRL learn from partial demonstrations)"
+        )));
+    }
     settings.validate()?;
     let start = Instant::now();
     let layout = game.layout();

@@ -333,7 +333,11 @@ impl Agent<'_> {
         share_states(ep, self.layout, &mut self.z).map_err(lost)?;
         self.update_residual();
         let flag = |r: f64| if r.is_finite() { 0.0 } else { NOT_FINITE };
-        let first = if singular { SINGULAR } else { flag(self.residual) };
+        let first = if singular {
+            SINGULAR
+        } else {
+            flag(self.residual)
+        };
         let mut team = ep.max_all(&[first, self.residual]).map_err(lost)?;
         if team[0] >= SINGULAR {
             // A robot's own block is singular: report instead of looping.

@@ -75,7 +75,8 @@ struct RobotLearner<'a> {
     /// One game per demonstration: the robot's and its neighbours' initial states.
     games: Vec<Game>,
     targets: Vec<Vec<f64>>,
-    weights: Vec<f64>,
+    /// Per demonstration, the loss weight of every ξ_i entry (zero where not observed).
+    weights: Vec<Vec<f64>>,
     /// Every learnable column of the team (static: the scenario says what is learnable).
     columns: Vec<(usize, usize)>,
     warm: Vec<Option<Vec<f64>>>,
@@ -120,8 +121,14 @@ pub fn learn_agent(
     let mut me = RobotLearner {
         i,
         s,
+        weights: {
+            let all = s.weights.entries(&layout).swap_remove(i);
+            task.demos
+                .iter()
+                .map(|d| super::loss::observed(&d.xi(&layout, i), &all))
+                .collect()
+        },
         targets: task.demos.iter().map(|d| d.xi(&layout, i)).collect(),
-        weights: s.weights.entries(&layout).swap_remove(i),
         columns: full_theta.columns().to_vec(),
         warm: task.warm,
         games,
@@ -333,7 +340,10 @@ impl RobotLearner<'_> {
     fn loss(&self, d: usize, zi: &[f64], ev: &mut RobotEval) -> Vec<f64> {
         let mut g = vec![0.0; self.layout.size(self.i)];
         for (k, &tv) in self.targets[d].iter().enumerate() {
-            let wk = self.weights[k];
+            if tv.is_nan() {
+                continue; // not observed
+            }
+            let wk = self.weights[d][k];
             let e = zi[k] - tv;
             ev.loss += wk * e * e;
             g[k] = 2.0 * wk * e;
@@ -413,8 +423,7 @@ impl RobotLearner<'_> {
                     let ya = &y[ca * size..(ca + 1) * size];
                     for &(cb, kb) in &own_cols {
                         let yb = &y[cb * size..(cb + 1) * size];
-                        let v: f64 = self
-                            .weights
+                        let v: f64 = self.weights[d]
                             .iter()
                             .zip(ya.iter().zip(yb))
                             .map(|(w, (a, b))| w * a * b)

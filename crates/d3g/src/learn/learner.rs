@@ -4,7 +4,7 @@
 
 use super::driver::{self, Objective};
 use super::gradient::{self, System};
-use super::loss::loss_gradient;
+use super::loss::{loss_gradient, observed_weights};
 use super::record::{Evaluation, IterationRecord, LearnResult};
 use super::theta::Theta;
 use super::{GradientMode, LearnSettings, OptimizerKind};
@@ -145,8 +145,11 @@ impl Learner {
                 .map(|i| vec![0.0; theta.len(i) * theta.len(i)])
                 .collect();
         }
-        let weights = self.settings.weights.entries(&self.layout);
+        let all_weights = self.settings.weights.entries(&self.layout);
         for d in 0..self.demos.len() {
+            // Entries the demonstration did not observe weigh nothing (loss and
+            // Gauss–Newton matrix alike).
+            let weights = observed_weights(&self.layout, &self.demos[d], &all_weights);
             theta.apply(&mut self.games[d]);
             let t0 = Instant::now();
             let sol = forward::solve_with(

@@ -42,7 +42,7 @@ impl LossWeights {
 }
 
 /// Adds demonstration `demo`'s losses to `losses` and returns `∂L/∂z_i` per robot (zero on
-/// the co-state rows). `weights` are [`LossWeights::entries`].
+/// the co-state rows and on entries the demonstration did not observe, NaN in it). `weights` are [`LossWeights::entries`].
 pub(crate) fn loss_gradient(
     layout: &Layout,
     demo: &Demo,
@@ -55,6 +55,10 @@ pub(crate) fn loss_gradient(
             let target = demo.xi(layout, i);
             let mut g = vec![0.0; layout.size(i)];
             for (k, &tv) in target.iter().enumerate() {
+                // An entry that was not observed (NaN) has no loss.
+                if tv.is_nan() {
+                    continue;
+                }
                 let wk = weights[i][k];
                 let e = z[i][k] - tv;
                 losses[i] += wk * e * e;
@@ -62,6 +66,30 @@ pub(crate) fn loss_gradient(
             }
             g
         })
+        .collect()
+}
+
+/// `weights` (per robot, per ξ entry) with zero where `demo` did not observe the entry
+/// (NaN): what its loss and its Gauss–Newton matrix weigh.
+pub(crate) fn observed_weights(
+    layout: &Layout,
+    demo: &Demo,
+    weights: &[Vec<f64>],
+) -> Vec<Vec<f64>> {
+    if demo.is_complete() {
+        return weights.to_vec();
+    }
+    (0..weights.len())
+        .map(|i| observed(&demo.xi(layout, i), &weights[i]))
+        .collect()
+}
+
+/// One robot's weights with zero where its target is NaN.
+pub(crate) fn observed(target: &[f64], weights: &[f64]) -> Vec<f64> {
+    target
+        .iter()
+        .zip(weights)
+        .map(|(t, &w)| if t.is_nan() { 0.0 } else { w })
         .collect()
 }
 
