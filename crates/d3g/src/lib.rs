@@ -15,6 +15,7 @@ pub mod error;
 pub mod forward;
 pub mod game;
 pub mod graph;
+pub mod interrupt;
 pub mod kkt;
 pub mod learn;
 pub mod linalg;

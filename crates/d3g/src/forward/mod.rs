@@ -253,6 +253,9 @@ pub enum Status {
     Singular,
     /// No step along the Newton direction reduced the residual (line search failed).
     Stalled,
+    /// Stopped early because a stop was requested ([`crate::interrupt::request`]); the
+    /// unknowns are the last iterate.
+    Interrupted,
 }
 
 impl Status {
@@ -269,6 +272,7 @@ impl Status {
             Status::Diverged => "diverged",
             Status::Singular => "singular",
             Status::Stalled => "stalled",
+            Status::Interrupted => "interrupted",
         }
     }
 }

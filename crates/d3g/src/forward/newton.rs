@@ -1,10 +1,12 @@
 //! `newton`: Newton's method on the joint KKT system, sparse LU with the symbolic
-//! factorisation reused, backtracking line search on ||K||₂.
+//! factorisation reused, backtracking line search on ||K||₂. Stops with
+//! [`Status::Interrupted`] at the next iteration once [`interrupt::request`] is called.
 
 use super::{finish, require_at_least_one, require_positive, BestResponseSettings};
 use super::{ForwardSolver, ForwardWorkspace, Solution, SolverKind, Status};
 use crate::error::GameError;
 use crate::game::{Game, Layout};
+use crate::interrupt;
 use crate::kkt::{regularise, Kkt, Order};
 use crate::linalg::SparseLu;
 use crate::runtime::Traffic;
@@ -100,7 +102,8 @@ fn solve(
     let mut traffic = Traffic::default();
     // Phase 2 (if stalled): best-response rounds from the start (each robot improves its
     // own cost by iLQR, or Newton on its own rows near the solution), then Newton to polish.
-    if status == Status::Stalled {
+    // Skipped once a stop is requested (phase 3 then returns `Interrupted` at once).
+    if status == Status::Stalled && !interrupt::requested() {
         let br = super::best_response::solve(game, layout, &s.warm_up, start);
         traffic.add(&br.traffic);
         if br.status == Status::Converged {
@@ -181,6 +184,11 @@ impl Work {
         let mut rho: f64 = 1.0;
         let budget_total = s.max_iters;
         while status == Status::Stalled && self.iters < budget_total {
+            // (An interrupted subproblem may return before iterating: stop here, not spin.)
+            if interrupt::requested() {
+                status = Status::Interrupted;
+                break;
+            }
             let anchor = z.clone();
             let budget = (budget_total - self.iters).min(20);
             let prox = Some((anchor.as_slice(), rho));
@@ -200,7 +208,7 @@ impl Work {
                         z = next;
                     }
                 }
-                Status::Singular | Status::Diverged => {
+                Status::Singular | Status::Diverged | Status::Interrupted => {
                     status = st;
                     break;
                 }
@@ -242,6 +250,11 @@ impl Work {
             }
             if r <= tol {
                 return (z, Status::Converged);
+            }
+            // A requested stop (Ctrl-C from Python, a signal handler): checked once per
+            // iteration, so it takes effect within one factorisation and line search.
+            if interrupt::requested() {
+                return (z, Status::Interrupted);
             }
             if k == max_iters {
                 return (z, Status::MaxIterations);

@@ -4,7 +4,9 @@
 //!
 //! Stop rules, in this order after every evaluation: a non-finite total loss or a
 //! diverged/singular forward solve ([`StopReason::SolverFailure`]); the total loss at or
-//! below `loss_tol`; the observer returned `false`; the iteration limit. After a step
+//! below `loss_tol`; the observer returned `false` or a stop was requested through
+//! [`crate::interrupt`] ([`StopReason::Interrupted`]; the iteration is recorded first); the
+//! iteration limit. After a step
 //! whose largest relative change is at most `param_tol`, Θ is evaluated once more so that
 //! the last record is at the returned parameters ([`StopReason::ParameterChange`]).
 
@@ -47,7 +49,7 @@ pub fn run(
     for iter in 0..=s.max_iters {
         let e = objective.evaluate_at(&theta)?;
         let record = IterationRecord::new(iter, &e, &theta);
-        let keep_going = observer(&record);
+        let keep_going = observer(&record) && !crate::interrupt::requested();
         history.push(record);
         if let Some(reason) = stop_after(&e, keep_going, s) {
             stop = reason;
