@@ -1,10 +1,12 @@
 """The d3g Python package against the Rust results and independent references."""
 
+import json
 import os
 import signal
 import subprocess
 import sys
 import textwrap
+import threading
 import time
 from pathlib import Path
 
@@ -113,6 +115,79 @@ def test_user_arrays_and_initial_states(lq):
     assert len(lists) == 2
 
 
+@pytest.mark.parametrize("ext", ["json", "npy", "npz"])
+def test_load_without_a_scenario(lq, tmp_path, ext):
+    demos = lq.demonstrations(count=2, noise=0.01, seed=4)
+    path = tmp_path / f"demos.{ext}"
+    demos.save(path)
+    back = d3g.Demonstrations.load(path)
+    tol = 1e-15 if ext == "json" else 0.0
+    np.testing.assert_allclose(back.states, demos.states, rtol=tol, atol=tol)
+    np.testing.assert_allclose(back.controls, demos.controls, rtol=tol, atol=tol)
+    res = d3g.learn(lq, back, iters=1)
+    assert res.record["demos"]["file"] == str(path)
+    if ext == "json":
+        # JSON names the robots' models: the demonstrations can be written again.
+        back.save(tmp_path / "again.csv")
+        np.testing.assert_array_equal(
+            d3g.Demonstrations.load(tmp_path / "again.csv", lq).states, back.states
+        )
+    else:
+        with pytest.raises(ValueError, match="save needs the scenario"):
+            back.save(tmp_path / "again.csv")
+
+
+def mixed_dimensions(lq):
+    """lq-formation with robot 3 a planar quadrotor (6 states, 2 other controls)."""
+    old = 'model = "double_integrator"\nx0 = [3.0, 0.0, 0.0, 0.0]'
+    new = 'model = "planar_quadrotor"\nx0 = [3.0, 0.0, 0.0, 0.0, 0.0, 0.0]'
+    text = lq.to_toml()
+    assert text.count(old) == 1
+    return d3g.Scenario.from_toml(text.replace(old, new), "mixed")
+
+
+def test_load_without_a_scenario_robots_of_different_dimensions(lq, tmp_path):
+    sc = mixed_dimensions(lq)
+    demos = sc.demonstrations(count=2, seed=2)
+    assert [a.shape for a in demos.states] == [(2, 51, 4)] * 3 + [(2, 51, 6)]
+    for ext in ("json", "npz"):
+        demos.save(tmp_path / f"d.{ext}")
+        back = d3g.Demonstrations.load(tmp_path / f"d.{ext}")
+        tol = 1e-15 if ext == "json" else 0.0
+        assert isinstance(back.states, list) and len(back.states) == 4
+        for a, b in zip(back.states, demos.states):
+            np.testing.assert_allclose(a, b, rtol=tol, atol=tol)
+        # (Every robot has 2 controls: those stack.)
+        np.testing.assert_allclose(back.controls, demos.controls, rtol=tol, atol=tol)
+        d3g.learn(sc, back, iters=1)  # fits the scenario's game
+
+
+def test_load_without_a_scenario_says_what_is_missing(lq, tmp_path):
+    demos = lq.demonstrations(count=1)
+    demos.save(tmp_path / "d.csv")
+    with pytest.raises(ValueError, match=r"d\.csv.*does not say which model.*scenario="):
+        d3g.Demonstrations.load(tmp_path / "d.csv")
+    (tmp_path / "bare.json").write_text('{"demos": []}')
+    with pytest.raises(ValueError, match=r"does not give the horizon \(key `horizon`\).*scenario="):
+        d3g.Demonstrations.load(tmp_path / "bare.json")
+    (tmp_path / "odd.json").write_text('{"horizon": 3, "robots": [{"model": "hovercraft"}]}')
+    with pytest.raises(ValueError, match="`hovercraft`, which is not a built-in model"):
+        d3g.Demonstrations.load(tmp_path / "odd.json")
+    # Files that are not what their names say: the library reader's messages.
+    (tmp_path / "junk.npy").write_bytes(b"garbage")
+    with pytest.raises(d3g.FormatError, match="junk.npy: not a NumPy .npy file"):
+        d3g.Demonstrations.load(tmp_path / "junk.npy")
+    np.save(tmp_path / "flat.npy", np.zeros((2, 3)))
+    with pytest.raises(d3g.FormatError, match=r"flat.npy: array `demos` has 2 axes"):
+        d3g.Demonstrations.load(tmp_path / "flat.npy")
+    full = np.zeros((1, 4, 51, 6))
+    np.save(tmp_path / "full.npy", full)
+    with pytest.raises(ValueError, match="no NaN controls at the last step"):
+        d3g.Demonstrations.load(tmp_path / "full.npy")
+    with pytest.raises(d3g.FormatError, match="cannot read demonstration file"):
+        d3g.Demonstrations.load(tmp_path / "none.json")
+
+
 @pytest.mark.parametrize("ext", ["csv", "json", "npy", "npz"])
 def test_arrays_round_trip_through_every_format(lq, tmp_path, ext):
     demos = lq.demonstrations(count=2, noise=0.01, seed=4)
@@ -174,22 +249,97 @@ def test_bad_toml_and_files_raise_the_library_messages(tmp_path, lq):
         d3g.Demonstrations.load(tmp_path / "bad.csv", lq)
 
 
+def test_learn_defaults_are_explicit_and_none_takes_the_scenarios(lq):
+    demos = lq.demonstrations(count=1)
+    settings = d3g.learn(lq, demos, iters=1).record["settings"]
+    assert (settings["grad"], settings["optimizer"], settings["backward"], settings["solver"]) == (
+        "local",
+        "gauss-newton",
+        "direct",
+        "newton",
+    )
+    # None: the scenario's [learning] value (lq-formation leaves them at the library's
+    # defaults, full and adam), as `d3g learn` without the flags.
+    settings = d3g.learn(lq, demos, iters=1, grad=None, optimizer=None, solver=None).record[
+        "settings"
+    ]
+    assert (settings["grad"], settings["optimizer"], settings["solver"]) == ("full", "adam", "newton")
+
+
+def run_demos(sc, report):
+    """The demonstrations a d3g.run report learned from, generated again."""
+    gen = report["learning"]["demos"]["generated"]
+    return sc.demonstrations(
+        count=gen["count"], noise=gen["noise"], seed=gen["seed"], perturbation=gen["perturbation"]
+    )
+
+
+def run_options(report):
+    """The d3g.learn keywords of the settings a d3g.run report used."""
+    s = report["learning"]["settings"]
+    return dict(grad=s["grad"], optimizer=s["optimizer"], solver=s["solver"], iters=s["iters"], lr=s["lr"])
+
+
 def test_run_matches_learn_and_writes_files_only_with_out(lq, tmp_path):
     report = d3g.run("lq-formation", iters=20)
     assert report["scenario"] == "lq-formation" and report["files"] == []
-    gen = report["learning"]["demos"]["generated"]
-    demos = lq.demonstrations(
-        count=gen["count"], noise=gen["noise"], seed=gen["seed"], perturbation=gen["perturbation"]
-    )
-    res = d3g.learn(lq, demos, iters=20)
+    res = d3g.learn(lq, run_demos(lq, report), **run_options(report))
     mine = [p["value"] for p in res.parameters if p["learnable"]]
     theirs = [p["learned"] for p in report["learning"]["parameters"]]
     assert mine == pytest.approx(theirs, rel=1e-12)
     out = tmp_path / "run"
     report = d3g.run("lq-formation", out=str(out), iters=5)
+    assert report["files"] == ["demos.csv", "learned.toml", "history.csv", "learn.json", "report.json"]
     for f in report["files"]:
         assert (out / f).is_file(), f
     assert d3g.Demonstrations.load(out / "demos.csv", lq).states.shape == (3, 4, 51, 4)
+    learn_json = json.loads((out / "learn.json").read_text())
+    assert learn_json["files"] == report["files"][:4]
+    assert learn_json["demos"]["file"] == str(out / "demos.csv")
+    assert json.loads((out / "report.json").read_text())["files"] == report["files"]
+    history = (out / "history.csv").read_text().splitlines()
+    assert history[0].startswith("iter,total,loss_0,loss_1,loss_2,loss_3,r0.goal.weight,")
+    assert len(history) == 1 + 6  # the header, iterations 0..5
+
+
+def test_learned_toml_is_the_libraries(lq, tmp_path):
+    # d3g.run(out) writes learned.toml through the library (Learned::learned_toml, as the
+    # command line does); LearnResult.learned is the same text for the same run.
+    out = tmp_path / "run"
+    report = d3g.run("lq-formation", out=str(out), iters=5)
+    res = d3g.learn(lq, run_demos(lq, report), **run_options(report))
+    text = (out / "learned.toml").read_text()
+    assert res.learned.to_toml() == text
+    assert text.startswith("# Learned by d3g from 3 demonstration(s) generated from the true parameters")
+    assert res.learned.origin == "builtin:lq-formation (learned)"
+
+
+def cli_binary():
+    """The built command-line tool, if there is one."""
+    dirs = [os.environ.get("CARGO_TARGET_DIR"), str(ROOT / "target")]
+    for d in filter(None, dirs):
+        exe = Path(d) / "release" / "d3g"
+        if exe.is_file() and os.access(exe, os.X_OK):
+            return exe
+    return None
+
+
+@pytest.mark.skipif(cli_binary() is None, reason="no target/release/d3g (cargo build --release -p d3g-cli)")
+def test_learned_toml_is_byte_identical_to_the_clis(lq, tmp_path):
+    demo_file = tmp_path / "demos.json"
+    lq.demonstrations(count=2, noise=0.01, seed=5).save(demo_file)
+    out = tmp_path / "cli"
+    done = subprocess.run(
+        [str(cli_binary()), "learn", "lq-formation", "--demos", str(demo_file), "--iters", "4",
+         "--grad", "local", "--optimizer", "gauss-newton", "--out", str(out), "-q"],
+        capture_output=True, text=True, timeout=600,
+    )
+    assert done.returncode == 0, done.stderr
+    res = d3g.learn(lq, d3g.Demonstrations.load(demo_file), iters=4)
+    assert res.learned.to_toml() == (out / "learned.toml").read_text()
+    cli = json.loads((out / "learn.json").read_text())
+    assert [p["learned"] for p in cli["parameters"]] == [p["learned"] for p in res.record["parameters"]]
+    assert cli["settings"] == res.record["settings"]
 
 
 def test_ctrl_c_stops_a_long_learn(tmp_path):
@@ -223,6 +373,62 @@ def test_ctrl_c_stops_a_long_learn(tmp_path):
         child.kill()
     assert child.returncode == 0 and "interrupted" in out
     assert elapsed < 1.0, f"KeyboardInterrupt after {elapsed:.2f} s"
+
+
+def test_ctrl_c_stops_a_long_solve():
+    # swap's cold newton solve takes seconds on this machine (hundreds of iterations);
+    # with an unreachable tolerance and no iteration limit to speak of it would not end.
+    script = textwrap.dedent(
+        """
+        import sys, d3g
+        sc = d3g.Scenario.load("swap")
+        print("started", flush=True)
+        try:
+            sol = sc.solve(tol=1e-300, max_iters=10**9)
+        except KeyboardInterrupt:
+            print("interrupted", flush=True)
+            sys.exit(0)
+        print("finished", sol.status, flush=True)
+        sys.exit(3)
+        """
+    )
+    child = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
+    try:
+        assert child.stdout.readline().strip() == "started"
+        time.sleep(1.0)
+        t0 = time.monotonic()
+        child.send_signal(signal.SIGINT)
+        line = child.stdout.readline().strip()
+        elapsed = time.monotonic() - t0
+        child.wait(timeout=30)
+    finally:
+        child.kill()
+    assert line == "interrupted" and child.returncode == 0, line
+    assert elapsed < 2.0, f"KeyboardInterrupt {elapsed:.2f} s after SIGINT"
+
+
+def test_solve_releases_the_gil(lq):
+    # A Python thread keeps running while the main thread solves.
+    sc = d3g.Scenario.load("unicycle-crossing")
+    ticks = []
+    stop = threading.Event()
+
+    def tick():
+        while not stop.is_set():
+            ticks.append(time.monotonic())
+            time.sleep(0.01)
+
+    t = threading.Thread(target=tick)
+    t.start()
+    try:
+        t0 = time.monotonic()
+        sc.solve()
+        t1 = time.monotonic()
+    finally:
+        stop.set()
+        t.join()
+    during = [x for x in ticks if t0 < x < t1]
+    assert len(during) >= 0.5 * (t1 - t0) / 0.01 * 0.5, (len(during), t1 - t0)
 
 
 def test_quickstart_example_runs(tmp_path):

@@ -41,9 +41,8 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
 
 /// Writes `value` as pretty-printed JSON (with a final newline) to `path` atomically.
 pub fn write_json<T: Serialize + ?Sized>(path: &Path, value: &T) -> Result<()> {
-    let mut bytes = serde_json::to_vec_pretty(value)
-        .with_context(|| format!("cannot serialise `{}`", path.display()))?;
-    bytes.push(b'\n');
+    let bytes = d3g_formats::records::json_bytes(value)
+        .map_err(|e| anyhow::anyhow!("cannot serialise `{}`: {e}", path.display()))?;
     write_atomic(path, &bytes)
 }
 

@@ -2,16 +2,15 @@
 //! learning stage): learned.toml, history.csv, learn.json, loss and fit figures.
 
 use crate::figures::fit_scene;
-use crate::io::{cell, ensure_dir, write_atomic, write_csv, write_json};
+use crate::io::{ensure_dir, write_atomic, write_json};
 use crate::learn_cmd::logln;
 use crate::load::Loaded;
 use crate::outdir::OutputDir;
 use crate::plot::{plot_loss, plot_trajectories};
 use anyhow::{Context, Result};
-use d3g::learn::{IterationRecord, StopReason};
+use d3g::learn::StopReason;
 use d3g::pipeline::report::{fmt_value, stop_name};
 use d3g::pipeline::{Learned, ParamRecord};
-use d3g::Game;
 use std::path::Path;
 
 /// Which fit figure is drawn and whether learning shows progress.
@@ -35,55 +34,6 @@ impl FitFigure {
         footprints: false,
         progress: true,
     };
-}
-
-/// The history table: one row per record.
-fn history_table(game: &Game, history: &[IterationRecord]) -> (Vec<String>, Vec<Vec<String>>) {
-    let m = game.robots.len();
-    let learnable: Vec<(usize, usize, String)> = game
-        .robots
-        .iter()
-        .enumerate()
-        .flat_map(|(i, r)| {
-            r.params
-                .iter()
-                .enumerate()
-                .filter(|(_, p)| p.learnable)
-                .map(move |(k, p)| (i, k, format!("r{i}.{}", p.name)))
-        })
-        .collect();
-    let mut header = vec!["iter".to_string(), "total".to_string()];
-    header.extend((0..m).map(|i| format!("loss_{i}")));
-    header.extend(learnable.iter().map(|(_, _, n)| n.clone()));
-    header.extend(
-        [
-            "forward_seconds",
-            "backward_seconds",
-            "messages",
-            "bytes",
-            "forward_status",
-            "backward_status",
-        ]
-        .map(String::from),
-    );
-    let rows = history
-        .iter()
-        .map(|h| {
-            let mut row = vec![h.iter.to_string(), cell(h.total)];
-            row.extend(h.losses.iter().map(|&l| cell(l)));
-            row.extend(learnable.iter().map(|&(i, k, _)| cell(h.params[i][k])));
-            row.extend([
-                cell(h.forward_seconds),
-                cell(h.backward_seconds),
-                h.messages.to_string(),
-                h.bytes.to_string(),
-                h.forward_status.name().to_string(),
-                h.backward_status.name().to_string(),
-            ]);
-            row
-        })
-        .collect();
-    (header, rows)
 }
 
 fn param_table(params: &[ParamRecord], out: &mut String) {
@@ -165,8 +115,9 @@ pub(crate) fn write_learning(
     let what = learned.demo_text();
     write_atomic(&file("learned.toml"), learned.learned_toml(sc).as_bytes())?;
     let history = &learned.result.history;
-    let (header, rows) = history_table(game, history);
-    write_csv(&file("history.csv"), &header, &rows)?;
+    let csv = d3g_formats::records::history_csv(game, history)
+        .map_err(|e| anyhow::anyhow!("cannot encode history.csv: {e}"))?;
+    write_atomic(&file("history.csv"), &csv)?;
 
     let m = game.robots.len();
     let mut series = vec![(

@@ -1,5 +1,5 @@
 //! Writing a file atomically (a temporary file next to it, flushed, then renamed over it),
-//! so a reader never sees a half-written demonstration file.
+//! so a reader never sees a half-written demonstration or record file.
 
 use crate::FormatError;
 use std::fs;
@@ -37,8 +37,9 @@ pub(crate) fn ensure_parent(path: &Path) -> Result<(), FormatError> {
     }
 }
 
-/// Writes `bytes` to `path` atomically; the temporary file is removed on failure.
-pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), FormatError> {
+/// Writes `bytes` to `path` atomically (the directory must exist); the temporary file is
+/// removed on failure.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), FormatError> {
     let tmp = temp_path(path);
     let result = (|| {
         let mut f = fs::File::create(&tmp)?;

@@ -1,5 +1,6 @@
 //! Demonstration files of d3g: CSV, JSON, NumPy `.npy` and `.npz`, chosen by the file
-//! extension. One implementation for the command-line tool and the Python package.
+//! extension; and the record files of a learning run ([`records`]: history.csv, the JSON
+//! records). One implementation for the command-line tool and the Python package.
 //!
 //! Every reader checks the data against the scenario's game (robot count, horizon, state and
 //! control dimensions, finiteness, duplicate and missing rows) and refuses it with one message
@@ -12,9 +13,10 @@ mod csv_file;
 mod fsio;
 mod json_file;
 mod numpy;
+pub mod records;
 pub mod table;
 
-pub use fsio::temp_path;
+pub use fsio::{temp_path, write_atomic};
 
 use d3g::demo::Demo;
 use d3g::Game;

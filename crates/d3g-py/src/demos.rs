@@ -4,7 +4,9 @@
 use crate::convert::{array, to_numpy};
 use crate::errors::{format_error, value_error};
 use crate::scenario::PyScenario;
+use crate::{file_layout, worker};
 use d3g::demo::Demo;
+use d3g::pipeline::DemoSource;
 use d3g::{Game, Trajectory};
 use pyo3::prelude::*;
 use pyo3::types::PyList;
@@ -115,15 +117,19 @@ pub struct PyDemonstrations {
     pub has_controls: bool,
     /// The game they came from (generated or read), for `save` without a scenario.
     pub game: Option<(String, Game)>,
+    /// Where they came from (the file read, or how they were generated), for the learning
+    /// record and learned.toml's header, as the command line writes them.
+    pub source: DemoSource,
 }
 
 impl PyDemonstrations {
-    /// Wraps demonstrations of `game` (with controls).
-    pub fn from_demos(demos: Vec<Demo>, game: Option<(&str, &Game)>) -> Self {
+    /// Wraps demonstrations of `game` (with controls) from `source`.
+    pub fn from_demos(demos: Vec<Demo>, game: Option<(&str, &Game)>, source: DemoSource) -> Self {
         PyDemonstrations {
             demos,
             has_controls: true,
             game: game.map(|(n, g)| (n.to_string(), g.clone())),
+            source,
         }
     }
 
@@ -249,19 +255,34 @@ impl PyDemonstrations {
             demos,
             has_controls: us.is_some(),
             game: None,
+            source: DemoSource::default(),
         })
     }
 
-    /// Reads a demonstration file (``.csv``, ``.json``, ``.npy`` or ``.npz``, by extension)
-    /// of ``scenario`` and checks it against the scenario's game; raises
+    /// Reads a demonstration file (``.csv``, ``.json``, ``.npy`` or ``.npz``, by extension;
+    /// the command-line tool's layouts) and checks it: against ``scenario``'s game if given,
+    /// else against what the file says of itself. ``.json`` names each robot's model,
+    /// ``.npy``/``.npz`` give the dimensions (NaN controls at t = T, NaN padding); ``.csv``
+    /// needs ``scenario`` (``ValueError`` without it, naming what is missing). Raises
     /// ``d3g.FormatError`` naming the file and the place in it.
     #[staticmethod]
-    fn load(py: Python<'_>, path: PathBuf, scenario: &PyScenario) -> PyResult<Self> {
-        let game = scenario.inner.game.clone();
-        let demos = py
-            .detach(|| d3g_formats::read(&path, &game))
-            .map_err(format_error)?;
-        Ok(Self::from_demos(demos, Some((&scenario.inner.name, &game))))
+    #[pyo3(signature = (path, scenario = None))]
+    fn load(py: Python<'_>, path: PathBuf, scenario: Option<&PyScenario>) -> PyResult<Self> {
+        let source = DemoSource {
+            file: Some(path.display().to_string()),
+            generated: None,
+        };
+        let (game, name) = match scenario {
+            Some(sc) => (sc.inner.game.clone(), Some(sc.inner.name.clone())),
+            None => file_layout::layout_game(&path)?,
+        };
+        let demos =
+            worker::run(py, None, |_| d3g_formats::read(&path, &game))?.map_err(format_error)?;
+        Ok(Self::from_demos(
+            demos,
+            name.as_deref().map(|n| (n, &game)),
+            source,
+        ))
     }
 
     /// Writes the demonstrations to ``path`` in the format of its extension (``.csv``,
@@ -269,14 +290,17 @@ impl PyDemonstrations {
     /// (default: the one they were generated from or read with) names the columns.
     #[pyo3(signature = (path, scenario = None))]
     fn save(&self, path: PathBuf, scenario: Option<&PyScenario>) -> PyResult<()> {
-        let (name, game) =
-            match (scenario, &self.game) {
-                (Some(sc), _) => (sc.inner.name.clone(), sc.inner.game.clone()),
-                (None, Some((n, g))) => (n.clone(), g.clone()),
-                (None, None) => return Err(value_error(
-                    "save needs the scenario these demonstrations belong to: save(path, scenario)",
-                )),
-            };
+        let (name, game) = match (scenario, &self.game) {
+            (Some(sc), _) => (sc.inner.name.clone(), sc.inner.game.clone()),
+            (None, Some((n, g))) => (n.clone(), g.clone()),
+            (None, None) => {
+                return Err(value_error(
+                    "save needs the scenario these demonstrations belong to (they come from \
+                     arrays or a NumPy file, which do not name the robots' models): \
+                     save(path, scenario)",
+                ))
+            }
+        };
         if !self.has_controls {
             return Err(value_error(
                 "these demonstrations have no controls; the file formats store controls",

@@ -3,15 +3,16 @@
 
 use crate::convert::{motion_to_py, record};
 use crate::demos::PyDemonstrations;
-use crate::errors::{solver_error, value_error};
+use crate::errors::{format_error, solver_error, value_error};
 use crate::scenario::{load, param_list, solver_kind, PyScenario};
+use crate::worker;
 use d3g::learn::IterationRecord;
 use d3g::pipeline::report::stop_name;
-use d3g::pipeline::{self, DemoOptions, DemoSource, LearnOptions, Learned};
+use d3g::pipeline::{self, DemoOptions, LearnOptions, Learned};
 use d3g::scenario::{self, Scenario};
 use pyo3::prelude::*;
 use pyo3::types::{PyBool, PyDict, PyList};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 /// One iteration's record as a dict: ``iter``, ``total``, ``losses`` (per robot),
 /// ``params`` (per robot, full θ_i), ``forward_seconds``, ``backward_seconds``,
@@ -31,24 +32,15 @@ fn iteration_dict<'py>(py: Python<'py>, r: &IterationRecord) -> PyResult<Bound<'
     Ok(d)
 }
 
-/// The learning observer: checks for Ctrl-C (within one iteration) and calls the user's
-/// callback, which may return ``False`` to stop. The first Python error is kept in `err`
-/// and stops learning; the caller raises it.
-fn observe(callback: Option<&Py<PyAny>>, err: &mut Option<PyErr>, rec: &IterationRecord) -> bool {
-    Python::attach(|py| {
-        let res = py.check_signals().and_then(|()| match callback {
-            None => Ok(true),
-            Some(cb) => {
-                let v = cb.call1(py, (iteration_dict(py, rec)?,))?;
-                let stop = v.bind(py).cast::<PyBool>().is_ok_and(|b| !b.is_true());
-                Ok(!stop)
-            }
-        });
-        res.unwrap_or_else(|e| {
-            *err = Some(e);
-            false
-        })
-    })
+/// The user's callback as the worker's record handler: called on the calling thread with
+/// each iteration's dict; returning ``False`` stops learning.
+fn callback_handler(
+    callback: &Py<PyAny>,
+) -> impl FnMut(Python<'_>, &IterationRecord) -> PyResult<bool> + '_ {
+    move |py, rec| {
+        let v = callback.call1(py, (iteration_dict(py, rec)?,))?;
+        Ok(!v.bind(py).cast::<PyBool>().is_ok_and(|b| !b.is_true()))
+    }
 }
 
 /// Learning options from the keywords (`None`: the scenario's `[learning]` value).
@@ -81,15 +73,26 @@ fn options(
 
 /// Learns every robot's parameters from ``demos``, starting from the scenario's ``init``
 /// values (paper Algorithm 1: forward Nash solve, differentiated KKT backward, projected
-/// update). Keywords left at ``None`` take the scenario's ``[learning]`` values, as on the
-/// command line: ``grad`` (``local``/``full``), ``optimizer`` (``gd``/``adam``/
-/// ``gauss-newton``), ``iters``, ``lr``, ``solver``; ``backward``: ``direct``,
-/// ``network-flow``, ``network-flow-plain``, ``block-jacobi``. ``callback(record)`` is
-/// called after every iteration and may return ``False`` to stop. Releases the GIL; Ctrl-C
-/// stops within one iteration (``KeyboardInterrupt``).
+/// update).
+///
+/// Defaults: ``grad="local"`` (each robot's own loss, the paper's), ``optimizer=
+/// "gauss-newton"`` (per-robot Levenberg–Marquardt; needs ``grad="local"``),
+/// ``backward="direct"`` (one sparse LU), ``solver="newton"``; ``iters`` and ``lr`` default
+/// to the scenario's ``[learning]`` values. Passing ``None`` for ``grad``, ``optimizer`` or
+/// ``solver`` takes the scenario's ``[learning]`` value, which is what the command line's
+/// ``d3g learn`` does when a flag is left out (the library's defaults there are ``full``
+/// and ``adam``). Names: ``grad`` ``local``/``full``; ``optimizer`` ``gd``/``adam``/
+/// ``gauss-newton``; ``backward`` ``direct``, ``network-flow``, ``network-flow-plain``,
+/// ``block-jacobi``; ``solver`` ``newton``, ``best-response``, ``gradient-play``.
+///
+/// ``callback(record)`` is called (on the calling thread) after every iteration and may
+/// return ``False`` to stop. Learning runs on a worker thread with the GIL released;
+/// Ctrl-C stops it within one iteration (a ``newton`` forward solve within one Newton
+/// step) and raises ``KeyboardInterrupt``.
 #[pyfunction]
-#[pyo3(signature = (scenario, demos, grad = None, optimizer = None, iters = None, lr = None,
-    backward = "direct", solver = None, callback = None, loss_tol = 0.0, param_tol = 0.0))]
+#[pyo3(signature = (scenario, demos, grad = Some("local"), optimizer = Some("gauss-newton"),
+    iters = None, lr = None, backward = "direct", solver = Some("newton"), callback = None,
+    loss_tol = 0.0, param_tol = 0.0))]
 #[allow(clippy::too_many_arguments)]
 pub fn learn(
     py: Python<'_>,
@@ -114,30 +117,21 @@ pub fn learn(
         settings.weights.control = 0.0;
     }
     let data = demos.for_game(&sc.game)?;
-    let origin = scenario.origin.clone();
-    let mut err = None;
-    let learned = py.detach(|| {
-        let mut observer = |rec: &IterationRecord| observe(callback.as_ref(), &mut err, rec);
-        pipeline::learn(
-            &sc,
-            &origin,
-            data,
-            DemoSource::default(),
-            &settings,
-            &mut observer,
-        )
-    });
-    if let Some(e) = err {
-        return Err(e);
-    }
-    let learned = learned.map_err(solver_error)?;
+    let origin = &scenario.origin;
+    let source = demos.source.clone();
+    let mut handler = callback.as_ref().map(callback_handler);
+    let on_record = handler.as_mut().map(|h| h as worker::OnRecord<'_>);
+    let learned = worker::run(py, on_record, |observer| {
+        pipeline::learn(&sc, origin, data, source, &settings, observer)
+    })?
+    .map_err(solver_error)?;
     PyLearnResult::new(&scenario.inner, &scenario.origin, learned)
 }
 
-/// The learned scenario: the scenario's text with the learned values, parsed back.
-fn learned_scenario(sc: &Scenario, origin: &str, params: &[Vec<f64>]) -> PyResult<PyScenario> {
-    let header = format!("# Learned by d3g (Python) from {origin}.\n");
-    let text = scenario::rewrite(sc, params, &header);
+/// The learned scenario: learned.toml as the command line writes it (the library's
+/// [`Learned::learned_toml`]), parsed back.
+fn learned_scenario(sc: &Scenario, origin: &str, learned: &Learned) -> PyResult<PyScenario> {
+    let text = learned.learned_toml(sc);
     let origin = format!("{origin} (learned)");
     let inner = scenario::parse(&text, &origin).map_err(crate::errors::scenario_error)?;
     Ok(PyScenario { inner, origin })
@@ -158,7 +152,7 @@ impl PyLearnResult {
                 inner: sc.clone(),
                 origin: origin.to_string(),
             },
-            learned: learned_scenario(sc, origin, &result.result.params)?,
+            learned: learned_scenario(sc, origin, &result)?,
             result,
         })
     }
@@ -185,8 +179,8 @@ impl PyLearnResult {
         param_list(py, &sc.game, &sc.init, Some(&self.result.result.params))
     }
 
-    /// The scenario with the learned values (``learned.to_toml()`` is the learned.toml the
-    /// command line writes, up to its header).
+    /// The scenario with the learned values: ``learned.to_toml()`` is the learned.toml the
+    /// command line writes for the same run, byte for byte.
     #[getter]
     fn learned(&self) -> PyScenario {
         self.learned.clone()
@@ -234,10 +228,13 @@ impl PyLearnResult {
 
 /// The whole ``d3g run`` experiment: demonstrations from the true parameters, learning
 /// from ``init``, the reproduced motion and the ``[generalize]`` scene; returns the
-/// report.json record as a dict. With ``out`` (a directory) writes demos.csv, learned.toml,
-/// learn.json and report.json there (figures are drawn by the command-line tool). Keywords
-/// as in ``d3g.learn`` and ``Scenario.demonstrations``; ``None`` takes the scenario's
-/// ``[learning]`` value.
+/// report.json record as a dict. With ``out`` (a directory) writes the data files of
+/// ``d3g run`` there, with the same encoders: demos.csv, learned.toml, history.csv,
+/// learn.json and report.json (the figures, PNG/SVG/GIF, are drawn by the command-line
+/// tool only). Keywords as in ``d3g.learn`` and ``Scenario.demonstrations``, except that
+/// every one left at ``None`` takes the scenario's ``[learning]`` value, as ``d3g run``
+/// does. Runs on a worker thread with the GIL released; Ctrl-C raises
+/// ``KeyboardInterrupt`` within one iteration (and writes nothing).
 #[pyfunction]
 #[pyo3(signature = (name_or_path, out = None, count = None, noise = None, seed = None,
     perturbation = None, grad = None, optimizer = None, iters = None, lr = None,
@@ -267,54 +264,57 @@ pub fn run<'py>(
     }
     .spec(&sc);
     let settings = options(grad, optimizer, iters, lr, backward, solver, 0.0, 0.0)?.settings(&sc);
-    let mut err = None;
-    let exp = py.detach(|| {
-        let mut observer = |rec: &IterationRecord| observe(None, &mut err, rec);
-        pipeline::experiment(&sc, &origin, &spec, &settings, &mut observer)
-    });
-    if let Some(e) = err {
-        return Err(e);
-    }
-    let exp = exp.map_err(solver_error)?;
+    let exp = worker::run(py, None, |observer| {
+        pipeline::experiment(&sc, &origin, &spec, &settings, observer)
+    })?
+    .map_err(solver_error)?;
     let Some(dir) = out else {
         return record(py, &exp.report(&origin, Vec::new()));
     };
-    let files = write_run(&sc, &origin, &exp, &dir)?;
+    let mut exp = exp;
+    let files = write_run(&sc, &origin, &mut exp, &dir)?;
     record(py, &exp.report(&origin, files))
 }
 
-/// Writes a run's data files into `dir`; returns their names.
+/// The data files of ``d3g run``, in the order its records list them (the figures between
+/// learn.json and report.json are the command line's only).
+const RUN_FILES: [&str; 5] = [
+    "demos.csv",
+    "learned.toml",
+    "history.csv",
+    "learn.json",
+    "report.json",
+];
+
+/// Writes a run's data files into `dir` (each atomically, with the encoders the command
+/// line uses); returns their names for report.json.
 fn write_run(
     sc: &Scenario,
     origin: &str,
-    exp: &pipeline::Experiment,
-    dir: &std::path::Path,
+    exp: &mut pipeline::Experiment,
+    dir: &Path,
 ) -> PyResult<Vec<String>> {
-    let io =
-        |e: std::io::Error| solver_error(format!("cannot write into `{}`: {e}", dir.display()));
-    std::fs::create_dir_all(dir).map_err(io)?;
-    let learned = &exp.learned;
-    d3g_formats::write(&dir.join("demos.csv"), &sc.name, &sc.game, &learned.demos)
-        .map_err(crate::errors::format_error)?;
-    let toml = learned_scenario(sc, origin, &learned.result.params)?
-        .inner
-        .text()
-        .to_string();
-    std::fs::write(dir.join("learned.toml"), toml).map_err(io)?;
-    let files: Vec<String> = ["demos.csv", "learned.toml", "learn.json", "report.json"]
-        .map(String::from)
-        .to_vec();
-    let mut rec = learned.record.clone();
-    rec.files = files[..3].to_vec();
-    std::fs::write(dir.join("learn.json"), json_text(&rec)?).map_err(io)?;
-    let report = json_text(&exp.report(origin, files.clone()))?;
-    std::fs::write(dir.join("report.json"), report).map_err(io)?;
+    let fail = |what: &str, e: String| solver_error(format!("cannot write `{what}`: {e}"));
+    std::fs::create_dir_all(dir).map_err(|e| fail(&dir.display().to_string(), e.to_string()))?;
+    let write = |name: &str, bytes: &[u8]| {
+        d3g_formats::write_atomic(&dir.join(name), bytes).map_err(format_error)
+    };
+    let demo_file = dir.join(RUN_FILES[0]);
+    let learned = &mut exp.learned;
+    d3g_formats::write(&demo_file, &sc.name, &sc.game, &learned.demos).map_err(format_error)?;
+    // As `d3g run`: the record says where the generated demonstrations were written.
+    learned.record.demos.file = Some(demo_file.display().to_string());
+    write(RUN_FILES[1], learned.learned_toml(sc).as_bytes())?;
+    let csv = d3g_formats::records::history_csv(&sc.game, &learned.result.history)
+        .map_err(|e| fail(RUN_FILES[2], e))?;
+    write(RUN_FILES[2], &csv)?;
+    learned.record.files = RUN_FILES[..4].iter().map(|s| s.to_string()).collect();
+    let json =
+        d3g_formats::records::json_bytes(&learned.record).map_err(|e| fail(RUN_FILES[3], e))?;
+    write(RUN_FILES[3], &json)?;
+    let files: Vec<String> = RUN_FILES.map(String::from).to_vec();
+    let json = d3g_formats::records::json_bytes(&exp.report(origin, files.clone()))
+        .map_err(|e| fail(RUN_FILES[4], e))?;
+    write(RUN_FILES[4], &json)?;
     Ok(files)
-}
-
-/// Pretty JSON text of a record, with a final newline (as the command line writes it).
-fn json_text<T: serde::Serialize>(value: &T) -> PyResult<String> {
-    let mut s = serde_json::to_string_pretty(value).map_err(solver_error)?;
-    s.push('\n');
-    Ok(s)
 }

@@ -6,6 +6,9 @@
 //! - [`demos`]: `Demonstrations` (generated, from numpy arrays, from files);
 //! - [`learning`]: `learn`, `LearnResult` and `run`;
 //! - [`convert`]: numpy arrays ↔ trajectories, records → Python objects;
+//! - [`file_layout`]: what a demonstration file says of its game, for reading it without
+//!   a scenario;
+//! - [`worker`]: long work on a worker thread with the GIL released, Ctrl-C checked;
 //! - [`errors`]: the exception types and the library errors' messages.
 
 #![warn(missing_docs)]
@@ -13,8 +16,10 @@
 pub mod convert;
 pub mod demos;
 pub mod errors;
+pub mod file_layout;
 pub mod learning;
 pub mod scenario;
+pub mod worker;
 
 use pyo3::prelude::*;
 

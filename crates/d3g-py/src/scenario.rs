@@ -4,9 +4,11 @@
 use crate::convert::{self, motion_to_py, record};
 use crate::demos::PyDemonstrations;
 use crate::errors::{scenario_error, solver_error, value_error};
+use crate::worker;
 use d3g::demo::DemoSpec;
 use d3g::forward::{self, ForwardSettings, Solution, SolverKind};
 use d3g::kkt::{Kkt, Order};
+use d3g::pipeline::experiment::generated_source;
 use d3g::scenario::{self, Scenario};
 use d3g::Game;
 use pyo3::prelude::*;
@@ -178,8 +180,10 @@ impl PyScenario {
 
     /// The open-loop Nash equilibrium from a cold start. ``solver``: ``newton``,
     /// ``best-response`` or ``gradient-play``; ``tol`` and ``max_iters`` override the
-    /// solver's defaults. Releases the GIL while solving; a non-convergence is a status,
-    /// not an exception.
+    /// solver's defaults. A non-convergence is a status, not an exception. Solves on a
+    /// worker thread with the GIL released; Ctrl-C stops a ``newton`` solve within one
+    /// iteration and raises ``KeyboardInterrupt`` (the distributed solvers are stopped
+    /// when they return).
     #[pyo3(signature = (solver = "newton", tol = None, max_iters = None))]
     fn solve(
         &self,
@@ -199,11 +203,9 @@ impl PyScenario {
         settings
             .validate()
             .map_err(|e| value_error(e.to_string()))?;
-        let game = self.game().clone();
-        let sol = py
-            .detach(move || forward::solve(&game, &settings, None))
+        let game = self.game();
+        let sol = worker::run(py, None, |_| forward::solve(game, &settings, None))?
             .map_err(solver_error)?;
-        py.check_signals()?;
         Ok(PySolution::new(self.game().clone(), sol))
     }
 
@@ -231,13 +233,13 @@ impl PyScenario {
             seed,
             perturbation: perturbation.unwrap_or(self.inner.learning.perturbation),
         };
-        let sc = self.inner.clone();
-        let demos = py
-            .detach(move || d3g::pipeline::generate_demos(&sc, &spec))
+        let sc = &self.inner;
+        let demos = worker::run(py, None, |_| d3g::pipeline::generate_demos(sc, &spec))?
             .map_err(solver_error)?;
         Ok(PyDemonstrations::from_demos(
             demos,
             Some((&self.inner.name, self.game())),
+            generated_source(&spec, None),
         ))
     }
 
@@ -359,7 +361,8 @@ impl PySolution {
         Ok(motion_to_py(py, &self.game, &motion)?.1)
     }
 
-    /// ``converged``, ``max_iterations``, ``diverged``, ``singular`` or ``stalled``.
+    /// ``converged``, ``max_iterations``, ``diverged``, ``singular``, ``stalled`` or
+    /// ``interrupted`` (only seen by a solve stopped from elsewhere: Ctrl-C raises).
     #[getter]
     fn status(&self) -> String {
         self.sol.status.name().to_string()
