@@ -37,7 +37,7 @@ class Solution:
         """(m, T, n_u): u^0..u^{T-1} (list of (T, n_u_i) if dimensions differ)."""
     @property
     def status(self) -> str:
-        """converged, max_iterations, diverged, singular or stalled."""
+        """converged, max_iterations, diverged, singular, stalled or interrupted."""
     @property
     def converged(self) -> bool: ...
     @property
@@ -97,7 +97,11 @@ class Scenario:
     def solve(
         self, solver: str = "newton", tol: Optional[float] = None, max_iters: Optional[int] = None
     ) -> Solution:
-        """The equilibrium from a cold start (newton, best-response, gradient-play)."""
+        """The equilibrium from a cold start (newton, best-response, gradient-play).
+
+        Runs with the GIL released; Ctrl-C raises KeyboardInterrupt (a newton solve stops
+        within one iteration, the distributed solvers when they return).
+        """
     def demonstrations(
         self, count: int = 3, noise: float = 0.0, seed: int = 0, perturbation: Optional[float] = None
     ) -> "Demonstrations":
@@ -122,10 +126,19 @@ class Demonstrations:
         initial_states: Optional[ArrayLike] = None,
     ) -> None: ...
     @staticmethod
-    def load(path: Path, scenario: Scenario) -> "Demonstrations":
-        """Reads .csv/.json/.npy/.npz (raises FormatError)."""
+    def load(path: Path, scenario: Optional[Scenario] = None) -> "Demonstrations":
+        """Reads .csv/.json/.npy/.npz (raises FormatError).
+
+        Without scenario: .json (it names each robot's model), .npy and .npz (their shapes
+        and NaN layout give the dimensions) are read as they are; .csv raises ValueError
+        (it does not say which model each robot has).
+        """
     def save(self, path: Path, scenario: Optional[Scenario] = None) -> None:
-        """Writes .csv/.json/.npy/.npz, the command-line tool's layouts."""
+        """Writes .csv/.json/.npy/.npz, the command-line tool's layouts.
+
+        scenario defaults to the one the demonstrations were generated from or read with
+        (a .json file's models); arrays and NumPy files need it.
+        """
     @property
     def states(self) -> Arrays: ...
     @property
@@ -145,7 +158,8 @@ class LearnResult:
     def parameters(self) -> List[Dict[str, Any]]:
         """As Scenario.parameters(), value = learned, plus true."""
     @property
-    def learned(self) -> Scenario: ...
+    def learned(self) -> Scenario:
+        """The learned scenario; learned.to_toml() is the CLI's learned.toml, byte for byte."""
     @property
     def status(self) -> str:
         """max_iterations, loss_tolerance, parameter_change, interrupted, solver_failure."""
@@ -160,17 +174,25 @@ class LearnResult:
 def learn(
     scenario: Scenario,
     demos: Demonstrations,
-    grad: Optional[str] = None,
-    optimizer: Optional[str] = None,
+    grad: Optional[str] = "local",
+    optimizer: Optional[str] = "gauss-newton",
     iters: Optional[int] = None,
     lr: Optional[float] = None,
     backward: str = "direct",
-    solver: Optional[str] = None,
+    solver: Optional[str] = "newton",
     callback: Optional[Callable[[Dict[str, Any]], Optional[bool]]] = None,
     loss_tol: float = 0.0,
     param_tol: float = 0.0,
 ) -> LearnResult:
-    """Learns the parameters from demos (None: the scenario's [learning] value)."""
+    """Learns the parameters from demos.
+
+    grad "local" (or "full"), optimizer "gauss-newton" (or "gd", "adam"; gauss-newton
+    needs grad "local"), backward "direct" (or "network-flow", "network-flow-plain",
+    "block-jacobi"), solver "newton" (or "best-response", "gradient-play"). iters, lr, and
+    any of grad/optimizer/solver passed as None take the scenario's [learning] value, as
+    `d3g learn` does without the flag. callback(record) runs on the calling thread after
+    each iteration; False stops. Ctrl-C raises KeyboardInterrupt within one iteration.
+    """
 
 def run(
     name_or_path: str,
@@ -186,4 +208,9 @@ def run(
     backward: str = "direct",
     solver: Optional[str] = None,
 ) -> Dict[str, Any]:
-    """The d3g run experiment; returns report.json as a dict (files only with out)."""
+    """The d3g run experiment; returns report.json as a dict.
+
+    Every keyword left at None takes the scenario's [learning] value, as `d3g run` does.
+    With out: writes demos.csv, learned.toml, history.csv, learn.json and report.json
+    there, as `d3g run` does (its figures come from the command-line tool only).
+    """

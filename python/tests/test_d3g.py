@@ -93,6 +93,22 @@ def test_callback_false_stops(lq):
     assert res.status == "interrupted" and len(res.history) == 3
 
 
+def test_an_exception_in_the_callback_is_raised_and_stops_learning(lq):
+    demos = lq.demonstrations(count=1)
+    seen = []
+
+    def bad(rec):
+        seen.append(rec["iter"])
+        if rec["iter"] == 1:
+            raise ZeroDivisionError("from the callback")
+
+    with pytest.raises(ZeroDivisionError, match="from the callback"):
+        d3g.learn(lq, demos, iters=50, callback=bad)
+    assert seen == [0, 1]
+    # The stop it requested is withdrawn: the next solve runs to the end.
+    assert lq.solve().status == "converged"
+
+
 def test_learn_from_states_only(lq):
     demos = lq.demonstrations(count=2, seed=3)
     states_only = d3g.Demonstrations(demos.states)

@@ -8,7 +8,8 @@
 //!
 //! Learning records reach the caller's `callback` on the calling thread: the worker sends
 //! each record over a channel and waits for the answer (carry on or stop), so the callback
-//! runs where the user called `learn` and can be as slow as it likes.
+//! runs where the user called `learn` and can be as slow as it likes. An exception in the
+//! callback stops the work like Ctrl-C and is raised.
 
 use d3g::learn::IterationRecord;
 use pyo3::prelude::*;
@@ -61,6 +62,9 @@ pub fn run<T: Send>(
                 Ok(rec) => {
                     let keep = match on_record.as_mut() {
                         Some(f) if err.is_none() => f(py, &rec).unwrap_or_else(|e| {
+                            // The error will be raised: stop the rest of the work too (the
+                            // fit solves after learning), as on Ctrl-C.
+                            d3g::interrupt::request();
                             err = Some(e);
                             false
                         }),
@@ -84,7 +88,11 @@ pub fn run<T: Send>(
                 return Err(e);
             }
         }
-        let out = match py.detach(move || worker.join()) {
+        let joined = py.detach(move || worker.join());
+        if err.is_some() {
+            d3g::interrupt::clear();
+        }
+        let out = match joined {
             Ok(v) => v,
             Err(panic) => std::panic::resume_unwind(panic),
         };
