@@ -57,7 +57,8 @@ pub fn layout_game(path: &Path) -> PyResult<(Game, Option<String>)> {
         Format::Json => {
             let root: Value = serde_json::from_slice(&bytes()?)
                 .map_err(|e| invalid(format!("malformed JSON: {e}")))?;
-            let (horizon, dt, models, scenario) = json_header(&root).map_err(|what| needs(&what))?;
+            let (horizon, dt, models, scenario) =
+                json_header(&root).map_err(|what| needs(&what))?;
             Ok((game(horizon, dt, models)?, Some(scenario)))
         }
         Format::Npy => npy_game(&bytes()?, &needs, &invalid).map(|g| (g, None)),

@@ -578,8 +578,8 @@ pub(crate) fn own_copy(m: usize, i: usize, zi: Vec<f64>) -> Vec<Vec<f64>> {
 }
 
 /// Runs a distributed solver's agents in this process, one per robot, and assembles the
-/// team's solution. A failed run (an agent panicked or was interrupted) is `Diverged` at
-/// the starting point.
+/// team's solution. A run stopped by a stop request ([`crate::interrupt`]) is
+/// `Interrupted`, any other failed run `Diverged`, at the starting point.
 pub(crate) fn solve_in_process(
     game: &Game,
     layout: &Layout,
@@ -599,7 +599,14 @@ pub(crate) fn solve_in_process(
     for r in run.results {
         match r {
             Ok(r) => results.push(r),
-            Err(_) => return finish(game, layout, kind, Status::Diverged, 0, traffic, start),
+            Err(e) => {
+                let status = if e == NetError::Interrupted {
+                    Status::Interrupted
+                } else {
+                    Status::Diverged
+                };
+                return finish(game, layout, kind, status, 0, traffic, start);
+            }
         }
     }
     let (status, iterations) = (results[0].status, results[0].iterations);

@@ -142,7 +142,15 @@ pub fn learn_agent(
     let mut history = Vec::new();
     let mut stop = StopReason::MaxIterations;
     for iter in 0..=s.max_iters {
-        let (e, record) = me.evaluate_team(&theta, ep, iter)?;
+        // A stop request (Ctrl-C) ends learning with the iterations recorded so far; every
+        // robot holds the same records.
+        let (e, record) = match me.evaluate_team(&theta, ep, iter) {
+            Err(NetError::Interrupted) if !history.is_empty() => {
+                stop = StopReason::Interrupted;
+                break;
+            }
+            other => other?,
+        };
         let keep_going = observer(&record);
         history.push(record);
         let go = ep.max(if keep_going { 0.0 } else { 1.0 })? == 0.0;
@@ -155,9 +163,13 @@ pub fn learn_agent(
         }
         let change = ep.max(optimizer.step(&mut theta, &e, s.lr))?;
         if change <= s.param_tol {
-            let (_, record) = me.evaluate_team(&theta, ep, iter + 1)?;
-            history.push(record);
-            stop = StopReason::ParameterChange;
+            stop = match me.evaluate_team(&theta, ep, iter + 1) {
+                Err(NetError::Interrupted) => StopReason::Interrupted,
+                other => {
+                    history.push(other?.1);
+                    StopReason::ParameterChange
+                }
+            };
             break;
         }
     }

@@ -249,7 +249,7 @@ impl Endpoint {
         data: Vec<Vec<f64>>,
     ) -> Result<Vec<Vec<f64>>, NetError> {
         debug_assert_eq!(data.len(), self.place.neighbours.len());
-        if crate::runtime::stop_requested() {
+        if crate::interrupt::requested() {
             return Err(NetError::Interrupted);
         }
         self.round += 1;
@@ -384,7 +384,7 @@ impl Endpoint {
             let slice = deadline.min(Instant::now() + Duration::from_millis(100));
             match self.link.recv(slice)? {
                 Some(msg) => self.sort(msg, kind, round, &nbrs, &mut got, &mut missing)?,
-                None if crate::runtime::stop_requested() => return Err(NetError::Interrupted),
+                None if crate::interrupt::requested() => return Err(NetError::Interrupted),
                 None if Instant::now() >= deadline => {
                     let silent = nbrs
                         .iter()

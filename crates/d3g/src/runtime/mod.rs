@@ -13,24 +13,6 @@ pub use team::{
 };
 
 use crate::graph::Graph;
-use std::sync::atomic::{AtomicBool, Ordering};
-
-static STOP: AtomicBool = AtomicBool::new(false);
-
-/// Asks every running agent of this process to stop at its next round (Ctrl-C).
-pub fn request_stop() {
-    STOP.store(true, Ordering::SeqCst);
-}
-
-/// Whether a stop was requested.
-pub fn stop_requested() -> bool {
-    STOP.load(Ordering::SeqCst)
-}
-
-/// Clears a stop request.
-pub fn clear_stop() {
-    STOP.store(false, Ordering::SeqCst);
-}
 
 /// Messages and bytes exchanged between neighbours.
 #[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
