@@ -100,6 +100,56 @@ impl Case {
     }
 }
 
+/// A path of three robots of different sizes: double integrators around a planar
+/// quadrotor (6 states instead of 4), so that the blocks robots send are not square.
+fn mixed_game() -> Game {
+    use d3g::cost::{Control, Formation, Goal};
+    use std::sync::Arc;
+    let mut game = common::lq_game(3, 2);
+    let mut r = d3g::Robot::new(
+        d3g::model::builtin("planar_quadrotor").unwrap(),
+        vec![0.8, 0.1, 0.0, 0.0, 0.0, 0.0],
+        [0.8, 3.0],
+    );
+    r.slot = [0.8, 0.0];
+    r.add_term(Arc::new(Goal), 1.0, Some(5.0));
+    r.add_term(Arc::new(Control::default()), 0.1, None);
+    r.add_term(Arc::new(Formation), 0.5, None);
+    game.robots[1] = r;
+    game
+}
+
+#[test]
+fn blocks_between_robots_of_different_sizes() {
+    let case = Case::new(mixed_game());
+    let layout = case.game.layout();
+    assert_ne!(layout.size(0), layout.size(1));
+    let direct = BackwardSettings::for_solver(BackwardKind::Direct);
+    for side in SIDES {
+        let (reference, _) = case.solve(side, &direct);
+        let scale = reference
+            .iter()
+            .flatten()
+            .fold(1.0f64, |m, v| m.max(v.abs()));
+        for kind in [BackwardKind::BlockJacobi, BackwardKind::NetworkFlow] {
+            let s = BackwardSettings {
+                tol: 1e-11,
+                max_rounds: 400_000,
+                ..BackwardSettings::for_solver(kind)
+            };
+            let (x, r) = case.solve(side, &s);
+            assert_eq!(r.status, Status::Converged, "{kind} {side:?}: {r:?}");
+            let err = x
+                .iter()
+                .flatten()
+                .zip(reference.iter().flatten())
+                .fold(0.0f64, |m, (a, b)| m.max((a - b).abs()))
+                / scale;
+            assert!(err <= 1e-8, "{kind} {side:?}: {err:.2e} from direct");
+        }
+    }
+}
+
 /// Settings that run long enough to exercise checks and consensus, short enough for a test.
 fn settings(kind: BackwardKind) -> BackwardSettings {
     BackwardSettings {
@@ -156,7 +206,12 @@ fn agents_on_three_threads_equal_sequential_bit_for_bit() {
 
 #[test]
 fn a_robots_agent_reads_only_its_own_rows() {
-    let case = Case::new(common::lq_game(3, 5));
+    for game in [common::lq_game(3, 5), mixed_game()] {
+        reads_only_its_own_rows(&Case::new(game));
+    }
+}
+
+fn reads_only_its_own_rows(case: &Case) {
     // Robot i's copy of the KKT system: its own rows, everyone else's values NaN.
     let poisoned: Vec<Kkt> = (0..case.kkt.robots.len())
         .map(|i| {

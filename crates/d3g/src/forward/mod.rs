@@ -276,6 +276,9 @@ pub enum Status {
     Singular,
     /// No step along the Newton direction reduced the residual (line search failed).
     Stalled,
+    /// Stopped early because a stop was requested ([`crate::interrupt::request`]); the
+    /// unknowns are the last iterate.
+    Interrupted,
 }
 
 impl Status {
@@ -292,6 +295,7 @@ impl Status {
             Status::Diverged => "diverged",
             Status::Singular => "singular",
             Status::Stalled => "stalled",
+            Status::Interrupted => "interrupted",
         }
     }
 }
@@ -525,15 +529,32 @@ pub(crate) fn share_states(
     layout: &Layout,
     z: &mut [Vec<f64>],
 ) -> Result<(), NetError> {
+    share_states_with(ep, layout, z, &[]).map(drop)
+}
+
+/// [`share_states`] with `extra` numbers riding on the states message (e.g. running maxima
+/// of a stopping rule); returns each neighbour's extra numbers, in neighbour order.
+pub(crate) fn share_states_with(
+    ep: &mut Endpoint,
+    layout: &Layout,
+    z: &mut [Vec<f64>],
+    extra: &[f64],
+) -> Result<Vec<Vec<f64>>, NetError> {
     let i = ep.robot();
-    let got = ep.exchange(Kind::States, &z[i][..layout.horizon * layout.n[i]])?;
+    let own = layout.horizon * layout.n[i];
+    let mut payload = Vec::with_capacity(own + extra.len());
+    payload.extend_from_slice(&z[i][..own]);
+    payload.extend_from_slice(extra);
+    let got = ep.exchange(Kind::States, &payload)?;
+    let mut extras = Vec::with_capacity(got.len());
     for (&j, data) in ep.neighbours().iter().zip(got) {
         let copy = &mut z[j];
         copy.resize(layout.size(j), 0.0);
-        let n = data.len().min(copy.len());
+        let n = (layout.horizon * layout.n[j]).min(data.len());
         copy[..n].copy_from_slice(&data[..n]);
+        extras.push(data[n..].to_vec());
     }
-    Ok(())
+    Ok(extras)
 }
 
 /// What one robot ends a distributed forward solve with: its own unknowns and the
@@ -557,8 +578,8 @@ pub(crate) fn own_copy(m: usize, i: usize, zi: Vec<f64>) -> Vec<Vec<f64>> {
 }
 
 /// Runs a distributed solver's agents in this process, one per robot, and assembles the
-/// team's solution. A failed run (an agent panicked or was interrupted) is `Diverged` at
-/// the starting point.
+/// team's solution. A run stopped by a stop request ([`crate::interrupt`]) is
+/// `Interrupted`, any other failed run `Diverged`, at the starting point.
 pub(crate) fn solve_in_process(
     game: &Game,
     layout: &Layout,
@@ -578,7 +599,14 @@ pub(crate) fn solve_in_process(
     for r in run.results {
         match r {
             Ok(r) => results.push(r),
-            Err(_) => return finish(game, layout, kind, Status::Diverged, 0, traffic, start),
+            Err(e) => {
+                let status = if e == NetError::Interrupted {
+                    Status::Interrupted
+                } else {
+                    Status::Diverged
+                };
+                return finish(game, layout, kind, status, 0, traffic, start);
+            }
         }
     }
     let (status, iterations) = (results[0].status, results[0].iterations);
