@@ -257,6 +257,7 @@ pub fn status_named(name: &str) -> Result<Status> {
         Status::Diverged,
         Status::Singular,
         Status::Stalled,
+        Status::Interrupted,
     ]
     .into_iter()
     .find(|s| s.name() == name)
