@@ -7,7 +7,7 @@
 
 use crate::cost::{Agent, Coupling, DynTerm, TermContext};
 use crate::game::{Game, Layout, Robot, TermInstance};
-use crate::model::{DynModel, Kinematics};
+use crate::model::{DynModel, Kinematics, StepDerivatives};
 use crate::scalar::{
     gradient, jacobian, second_derivatives_cols, Dual64, HyperDual64, LocalDerivatives, Scalar,
 };
@@ -156,18 +156,37 @@ struct Slot<'a> {
     base: &'a [f64],
     /// `Some([a, b])`: only `x[a], x[b]` are variables.
     pos: Option<[usize; 2]>,
+    /// With `pos`: the kinematics at `base` (velocity and speed are constants of a
+    /// position-only evaluation, so they are computed once, in `f64`).
+    kin0: Option<Kinematics<f64>>,
 }
 
 impl<'a> Slot<'a> {
     fn new(model: &'a dyn DynModel, base: &'a [f64], reduce: bool) -> Self {
+        let pos = if reduce {
+            model.position_indices()
+        } else {
+            None
+        };
         Slot {
             model,
             base,
-            pos: if reduce {
-                model.position_indices()
-            } else {
-                None
+            pos,
+            kin0: pos.map(|_| model.kin_f64(base)),
+        }
+    }
+
+    /// The kinematics of the state `x` built by [`Slot::fill`]: the model's, or for a
+    /// position-only slot the positions of `x` with the constant rest (no AD of the
+    /// model's trigonometry for a term that reads only positions).
+    fn kin<D: Ad>(&self, x: &[D]) -> Kinematics<D> {
+        match (self.pos, &self.kin0) {
+            (Some([a, b]), Some(k)) => Kinematics {
+                pos: [x[a], x[b]],
+                vel: [D::from(k.vel[0]), D::from(k.vel[1])],
+                speed: D::from(k.speed),
             },
+            _ => D::kin(self.model, x),
         }
     }
 
@@ -235,7 +254,7 @@ fn term_value<D: Ad>(
         let me_agent = Agent {
             x: xi,
             u: ui,
-            kin: D::kin(me.model, xi),
+            kin: me.kin(xi),
         };
         match partners {
             [] => w * D::feature(term, ctx, &me_agent, &[], p),
@@ -245,7 +264,7 @@ fn term_value<D: Ad>(
                 let other = Agent {
                     x: xj,
                     u: &[],
-                    kin: D::kin(s.model, xj),
+                    kin: s.kin(xj),
                 };
                 w * D::feature(term, ctx, &me_agent, &[other], p)
             }
@@ -257,7 +276,7 @@ fn term_value<D: Ad>(
         let me_agent = Agent {
             x: xi,
             u: ui,
-            kin: D::kin(me.model, xi),
+            kin: me.kin(xi),
         };
         let mut off = start;
         let states: Vec<Vec<D>> = partners
@@ -275,7 +294,7 @@ fn term_value<D: Ad>(
             .map(|(s, x)| Agent {
                 x,
                 u: &[],
-                kin: D::kin(s.model, x),
+                kin: s.kin(x),
             })
             .collect();
         w * D::feature(term, ctx, &me_agent, &others, p)
@@ -308,6 +327,7 @@ pub struct Scratch {
     hyper_out: Vec<HyperDual64>,
     f64_out: Vec<f64>,
     local: LocalDerivatives,
+    step: StepDerivatives,
 }
 
 /// State x_j^t of robot j from its unknowns (t = 0 gives x_j^0).
@@ -346,6 +366,34 @@ pub fn evaluate_robot(
     scratch: &mut Scratch,
     out: &mut RobotKkt,
 ) {
+    evaluate_robot_with(game, layout, i, z, order, false, scratch, out)
+}
+
+/// [`evaluate_robot`] with every derivative by automatic differentiation (hyper-dual
+/// numbers, no closed forms): the reference the faster paths are tested against.
+pub fn evaluate_robot_ad(
+    game: &Game,
+    layout: &Layout,
+    i: usize,
+    z: &[Vec<f64>],
+    order: Order,
+    scratch: &mut Scratch,
+    out: &mut RobotKkt,
+) {
+    evaluate_robot_with(game, layout, i, z, order, true, scratch, out)
+}
+
+#[allow(clippy::too_many_arguments)]
+fn evaluate_robot_with(
+    game: &Game,
+    layout: &Layout,
+    i: usize,
+    z: &[Vec<f64>],
+    order: Order,
+    ad_only: bool,
+    scratch: &mut Scratch,
+    out: &mut RobotKkt,
+) {
     let robot = &game.robots[i];
     let nbrs = game.graph.neighbours(i);
     let theta = robot.theta();
@@ -358,6 +406,7 @@ pub fn evaluate_robot(
         order,
         theta: &theta,
         size: layout.size(i),
+        ad_only,
     };
     ev.reset(nbrs.len(), out);
     let groups = neighbour_groups(robot, nbrs);
@@ -411,6 +460,8 @@ struct Eval<'a> {
     order: Order,
     theta: &'a [f64],
     size: usize,
+    /// Derivatives by AD only (the reference path), never by the models' closed forms.
+    ad_only: bool,
 }
 
 impl Eval<'_> {
@@ -635,16 +686,90 @@ impl Eval<'_> {
             scratch.at.push(self.theta[p]);
             scratch.targets.push(Target::Param(p));
         }
-        match self.order {
-            Order::Residual => self.dynamics_first(t, lam, scratch, out),
-            Order::Full | Order::Jacobian | Order::GaussNewton => {
-                self.dynamics_second(lam, scratch, out);
-                self.constraint_rows(t, scratch, out);
-            }
+        let second = self.order != Order::Residual;
+        if self.closed_form(lam, second, scratch) {
+            self.dynamics_closed_form(t, scratch, out);
+        } else if second {
+            self.dynamics_second(lam, scratch, out);
+            self.constraint_rows(t, scratch, out);
+        } else {
+            self.dynamics_first(t, lam, scratch, out);
         }
         let xrow = layout.x(i, t + 1);
         for k in 0..n {
             out.residual[xrow + k] -= lam[k];
+        }
+    }
+
+    /// The model's closed-form step derivatives at the point in `scratch.at` into
+    /// `scratch.step` (with the curvature of `λᵀf` when `second`), if it has them and the
+    /// evaluation is not the AD reference.
+    fn closed_form(&self, lam: &[f64], second: bool, scratch: &mut Scratch) -> bool {
+        if self.ad_only {
+            return false;
+        }
+        let (n, m) = (self.layout.n[self.i], self.layout.m[self.i]);
+        let at = &scratch.at;
+        self.robot.model.step_derivatives(
+            &at[..n],
+            &at[n..n + m],
+            &at[n + m..],
+            self.game.dt,
+            second.then_some(lam),
+            &mut scratch.step,
+        )
+    }
+
+    /// Dynamics from closed forms: `∂(λᵀf)/∂(x, u) = Jᵀλ` into the x and u rows, the
+    /// curvature (second orders; zero for Gauss–Newton) into `A_ii` and `C`, and the
+    /// constraint rows from the Jacobian.
+    fn dynamics_closed_form(&self, t: usize, scratch: &mut Scratch, out: &mut RobotKkt) {
+        let (layout, i) = (self.layout, self.i);
+        let (n, m) = (layout.n[i], layout.m[i]);
+        let rows = n + m;
+        let lam0 = layout.lambda(i, t + 1);
+        let lam = &self.z[i][lam0..lam0 + n];
+        let jac = &scratch.step.jac;
+        let grad = (0..rows).map(|a| {
+            let col = &jac[a * n..(a + 1) * n];
+            col.iter().zip(lam).map(|(j, l)| j * l).sum::<f64>()
+        });
+        let local = &mut scratch.local;
+        local.grad.clear();
+        local.grad.extend(grad);
+        if self.order == Order::Residual {
+            scatter_grad(&local.grad, &scratch.targets, out);
+        } else {
+            local.hess.clear();
+            if self.order == Order::GaussNewton {
+                local.hess.resize(scratch.step.hess.len(), 0.0);
+            } else {
+                local.hess.extend_from_slice(&scratch.step.hess);
+            }
+            scatter_full(local, &scratch.targets, rows, self.size, out);
+        }
+        scratch.f64_out.clear();
+        scratch.f64_out.resize(n, 0.0);
+        let at = &scratch.at;
+        let model = self.robot.model.as_ref();
+        model.step_f64(&at[..n], &at[n..n + m], &at[n + m..], self.game.dt, &mut scratch.f64_out);
+        let mut jac = std::mem::take(&mut scratch.step.jac);
+        if self.order == Order::Residual {
+            self.constraint_residual(t, &scratch.f64_out, out);
+        } else {
+            self.constraint_entries(t, &scratch.f64_out, &jac, &scratch.targets, out);
+        }
+        std::mem::swap(&mut jac, &mut scratch.step.jac);
+    }
+
+    /// The constraint residual `f − x^{t+1}` into the λ^{t+1} rows.
+    fn constraint_residual(&self, t: usize, f: &[f64], out: &mut RobotKkt) {
+        let (layout, i) = (self.layout, self.i);
+        let n = layout.n[i];
+        let (lrow, xrow) = (layout.lambda(i, t + 1), layout.x(i, t + 1));
+        let x_next = &self.z[i][xrow..xrow + n];
+        for k in 0..n {
+            out.residual[lrow + k] += f[k] - x_next[k];
         }
     }
 
@@ -727,9 +852,6 @@ impl Eval<'_> {
         let (n, m) = (layout.n[i], layout.m[i]);
         let model = self.robot.model.as_ref();
         let dt = self.game.dt;
-        let size = self.size;
-        let (lrow, xrow) = (layout.lambda(i, t + 1), layout.x(i, t + 1));
-        let x_next = &self.z[i][xrow..xrow + n];
         let (f, jac) = jacobian(
             &scratch.at,
             n,
@@ -737,9 +859,27 @@ impl Eval<'_> {
             &mut scratch.dual_out,
             |v, o| model.step_dual(&v[..n], &v[n..n + m], &v[n + m..], dt, o),
         );
+        self.constraint_entries(t, &f, &jac, &scratch.targets, out);
+    }
+
+    /// The constraint rows from `f` and its Jacobian `jac` (`n × variables`,
+    /// column-major): residual, the coupling blocks `∂f/∂(x, u)` and `−I`, the `C` columns.
+    fn constraint_entries(
+        &self,
+        t: usize,
+        f: &[f64],
+        jac: &[f64],
+        targets: &[Target],
+        out: &mut RobotKkt,
+    ) {
+        let (layout, i) = (self.layout, self.i);
+        let n = layout.n[i];
+        let size = self.size;
+        let (lrow, xrow) = (layout.lambda(i, t + 1), layout.x(i, t + 1));
+        let x_next = &self.z[i][xrow..xrow + n];
         for k in 0..n {
             out.residual[lrow + k] += f[k] - x_next[k];
-            for (b, tgt) in scratch.targets.iter().enumerate() {
+            for (b, tgt) in targets.iter().enumerate() {
                 let d = jac[b * n + k];
                 match *tgt {
                     Target::Own(c) => {
@@ -804,6 +944,25 @@ impl Kkt {
         self.scratch.resize_with(m, Scratch::default);
         for i in 0..m {
             evaluate_robot(
+                game,
+                layout,
+                i,
+                z,
+                order,
+                &mut self.scratch[i],
+                &mut self.robots[i],
+            );
+        }
+    }
+
+    /// As [`Kkt::evaluate`], every derivative by AD ([`evaluate_robot_ad`]): the
+    /// reference for tests of the closed forms.
+    pub fn evaluate_ad(&mut self, game: &Game, layout: &Layout, z: &[Vec<f64>], order: Order) {
+        let m = game.robots.len();
+        self.robots.resize_with(m, RobotKkt::default);
+        self.scratch.resize_with(m, Scratch::default);
+        for i in 0..m {
+            evaluate_robot_ad(
                 game,
                 layout,
                 i,

@@ -1,6 +1,6 @@
 //! The models d3g ships. Formulas are in `docs/models.md`.
 
-use super::{Footprint, Kinematics, Model};
+use super::{Footprint, Kinematics, Model, StepDerivatives};
 use crate::scalar::{smooth_saturate, smooth_sqrt, Scalar};
 
 /// Planar double integrator, exact discretisation: `p⁺ = p + dt v + ½dt² a`, `v⁺ = v + dt a`.
@@ -40,6 +40,28 @@ impl Model for DoubleIntegrator {
             length: 0.2,
             width: 0.2,
         }
+    }
+    /// Linear: a constant Jacobian, no curvature.
+    fn step_derivatives(
+        &self,
+        _x: &[f64],
+        _u: &[f64],
+        _p: &[f64],
+        dt: f64,
+        _lam: Option<&[f64]>,
+        out: &mut StepDerivatives,
+    ) -> bool {
+        let h = 0.5 * dt * dt;
+        out.reset(4, 2, 0);
+        for k in 0..4 {
+            out.set_jac(k, k, 1.0);
+        }
+        for k in 0..2 {
+            out.set_jac(k, 2 + k, dt);
+            out.set_jac(k, 4 + k, h);
+            out.set_jac(2 + k, 4 + k, dt);
+        }
+        true
     }
 }
 
@@ -140,6 +162,43 @@ impl Model for Unicycle {
     fn footprint(&self) -> Footprint {
         self.footprint
     }
+    /// Closed forms; variables `(px, py, h, v, a, ω, k)`.
+    fn step_derivatives(
+        &self,
+        x: &[f64],
+        u: &[f64],
+        p: &[f64],
+        dt: f64,
+        lam: Option<&[f64]>,
+        out: &mut StepDerivatives,
+    ) -> bool {
+        let (th, tw) = ((x[3] / self.v_max).tanh(), (u[1] / self.omega_max).tanh());
+        // s(v) = v_max·tanh(v/v_max) and its first two derivatives; likewise for ω.
+        let (s, s1) = (self.v_max * th, 1.0 - th * th);
+        let s2 = -2.0 * th * s1 / self.v_max;
+        let w2 = -2.0 * tw * (1.0 - tw * tw) / self.omega_max;
+        let (sin, cos) = x[2].sin_cos();
+        out.reset(4, 2, 1);
+        out.set_jac(0, 0, 1.0);
+        out.set_jac(1, 1, 1.0);
+        out.set_jac(2, 2, 1.0);
+        out.set_jac(3, 3, 1.0);
+        out.set_jac(0, 2, -s * sin * dt);
+        out.set_jac(0, 3, s1 * cos * dt);
+        out.set_jac(1, 2, s * cos * dt);
+        out.set_jac(1, 3, s1 * sin * dt);
+        out.set_jac(2, 5, (1.0 - tw * tw) * dt);
+        out.set_jac(3, 4, p[0] * dt);
+        out.set_jac(3, 6, u[0] * dt);
+        if let Some(l) = lam {
+            out.add_hess(2, 2, -s * dt * (cos * l[0] + sin * l[1]));
+            out.add_hess(2, 3, s1 * dt * (cos * l[1] - sin * l[0]));
+            out.add_hess(3, 3, s2 * dt * (cos * l[0] + sin * l[1]));
+            out.add_hess(5, 5, w2 * dt * l[2]);
+            out.add_hess(4, 6, dt * l[3]);
+        }
+        true
+    }
 }
 
 /// Planar quadrotor, explicit Euler: state `(px, py, vx, vy, phi, omega)`, control `(f1, f2)`
@@ -206,5 +265,51 @@ impl Model for PlanarQuadrotor {
             length: 2.0 * self.arm,
             width: 0.1,
         }
+    }
+    /// Closed forms; variables `(px, py, vx, vy, φ, ω, f1, f2, mass, J)`.
+    fn step_derivatives(
+        &self,
+        x: &[f64],
+        u: &[f64],
+        p: &[f64],
+        dt: f64,
+        lam: Option<&[f64]>,
+        out: &mut StepDerivatives,
+    ) -> bool {
+        let (mass, inertia) = (p[0], p[1]);
+        let thrust = (u[0] + u[1]) / mass;
+        let (sin, cos) = x[4].sin_cos();
+        let c = self.arm * dt;
+        out.reset(6, 2, 2);
+        for k in 0..6 {
+            out.set_jac(k, k, 1.0);
+        }
+        out.set_jac(0, 2, dt);
+        out.set_jac(1, 3, dt);
+        out.set_jac(4, 5, dt);
+        out.set_jac(2, 4, -cos * thrust * dt);
+        out.set_jac(3, 4, -sin * thrust * dt);
+        for f in [6, 7] {
+            out.set_jac(2, f, -sin * dt / mass);
+            out.set_jac(3, f, cos * dt / mass);
+        }
+        out.set_jac(2, 8, sin * thrust * dt / mass);
+        out.set_jac(3, 8, -cos * thrust * dt / mass);
+        out.set_jac(5, 6, c / inertia);
+        out.set_jac(5, 7, -c / inertia);
+        out.set_jac(5, 9, -(u[0] - u[1]) * c / (inertia * inertia));
+        if let Some(l) = lam {
+            // λ2·(−sin φ·T·dt) + λ3·(cos φ·T·dt) + λ5·(f1 − f2)·c/J, T = (f1 + f2)/mass.
+            let (a, b) = (l[2] * dt, l[3] * dt);
+            out.add_hess(4, 4, (a * sin - b * cos) * thrust);
+            for f in [6, 7] {
+                out.add_hess(4, f, -(a * cos + b * sin) / mass);
+                out.add_hess(f, 8, (a * sin - b * cos) / (mass * mass));
+            }
+            out.add_hess(4, 8, (a * cos + b * sin) * thrust / mass);
+            out.add_hess(6, 9, -l[5] * c / (inertia * inertia));
+            out.add_hess(7, 9, l[5] * c / (inertia * inertia));
+        }
+        true
     }
 }

@@ -70,6 +70,62 @@ pub trait Model: Send + Sync + 'static {
     fn position_indices(&self) -> Option<[usize; 2]> {
         None
     }
+    /// Closed-form derivatives of one step at `(x, u; p)`, if the model has them: the
+    /// library then skips automatic differentiation of the dynamics (the built-ins' are a
+    /// few lines and several times cheaper than hyper-dual numbers). Fill `out` after
+    /// [`StepDerivatives::reset`] and return `true`; with `lam = Some(λ)` also the curvature
+    /// `Σ_k λ_k ∇²f_k`. The default returns `false` (derivatives by AD of [`Model::step`]).
+    /// A test compares every built-in's closed forms with AD.
+    fn step_derivatives(
+        &self,
+        _x: &[f64],
+        _u: &[f64],
+        _p: &[f64],
+        _dt: f64,
+        _lam: Option<&[f64]>,
+        _out: &mut StepDerivatives,
+    ) -> bool {
+        false
+    }
+}
+
+/// Derivatives of one step `f(x, u; p)` with respect to `v = (x, u, p)` (`n` states, `m`
+/// controls, `r` parameters), as [`Model::step_derivatives`] fills them.
+#[derive(Debug, Clone, Default)]
+pub struct StepDerivatives {
+    n: usize,
+    rows: usize,
+    /// `∂f_k/∂v_b` at `jac[b·n + k]` (`n × (n+m+r)`, column-major).
+    pub jac: Vec<f64>,
+    /// `Σ_k λ_k ∂²f_k/∂v_a∂v_b` at `hess[a·(n+m+r) + b]` for `a < n+m` (row-major; the
+    /// parameter rows are not stored).
+    pub hess: Vec<f64>,
+}
+
+impl StepDerivatives {
+    /// Zeroes and sizes the buffers for `n` states, `m` controls and `r` parameters.
+    pub fn reset(&mut self, n: usize, m: usize, r: usize) {
+        let nv = n + m + r;
+        self.n = n;
+        self.rows = n + m;
+        self.jac.clear();
+        self.jac.resize(n * nv, 0.0);
+        self.hess.clear();
+        self.hess.resize((n + m) * nv, 0.0);
+    }
+    /// Sets `∂f_k/∂v_b`.
+    pub fn set_jac(&mut self, k: usize, b: usize, v: f64) {
+        self.jac[b * self.n + k] = v;
+    }
+    /// Adds `v` to the curvature entry `(a, b)` and, when both are states or controls, to
+    /// `(b, a)` (so each unordered pair is given once; `a` must be a state or control).
+    pub fn add_hess(&mut self, a: usize, b: usize, v: f64) {
+        let nv = self.hess.len() / self.rows.max(1);
+        self.hess[a * nv + b] += v;
+        if b < self.rows && b != a {
+            self.hess[b * nv + a] += v;
+        }
+    }
 }
 
 /// Object-safe view of a [`Model`]: the generic methods at the three scalar types the
@@ -97,6 +153,15 @@ pub trait DynModel: Send + Sync {
     fn kin_f64(&self, x: &[f64]) -> Kinematics<f64>;
     fn kin_dual(&self, x: &[Dual64]) -> Kinematics<Dual64>;
     fn kin_hyper(&self, x: &[HyperDual64]) -> Kinematics<HyperDual64>;
+    fn step_derivatives(
+        &self,
+        x: &[f64],
+        u: &[f64],
+        p: &[f64],
+        dt: f64,
+        lam: Option<&[f64]>,
+        out: &mut StepDerivatives,
+    ) -> bool;
 }
 
 impl<M: Model> DynModel for M {
@@ -148,6 +213,17 @@ impl<M: Model> DynModel for M {
     }
     fn kin_hyper(&self, x: &[HyperDual64]) -> Kinematics<HyperDual64> {
         self.kinematics(x)
+    }
+    fn step_derivatives(
+        &self,
+        x: &[f64],
+        u: &[f64],
+        p: &[f64],
+        dt: f64,
+        lam: Option<&[f64]>,
+        out: &mut StepDerivatives,
+    ) -> bool {
+        Model::step_derivatives(self, x, u, p, dt, lam, out)
     }
 }
 
