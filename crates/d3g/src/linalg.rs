@@ -6,7 +6,7 @@ use faer::sparse::linalg::lu::{
     factorize_symbolic_lu, LuRef, LuSymbolicParams, NumericLu, SymbolicLu,
 };
 use faer::sparse::linalg::SupernodalThreshold;
-use faer::sparse::{Argsort, Pair, SparseColMat, SymbolicSparseColMat};
+use faer::sparse::{Pair, SparseColMatRef, SymbolicSparseColMat};
 use faer::{Conj, MatMut, Par};
 
 /// Why a factorisation failed.
@@ -24,7 +24,11 @@ pub enum FactorError {
 pub struct SparseLu {
     n: usize,
     symbolic: SymbolicSparseColMat<usize>,
-    argsort: Argsort<usize>,
+    /// Per stored entry in column order: the input entry and whether it is summed into
+    /// the previous one (a duplicate).
+    order: Vec<(usize, bool)>,
+    /// The matrix's values in the pattern's column order (filled by each factorisation).
+    values: Vec<f64>,
     lu_symbolic: SymbolicLu<usize>,
     numeric: NumericLu<usize, f64>,
     factored: bool,
@@ -52,8 +56,9 @@ impl SparseLu {
             .zip(cols)
             .map(|(&r, &c)| Pair { row: r, col: c })
             .collect();
-        let (symbolic, argsort) = SymbolicSparseColMat::try_new_from_indices(n, n, &idx)
+        let (symbolic, _) = SymbolicSparseColMat::try_new_from_indices(n, n, &idx)
             .map_err(|e| FactorError::Pattern(format!("{e:?}")))?;
+        let order = value_order(n, rows, cols);
         let params = LuSymbolicParams {
             supernodal_flop_ratio_threshold: if supernodal {
                 SupernodalThreshold::FORCE_SUPERNODAL
@@ -70,8 +75,9 @@ impl SparseLu {
         .map_err(|e| FactorError::Pattern(format!("{e:?}")))?;
         Ok(SparseLu {
             n,
+            values: Vec::with_capacity(symbolic.row_idx().len()),
             symbolic,
-            argsort,
+            order,
             lu_symbolic,
             numeric: NumericLu::new(),
             factored: false,
@@ -91,12 +97,21 @@ impl SparseLu {
         if vals.iter().any(|v| !v.is_finite()) {
             return Err(FactorError::Singular);
         }
-        let mat = SparseColMat::new_from_argsort(self.symbolic.clone(), &self.argsort, vals)
-            .map_err(|e| FactorError::Pattern(format!("{e:?}")))?;
+        if vals.len() != self.order.len() {
+            return Err(FactorError::Pattern("wrong number of values".into()));
+        }
+        self.values.clear();
+        for &(k, dup) in &self.order {
+            match self.values.last_mut() {
+                Some(last) if dup => *last += vals[k],
+                _ => self.values.push(vals[k]),
+            }
+        }
+        let mat = SparseColMatRef::new(self.symbolic.as_ref(), &self.values);
         self.lu_symbolic
             .factorize_numeric_lu::<f64>(
                 &mut self.numeric,
-                mat.as_ref(),
+                mat,
                 Par::Seq,
                 MemStack::new(&mut self.factor_scratch),
                 Default::default(),
@@ -144,9 +159,65 @@ impl SparseLu {
     }
 }
 
+/// The order in which the entries `(rows[k], cols[k])` fill the compressed columns, with
+/// duplicates marked: the same bucketing and sort as faer's `try_new_from_indices`, so that
+/// duplicates are summed in the same order as by `SparseColMat::new_from_argsort` (and the
+/// values are bit-identical) without copying the pattern for every factorisation.
+fn value_order(n: usize, rows: &[usize], cols: &[usize]) -> Vec<(usize, bool)> {
+    let mut start = vec![0usize; n + 1];
+    for &c in cols {
+        start[c + 1] += 1;
+    }
+    for c in 0..n {
+        start[c + 1] += start[c];
+    }
+    let mut next = start.clone();
+    let mut sorted = vec![0usize; cols.len()];
+    for (k, &c) in cols.iter().enumerate() {
+        sorted[next[c]] = k;
+        next[c] += 1;
+    }
+    for w in start.windows(2) {
+        sorted[w[0]..w[1]].sort_unstable_by_key(|&k| (rows[k], cols[k]));
+    }
+    let mut prev = (usize::MAX, usize::MAX);
+    sorted
+        .into_iter()
+        .map(|k| {
+            let at = (rows[k], cols[k]);
+            let dup = at == prev;
+            prev = at;
+            (k, dup)
+        })
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn values_are_summed_as_by_faer_itself() {
+        // Many duplicates in scrambled order: the compressed values must be bit-identical
+        // to faer's `new_from_argsort` (same summation order).
+        let n = 7;
+        let (mut rows, mut cols, mut vals) = (Vec::new(), Vec::new(), Vec::new());
+        for k in 0..200usize {
+            rows.push((k * 5 + k / 7) % n);
+            cols.push((k * 3 + k / 11) % n);
+            vals.push(1.0 / (k as f64 + 0.3) * if k % 3 == 0 { -1.0 } else { 1.0 });
+        }
+        let idx: Vec<Pair<usize, usize>> = rows
+            .iter()
+            .zip(&cols)
+            .map(|(&row, &col)| Pair { row, col })
+            .collect();
+        let (sym, argsort) = SymbolicSparseColMat::try_new_from_indices(n, n, &idx).unwrap();
+        let faer_mat = faer::sparse::SparseColMat::new_from_argsort(sym, &argsort, &vals).unwrap();
+        let mut lu = SparseLu::new(n, &rows, &cols).unwrap();
+        let _ = lu.factor(&vals);
+        assert_eq!(lu.values, faer_mat.val());
+    }
 
     #[test]
     fn solves_and_transposes_a_small_nonsymmetric_system() {

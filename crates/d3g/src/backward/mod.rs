@@ -166,6 +166,8 @@ pub struct BackwardWorkspace {
     pub diag: DiagonalFactors,
     /// The global LU (direct).
     pub global: Option<SparseLu>,
+    /// `direct`'s buffers (values of `A`, stacked right-hand sides), kept across solves.
+    direct_buf: (Vec<f64>, Vec<f64>),
 }
 
 /// Solves `A X = R` (`Side::Forward`) or `Aᵀ X = R` (`Side::Transposed`) with the KKT blocks
@@ -338,14 +340,15 @@ fn direct(
         }
     }
     let lu = ws.global.as_mut().expect("set above");
-    let mut vals = Vec::new();
-    kkt.values(&mut vals);
-    if lu.factor(&vals).is_err() {
+    let (vals, stacked) = &mut ws.direct_buf;
+    kkt.values(vals);
+    if lu.factor(vals).is_err() {
         return Err(Status::Singular);
     }
     // Stack the right-hand sides: total × c, column-major.
     let n = layout.total;
-    let mut stacked = vec![0.0; n * c];
+    stacked.clear();
+    stacked.resize(n * c, 0.0);
     for (i, r) in sys.rhs.iter().enumerate() {
         let (o, s) = (layout.offset[i], layout.size(i));
         for col in 0..c {
@@ -353,8 +356,8 @@ fn direct(
         }
     }
     let ok = match side {
-        Side::Forward => lu.solve_in_place(&mut stacked),
-        Side::Transposed => lu.solve_transpose_in_place(&mut stacked),
+        Side::Forward => lu.solve_in_place(stacked),
+        Side::Transposed => lu.solve_transpose_in_place(stacked),
     };
     if ok.is_err() {
         return Err(Status::Singular);

@@ -472,13 +472,26 @@ pub(crate) fn finish(
     game: &Game,
     layout: &Layout,
     solver: SolverKind,
-    mut status: Status,
+    status: Status,
     iterations: usize,
     traffic: Traffic,
     z: Vec<Vec<f64>>,
 ) -> Solution {
     let mut kkt = Kkt::default();
     kkt.evaluate(game, layout, &z, Order::Residual);
+    finish_evaluated(&kkt, solver, status, iterations, traffic, z)
+}
+
+/// [`finish`] with the KKT system already evaluated at `z` (its residual and costs; any
+/// order), e.g. by the solver's last line-search trial: no evaluation.
+pub(crate) fn finish_evaluated(
+    kkt: &Kkt,
+    solver: SolverKind,
+    mut status: Status,
+    iterations: usize,
+    traffic: Traffic,
+    z: Vec<Vec<f64>>,
+) -> Solution {
     let residual = kkt.residual_inf();
     if !residual.is_finite() {
         status = Status::Diverged;

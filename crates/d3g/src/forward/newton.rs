@@ -1,7 +1,8 @@
 //! `newton`: Newton's method on the joint KKT system, sparse LU with the symbolic
 //! factorisation reused, backtracking line search on ||K||₂.
 
-use super::{finish, require_at_least_one, require_positive, BestResponseSettings};
+use super::{finish, finish_evaluated, require_at_least_one, require_positive};
+use super::BestResponseSettings;
 use super::{ForwardSolver, ForwardWorkspace, Solution, SolverKind, Status};
 use crate::error::GameError;
 use crate::game::{Game, Layout};
@@ -84,19 +85,12 @@ fn solve(
     cache: &mut LuCache,
 ) -> Solution {
     let start = z.clone();
-    let Some((mut w, nnz)) = Work::new(game, layout, &z, cache) else {
-        return finish(
-            game,
-            layout,
-            SolverKind::Newton,
-            Status::Singular,
-            0,
-            Traffic::default(),
-            z,
-        );
-    };
+    let mut w = Work::new(cache.take());
     // Phase 1: plain Newton with a line search on ||K||.
     let (mut z, mut status) = w.newton(game, layout, z, None, s.tol, s.max_iters, s.divergence);
+    // Whether `w.kkt` holds the evaluation at `z` (then the solution's residual and costs
+    // are read from it rather than evaluated again).
+    let mut kkt_at_z = true;
     let mut traffic = Traffic::default();
     // Phase 2 (if stalled): best-response rounds from the start (each robot improves its
     // own cost by iLQR, or Newton on its own rows near the solution), then Newton to polish.
@@ -105,6 +99,7 @@ fn solve(
         traffic.add(&br.traffic);
         if br.status == Status::Converged {
             let (next, st) = w.newton(game, layout, br.z, None, s.tol, s.max_iters, s.divergence);
+            kkt_at_z = st == Status::Converged;
             if st == Status::Converged {
                 z = next;
                 status = st;
@@ -114,55 +109,76 @@ fn solve(
     // Phase 3 (if still stalled): proximal-point continuation.
     if status == Status::Stalled {
         (z, status) = w.proximal(game, layout, s, z);
+        kkt_at_z = false;
     }
     if status == Status::Stalled && w.iters >= s.max_iters {
         status = Status::MaxIterations;
     }
     let iters = w.iters;
-    *cache = Some((layout.total, nnz, w.lu));
-    finish(game, layout, SolverKind::Newton, status, iters, traffic, z)
+    *cache = w.into_cache(layout);
+    if kkt_at_z {
+        finish_evaluated(&w.kkt, SolverKind::Newton, status, iters, traffic, z)
+    } else {
+        finish(game, layout, SolverKind::Newton, status, iters, traffic, z)
+    }
 }
 
 struct Work {
+    /// The KKT system at the current point: its residual always, `A` after a step's
+    /// Jacobian evaluation.
     kkt: Kkt,
     trial: Kkt,
-    lu: SparseLu,
+    /// The LU of the joint pattern, analysed at the first step (or taken from the cache).
+    lu: Option<SparseLu>,
+    /// The previous solve's LU, reused if the pattern matches.
+    cached: LuCache,
+    /// Entries of the pattern (known after the first Jacobian evaluation).
+    nnz: usize,
     vals: Vec<f64>,
     iters: usize,
 }
 
 impl Work {
-    /// Evaluates the Jacobian at `z` and reuses the cached symbolic LU when the pattern
-    /// (size and entry count) is the same. Returns the work and the entry count; `None`
-    /// if the pattern cannot be analysed.
-    fn new(
-        game: &Game,
-        layout: &Layout,
-        z: &[Vec<f64>],
-        cache: &mut LuCache,
-    ) -> Option<(Work, usize)> {
-        let mut kkt = Kkt::default();
-        kkt.evaluate(game, layout, z, Order::Jacobian);
-        let nnz: usize = kkt
-            .robots
-            .iter()
-            .map(|r| r.a_own.len() + r.a_nbr.iter().map(|t| t.len()).sum::<usize>())
-            .sum();
-        let lu = match cache.take() {
-            Some((n, e, lu)) if n == layout.total && e == nnz => lu,
-            _ => {
-                let (rows, cols) = kkt.pattern(game, layout);
-                SparseLu::new(layout.total, &rows, &cols).ok()?
-            }
-        };
-        let work = Work {
-            kkt,
+    fn new(cached: LuCache) -> Work {
+        Work {
+            kkt: Kkt::default(),
             trial: Kkt::default(),
-            lu,
+            lu: None,
+            cached,
+            nnz: 0,
             vals: Vec::new(),
             iters: 0,
-        };
-        Some((work, nnz))
+        }
+    }
+
+    /// The LU for the pattern of `self.kkt` (evaluated with a Jacobian): the cached
+    /// symbolic analysis when size and entry count match, else a new one. `None` if the
+    /// pattern cannot be analysed.
+    fn lu(&mut self, game: &Game, layout: &Layout) -> Option<&mut SparseLu> {
+        if self.lu.is_none() {
+            self.nnz = self
+                .kkt
+                .robots
+                .iter()
+                .map(|r| r.a_own.len() + r.a_nbr.iter().map(|t| t.len()).sum::<usize>())
+                .sum();
+            self.lu = match self.cached.take() {
+                Some((n, e, lu)) if n == layout.total && e == self.nnz => Some(lu),
+                _ => {
+                    let (rows, cols) = self.kkt.pattern(game, layout);
+                    Some(SparseLu::new(layout.total, &rows, &cols).ok()?)
+                }
+            };
+        }
+        self.lu.as_mut()
+    }
+
+    /// What the next solve of the same game reuses.
+    fn into_cache(&mut self, layout: &Layout) -> LuCache {
+        match self.lu.take() {
+            Some(lu) => Some((layout.total, self.nnz, lu)),
+            None => self.cached.take(),
+        }
     }
 
     /// Proximal-point continuation from a stalled `z`. Each outer step solves
@@ -214,7 +230,9 @@ impl Work {
     }
 
     /// Newton on `K(z) + ρP(z − z̄) = 0` (`prox = Some((z̄, ρ))`) or `K(z) = 0`, line search on
-    /// the norm of that residual. Leaves `self.kkt` evaluated (`Full`) at the returned point.
+    /// the norm of that residual. Leaves `self.kkt` evaluated at the returned point (its
+    /// residual; `A` only if a step was attempted there): the Jacobian is evaluated only
+    /// where a step is taken, never at the final point.
     #[allow(clippy::too_many_arguments)]
     fn newton(
         &mut self,
@@ -226,7 +244,7 @@ impl Work {
         max_iters: usize,
         divergence: f64,
     ) -> (Vec<Vec<f64>>, Status) {
-        self.kkt.evaluate(game, layout, &z, Order::Jacobian);
+        self.kkt.evaluate(game, layout, &z, Order::Residual);
         let mut k = 0;
         loop {
             let res = prox_residual(&self.kkt, layout, &z, prox);
@@ -248,6 +266,8 @@ impl Work {
             }
             k += 1;
             self.iters += 1;
+            self.kkt.evaluate(game, layout, &z, Order::Jacobian);
+            let res = prox_residual(&self.kkt, layout, &z, prox);
             regularised_values(
                 &self.kkt,
                 layout,
@@ -256,7 +276,12 @@ impl Work {
                 &mut self.vals,
             );
             let mut dz: Vec<f64> = res.iter().map(|v| -v).collect();
-            if self.lu.factor(&self.vals).is_err() || self.lu.solve_in_place(&mut dz).is_err() {
+            let vals = std::mem::take(&mut self.vals);
+            let solved = self
+                .lu(game, layout)
+                .is_some_and(|lu| lu.factor(&vals).is_ok() && lu.solve_in_place(&mut dz).is_ok());
+            self.vals = vals;
+            if !solved {
                 return (z, Status::Singular);
             }
             let merit0: f64 = res.iter().map(|v| v * v).sum();
@@ -271,6 +296,7 @@ impl Work {
                     .sum();
                 if merit.is_finite() && merit <= (1.0 - 1e-4 * alpha) * merit0 {
                     z = trial;
+                    std::mem::swap(&mut self.kkt, &mut self.trial);
                     accepted = true;
                     break;
                 }
@@ -279,7 +305,6 @@ impl Work {
             if !accepted {
                 return (z, Status::Stalled);
             }
-            self.kkt.evaluate(game, layout, &z, Order::Jacobian);
         }
     }
 }

@@ -8,7 +8,7 @@ use super::loss::loss_gradient;
 use super::record::{Evaluation, IterationRecord, LearnResult};
 use super::theta::Theta;
 use super::{GradientMode, LearnSettings, OptimizerKind};
-use crate::backward::BackwardWorkspace;
+use crate::backward::{BackwardKind, BackwardWorkspace};
 use crate::demo::Demo;
 use crate::error::GameError;
 use crate::forward::{self, Status};
@@ -190,7 +190,10 @@ impl Learner {
     ) -> Result<(), GameError> {
         let t1 = Instant::now();
         let game = &self.games[d];
+        // The one assembly at the equilibrium, shared by the backward system and the
+        // gradient (the forward status came from the solver's own last evaluation).
         self.kkt.evaluate(game, &self.layout, z, Order::Full);
+        let lent = lend_lu(&mut self.forward_ws[d], &mut self.workspaces[d], &self.settings);
         let sys = System {
             game,
             layout: &self.layout,
@@ -199,16 +202,40 @@ impl Learner {
             ws: &mut self.workspaces[d],
         };
         let report = match self.settings.mode {
-            GradientMode::Full => gradient::full(sys, theta, dl, &mut eval.grads)?,
+            GradientMode::Full => gradient::full(sys, theta, dl, &mut eval.grads),
             GradientMode::Local => {
-                gradient::local(sys, theta, dl, weights, &mut eval.grads, &mut eval.normal)?
+                gradient::local(sys, theta, dl, weights, &mut eval.grads, &mut eval.normal)
             }
         };
+        if let Some((n, e)) = lent {
+            self.forward_ws[d].lu = self.workspaces[d].global.take().map(|lu| (n, e, lu));
+        }
+        let report = report?;
         eval.backward_seconds += t1.elapsed().as_secs_f64();
         eval.traffic.add(&report.traffic);
         eval.add_backward(report.status, report.rounds, report.residual);
         Ok(())
     }
+}
+
+/// Lends newton's sparse LU to a `direct` backward solve of the same demonstration: `A`
+/// has the same pattern in both, so one symbolic analysis serves both (the numeric factors
+/// are overwritten; newton refactors before its next step). Returns the cache key to give
+/// it back with, if lent.
+fn lend_lu(
+    forward: &mut forward::ForwardWorkspace,
+    backward: &mut BackwardWorkspace,
+    settings: &LearnSettings,
+) -> Option<(usize, usize)> {
+    if settings.backward.solver != BackwardKind::Direct
+        || settings.forward.solver != forward::SolverKind::Newton
+        || backward.global.is_some()
+    {
+        return None;
+    }
+    let (n, e, lu) = forward.lu.take()?;
+    backward.global = Some(lu);
+    Some((n, e))
 }
 
 impl Objective for Learner {
