@@ -14,6 +14,11 @@ use crate::runtime::Traffic;
 /// `||K(z + αΔz)||² ≤ (1 − 1e-4·α)·||K(z)||²`.
 pub(crate) const MAX_BACKTRACKS: usize = 30;
 
+/// Smallest step length of the plain-Newton attempt after each solved proximal
+/// subproblem: an attempt that needs a shorter step is stuck at the stationary point of
+/// `||K||²` the continuation is getting out of, and more halvings only spend iterations.
+const FINISH_MIN_ALPHA: f64 = 1.0 / 16.0;
+
 /// `newton`'s settings.
 #[derive(Debug, Clone, PartialEq)]
 pub struct NewtonSettings {
@@ -136,6 +141,8 @@ struct Work {
     nnz: usize,
     vals: Vec<f64>,
     iters: usize,
+    /// Smallest step length the line search tries (0: all `MAX_BACKTRACKS` halvings).
+    min_alpha: f64,
 }
 
 impl Work {
@@ -148,6 +155,7 @@ impl Work {
             nnz: 0,
             vals: Vec::new(),
             iters: 0,
+            min_alpha: 0.0,
         }
     }
 
@@ -207,8 +215,10 @@ impl Work {
                     rho *= 0.3;
                     // Try to finish with plain Newton from here.
                     let budget = (budget_total.saturating_sub(self.iters)).clamp(1, 15);
+                    self.min_alpha = FINISH_MIN_ALPHA;
                     let (next, st) =
                         self.newton(game, layout, z.clone(), None, s.tol, budget, s.divergence);
+                    self.min_alpha = 0.0;
                     if st == Status::Converged {
                         z = next;
                         status = st;
@@ -288,6 +298,9 @@ impl Work {
             let mut alpha = 1.0;
             let mut accepted = false;
             for _ in 0..MAX_BACKTRACKS {
+                if alpha < self.min_alpha {
+                    break;
+                }
                 let trial = step(layout, &z, &dz, alpha);
                 self.trial.evaluate(game, layout, &trial, Order::Residual);
                 let merit: f64 = prox_residual(&self.trial, layout, &trial, prox)
