@@ -17,6 +17,7 @@ use std::str::FromStr;
 
 mod alloc;
 mod forward;
+mod iteration;
 mod learn;
 mod loss;
 mod machine;
@@ -55,6 +56,10 @@ pub enum BenchCommand {
     /// iteration, IKKT's learned parameters evaluated by forward solves, parameter errors.
     /// Writes DIR/loss-<scenario>.png (+svg, csv) and loss.json.
     Loss(loss::LossArgs),
+    /// One learning iteration's time on scenario files, as `d3g run` learns them (its
+    /// demonstrations and learning settings, backward direct), median of whole runs.
+    /// Writes DIR/iteration.csv and iteration.json.
+    Iteration(iteration::IterationArgs),
 }
 
 /// Runs `d3g bench …`.
@@ -65,6 +70,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         BenchCommand::Scale(a) => scale::scale(a),
         BenchCommand::Large(a) => scale::large(a),
         BenchCommand::Loss(a) => loss::loss(a),
+        BenchCommand::Iteration(a) => iteration::iteration(a),
     }
 }
 
