@@ -423,10 +423,12 @@ pub fn solve(
 }
 
 /// What repeated solves of one game (as in learning) keep: the sparse LU's symbolic
-/// analysis and whether Assumption 1 was checked.
+/// analysis, newton's KKT buffers and whether Assumption 1 was checked.
 #[derive(Default)]
 pub struct ForwardWorkspace {
     pub(crate) lu: Option<(usize, usize, SparseLu)>,
+    /// newton's KKT buffers (current point, line-search trial), kept across solves.
+    pub(crate) kkt: [Kkt; 2],
     convexity_checked: bool,
 }
 

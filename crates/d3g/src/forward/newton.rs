@@ -75,7 +75,7 @@ impl ForwardSolver for NewtonSettings {
         z: Vec<Vec<f64>>,
         ws: &mut ForwardWorkspace,
     ) -> Solution {
-        solve(game, layout, self, z, &mut ws.lu)
+        solve(game, layout, self, z, ws)
     }
 }
 
@@ -87,10 +87,10 @@ fn solve(
     layout: &Layout,
     s: &NewtonSettings,
     z: Vec<Vec<f64>>,
-    cache: &mut LuCache,
+    ws: &mut ForwardWorkspace,
 ) -> Solution {
     let start = z.clone();
-    let mut w = Work::new(cache.take());
+    let mut w = Work::new(ws.lu.take(), std::mem::take(&mut ws.kkt));
     // Phase 1: plain Newton with a line search on ||K||.
     let (mut z, mut status) = w.newton(game, layout, z, None, s.tol, s.max_iters, s.divergence);
     // Whether `w.kkt` holds the evaluation at `z` (then the solution's residual and costs
@@ -120,12 +120,14 @@ fn solve(
         status = Status::MaxIterations;
     }
     let iters = w.iters;
-    *cache = w.into_cache(layout);
-    if kkt_at_z {
+    ws.lu = w.into_cache(layout);
+    let sol = if kkt_at_z {
         finish_evaluated(&w.kkt, SolverKind::Newton, status, iters, traffic, z)
     } else {
         finish(game, layout, SolverKind::Newton, status, iters, traffic, z)
-    }
+    };
+    ws.kkt = [w.kkt, w.trial];
+    sol
 }
 
 struct Work {
@@ -146,10 +148,11 @@ struct Work {
 }
 
 impl Work {
-    fn new(cached: LuCache) -> Work {
+    /// With the previous solve's LU and KKT buffers (reused: no reallocation).
+    fn new(cached: LuCache, [kkt, trial]: [Kkt; 2]) -> Work {
         Work {
-            kkt: Kkt::default(),
-            trial: Kkt::default(),
+            kkt,
+            trial,
             lu: None,
             cached,
             nnz: 0,
