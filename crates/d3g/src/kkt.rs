@@ -145,6 +145,8 @@ impl_ad!(HyperDual64, kin_hyper, step_hyper, feature_hyper);
 
 /// Largest state that term evaluations keep on the stack (larger ones use the heap).
 const MAX_STATE: usize = 12;
+/// States up to this size (every built-in model's) use arrays of this size instead.
+const SMALL_STATE: usize = 6;
 
 /// One agent's part of a term's variable vector `[me | u_i | partners… | w | params]`:
 /// its whole state, or (position-only terms) just the two position components, the rest
@@ -245,31 +247,14 @@ fn term_value<D: Ad>(
     let nvar: usize = partners.iter().map(Slot::vars).sum();
     let w = v[start + nvar];
     let p = &v[start + nvar + 1..];
-    let small = me.base.len() <= MAX_STATE
-        && partners.len() <= 1
-        && partners.iter().all(|s| s.base.len() <= MAX_STATE);
-    if small {
-        let mut a = [D::from(0.0); MAX_STATE];
-        let xi = me.fill(&v[..n_me], &mut a);
-        let me_agent = Agent {
-            x: xi,
-            u: ui,
-            kin: me.kin(xi),
-        };
-        match partners {
-            [] => w * D::feature(term, ctx, &me_agent, &[], p),
-            [s] => {
-                let mut b = [D::from(0.0); MAX_STATE];
-                let xj = s.fill(&v[start..start + s.vars()], &mut b);
-                let other = Agent {
-                    x: xj,
-                    u: &[],
-                    kin: s.kin(xj),
-                };
-                w * D::feature(term, ctx, &me_agent, &[other], p)
-            }
-            _ => unreachable!("small evaluations have at most one partner"),
-        }
+    let largest = partners
+        .iter()
+        .map(|s| s.base.len())
+        .fold(me.base.len(), usize::max);
+    if partners.len() <= 1 && largest <= SMALL_STATE {
+        w * small_feature::<D, SMALL_STATE>(term, ctx, me, ui, partners, &v[start..], v)
+    } else if partners.len() <= 1 && largest <= MAX_STATE {
+        w * small_feature::<D, MAX_STATE>(term, ctx, me, ui, partners, &v[start..], v)
     } else {
         let mut a = vec![D::from(0.0); me.base.len()];
         let xi = me.fill(&v[..n_me], &mut a);
@@ -298,6 +283,44 @@ fn term_value<D: Ad>(
             })
             .collect();
         w * D::feature(term, ctx, &me_agent, &others, p)
+    }
+}
+
+/// The feature with robot i's and at most one partner's states in stack arrays of `N`
+/// (no allocation; `N` small so that the zeroing is cheap). `rest` starts at the
+/// partner's variables.
+fn small_feature<D: Ad, const N: usize>(
+    term: &dyn DynTerm,
+    ctx: &TermContext,
+    me: &Slot,
+    ui: &[D],
+    partners: &[Slot],
+    rest: &[D],
+    v: &[D],
+) -> D {
+    let n_me = me.vars();
+    let nvar: usize = partners.iter().map(Slot::vars).sum();
+    let p = &rest[nvar + 1..];
+    let mut a = [D::from(0.0); N];
+    let xi = me.fill(&v[..n_me], &mut a);
+    let me_agent = Agent {
+        x: xi,
+        u: ui,
+        kin: me.kin(xi),
+    };
+    match partners {
+        [] => D::feature(term, ctx, &me_agent, &[], p),
+        [s] => {
+            let mut b = [D::from(0.0); N];
+            let xj = s.fill(&rest[..s.vars()], &mut b);
+            let other = Agent {
+                x: xj,
+                u: &[],
+                kin: s.kin(xj),
+            };
+            D::feature(term, ctx, &me_agent, &[other], p)
+        }
+        _ => unreachable!("small evaluations have at most one partner"),
     }
 }
 
