@@ -775,7 +775,13 @@ impl Eval<'_> {
         scratch.f64_out.resize(n, 0.0);
         let at = &scratch.at;
         let model = self.robot.model.as_ref();
-        model.step_f64(&at[..n], &at[n..n + m], &at[n + m..], self.game.dt, &mut scratch.f64_out);
+        model.step_f64(
+            &at[..n],
+            &at[n..n + m],
+            &at[n + m..],
+            self.game.dt,
+            &mut scratch.f64_out,
+        );
         let mut jac = std::mem::take(&mut scratch.step.jac);
         if self.order == Order::Residual {
             self.constraint_residual(t, &scratch.f64_out, out);

@@ -7,8 +7,8 @@
 //! differ only by rounding, ~1e-15 here).
 
 use d3g::cost::{
-    Collision, Control, Formation, FormationDistance, Goal, Obstacle, ObstacleTerm,
-    PayloadBalance, PayloadHeight, Speed, VelocityConsensus, Waypoint,
+    Collision, Control, Formation, FormationDistance, Goal, Obstacle, ObstacleTerm, PayloadBalance,
+    PayloadHeight, Speed, VelocityConsensus, Waypoint,
 };
 use d3g::kkt::{Kkt, Order, Triplets};
 use d3g::model::{builtin, StepDerivatives, BUILTIN_MODELS};
@@ -281,8 +281,16 @@ fn fast_kkt_matches_the_hyper_dual_path_on_every_builtin_term_and_model() {
                 for i in 0..game.robots.len() {
                     let what = format!("{models:?} trial {trial} {order:?} robot {i}");
                     let (f, a) = (&fast.robots[i], &ad.robots[i]);
-                    assert!(a.cost.is_finite() && a.residual.iter().all(|v| v.is_finite()), "{what}: finite");
-                    assert!(err(f.cost, a.cost) <= TOL, "{what}: cost {} vs {}", f.cost, a.cost);
+                    assert!(
+                        a.cost.is_finite() && a.residual.iter().all(|v| v.is_finite()),
+                        "{what}: finite"
+                    );
+                    assert!(
+                        err(f.cost, a.cost) <= TOL,
+                        "{what}: cost {} vs {}",
+                        f.cost,
+                        a.cost
+                    );
                     assert_close(&f.residual, &a.residual, &format!("{what} K_i"));
                     assert_same_triplets(&f.a_own, &a.a_own, &format!("{what} A_ii"));
                     assert_eq!(f.a_nbr.len(), a.a_nbr.len());

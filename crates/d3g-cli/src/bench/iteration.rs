@@ -157,7 +157,8 @@ fn one(sc: &Scenario, args: &IterationArgs) -> Result<IterationRow> {
     }
     .settings(sc);
     let layout = sc.game.layout();
-    let (mut medians, mut fw, mut bw, mut first, mut newton) = (vec![], vec![], vec![], vec![], vec![]);
+    let (mut medians, mut fw, mut bw, mut first, mut newton) =
+        (vec![], vec![], vec![], vec![], vec![]);
     let mut timed = 0;
     for _ in 0..args.repeats {
         let mut learner = Learner::new(&sc.game, demos.clone(), settings.clone())?;

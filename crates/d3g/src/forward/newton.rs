@@ -1,8 +1,8 @@
 //! `newton`: Newton's method on the joint KKT system, sparse LU with the symbolic
 //! factorisation reused, backtracking line search on ||K||₂.
 
-use super::{finish, finish_evaluated, require_at_least_one, require_positive};
 use super::BestResponseSettings;
+use super::{finish, finish_evaluated, require_at_least_one, require_positive};
 use super::{ForwardSolver, ForwardWorkspace, Solution, SolverKind, Status};
 use crate::error::GameError;
 use crate::game::{Game, Layout};
@@ -120,7 +120,7 @@ fn solve(
         status = Status::MaxIterations;
     }
     let iters = w.iters;
-    ws.lu = w.into_cache(layout);
+    ws.lu = w.take_cache(layout);
     let sol = if kkt_at_z {
         finish_evaluated(&w.kkt, SolverKind::Newton, status, iters, traffic, z)
     } else {
@@ -185,7 +185,7 @@ impl Work {
     }
 
     /// What the next solve of the same game reuses.
-    fn into_cache(&mut self, layout: &Layout) -> LuCache {
+    fn take_cache(&mut self, layout: &Layout) -> LuCache {
         match self.lu.take() {
             Some(lu) => Some((layout.total, self.nnz, lu)),
             None => self.cached.take(),

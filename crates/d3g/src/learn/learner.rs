@@ -193,7 +193,11 @@ impl Learner {
         // The one assembly at the equilibrium, shared by the backward system and the
         // gradient (the forward status came from the solver's own last evaluation).
         self.kkt.evaluate(game, &self.layout, z, Order::Full);
-        let lent = lend_lu(&mut self.forward_ws[d], &mut self.workspaces[d], &self.settings);
+        let lent = lend_lu(
+            &mut self.forward_ws[d],
+            &mut self.workspaces[d],
+            &self.settings,
+        );
         let sys = System {
             game,
             layout: &self.layout,
