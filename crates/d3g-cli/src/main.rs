@@ -11,6 +11,7 @@ mod figures;
 mod io;
 mod learn_cmd;
 mod learn_out;
+mod limits;
 mod load;
 mod outdir;
 mod output;
@@ -101,6 +102,7 @@ impl Verdict {
 }
 
 fn run(cli: Cli) -> anyhow::Result<ExitCode> {
+    limits::init()?;
     match cli.command {
         Command::Solve(args) => Ok(if solve::run(&args)? {
             Verdict::Converged

@@ -95,6 +95,10 @@ pub fn run(args: &SolveArgs) -> Result<bool> {
     if let Some(w) = args.sweep {
         settings = settings.with_sweep(w);
     }
+    if let Some(w) = crate::limits::sweep_warning(args.sweep, settings.solver) {
+        eprintln!("{w}");
+    }
+    crate::limits::announce("solving", game);
     let sol = solve(game, &settings, None).map_err(|e| anyhow!("{origin}: {e}"))?;
 
     let out = args

@@ -12,6 +12,7 @@ pub mod baselines;
 pub mod cost;
 pub mod demo;
 pub mod error;
+pub mod feasibility;
 pub mod forward;
 pub mod game;
 pub mod graph;
@@ -24,6 +25,7 @@ pub mod pipeline;
 pub mod runtime;
 pub mod scalar;
 pub mod scenario;
+pub mod size;
 pub mod trajectory;
 
 pub use error::GameError;

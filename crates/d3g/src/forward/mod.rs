@@ -464,6 +464,7 @@ pub fn solve_with(
 ) -> Result<Solution, GameError> {
     game.validate()?;
     settings.validate()?;
+    crate::size::check(game)?;
     let layout = game.layout();
     let z = match warm {
         Some(w) => {
@@ -480,6 +481,7 @@ pub fn solve_with(
         }
         None => cold_start(game),
     };
+    crate::feasibility::check_start(game, &z, warm.is_none())?;
     if !ws.convexity_checked {
         check_control_convexity(game, &z)?;
         ws.convexity_checked = true;

@@ -27,6 +27,7 @@ pub const EXPERIMENTS: &[&str] = &[
 /// Demonstrations as equilibria of the scenario's game at its true parameters, solved
 /// from a cold start with the scenario's `cold_solver`.
 pub fn generate_demos(sc: &Scenario, spec: &DemoSpec) -> Result<Vec<Demo>, PipelineError> {
+    crate::size::check_demos(&sc.game, spec.count).map_err(PipelineError::Setup)?;
     generate(&sc.game, spec, &cold_settings(sc)).map_err(PipelineError::Demonstrations)
 }
 
