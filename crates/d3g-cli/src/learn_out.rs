@@ -225,12 +225,13 @@ fn summary(loaded: &Loaded, learned: &Learned, what: &str, out: &Path, fit: FitF
     param_table(&rec.parameters, &mut log);
     logln!(
         log,
-        "  loss: {:.4e} -> {:.4e} (drop {:.3e}x) after {} iterations, stopped: {}",
+        "  loss: {:.4e} -> {:.4e} (drop {:.3e}x) after {} iterations, stopped: {}; rejected steps: {}",
         rec.loss.initial,
         rec.loss.last,
         rec.loss.drop,
         rec.iterations,
-        stop_name(learned.result.stop)
+        stop_name(learned.result.stop),
+        learned.rejected()
     );
     let t = &rec.timing;
     logln!(
@@ -250,7 +251,14 @@ fn summary(loaded: &Loaded, learned: &Learned, what: &str, out: &Path, fit: FitF
     );
     let last = learned.last();
     let mut warnings = Vec::new();
-    if learned.forward_failed() {
+    if learned.result.stop == StopReason::SolverFailure && rec.iterations > 0 {
+        warnings.push(format!(
+            "warning: {origin}: learning stopped after iteration {}: every step from there broke the forward solve (halved {} times; {} rejected steps in all); the files hold the last good parameters",
+            rec.iterations,
+            d3g::learn::driver::MAX_HALVINGS,
+            learned.rejected()
+        ));
+    } else if learned.forward_failed() {
         warnings.push(format!(
             "warning: {origin}: the forward solve did not converge at the last iteration ({}); files written anyway",
             last.forward_status

@@ -29,6 +29,8 @@ pub struct Learner {
     workspaces: Vec<BackwardWorkspace>,
     forward_ws: Vec<forward::ForwardWorkspace>,
     kkt: Kkt,
+    /// Rejected evaluations of the last [`Learner::run`] (failed steps taken back).
+    rejected: usize,
     /// Settings.
     pub settings: LearnSettings,
 }
@@ -71,6 +73,7 @@ impl Learner {
                 .map(|_| forward::ForwardWorkspace::default())
                 .collect(),
             kkt: Kkt::default(),
+            rejected: 0,
             settings,
         })
     }
@@ -123,7 +126,15 @@ impl Learner {
         let theta = self.at(init);
         let mut optimizer = self.settings.optimizer.build(&theta);
         let s = self.settings.loop_settings();
-        driver::run(self, theta, optimizer.as_mut(), &s, observer)
+        let (result, rejected) = driver::run_counted(self, theta, optimizer.as_mut(), &s, observer)?;
+        self.rejected = rejected;
+        Ok(result)
+    }
+
+    /// How many evaluations the last [`Learner::run`] rejected: steps whose forward solve
+    /// failed (diverged, singular) or whose loss was not finite, taken back and halved.
+    pub fn rejected(&self) -> usize {
+        self.rejected
     }
 
     /// Θ with the mask and bounds of the game and the values `thetas`.
@@ -168,7 +179,9 @@ impl Learner {
             if with_gradient {
                 self.backward(d, theta, &sol.z, &dl, &weights, &mut eval)?;
             }
-            self.warm[d] = if sol.residual.is_finite() {
+            // A failed solve's point is no start for the next one (the step is taken back).
+            let failed = matches!(sol.status, Status::Diverged | Status::Singular);
+            self.warm[d] = if sol.residual.is_finite() && !failed {
                 Some(sol.z)
             } else {
                 None

@@ -46,6 +46,11 @@ impl Learned {
         !self.last().backward_status.is_converged()
     }
 
+    /// Rejected evaluations (failed steps taken back).
+    pub fn rejected(&self) -> usize {
+        self.record.status.rejected_iterations
+    }
+
     /// Iterations whose backward solve did not converge.
     pub fn backward_misses(&self) -> usize {
         self.record.status.backward_not_converged_iterations
@@ -140,6 +145,7 @@ pub fn learn(
         .run(&sc.init, observer)
         .map_err(PipelineError::Learning)?;
     let seconds = t0.elapsed().as_secs_f64();
+    let rejected = learner.rejected();
     if result.history.is_empty() {
         return Err(PipelineError::NoIterations);
     }
@@ -162,6 +168,7 @@ pub fn learn(
         &result,
         &fits,
         [seconds, fit_seconds],
+        rejected,
     );
     Ok(Learned {
         settings: settings.clone(),
@@ -184,6 +191,7 @@ fn record(
     res: &LearnResult,
     fits: &[Fit],
     [seconds, fit_seconds]: [f64; 2],
+    rejected: usize,
 ) -> LearnRecord {
     let h = &res.history;
     let (first, last) = (&h[0], &h[h.len() - 1]);
@@ -232,6 +240,7 @@ fn record(
             backward: last.backward_status.name().to_string(),
             forward_not_converged_iterations: count(|r| !r.forward_status.is_converged()),
             backward_not_converged_iterations: count(|r| !r.backward_status.is_converged()),
+            rejected_iterations: rejected,
             fit: fits.iter().map(|f| f.status.name().to_string()).collect(),
         },
         files: Vec::new(),

@@ -172,6 +172,10 @@ pub struct StatusRecord {
     pub forward_not_converged_iterations: usize,
     /// Iterations whose backward solve did not converge.
     pub backward_not_converged_iterations: usize,
+    /// Rejected evaluations: steps whose forward solve failed (diverged, singular) or whose
+    /// loss was not finite, taken back and halved towards the last good parameters (not in
+    /// the history).
+    pub rejected_iterations: usize,
     /// Statuses of the fit solves.
     pub fit: Vec<String>,
 }

@@ -1,0 +1,166 @@
+//! Reliability of the library around the maths: failed learning steps are taken back,
+//! sizes are checked before allocating, infeasible starts are named.
+
+use d3g::forward::{solve, ForwardSettings, Status};
+use d3g::learn::driver::{run_counted, LoopSettings, Objective, MAX_HALVINGS};
+use d3g::learn::{Evaluation, GradientDescent, Theta};
+use d3g::scenario::builtin;
+use d3g::GameError;
+
+/// L(θ) = Σ (θ − 1)² over the learnable parameters; the "forward solve" diverges where
+/// some learnable θ exceeds `limit`.
+struct Bowl {
+    limit: f64,
+    evaluations: Vec<Vec<Vec<f64>>>,
+}
+
+impl Objective for Bowl {
+    fn evaluate_at(&mut self, theta: &Theta) -> Result<Evaluation, GameError> {
+        self.evaluations.push(theta.values().to_vec());
+        let mut e = Evaluation::zero(theta);
+        for &(i, k) in theta.columns() {
+            let v = theta.values()[i][k];
+            e.losses[i] += (v - 1.0).powi(2);
+            e.grads[i][k] = 2.0 * (v - 1.0);
+            if v > self.limit {
+                e.forward_status = Status::Diverged;
+                e.losses[i] = f64::NAN;
+            }
+        }
+        Ok(e)
+    }
+}
+
+fn theta_at(v: f64) -> Theta {
+    let game = builtin("lq-formation").unwrap().unwrap().game;
+    let mut theta = Theta::from_game(&game);
+    let mut values = theta.values().to_vec();
+    for &(i, k) in theta.columns() {
+        values[i][k] = v;
+    }
+    theta.set_values(&values);
+    theta
+}
+
+fn settings(lr: f64, iters: usize) -> LoopSettings {
+    LoopSettings {
+        lr,
+        max_iters: iters,
+        loss_tol: 0.0,
+        param_tol: 0.0,
+    }
+}
+
+#[test]
+fn a_step_that_breaks_the_solver_is_halved_back() {
+    // From θ = 0.5 with lr 3: θ − 3·2(θ − 1) = 3.5 > limit 2 → rejected; halved: 2.0 ok.
+    let mut obj = Bowl {
+        limit: 2.0,
+        evaluations: Vec::new(),
+    };
+    let (res, rejected) = run_counted(
+        &mut obj,
+        theta_at(0.5),
+        &mut GradientDescent,
+        &settings(3.0, 1),
+        &mut |_| true,
+    )
+    .unwrap();
+    assert_eq!(rejected, 1);
+    assert_eq!(res.history.len(), 2);
+    assert!(res.history.iter().all(|r| r.total.is_finite()));
+    assert_ne!(res.history[0].total, res.history[1].total);
+    assert!(res.params.iter().flatten().all(|v| *v <= 2.0));
+}
+
+#[test]
+fn a_loop_that_cannot_go_on_stops_with_the_last_good_parameters() {
+    // Every step from θ = 1.9 with lr 1e300 jumps far past the limit; halving 4 times
+    // does not bring it back: stop at θ = 1.9.
+    let mut obj = Bowl {
+        limit: 2.0,
+        evaluations: Vec::new(),
+    };
+    let (res, rejected) = run_counted(
+        &mut obj,
+        theta_at(0.5),
+        &mut GradientDescent,
+        &settings(1e300, 10),
+        &mut |_| true,
+    )
+    .unwrap();
+    assert_eq!(res.stop, d3g::learn::StopReason::SolverFailure);
+    assert_eq!(rejected, MAX_HALVINGS + 1);
+    assert_eq!(res.history.len(), 1, "no record of a failed evaluation");
+    let theta0 = theta_at(0.5);
+    assert_eq!(res.params, theta0.values().to_vec());
+}
+
+#[test]
+fn huge_horizons_are_refused_with_the_estimate() {
+    for horizon in [1_000_000_000usize, i64::MAX as usize, usize::MAX] {
+        let mut game = builtin("lq-formation").unwrap().unwrap().game;
+        game.horizon = horizon;
+        let err = solve(&game, &ForwardSettings::default(), None)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains(&format!("horizon = {horizon}")) && err.contains("memory limit"),
+            "{err}"
+        );
+    }
+}
+
+#[test]
+fn robots_at_one_point_with_a_collision_term_are_named() {
+    let sc = builtin("swap").unwrap().unwrap();
+    let mut game = sc.game.clone();
+    let has_collision = game.robots[0]
+        .terms
+        .iter()
+        .any(|t| t.term.name() == "collision");
+    assert!(has_collision, "swap has a collision term");
+    let j = game.graph.neighbours(0)[0];
+    game.robots[j].x0 = game.robots[0].x0.clone();
+    let err = solve(&game, &ForwardSettings::default(), None)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains(&format!("robots 0 and {j} start")) && err.contains("collision radius"),
+        "{err}"
+    );
+}
+
+#[test]
+fn a_start_inside_an_obstacle_is_named() {
+    let sc = builtin("formation-gap").unwrap().unwrap();
+    let mut game = sc.game.clone();
+    let i = (0..game.robots.len())
+        .find(|&i| {
+            game.robots[i]
+                .terms
+                .iter()
+                .any(|t| t.term.name() == "obstacle")
+        })
+        .expect("formation-gap has an obstacle term");
+    let c = game.obstacles[2].center;
+    game.robots[i].x0[0] = c[0];
+    game.robots[i].x0[1] = c[1] + 0.01;
+    let err = solve(&game, &ForwardSettings::default(), None)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains(&format!("robot {i} starts inside obstacle 2")) && err.contains("0.0100 m"),
+        "{err}"
+    );
+}
+
+#[test]
+fn a_non_finite_roll_out_is_named() {
+    let mut game = builtin("lq-formation").unwrap().unwrap().game;
+    game.robots[1].x0[2] = 1e308;
+    let err = solve(&game, &ForwardSettings::default(), None)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("robot 1") && err.contains("not finite"), "{err}");
+}
