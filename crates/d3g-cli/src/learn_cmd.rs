@@ -137,10 +137,10 @@ impl GenerateOpts {
 /// Learning options (defaults from the scenario's `[learning]` table where it has them).
 #[derive(Debug, Clone, Args)]
 pub struct LearnOpts {
-    /// Gradient each robot descends [default: the scenario's learning.grad, else full].
+    /// Gradient each robot descends [default: the scenario's learning.grad, else local].
     #[arg(long, value_enum)]
     pub grad: Option<GradArg>,
-    /// Update rule [default: learning.optimizer, else adam].
+    /// Update rule [default: learning.optimizer, else gauss-newton (adam with --grad full)].
     #[arg(long, value_enum)]
     pub optimizer: Option<OptimizerArg>,
     /// Learning rate η [default: the scenario's learning.lr].
@@ -165,6 +165,14 @@ pub struct LearnOpts {
     /// on it) [default: the machine's cores].
     #[arg(long, value_name = "N", value_parser = at_least_one)]
     pub threads: Option<usize>,
+    /// Iteration (newton) or round limit of each forward solve within learning
+    /// [default: newton 300, best-response 2000, gradient-play 5000].
+    #[arg(long, value_name = "N", value_parser = at_least_one)]
+    pub max_iters: Option<usize>,
+    /// Round limit of each iterative backward solve (block-jacobi, network-flow)
+    /// [default: 20000; network-flow variants 2000].
+    #[arg(long, value_name = "N", value_parser = at_least_one)]
+    pub max_rounds: Option<usize>,
 }
 
 impl LearnOpts {
@@ -180,6 +188,8 @@ impl LearnOpts {
             loss_tol: self.loss_tol,
             param_tol: self.param_tol,
             threads: self.threads,
+            max_iters: self.max_iters,
+            max_rounds: self.max_rounds,
         }
     }
 }

@@ -251,6 +251,12 @@ fn summary(loaded: &Loaded, learned: &Learned, what: &str, out: &Path, fit: FitF
     );
     let last = learned.last();
     let mut warnings = Vec::new();
+    for f in &rec.status.failed_demos {
+        warnings.push(format!(
+            "warning: {origin}: demonstration {}: {} in {} evaluation(s) of learning (first: evaluation {}); such an evaluation has no loss and is not used",
+            f.demo, f.reason, f.evaluations, f.first_evaluation
+        ));
+    }
     if learned.result.stop == StopReason::SolverFailure && rec.iterations > 0 {
         warnings.push(format!(
             "warning: {origin}: learning stopped after iteration {}: every step from there broke the forward solve (halved {} times; {} rejected steps in all); the files hold the last good parameters",

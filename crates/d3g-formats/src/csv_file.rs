@@ -61,20 +61,25 @@ pub(crate) fn read_csv(text: &str, game: &Game) -> Result<Vec<Demo>, String> {
     let mut records = reader.records();
     let header = match records.next() {
         None => return Err(format!("is empty; expected the header {expected_header}")),
-        Some(r) => r.map_err(|e| format!("line 1: malformed header: {e}"))?,
+        Some(r) => r.map_err(|e| format!("line 1: malformed header: {}", shown(&e.to_string())))?,
     };
     let names: Vec<String> = header.iter().map(str::to_string).collect();
     let col_of = csv_columns(&names, &cols, &expected_header)?;
+    let records: Vec<csv::StringRecord> = records
+        .map(|rec| {
+            rec.map_err(|e| {
+                let line = e.position().map_or(0, |p| p.line());
+                format!("line {line}: malformed row: {}", shown(&e.to_string()))
+            })
+        })
+        .collect::<Result<_, _>>()?;
+    check_extent(&records, m, horizon)?;
 
     // Rows, keyed by (demo, robot, t) -> (line, state, control).
     let mut rows: HashMap<(usize, usize, usize), CsvRow> = HashMap::new();
     let mut demos_seen: BTreeSet<usize> = BTreeSet::new();
     let mut robots_seen = vec![false; m];
     for rec in records {
-        let rec = rec.map_err(|e| {
-            let line = e.position().map_or(0, |p| p.line());
-            format!("line {line}: malformed row: {e}")
-        })?;
         let line = rec.position().map_or(0, |p| p.line());
         if rec.len() == 1 && rec.get(0) == Some("") {
             continue; // a blank line
@@ -84,7 +89,7 @@ pub(crate) fn read_csv(text: &str, game: &Game) -> Result<Vec<Demo>, String> {
                 "line {line}: malformed row: {} cells, expected {} (the header's columns {})",
                 rec.len(),
                 names.len(),
-                names.join(",")
+                shown(&names.join(","))
             ));
         }
         let d = csv_index(line, "demo", &rec[0])?;
@@ -116,6 +121,50 @@ pub(crate) fn read_csv(text: &str, game: &Game) -> Result<Vec<Demo>, String> {
     assemble_csv(rows, &demos_seen, &robots_seen, horizon)
 }
 
+/// At most 60 characters of `s` for a message, control characters escaped (`\u{1}`), with
+/// the length when cut: a garbage file's header line is not echoed whole.
+pub(crate) fn shown(s: &str) -> String {
+    const MAX: usize = 60;
+    let mut out = String::new();
+    for (k, c) in s.chars().enumerate() {
+        if k == MAX {
+            out.push_str(&format!("… ({} characters in all)", s.chars().count()));
+            break;
+        }
+        if c.is_control() {
+            out.extend(c.escape_default());
+        } else {
+            out.push(c);
+        }
+    }
+    out
+}
+
+/// The robots and steps the rows name, against the scenario's, before any value is read:
+/// a file of another game (more than one row outside it) is reported as such, not by its
+/// first odd cell.
+fn check_extent(records: &[csv::StringRecord], m: usize, horizon: usize) -> Result<(), String> {
+    let index = |rec: &csv::StringRecord, k: usize| rec.get(k).and_then(|c| c.parse::<usize>().ok());
+    let robots = records.iter().filter_map(|r| index(r, 1)).max();
+    let steps = records.iter().filter_map(|r| index(r, 2)).max();
+    let (Some(robots), Some(steps)) = (robots, steps) else {
+        return Ok(());
+    };
+    let outside = records
+        .iter()
+        .filter(|r| index(r, 1).is_some_and(|i| i >= m) || index(r, 2).is_some_and(|t| t > horizon))
+        .count();
+    // One odd row is reported by its line; many are a file of another game.
+    if outside > 1 {
+        return Err(format!(
+            "{outside} rows are outside the scenario's game: the rows are of robots 0..={robots} and t = 0..={steps}; the scenario has {} and \
+             horizon T = {horizon} (t = 0..={horizon}): a file of another game?",
+            plural(m, "robot", "robots")
+        ));
+    }
+    Ok(())
+}
+
 /// The CSV header's value columns: every name one of the game's `cols`, each once, none
 /// missing; returns each column's cell index.
 pub(crate) fn csv_columns<'a>(
@@ -126,7 +175,7 @@ pub(crate) fn csv_columns<'a>(
     if names.len() < 3 || names[..3] != ["demo", "robot", "t"] {
         return Err(format!(
             "line 1: the header must start with demo,robot,t; expected {expected_header}, got {}",
-            names.join(",")
+            shown(&names.join(","))
         ));
     }
     // Value columns: every name must be one of the game's, each at most once.
@@ -134,7 +183,8 @@ pub(crate) fn csv_columns<'a>(
     for (k, name) in names.iter().enumerate().skip(3) {
         if !cols.contains(&name.as_str()) {
             return Err(format!(
-                "line 1: unknown column `{name}`; expected the header {expected_header}"
+                "line 1: unknown column `{}`; expected the header {expected_header}",
+                shown(name)
             ));
         }
         if col_of.insert(name.as_str(), k).is_some() {

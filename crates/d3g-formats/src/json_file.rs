@@ -112,6 +112,18 @@ pub(crate) fn read_json(text: &str, game: &Game) -> Result<Vec<Demo>, String> {
             ));
         }
     }
+    if let Some(dt) = obj.get("dt") {
+        // The same step as the scenario's up to rounding of a written decimal.
+        let same = dt
+            .as_f64()
+            .is_some_and(|v| (v - game.dt).abs() <= 1e-9 * game.dt.abs().max(1.0));
+        if !same {
+            return Err(format!(
+                "dt: {dt}, expected {} (the scenario's step length dt)",
+                game.dt
+            ));
+        }
+    }
     if let Some(meta) = obj.get("robots") {
         let meta = json_array(meta, "robots", "an array of robot descriptions")?;
         if meta.len() != m {

@@ -411,6 +411,43 @@ mod tests {
     }
 
     #[test]
+    fn a_json_step_length_other_than_the_scenarios_is_refused() {
+        let g = game();
+        let ds = demos(&g);
+        let mut v = to_json("lq-formation", &g, &ds);
+        assert!(read_json(&v.to_string(), &g).is_ok());
+        v["dt"] = serde_json::json!(0.5);
+        let e = read_json(&v.to_string(), &g).unwrap_err();
+        assert!(e.starts_with("dt: 0.5, expected 0.1"), "{e}");
+    }
+
+    #[test]
+    fn garbage_headers_are_cut_and_escaped() {
+        let g = game();
+        let junk: String = (0..2000).map(|k| char::from(b'a' + (k % 26) as u8)).collect();
+        let e = read_csv(&format!("\u{1}\u{0}{junk}\n1,2,3\n"), &g).unwrap_err();
+        assert!(e.len() < 400, "{} bytes: {e}", e.len());
+        assert!(!e.chars().any(|c| c.is_control()), "{e:?}");
+        assert!(e.contains("characters in all"), "{e}");
+    }
+
+    #[test]
+    fn a_csv_of_another_game_is_named_as_such() {
+        let g = game();
+        let ds = demos(&g);
+        let mut small = g.clone();
+        small.horizon = 20;
+        small.robots.truncate(2);
+        small.graph = d3g::Graph::from_edges(2, &[[0, 1]]).unwrap();
+        let text = csv_text(&g, &ds, "csv-other-game");
+        let e = read_csv(&text, &small).unwrap_err();
+        assert!(
+            e.contains("robots 0..=3 and t = 0..=50") && e.contains("2 robots") && e.contains("T = 20"),
+            "{e}"
+        );
+    }
+
+    #[test]
     fn json_and_numpy_errors_name_the_place() {
         let g = game();
         let ds = demos(&g);

@@ -116,8 +116,12 @@ impl Default for LearningSpec {
             perturbation: 0.1,
             lr: 0.05,
             iters: 200,
-            optimizer: OptimizerKind::Adam,
-            grad: GradientMode::Full,
+            // The method that recovers the parameters on every built-in scenario (issue 12:
+            // adam with the full gradient moved a noisy 6-unicycle crossing away from the
+            // truth); a table that sets `grad = "full"` alone gets adam (gauss-newton
+            // needs the local gradient).
+            optimizer: OptimizerKind::GaussNewton,
+            grad: GradientMode::Local,
             solver: SolverKind::Newton,
             cold_solver: SolverKind::Newton,
             sweep: Sweep::Jacobi,
@@ -700,6 +704,7 @@ fn parse_learning(ctx: &Ctx, v: &Value) -> Res<LearningSpec> {
     )?;
     let d = LearningSpec::default();
     let solver = tab.opt("solver", parsed)?.unwrap_or(d.solver);
+    let grad = tab.opt("grad", parsed)?.unwrap_or(d.grad);
     Ok(LearningSpec {
         demos: tab
             .opt("demos", |c, k, v| as_usize_min(c, k, v, 1))?
@@ -711,8 +716,12 @@ fn parse_learning(ctx: &Ctx, v: &Value) -> Res<LearningSpec> {
             .unwrap_or(d.perturbation),
         lr: tab.opt("lr", as_positive)?.unwrap_or(d.lr),
         iters: tab.opt("iters", as_usize)?.unwrap_or(d.iters),
-        optimizer: tab.opt("optimizer", parsed)?.unwrap_or(d.optimizer),
-        grad: tab.opt("grad", parsed)?.unwrap_or(d.grad),
+        optimizer: tab.opt("optimizer", parsed)?.unwrap_or(if grad == GradientMode::Full {
+            OptimizerKind::Adam
+        } else {
+            d.optimizer
+        }),
+        grad,
         solver,
         cold_solver: tab.opt("cold_solver", parsed)?.unwrap_or(solver),
         sweep: tab.opt("sweep", parsed)?.unwrap_or(d.sweep),

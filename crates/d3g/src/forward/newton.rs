@@ -228,6 +228,7 @@ impl Work {
     ) -> (Vec<Vec<f64>>, Status) {
         self.kkt.evaluate(game, layout, &z, Order::Jacobian);
         let mut k = 0;
+        let mut scale = 1.0f64;
         loop {
             let res = prox_residual(&self.kkt, layout, &z, prox);
             let r = res.iter().fold(0.0f64, |m, v| {
@@ -237,14 +238,20 @@ impl Work {
                     f64::NAN
                 }
             });
-            if !r.is_finite() || r > divergence {
+            // Tolerances relative to the start's scale max(1, ‖K(z_start)‖∞) (docs/maths.md):
+            // divergence is a growth by `divergence` over it; where `tol` cannot be reached
+            // (rounding, for large weights or states) ‖K‖∞ ≤ tol·scale is enough.
+            scale = if k == 0 && r.is_finite() { r.max(1.0) } else { scale };
+            if !r.is_finite() || r > divergence * scale {
                 return (z, Status::Diverged);
             }
             if r <= tol {
                 return (z, Status::Converged);
             }
+            let relative = r <= tol * scale;
             if k == max_iters {
-                return (z, Status::MaxIterations);
+                let st = if relative { Status::Converged } else { Status::MaxIterations };
+                return (z, st);
             }
             k += 1;
             self.iters += 1;
@@ -277,7 +284,8 @@ impl Work {
                 alpha *= 0.5;
             }
             if !accepted {
-                return (z, Status::Stalled);
+                let st = if relative { Status::Converged } else { Status::Stalled };
+                return (z, st);
             }
             self.kkt.evaluate(game, layout, &z, Order::Jacobian);
         }

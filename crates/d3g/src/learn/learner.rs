@@ -16,6 +16,20 @@ use crate::game::{Game, Layout};
 use crate::kkt::{Kkt, Order};
 use std::time::Instant;
 
+/// A demonstration whose forward solve failed (diverged, singular) or whose loss was not
+/// finite in some evaluation of a learning run.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DemoFailure {
+    /// Demonstration index (order of the file or of generation).
+    pub demo: usize,
+    /// Evaluations in which it failed.
+    pub evaluations: usize,
+    /// The first such evaluation (0 = the initial parameters; rejected steps count).
+    pub first_evaluation: usize,
+    /// Why, in words (the status and residual, or the non-finite loss).
+    pub reason: String,
+}
+
 /// Holds the demonstrations, warm starts and workspaces across iterations.
 pub struct Learner {
     game: Game,
@@ -31,6 +45,9 @@ pub struct Learner {
     kkt: Kkt,
     /// Rejected evaluations of the last [`Learner::run`] (failed steps taken back).
     rejected: usize,
+    /// Evaluations so far, and the demonstrations that failed in them.
+    evaluations: usize,
+    failures: Vec<DemoFailure>,
     /// Settings.
     pub settings: LearnSettings,
 }
@@ -74,6 +91,8 @@ impl Learner {
                 .collect(),
             kkt: Kkt::default(),
             rejected: 0,
+            evaluations: 0,
+            failures: Vec::new(),
             settings,
         })
     }
@@ -131,6 +150,25 @@ impl Learner {
         Ok(result)
     }
 
+    /// The demonstrations whose forward solve failed or whose loss was not finite, in any
+    /// evaluation so far (one entry per demonstration).
+    pub fn demo_failures(&self) -> &[DemoFailure] {
+        &self.failures
+    }
+
+    fn note_failure(&mut self, demo: usize, reason: String) {
+        let evaluation = self.evaluations;
+        match self.failures.iter_mut().find(|f| f.demo == demo) {
+            Some(f) => f.evaluations += 1,
+            None => self.failures.push(DemoFailure {
+                demo,
+                evaluations: 1,
+                first_evaluation: evaluation,
+                reason,
+            }),
+        }
+    }
+
     /// How many evaluations the last [`Learner::run`] rejected: steps whose forward solve
     /// failed (diverged, singular) or whose loss was not finite, taken back and halved.
     pub fn rejected(&self) -> usize {
@@ -160,33 +198,71 @@ impl Learner {
         for d in 0..self.demos.len() {
             theta.apply(&mut self.games[d]);
             let t0 = Instant::now();
-            let sol = forward::solve_with(
+            let mut sol = forward::solve_with(
                 &self.games[d],
                 &self.settings.forward,
                 self.warm[d].as_deref(),
                 &mut self.forward_ws[d],
             )?;
+            let broke = |s: Status| matches!(s, Status::Diverged | Status::Singular);
+            if broke(sol.status) && self.warm[d].is_some() {
+                // The warm start (the last equilibrium, or the demonstration itself) may be
+                // what failed: try once from a cold start.
+                let cold = forward::solve_with(
+                    &self.games[d],
+                    &self.settings.forward,
+                    None,
+                    &mut self.forward_ws[d],
+                )?;
+                if !broke(cold.status) {
+                    sol = cold;
+                }
+            }
             eval.forward_seconds += t0.elapsed().as_secs_f64();
             eval.traffic.add(&sol.traffic);
             eval.add_forward(sol.status, sol.iterations, sol.residual);
+            let mut demo_losses = vec![0.0; eval.losses.len()];
             let dl = loss_gradient(
                 &self.layout,
                 &self.demos[d],
                 &sol.z,
                 &weights,
-                &mut eval.losses,
+                &mut demo_losses,
             );
+            if broke(sol.status) {
+                // Not silently dropped: a failed solve's point is no equilibrium, so this
+                // demonstration's loss is unknown (NaN), and the evaluation fails.
+                demo_losses.iter_mut().for_each(|l| *l = f64::NAN);
+                self.note_failure(
+                    d,
+                    format!(
+                        "the forward solve {} (||K||∞ = {:.3e}) from its initial state",
+                        sol.status, sol.residual
+                    ),
+                );
+            } else if let Some(i) = demo_losses.iter().position(|l| !l.is_finite()) {
+                self.note_failure(
+                    d,
+                    format!(
+                        "its loss is {} for robot {i} (a value in the demonstration too large?)",
+                        demo_losses[i]
+                    ),
+                );
+            }
+            for (l, v) in eval.losses.iter_mut().zip(&demo_losses) {
+                *l += v;
+            }
             if with_gradient {
                 self.backward(d, theta, &sol.z, &dl, &weights, &mut eval)?;
             }
             // A failed solve's point is no start for the next one (the step is taken back).
-            let failed = matches!(sol.status, Status::Diverged | Status::Singular);
-            self.warm[d] = if sol.residual.is_finite() && !failed {
+            self.warm[d] = if sol.residual.is_finite() && !broke(sol.status) {
                 Some(sol.z)
             } else {
                 None
             };
         }
+        self.evaluations += 1;
         Ok(eval)
     }
 

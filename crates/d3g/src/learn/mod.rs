@@ -23,7 +23,7 @@ pub mod record;
 pub mod theta;
 
 pub use driver::{LoopSettings, Objective};
-pub use learner::Learner;
+pub use learner::{DemoFailure, Learner};
 pub(crate) use loss::loss_gradient;
 pub use loss::LossWeights;
 pub use optimizer::{Adam, GradientDescent, LevenbergMarquardt, Optimizer};

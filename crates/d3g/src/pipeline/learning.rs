@@ -2,7 +2,7 @@
 //! the learn.json record.
 
 use super::report::{
-    fmt_value, param_records, stop_name, DemoSource, LearnRecord, LossRecord, SettingsRecord,
+    fmt_value, param_records, stop_name, DemoFailureRecord, DemoSource, LearnRecord, LossRecord, SettingsRecord,
     StatusRecord, TimingRecord,
 };
 use super::strategy::{fit_solutions, Fit};
@@ -146,6 +146,16 @@ pub fn learn(
         .map_err(PipelineError::Learning)?;
     let seconds = t0.elapsed().as_secs_f64();
     let rejected = learner.rejected();
+    let failed_demos = learner
+        .demo_failures()
+        .iter()
+        .map(|f| DemoFailureRecord {
+            demo: f.demo,
+            evaluations: f.evaluations,
+            first_evaluation: f.first_evaluation,
+            reason: f.reason.clone(),
+        })
+        .collect();
     if result.history.is_empty() {
         return Err(PipelineError::NoIterations);
     }
@@ -168,7 +178,7 @@ pub fn learn(
         &result,
         &fits,
         [seconds, fit_seconds],
-        rejected,
+        (rejected, failed_demos),
     );
     Ok(Learned {
         settings: settings.clone(),
@@ -191,7 +201,7 @@ fn record(
     res: &LearnResult,
     fits: &[Fit],
     [seconds, fit_seconds]: [f64; 2],
-    rejected: usize,
+    (rejected, failed_demos): (usize, Vec<DemoFailureRecord>),
 ) -> LearnRecord {
     let h = &res.history;
     let (first, last) = (&h[0], &h[h.len() - 1]);
@@ -211,6 +221,8 @@ fn record(
             solver: settings.forward.solver.name().to_string(),
             loss_tol: settings.loss_tol,
             param_tol: settings.param_tol,
+            forward_max_iters: settings.forward.max_iters(),
+            backward_max_rounds: settings.backward.max_rounds,
         },
         stop: stop_name(res.stop),
         iterations: h.len() - 1,
@@ -241,6 +253,7 @@ fn record(
             forward_not_converged_iterations: count(|r| !r.forward_status.is_converged()),
             backward_not_converged_iterations: count(|r| !r.backward_status.is_converged()),
             rejected_iterations: rejected,
+            failed_demos,
             fit: fits.iter().map(|f| f.status.name().to_string()).collect(),
         },
         files: Vec::new(),

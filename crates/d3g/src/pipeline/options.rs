@@ -56,6 +56,33 @@ pub struct LearnOptions {
     /// How many robots' agents compute at once in this process (distributed solvers);
     /// `None`: the machine's cores. The results do not depend on it.
     pub threads: Option<usize>,
+    /// Iteration (newton) or round limit of every forward solve while learning; `None`:
+    /// [`learn_forward_limit`].
+    pub max_iters: Option<usize>,
+    /// Round limit of every iterative backward solve; `None`: [`learn_backward_limit`].
+    pub max_rounds: Option<usize>,
+}
+
+/// The forward limit of a solve within learning when the user sets none: the solver's
+/// own (newton 300 iterations, best-response 2000 rounds) but 5000 rounds for
+/// gradient-play (not its 200000 of `d3g solve`: one learning iteration on
+/// unicycle-crossing took 9 minutes with those).
+pub fn learn_forward_limit(solver: SolverKind) -> usize {
+    match solver {
+        SolverKind::GradientPlay => 5000,
+        _ => ForwardSettings::for_solver(solver).max_iters(),
+    }
+}
+
+/// The round limit of a backward solve within learning when the user sets none: the
+/// solver's default, but 2000 for the network-flow variants (which need 10⁴–10⁶ rounds
+/// here: capped, their inexact gradients are reported as `max_iterations`, instead of one
+/// iteration taking minutes).
+pub fn learn_backward_limit(kind: BackwardKind) -> usize {
+    match kind {
+        BackwardKind::NetworkFlow | BackwardKind::NetworkFlowPlain => 2000,
+        _ => BackwardSettings::for_solver(kind).max_rounds,
+    }
 }
 
 impl Default for LearnOptions {
@@ -70,6 +97,8 @@ impl Default for LearnOptions {
             loss_tol: 0.0,
             param_tol: 0.0,
             threads: None,
+            max_iters: None,
+            max_rounds: None,
         }
     }
 }
@@ -79,16 +108,30 @@ impl LearnOptions {
     pub fn settings(&self, sc: &Scenario) -> LearnSettings {
         let l = &sc.learning;
         let execution = execution(self.threads);
+        let solver = self.solver.unwrap_or(l.solver);
+        let mode = self.grad.unwrap_or(l.grad);
+        // `--grad full` over a table's (default) gauss-newton: adam, which works with it.
+        let optimizer = self.optimizer.unwrap_or(
+            if mode == GradientMode::Full && l.optimizer == OptimizerKind::GaussNewton {
+                OptimizerKind::Adam
+            } else {
+                l.optimizer
+            },
+        );
         LearnSettings {
-            forward: ForwardSettings::for_solver(self.solver.unwrap_or(l.solver))
+            forward: ForwardSettings::for_solver(solver)
                 .with_sweep(l.sweep)
-                .with_execution(execution),
+                .with_execution(execution)
+                .with_max_iters(self.max_iters.unwrap_or(learn_forward_limit(solver))),
             backward: BackwardSettings {
                 execution,
+                max_rounds: self
+                    .max_rounds
+                    .unwrap_or(learn_backward_limit(self.backward)),
                 ..BackwardSettings::for_solver(self.backward)
             },
-            mode: self.grad.unwrap_or(l.grad),
-            optimizer: self.optimizer.unwrap_or(l.optimizer),
+            mode,
+            optimizer,
             lr: self.lr.unwrap_or(l.lr),
             max_iters: self.iters.unwrap_or(l.iters),
             loss_tol: self.loss_tol,

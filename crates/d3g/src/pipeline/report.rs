@@ -128,6 +128,10 @@ pub struct SettingsRecord {
     pub loss_tol: f64,
     /// Parameter-change tolerance.
     pub param_tol: f64,
+    /// Iteration or round limit of each forward solve (`--max-iters`).
+    pub forward_max_iters: usize,
+    /// Round limit of each iterative backward solve (`--max-rounds`).
+    pub backward_max_rounds: usize,
 }
 
 /// Loss at the start and the end.
@@ -176,8 +180,25 @@ pub struct StatusRecord {
     /// loss was not finite, taken back and halved towards the last good parameters (not in
     /// the history).
     pub rejected_iterations: usize,
+    /// Demonstrations whose forward solve failed or whose loss was not finite in some
+    /// evaluation (empty when none did).
+    pub failed_demos: Vec<DemoFailureRecord>,
     /// Statuses of the fit solves.
     pub fit: Vec<String>,
+}
+
+/// A demonstration that failed in some evaluation of learning (see
+/// [`crate::learn::DemoFailure`]).
+#[derive(Debug, Clone, Serialize)]
+pub struct DemoFailureRecord {
+    /// Demonstration index.
+    pub demo: usize,
+    /// Evaluations in which it failed.
+    pub evaluations: usize,
+    /// The first of them (0 = the initial parameters).
+    pub first_evaluation: usize,
+    /// Why.
+    pub reason: String,
 }
 
 /// learn.json.
