@@ -221,18 +221,18 @@ impl Learner {
             eval.forward_seconds += t0.elapsed().as_secs_f64();
             eval.traffic.add(&sol.traffic);
             eval.add_forward(sol.status, sol.iterations, sol.residual);
-            let mut demo_losses = vec![0.0; eval.losses.len()];
+            let before: Vec<bool> = eval.losses.iter().map(|l| l.is_finite()).collect();
             let dl = loss_gradient(
                 &self.layout,
                 &self.demos[d],
                 &sol.z,
                 &weights,
-                &mut demo_losses,
+                &mut eval.losses,
             );
             if broke(sol.status) {
                 // Not silently dropped: a failed solve's point is no equilibrium, so this
                 // demonstration's loss is unknown (NaN), and the evaluation fails.
-                demo_losses.iter_mut().for_each(|l| *l = f64::NAN);
+                eval.losses.iter_mut().for_each(|l| *l = f64::NAN);
                 self.note_failure(
                     d,
                     format!(
@@ -240,17 +240,14 @@ impl Learner {
                         sol.status, sol.residual
                     ),
                 );
-            } else if let Some(i) = demo_losses.iter().position(|l| !l.is_finite()) {
+            } else if let Some(i) = (0..before.len()).find(|&i| before[i] && !eval.losses[i].is_finite()) {
                 self.note_failure(
                     d,
                     format!(
                         "its loss is {} for robot {i} (a value in the demonstration too large?)",
-                        demo_losses[i]
+                        eval.losses[i]
                     ),
                 );
-            }
-            for (l, v) in eval.losses.iter_mut().zip(&demo_losses) {
-                *l += v;
             }
             if with_gradient {
                 self.backward(d, theta, &sol.z, &dl, &weights, &mut eval)?;
