@@ -183,7 +183,11 @@ pub(crate) fn write_learning(
     }
     let loss_title = format!(
         "{}: loss ({}, {}, lr {}, {} backward)",
-        sc.name, settings.mode, settings.optimizer, settings.lr, settings.backward.solver
+        sc.name,
+        settings.mode,
+        settings.optimizer,
+        short(settings.lr),
+        settings.backward.solver
     );
     for n in ["loss.png", "loss.svg"] {
         plot_loss(&file(n), &series, &loss_title).with_context(|| format!("plotting {n}"))?;
@@ -206,6 +210,16 @@ pub(crate) fn write_learning(
     Ok(summary(loaded, learned, &what, dir.target(), fit))
 }
 
+/// A setting as written (`0.5`), in exponent form when very large or small (`1e300`, not a
+/// 301-digit integer).
+fn short(v: f64) -> String {
+    if v == 0.0 || (1e-4..1e6).contains(&v.abs()) {
+        format!("{v}")
+    } else {
+        format!("{v:e}")
+    }
+}
+
 /// The printed summary of a learning run, with its warnings.
 fn summary(loaded: &Loaded, learned: &Learned, what: &str, out: &Path, fit: FitFigure) -> Summary {
     let (sc, origin) = (&loaded.scenario, loaded.origin.as_str());
@@ -217,7 +231,7 @@ fn summary(loaded: &Loaded, learned: &Learned, what: &str, out: &Path, fit: FitF
         "  settings: grad {}, optimizer {}, lr {}, {} iterations, backward {}, forward {}",
         settings.mode,
         settings.optimizer,
-        settings.lr,
+        short(settings.lr),
         settings.max_iters,
         settings.backward.solver,
         settings.forward.solver
@@ -257,7 +271,7 @@ fn summary(loaded: &Loaded, learned: &Learned, what: &str, out: &Path, fit: FitF
             f.demo, f.reason, f.evaluations, f.first_evaluation
         ));
     }
-    if learned.result.stop == StopReason::SolverFailure && rec.iterations > 0 {
+    if learned.result.stop == StopReason::SolverFailure && learned.rejected() > 0 {
         warnings.push(format!(
             "warning: {origin}: learning stopped after iteration {}: every step from there broke the forward solve (halved {} times; {} rejected steps in all); the files hold the last good parameters",
             rec.iterations,

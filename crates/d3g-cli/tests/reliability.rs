@@ -269,11 +269,21 @@ fn run_cmd(dir: &Path, noise: &str, iters: &str) -> Command {
     c
 }
 
+/// The staging folder of a run writing `dir/out`, if there is one.
+fn staging(dir: &Path) -> Option<std::path::PathBuf> {
+    std::fs::read_dir(dir)
+        .ok()?
+        .filter_map(Result::ok)
+        .find(|e| e.file_name().to_string_lossy().contains(".partial-"))
+        .map(|e| e.path())
+}
+
 fn stray_files(dir: &Path) -> Vec<String> {
     std::fs::read_dir(dir)
         .unwrap()
         .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
-        .filter(|n| n != "out")
+        // The lock file stays (an advisory lock on it is what excludes a second run).
+        .filter(|n| n != "out" && !n.ends_with(".lock"))
         .collect()
 }
 
@@ -283,13 +293,14 @@ fn sigkill_during_run_leaves_the_earlier_set_or_the_new_one() {
     let first = run_cmd(&dir, "0.001", "2").output().unwrap();
     assert_eq!(first.status.code(), Some(0), "{}", text(&first.stderr));
     let before = consistent_set(&dir.join("out")).expect("a first run");
-    // Kill a second run at several points of its life: right away, while learning, while
-    // writing (found by polling for the staging folder).
-    for wait_for_staging in [false, true, true] {
+    // Kill a second run at several points of its life, found by polling: right away, once
+    // its staging folder exists (learning), once it holds learned.toml (writing the
+    // learning files), once it holds report.json (writing the last files).
+    for wait_for in [None, Some(""), Some("learned.toml"), Some("report.json")] {
         let mut child = run_cmd(&dir, "0.002", "30").spawn().unwrap();
-        if wait_for_staging {
-            poll(Duration::from_secs(60), || {
-                stray_files(&dir).iter().any(|n| n.contains(".partial-"))
+        if let Some(file) = wait_for {
+            poll(Duration::from_secs(120), || {
+                staging(&dir).is_some_and(|s| file.is_empty() || s.join(file).exists())
                     || child.try_wait().unwrap().is_some()
             });
         }

@@ -300,7 +300,23 @@ fn parse_root(ctx: &Ctx, root: &Table) -> Res<Scenario> {
     let dt = top.need("dt", "a positive number (seconds per step)", as_positive)?;
 
     let obstacles = parse_obstacles(&ctx, root.get("obstacles"))?;
-    let robot_specs = parse_robots(&ctx, root.get("robots"), horizon)?;
+    let robot_specs = match root.get("robots") {
+        None => match misplaced(root, "robots") {
+            // `robots = []` written below a [table] header belongs to that table.
+            Some(path) => {
+                return ctx.err(
+                    "robots",
+                    format!(
+                        "missing at the top level; found `{path}` instead (a `robots = …` line \
+                         below a [table] header belongs to that table: put it before the first \
+                         header, or write [[robots]] entries); at least one robot is needed"
+                    ),
+                )
+            }
+            None => parse_robots(&ctx, None, horizon)?,
+        },
+        v => parse_robots(&ctx, v, horizon)?,
+    };
     let global_dynamics = match root.get("dynamics") {
         Some(v) => parse_dynamics(&ctx, "dynamics", v, None)?,
         None => BTreeMap::new(),
@@ -397,6 +413,19 @@ struct RobotSpec {
     slot: [f64; 2],
     dynamics: BTreeMap<String, DynPartial>,
     objective: Vec<TermSpec>,
+}
+
+/// The key path of a `key` inside a top-level table or array of tables (`objective[2].robots`).
+fn misplaced(root: &Table, key: &str) -> Option<String> {
+    root.iter().find_map(|(name, v)| match v {
+        Value::Table(t) if t.contains_key(key) => Some(format!("{name}.{key}")),
+        Value::Array(a) => a.iter().enumerate().find_map(|(i, e)| {
+            e.as_table()
+                .filter(|t| t.contains_key(key))
+                .map(|_| format!("{name}[{i}].{key}"))
+        }),
+        _ => None,
+    })
 }
 
 fn parse_robots(ctx: &Ctx, v: Option<&Value>, horizon: usize) -> Res<Vec<RobotSpec>> {

@@ -164,3 +164,22 @@ fn a_non_finite_roll_out_is_named() {
         .to_string();
     assert!(err.contains("robot 1") && err.contains("not finite"), "{err}");
 }
+
+#[test]
+fn an_empty_robot_list_is_called_so() {
+    let text = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../scenarios/lq-formation.toml"
+    ))
+    .unwrap();
+    let (head, tail) = text.split_at(text.find("[[robots]]").unwrap());
+    let learning = &tail[tail.find("[learning]").unwrap()..];
+    // At the top level: "an empty list".
+    let top = head.replacen("horizon = 50", "robots = []\nhorizon = 50", 1) + learning;
+    let err = d3g::scenario::parse(&top, "s.toml").err().unwrap().to_string();
+    assert!(err.contains("robots") && err.contains("empty list"), "{err}");
+    // Below the last [[objective]] header it belongs to that entry: say so.
+    let below = format!("{head}robots = []\n\n{learning}");
+    let err = d3g::scenario::parse(&below, "s.toml").err().unwrap().to_string();
+    assert!(err.contains("found `objective[2].robots`"), "{err}");
+}

@@ -236,7 +236,7 @@ impl Learner {
                 self.note_failure(
                     d,
                     format!(
-                        "the forward solve {} (||K||∞ = {:.3e}) from its initial state",
+                        "the forward solve ended {} (||K||∞ = {:.3e}) from its initial state",
                         sol.status, sol.residual
                     ),
                 );
