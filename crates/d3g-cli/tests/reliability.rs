@@ -63,7 +63,11 @@ fn the_memory_limit_can_be_set_and_a_bad_one_is_refused() {
         .output()
         .unwrap();
     assert_eq!(code(&out), Some(1), "{}", streams(&out));
-    assert!(text(&out.stderr).contains("memory limit 1.0 kB"), "{}", streams(&out));
+    assert!(
+        text(&out.stderr).contains("memory limit 1.0 kB"),
+        "{}",
+        streams(&out)
+    );
     let out = Command::new(env!("CARGO_BIN_EXE_d3g"))
         .args(["solve", "--out", "o"])
         .env("D3G_MEMORY_LIMIT", "lots")
@@ -112,12 +116,21 @@ fn sweep_with_newton_warns() {
     let out = d3g(&["solve", "--sweep", "colored", "--out", "o"], &dir);
     assert_eq!(code(&out), Some(0), "{}", streams(&out));
     assert!(
-        text(&out.stderr).contains("warning: --sweep colored only affects newton's best-response warm-up"),
+        text(&out.stderr)
+            .contains("warning: --sweep colored only affects newton's best-response warm-up"),
         "{}",
         streams(&out)
     );
     let out = d3g(
-        &["solve", "--sweep", "colored", "--solver", "best-response", "--out", "o"],
+        &[
+            "solve",
+            "--sweep",
+            "colored",
+            "--solver",
+            "best-response",
+            "--out",
+            "o",
+        ],
         &dir,
     );
     assert!(!text(&out.stderr).contains("warning"), "{}", streams(&out));
@@ -137,8 +150,19 @@ fn a_step_that_breaks_the_solver_is_rejected_and_the_last_good_parameters_kept()
     let demos = demos(&dir, "csv");
     let out = d3g(
         &[
-            "learn", "--demos", &demos, "--optimizer", "gd", "--grad", "full", "--lr",
-            "1e300", "--iters", "3", "-o", "o",
+            "learn",
+            "--demos",
+            &demos,
+            "--optimizer",
+            "gd",
+            "--grad",
+            "full",
+            "--lr",
+            "1e300",
+            "--iters",
+            "3",
+            "-o",
+            "o",
         ],
         &dir,
     );
@@ -146,8 +170,16 @@ fn a_step_that_breaks_the_solver_is_rejected_and_the_last_good_parameters_kept()
     let learn = json(&dir.join("o/learn.json"));
     assert_eq!(learn["status"]["rejected_iterations"], 5, "{learn}");
     assert_eq!(learn["stop"], "solver_failure");
-    assert!(text(&out.stdout).contains("rejected steps: 5"), "{}", streams(&out));
-    assert!(text(&out.stderr).contains("the last good parameters"), "{}", streams(&out));
+    assert!(
+        text(&out.stdout).contains("rejected steps: 5"),
+        "{}",
+        streams(&out)
+    );
+    assert!(
+        text(&out.stderr).contains("the last good parameters"),
+        "{}",
+        streams(&out)
+    );
     // learned = init, and no record of a failed evaluation in the history.
     for p in learn["parameters"].as_array().unwrap() {
         assert_eq!(p["learned"], p["init"], "{p}");
@@ -167,9 +199,16 @@ fn a_json_step_length_other_than_the_scenarios_is_refused() {
         serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
     v["dt"] = serde_json::json!(0.5);
     std::fs::write(&path, v.to_string()).unwrap();
-    let out = d3g(&["learn", "--demos", &demos, "--iters", "1", "-o", "o"], &dir);
+    let out = d3g(
+        &["learn", "--demos", &demos, "--iters", "1", "-o", "o"],
+        &dir,
+    );
     assert_eq!(code(&out), Some(1), "{}", streams(&out));
-    assert!(text(&out.stderr).contains("dt: 0.5, expected 0.1"), "{}", streams(&out));
+    assert!(
+        text(&out.stderr).contains("dt: 0.5, expected 0.1"),
+        "{}",
+        streams(&out)
+    );
 }
 
 #[test]
@@ -184,7 +223,10 @@ fn a_demonstration_whose_solve_fails_is_named() {
     cells[3] = "1e308".into();
     lines[2] = cells.join(",");
     std::fs::write(&path, lines.join("\n") + "\n").unwrap();
-    let out = d3g(&["learn", "--demos", &demos, "--iters", "2", "-o", "o"], &dir);
+    let out = d3g(
+        &["learn", "--demos", &demos, "--iters", "2", "-o", "o"],
+        &dir,
+    );
     assert_eq!(code(&out), Some(2), "{}", streams(&out));
     let err = text(&out.stderr);
     assert!(err.contains("demonstration 0:"), "{err}");
@@ -198,8 +240,19 @@ fn learn_caps_its_forward_and_backward_work() {
     let demos = demos(&dir, "csv");
     let out = d3g(
         &[
-            "learn", "--demos", &demos, "--iters", "1", "--max-iters", "7", "--max-rounds", "11",
-            "--backward", "block-jacobi", "-o", "o",
+            "learn",
+            "--demos",
+            &demos,
+            "--iters",
+            "1",
+            "--max-iters",
+            "7",
+            "--max-rounds",
+            "11",
+            "--backward",
+            "block-jacobi",
+            "-o",
+            "o",
         ],
         &dir,
     );
@@ -208,17 +261,25 @@ fn learn_caps_its_forward_and_backward_work() {
     assert_eq!(learn["settings"]["forward_max_iters"], 7, "{learn}");
     assert_eq!(learn["settings"]["backward_max_rounds"], 11, "{learn}");
     // Defaults: the method that works, bounded network-flow and gradient-play.
-    let out = d3g(&["learn", "--demos", &demos, "--iters", "0", "-o", "p"], &dir);
+    let out = d3g(
+        &["learn", "--demos", &demos, "--iters", "0", "-o", "p"],
+        &dir,
+    );
     assert_eq!(code(&out), Some(0), "{}", streams(&out));
     let learn = json(&dir.join("p/learn.json"));
     assert_eq!(learn["settings"]["grad"], "local", "{learn}");
     assert_eq!(learn["settings"]["optimizer"], "gauss-newton", "{learn}");
     let out = d3g(
-        &["learn", "--demos", &demos, "--iters", "0", "--grad", "full", "-o", "q"],
+        &[
+            "learn", "--demos", &demos, "--iters", "0", "--grad", "full", "-o", "q",
+        ],
         &dir,
     );
     assert_eq!(code(&out), Some(0), "{}", streams(&out));
-    assert_eq!(json(&dir.join("q/learn.json"))["settings"]["optimizer"], "adam");
+    assert_eq!(
+        json(&dir.join("q/learn.json"))["settings"]["optimizer"],
+        "adam"
+    );
 }
 
 // ---- output folders under SIGKILL and concurrent runs ----
@@ -261,7 +322,15 @@ fn consistent_set(dir: &Path) -> Option<String> {
 fn run_cmd(dir: &Path, noise: &str, iters: &str) -> Command {
     let mut c = Command::new(env!("CARGO_BIN_EXE_d3g"));
     c.args([
-        "run", "lq-formation", "--noise", noise, "--iters", iters, "-q", "-o", "out",
+        "run",
+        "lq-formation",
+        "--noise",
+        noise,
+        "--iters",
+        iters,
+        "-q",
+        "-o",
+        "out",
     ])
     .current_dir(dir)
     .stdout(Stdio::null())

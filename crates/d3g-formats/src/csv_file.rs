@@ -144,7 +144,8 @@ pub(crate) fn shown(s: &str) -> String {
 /// a file of another game (more than one row outside it) is reported as such, not by its
 /// first odd cell.
 fn check_extent(records: &[csv::StringRecord], m: usize, horizon: usize) -> Result<(), String> {
-    let index = |rec: &csv::StringRecord, k: usize| rec.get(k).and_then(|c| c.parse::<usize>().ok());
+    let index =
+        |rec: &csv::StringRecord, k: usize| rec.get(k).and_then(|c| c.parse::<usize>().ok());
     let robots = records.iter().filter_map(|r| index(r, 1)).max();
     let steps = records.iter().filter_map(|r| index(r, 2)).max();
     let (Some(robots), Some(steps)) = (robots, steps) else {

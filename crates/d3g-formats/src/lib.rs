@@ -424,7 +424,9 @@ mod tests {
     #[test]
     fn garbage_headers_are_cut_and_escaped() {
         let g = game();
-        let junk: String = (0..2000).map(|k| char::from(b'a' + (k % 26) as u8)).collect();
+        let junk: String = (0..2000)
+            .map(|k| char::from(b'a' + (k % 26) as u8))
+            .collect();
         let e = read_csv(&format!("\u{1}\u{0}{junk}\n1,2,3\n"), &g).unwrap_err();
         assert!(e.len() < 400, "{} bytes: {e}", e.len());
         assert!(!e.chars().any(|c| c.is_control()), "{e:?}");
@@ -442,7 +444,9 @@ mod tests {
         let text = csv_text(&g, &ds, "csv-other-game");
         let e = read_csv(&text, &small).unwrap_err();
         assert!(
-            e.contains("robots 0..=3 and t = 0..=50") && e.contains("2 robots") && e.contains("T = 20"),
+            e.contains("robots 0..=3 and t = 0..=50")
+                && e.contains("2 robots")
+                && e.contains("T = 20"),
             "{e}"
         );
     }

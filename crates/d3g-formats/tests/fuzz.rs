@@ -73,7 +73,10 @@ fn mutate_toml(text: &str, kind: u8, line: usize, value: usize) -> String {
         4 => {
             let l = lines[k].clone();
             lines.truncate(k);
-            let cut = (0..=l.len() / 2).rev().find(|&c| l.is_char_boundary(c)).unwrap_or(0);
+            let cut = (0..=l.len() / 2)
+                .rev()
+                .find(|&c| l.is_char_boundary(c))
+                .unwrap_or(0);
             lines.push(l[..cut].to_string());
         }
         // Insert an unknown key.

@@ -745,11 +745,13 @@ fn parse_learning(ctx: &Ctx, v: &Value) -> Res<LearningSpec> {
             .unwrap_or(d.perturbation),
         lr: tab.opt("lr", as_positive)?.unwrap_or(d.lr),
         iters: tab.opt("iters", as_usize)?.unwrap_or(d.iters),
-        optimizer: tab.opt("optimizer", parsed)?.unwrap_or(if grad == GradientMode::Full {
-            OptimizerKind::Adam
-        } else {
-            d.optimizer
-        }),
+        optimizer: tab
+            .opt("optimizer", parsed)?
+            .unwrap_or(if grad == GradientMode::Full {
+                OptimizerKind::Adam
+            } else {
+                d.optimizer
+            }),
         grad,
         solver,
         cold_solver: tab.opt("cold_solver", parsed)?.unwrap_or(solver),

@@ -134,7 +134,10 @@ pub fn check_demos(game: &Game, count: usize) -> Result<(), GameError> {
     let per_demo: u64 = game
         .robots
         .iter()
-        .map(|r| t.saturating_mul((r.n() + r.m()) as u64).saturating_mul(8 * 3))
+        .map(|r| {
+            t.saturating_mul((r.n() + r.m()) as u64)
+                .saturating_mul(8 * 3)
+        })
         .fold(0u64, u64::saturating_add);
     let bytes = per_demo.saturating_mul(count as u64);
     let limit = memory_limit();
@@ -178,7 +181,10 @@ mod tests {
         let err = check(&lq(usize::MAX)).unwrap_err().to_string();
         assert!(err.contains("horizon = 18446744073709551615"), "{err}");
         let err = check(&lq(1_000_000_000)).unwrap_err().to_string();
-        assert!(err.contains("horizon = 1000000000") && err.contains("memory limit"), "{err}");
+        assert!(
+            err.contains("horizon = 1000000000") && err.contains("memory limit"),
+            "{err}"
+        );
     }
 
     #[test]

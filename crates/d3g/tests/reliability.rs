@@ -162,7 +162,10 @@ fn a_non_finite_roll_out_is_named() {
     let err = solve(&game, &ForwardSettings::default(), None)
         .unwrap_err()
         .to_string();
-    assert!(err.contains("robot 1") && err.contains("not finite"), "{err}");
+    assert!(
+        err.contains("robot 1") && err.contains("not finite"),
+        "{err}"
+    );
 }
 
 #[test]
@@ -176,10 +179,19 @@ fn an_empty_robot_list_is_called_so() {
     let learning = &tail[tail.find("[learning]").unwrap()..];
     // At the top level: "an empty list".
     let top = head.replacen("horizon = 50", "robots = []\nhorizon = 50", 1) + learning;
-    let err = d3g::scenario::parse(&top, "s.toml").err().unwrap().to_string();
-    assert!(err.contains("robots") && err.contains("empty list"), "{err}");
+    let err = d3g::scenario::parse(&top, "s.toml")
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(
+        err.contains("robots") && err.contains("empty list"),
+        "{err}"
+    );
     // Below the last [[objective]] header it belongs to that entry: say so.
     let below = format!("{head}robots = []\n\n{learning}");
-    let err = d3g::scenario::parse(&below, "s.toml").err().unwrap().to_string();
+    let err = d3g::scenario::parse(&below, "s.toml")
+        .err()
+        .unwrap()
+        .to_string();
     assert!(err.contains("found `objective[2].robots`"), "{err}");
 }

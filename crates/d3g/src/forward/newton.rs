@@ -241,17 +241,24 @@ impl Work {
             // Tolerances relative to the start's scale max(1, ‖K(z_start)‖∞) (docs/maths.md):
             // divergence is a growth by `divergence` over it; where `tol` cannot be reached
             // (rounding, for large weights or states) ‖K‖∞ ≤ tol·scale is enough.
-            scale = if k == 0 && r.is_finite() { r.max(1.0) } else { scale };
+            if k == 0 && r.is_finite() {
+                scale = r.max(1.0);
+            }
             if !r.is_finite() || r > divergence * scale {
                 return (z, Status::Diverged);
             }
             if r <= tol {
                 return (z, Status::Converged);
             }
-            let relative = r <= tol * scale;
+            let give_up = |st| {
+                if r <= tol * scale {
+                    Status::Converged
+                } else {
+                    st
+                }
+            };
             if k == max_iters {
-                let st = if relative { Status::Converged } else { Status::MaxIterations };
-                return (z, st);
+                return (z, give_up(Status::MaxIterations));
             }
             k += 1;
             self.iters += 1;
@@ -284,8 +291,7 @@ impl Work {
                 alpha *= 0.5;
             }
             if !accepted {
-                let st = if relative { Status::Converged } else { Status::Stalled };
-                return (z, st);
+                return (z, give_up(Status::Stalled));
             }
             self.kkt.evaluate(game, layout, &z, Order::Jacobian);
         }

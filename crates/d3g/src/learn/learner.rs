@@ -145,7 +145,8 @@ impl Learner {
         let theta = self.at(init);
         let mut optimizer = self.settings.optimizer.build(&theta);
         let s = self.settings.loop_settings();
-        let (result, rejected) = driver::run_counted(self, theta, optimizer.as_mut(), &s, observer)?;
+        let (result, rejected) =
+            driver::run_counted(self, theta, optimizer.as_mut(), &s, observer)?;
         self.rejected = rejected;
         Ok(result)
     }
@@ -240,7 +241,9 @@ impl Learner {
                         sol.status, sol.residual
                     ),
                 );
-            } else if let Some(i) = (0..before.len()).find(|&i| before[i] && !eval.losses[i].is_finite()) {
+            } else if let Some(i) =
+                (0..before.len()).find(|&i| before[i] && !eval.losses[i].is_finite())
+            {
                 self.note_failure(
                     d,
                     format!(

@@ -2,8 +2,8 @@
 //! the learn.json record.
 
 use super::report::{
-    fmt_value, param_records, stop_name, DemoFailureRecord, DemoSource, LearnRecord, LossRecord, SettingsRecord,
-    StatusRecord, TimingRecord,
+    fmt_value, param_records, stop_name, DemoFailureRecord, DemoSource, LearnRecord, LossRecord,
+    SettingsRecord, StatusRecord, TimingRecord,
 };
 use super::strategy::{fit_solutions, Fit};
 use super::PipelineError;
