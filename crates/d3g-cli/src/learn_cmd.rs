@@ -110,7 +110,7 @@ pub struct GenerateOpts {
     #[arg(long, value_name = "SIGMA", value_parser = nonnegative, allow_negative_numbers = true)]
     pub noise: Option<f64>,
     /// Random seed [default: learning.seed].
-    #[arg(long, value_name = "S")]
+    #[arg(long, value_name = "S", allow_negative_numbers = true)]
     pub seed: Option<u64>,
     /// Standard deviation of the initial positions' perturbation between demonstrations
     /// (the first starts at the scenario's x0) [default: learning.perturbation].

@@ -278,6 +278,12 @@ fn summary(loaded: &Loaded, learned: &Learned, what: &str, out: &Path, fit: FitF
             d3g::learn::driver::MAX_HALVINGS,
             learned.rejected()
         ));
+    } else if learned.result.stop == StopReason::SolverFailure && last.forward_status.is_converged()
+    {
+        warnings.push(format!(
+            "warning: {origin}: learning stopped at iteration {}: the loss is not finite (see the demonstration warnings); files written anyway",
+            rec.iterations
+        ));
     } else if learned.forward_failed() {
         warnings.push(format!(
             "warning: {origin}: the forward solve did not converge at the last iteration ({}); files written anyway",

@@ -65,20 +65,6 @@ pub fn announce(what: &str, game: &Game) {
     }
 }
 
-#[cfg(test)]
-mod tests {
-    use super::parse_bytes;
-
-    #[test]
-    fn byte_counts_parse() {
-        assert_eq!(parse_bytes("1024"), Some(1024));
-        assert_eq!(parse_bytes("64G"), Some(64 << 30));
-        assert_eq!(parse_bytes("2k"), Some(2048));
-        assert_eq!(parse_bytes("x"), None);
-        assert_eq!(parse_bytes("-1G"), None);
-    }
-}
-
 /// The warning for a `--sweep` given with a solver it does not apply to (`None` if it does).
 pub fn sweep_warning(sweep: Option<d3g::forward::Sweep>, solver: SolverKind) -> Option<String> {
     let sweep = sweep?;
@@ -96,5 +82,19 @@ pub fn sweep_warning(sweep: Option<d3g::forward::Sweep>, solver: SolverKind) -> 
             "warning: --sweep {name} is ignored by gradient-play (it only applies to \
              best-response)"
         )),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::parse_bytes;
+
+    #[test]
+    fn byte_counts_parse() {
+        assert_eq!(parse_bytes("1024"), Some(1024));
+        assert_eq!(parse_bytes("64G"), Some(64 << 30));
+        assert_eq!(parse_bytes("2k"), Some(2048));
+        assert_eq!(parse_bytes("x"), None);
+        assert_eq!(parse_bytes("-1G"), None);
     }
 }

@@ -238,27 +238,29 @@ impl Work {
                     f64::NAN
                 }
             });
-            // Tolerances relative to the start's scale max(1, ‖K(z_start)‖∞) (docs/maths.md):
-            // divergence is a growth by `divergence` over it; where `tol` cannot be reached
-            // (rounding, for large weights or states) ‖K‖∞ ≤ tol·scale is enough.
+            // Scaled tolerances (docs/maths.md): divergence is a growth by `divergence` over
+            // the start's max(1, ‖K(z_start)‖∞); where `tol` is below what rounding leaves
+            // (large weights or states) the rounding floor is enough, and at a stall or the
+            // limit ‖K‖∞ ≤ tol·max(1, ‖K(z_start)‖∞) is.
             if k == 0 && r.is_finite() {
                 scale = r.max(1.0);
             }
             if !r.is_finite() || r > divergence * scale {
                 return (z, Status::Diverged);
             }
-            if r <= tol {
+            if r <= tol || (k > 0 && r <= rounding_floor(&self.kkt, &z)) {
                 return (z, Status::Converged);
             }
-            let give_up = |st| {
-                if r <= tol * scale {
+            let give_up = |kkt: &Kkt, z: &[Vec<f64>], st| {
+                if r <= tol * scale || r <= rounding_floor(kkt, z) {
                     Status::Converged
                 } else {
                     st
                 }
             };
             if k == max_iters {
-                return (z, give_up(Status::MaxIterations));
+                let st = give_up(&self.kkt, &z, Status::MaxIterations);
+                return (z, st);
             }
             k += 1;
             self.iters += 1;
@@ -291,11 +293,28 @@ impl Work {
                 alpha *= 0.5;
             }
             if !accepted {
-                return (z, give_up(Status::Stalled));
+                let st = give_up(&self.kkt, &z, Status::Stalled);
+                return (z, st);
             }
             self.kkt.evaluate(game, layout, &z, Order::Jacobian);
         }
     }
+}
+
+/// What rounding alone leaves in `‖K‖∞` at `z`: `64 ε ‖A‖_max max(1, ‖z‖∞)` (docs/maths.md).
+fn rounding_floor(kkt: &Kkt, z: &[Vec<f64>]) -> f64 {
+    let a = kkt
+        .robots
+        .iter()
+        .flat_map(|r| {
+            r.a_own
+                .vals
+                .iter()
+                .chain(r.a_nbr.iter().flat_map(|t| &t.vals))
+        })
+        .fold(0.0f64, |m, v| m.max(v.abs()));
+    let zmax = z.iter().flatten().fold(1.0f64, |m, v| m.max(v.abs()));
+    64.0 * f64::EPSILON * a * zmax
 }
 
 /// `K(z) + ρP(z − z̄)` stacked.
