@@ -195,3 +195,37 @@ fn an_empty_robot_list_is_called_so() {
         .to_string();
     assert!(err.contains("found `objective[2].robots`"), "{err}");
 }
+
+/// lq-formation with every cost weight multiplied by `factor`.
+fn scaled_lq(factor: f64) -> d3g::Game {
+    let mut game = builtin("lq-formation").unwrap().unwrap().game;
+    for r in &mut game.robots {
+        let mut idx: Vec<usize> = r
+            .terms
+            .iter()
+            .flat_map(|t| [t.weight, t.terminal_weight])
+            .collect();
+        idx.sort_unstable();
+        idx.dedup();
+        for k in idx {
+            let p = &mut r.params[k];
+            p.value *= factor;
+            p.upper = p.upper.max(p.value);
+        }
+    }
+    game
+}
+
+#[test]
+fn exact_lq_games_with_large_weights_converge() {
+    for factor in [1e6, 1e12] {
+        let sol = solve(&scaled_lq(factor), &ForwardSettings::default(), None).unwrap();
+        assert!(
+            sol.status.is_converged() && sol.iterations <= 3,
+            "weights ×{factor}: {} after {} iterations, ||K|| = {:e}",
+            sol.status,
+            sol.iterations,
+            sol.residual
+        );
+    }
+}
