@@ -170,7 +170,7 @@ pub struct LearnOpts {
     #[arg(long, value_name = "N", value_parser = at_least_one)]
     pub max_iters: Option<usize>,
     /// Round limit of each iterative backward solve (block-jacobi, network-flow)
-    /// [default: 20000; network-flow variants 2000].
+    /// [default: 20000; network-flow variants 200].
     #[arg(long, value_name = "N", value_parser = at_least_one)]
     pub max_rounds: Option<usize>,
 }

@@ -75,12 +75,12 @@ pub fn learn_forward_limit(solver: SolverKind) -> usize {
 }
 
 /// The round limit of a backward solve within learning when the user sets none: the
-/// solver's default, but 2000 for the network-flow variants (which need 10⁴–10⁶ rounds
+/// solver's default, but 200 for the network-flow variants (which need 10⁴–10⁶ rounds
 /// here: capped, their inexact gradients are reported as `max_iterations`, instead of one
 /// iteration taking minutes).
 pub fn learn_backward_limit(kind: BackwardKind) -> usize {
     match kind {
-        BackwardKind::NetworkFlow | BackwardKind::NetworkFlowPlain => 2000,
+        BackwardKind::NetworkFlow | BackwardKind::NetworkFlowPlain => 200,
         _ => BackwardSettings::for_solver(kind).max_rounds,
     }
 }
