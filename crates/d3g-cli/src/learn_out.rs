@@ -134,7 +134,11 @@ pub(crate) fn write_learning(
     }
     let loss_title = format!(
         "{}: loss ({}, {}, lr {}, {} backward)",
-        sc.name, settings.mode, settings.optimizer, settings.lr, settings.backward.solver
+        sc.name,
+        settings.mode,
+        settings.optimizer,
+        short(settings.lr),
+        settings.backward.solver
     );
     for n in ["loss.png", "loss.svg"] {
         plot_loss(&file(n), &series, &loss_title).with_context(|| format!("plotting {n}"))?;
@@ -157,6 +161,16 @@ pub(crate) fn write_learning(
     Ok(summary(loaded, learned, &what, dir.target(), fit))
 }
 
+/// A setting as written (`0.5`), in exponent form when very large or small (`1e300`, not a
+/// 301-digit integer).
+fn short(v: f64) -> String {
+    if v == 0.0 || (1e-4..1e6).contains(&v.abs()) {
+        format!("{v}")
+    } else {
+        format!("{v:e}")
+    }
+}
+
 /// The printed summary of a learning run, with its warnings.
 fn summary(loaded: &Loaded, learned: &Learned, what: &str, out: &Path, fit: FitFigure) -> Summary {
     let (sc, origin) = (&loaded.scenario, loaded.origin.as_str());
@@ -168,7 +182,7 @@ fn summary(loaded: &Loaded, learned: &Learned, what: &str, out: &Path, fit: FitF
         "  settings: grad {}, optimizer {}, lr {}, {} iterations, backward {}, forward {}",
         settings.mode,
         settings.optimizer,
-        settings.lr,
+        short(settings.lr),
         settings.max_iters,
         settings.backward.solver,
         settings.forward.solver
@@ -176,12 +190,13 @@ fn summary(loaded: &Loaded, learned: &Learned, what: &str, out: &Path, fit: FitF
     param_table(&rec.parameters, &mut log);
     logln!(
         log,
-        "  loss: {:.4e} -> {:.4e} (drop {:.3e}x) after {} iterations, stopped: {}",
+        "  loss: {:.4e} -> {:.4e} (drop {:.3e}x) after {} iterations, stopped: {}; rejected steps: {}",
         rec.loss.initial,
         rec.loss.last,
         rec.loss.drop,
         rec.iterations,
-        stop_name(learned.result.stop)
+        stop_name(learned.result.stop),
+        learned.rejected()
     );
     let t = &rec.timing;
     logln!(
@@ -201,7 +216,26 @@ fn summary(loaded: &Loaded, learned: &Learned, what: &str, out: &Path, fit: FitF
     );
     let last = learned.last();
     let mut warnings = Vec::new();
-    if learned.forward_failed() {
+    for f in &rec.status.failed_demos {
+        warnings.push(format!(
+            "warning: {origin}: demonstration {}: {} in {} evaluation(s) of learning (first: evaluation {}); such an evaluation has no loss and is not used",
+            f.demo, f.reason, f.evaluations, f.first_evaluation
+        ));
+    }
+    if learned.result.stop == StopReason::SolverFailure && learned.rejected() > 0 {
+        warnings.push(format!(
+            "warning: {origin}: learning stopped after iteration {}: every step from there broke the forward solve (halved {} times; {} rejected steps in all); the files hold the last good parameters",
+            rec.iterations,
+            d3g::learn::driver::MAX_HALVINGS,
+            learned.rejected()
+        ));
+    } else if learned.result.stop == StopReason::SolverFailure && last.forward_status.is_converged()
+    {
+        warnings.push(format!(
+            "warning: {origin}: learning stopped at iteration {}: the loss is not finite (see the demonstration warnings); files written anyway",
+            rec.iterations
+        ));
+    } else if learned.forward_failed() {
         warnings.push(format!(
             "warning: {origin}: the forward solve did not converge at the last iteration ({}); files written anyway",
             last.forward_status

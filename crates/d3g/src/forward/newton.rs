@@ -267,6 +267,7 @@ impl Work {
     ) -> (Vec<Vec<f64>>, Status) {
         self.kkt.evaluate(game, layout, &z, Order::Residual);
         let mut k = 0;
+        let mut scale = 1.0f64;
         loop {
             let res = prox_residual(&self.kkt, layout, &z, prox);
             let r = res.iter().fold(0.0f64, |m, v| {
@@ -276,10 +277,17 @@ impl Work {
                     f64::NAN
                 }
             });
-            if !r.is_finite() || r > divergence {
+            // Scaled tolerances (docs/maths.md): divergence is a growth by `divergence` over
+            // the start's max(1, ‖K(z_start)‖∞); where `tol` is below what rounding leaves
+            // (large weights or states) the rounding floor is enough, and at a stall or the
+            // limit ‖K‖∞ ≤ tol·max(1, ‖K(z_start)‖∞) is.
+            if k == 0 && r.is_finite() {
+                scale = r.max(1.0);
+            }
+            if !r.is_finite() || r > divergence * scale {
                 return (z, Status::Diverged);
             }
-            if r <= tol {
+            if r <= tol || (k > 0 && r <= rounding_floor(&self.kkt, &z)) {
                 return (z, Status::Converged);
             }
             // A requested stop (Ctrl-C from Python, a signal handler): checked once per
@@ -287,8 +295,16 @@ impl Work {
             if interrupt::requested() {
                 return (z, Status::Interrupted);
             }
+            let give_up = |kkt: &Kkt, z: &[Vec<f64>], st| {
+                if r <= tol * scale || r <= rounding_floor(kkt, z) {
+                    Status::Converged
+                } else {
+                    st
+                }
+            };
             if k == max_iters {
-                return (z, Status::MaxIterations);
+                let st = give_up(&self.kkt, &z, Status::MaxIterations);
+                return (z, st);
             }
             k += 1;
             self.iters += 1;
@@ -332,10 +348,27 @@ impl Work {
                 alpha *= 0.5;
             }
             if !accepted {
-                return (z, Status::Stalled);
+                let st = give_up(&self.kkt, &z, Status::Stalled);
+                return (z, st);
             }
         }
     }
+}
+
+/// What rounding alone leaves in `‖K‖∞` at `z`: `64 ε ‖A‖_max max(1, ‖z‖∞)` (docs/maths.md).
+fn rounding_floor(kkt: &Kkt, z: &[Vec<f64>]) -> f64 {
+    let a = kkt
+        .robots
+        .iter()
+        .flat_map(|r| {
+            r.a_own
+                .vals
+                .iter()
+                .chain(r.a_nbr.iter().flat_map(|t| &t.vals))
+        })
+        .fold(0.0f64, |m, v| m.max(v.abs()));
+    let zmax = z.iter().flatten().fold(1.0f64, |m, v| m.max(v.abs()));
+    64.0 * f64::EPSILON * a * zmax
 }
 
 /// `K(z) + ρP(z − z̄)` stacked.
