@@ -1,7 +1,8 @@
 //! `Demonstrations.load(path)` without a scenario: the robots, horizon and dimensions a
 //! demonstration file describes by itself, as a game for the library's reader
-//! ([`d3g_formats::read`]) to check and read the file against. Nothing is parsed here
-//! beyond that description; every check and every message about the data is the reader's.
+//! ([`d3g_formats::read`]) to check and read the file against. Only that description is
+//! taken from the file here (with a message where it is missing or unusable); every check
+//! of the data itself, and its message, is the reader's.
 //!
 //! - `.json` names the scenario, the horizon and each robot's model: a game of those
 //!   built-in models (so the demonstrations can be saved again without a scenario).
@@ -57,7 +58,8 @@ pub fn layout_game(path: &Path) -> PyResult<(Game, Option<String>)> {
         Format::Json => {
             let root: Value = serde_json::from_slice(&bytes()?)
                 .map_err(|e| invalid(format!("malformed JSON: {e}")))?;
-            let (horizon, dt, models, scenario) = json_header(&root).map_err(|what| needs(&what))?;
+            let (horizon, dt, models, scenario) =
+                json_header(&root).map_err(|what| needs(&what))?;
             Ok((game(horizon, dt, models)?, Some(scenario)))
         }
         Format::Npy => npy_game(&bytes()?, &needs, &invalid).map(|g| (g, None)),
@@ -299,7 +301,7 @@ impl Model for Placeholder {
         out.copy_from_slice(x);
     }
     fn kinematics<D: Scalar>(&self, x: &[D]) -> Kinematics<D> {
-        let zero = x[0] - x[0];
+        let zero = D::from(0.0);
         Kinematics {
             pos: [x[0], x[x.len().min(2) - 1]],
             vel: [zero, zero],
