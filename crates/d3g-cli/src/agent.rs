@@ -89,6 +89,10 @@ pub struct AgentLearnOpts {
     /// Stop when no parameter moves by more than this (relative to max(1, |θ|)).
     #[arg(long, value_name = "X", default_value_t = 0.0)]
     pub param_tol: f64,
+    /// Round limit of every iterative backward solve while learning [default: as `d3g
+    /// learn`].
+    #[arg(long, value_name = "N", value_parser = crate::solve::at_least_one)]
+    pub max_rounds: Option<usize>,
 }
 
 /// One parameter of the robot as `agent.json` (learn mode) records it.
@@ -565,6 +569,9 @@ fn learn_setup(args: &AgentArgs, path: &std::path::Path, i: usize) -> Result<Lea
         loss_tol: l.loss_tol,
         param_tol: l.param_tol,
         threads: Some(1),
+        // `--max-iters` limits every forward solve while learning, as in `d3g learn`.
+        max_iters: args.solver.max_iters,
+        max_rounds: l.max_rounds,
     };
     // The forward settings of `d3g learn` with this solver (`--max-iters`, `--tol` and
     // `--sweep` are for solving only).

@@ -17,6 +17,7 @@ use std::str::FromStr;
 
 mod alloc;
 mod forward;
+mod iteration;
 mod learn;
 mod loss;
 mod machine;
@@ -61,6 +62,10 @@ pub enum BenchCommand {
     /// injected in the transport: wall clock, rounds, messages and bytes per robot, share
     /// of time waiting on the network. Writes DIR/processes.csv, .json and .txt.
     Processes(processes::ProcessesArgs),
+    /// One learning iteration's time on scenario files, as `d3g run` learns them (its
+    /// demonstrations and learning settings, backward direct), median of whole runs.
+    /// Writes DIR/iteration.csv and iteration.json.
+    Iteration(iteration::IterationArgs),
 }
 
 /// Runs `d3g bench …`.
@@ -72,6 +77,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         BenchCommand::Large(a) => scale::large(a),
         BenchCommand::Loss(a) => loss::loss(a),
         BenchCommand::Processes(a) => processes::processes(a),
+        BenchCommand::Iteration(a) => iteration::iteration(a),
     }
 }
 

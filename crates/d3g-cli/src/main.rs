@@ -13,6 +13,7 @@ mod figures;
 mod io;
 mod learn_cmd;
 mod learn_out;
+mod limits;
 mod load;
 mod outdir;
 mod output;
@@ -107,6 +108,7 @@ impl Verdict {
 }
 
 fn run(cli: Cli) -> anyhow::Result<ExitCode> {
+    limits::init()?;
     match cli.command {
         Command::Solve(args) => Ok(if solve::run(&args)? {
             Verdict::Converged

@@ -154,6 +154,10 @@ pub fn run(args: &SolveArgs) -> Result<bool> {
         .solver
         .settings()
         .with_execution(d3g::pipeline::execution(args.threads));
+    if let Some(w) = crate::limits::sweep_warning(args.solver.sweep, settings.solver) {
+        eprintln!("{w}");
+    }
+    crate::limits::announce("solving", game);
     let sol = match args.transport {
         TransportArg::InProcess => {
             solve(game, &settings, None).map_err(|e| anyhow!("{origin}: {e}"))?

@@ -116,8 +116,12 @@ impl Default for LearningSpec {
             perturbation: 0.1,
             lr: 0.05,
             iters: 200,
-            optimizer: OptimizerKind::Adam,
-            grad: GradientMode::Full,
+            // The method that recovers the parameters on every built-in scenario (issue 12:
+            // adam with the full gradient moved a noisy 6-unicycle crossing away from the
+            // truth); a table that sets `grad = "full"` alone gets adam (gauss-newton
+            // needs the local gradient).
+            optimizer: OptimizerKind::GaussNewton,
+            grad: GradientMode::Local,
             solver: SolverKind::Newton,
             cold_solver: SolverKind::Newton,
             sweep: Sweep::Jacobi,
@@ -296,7 +300,23 @@ fn parse_root(ctx: &Ctx, root: &Table) -> Res<Scenario> {
     let dt = top.need("dt", "a positive number (seconds per step)", as_positive)?;
 
     let obstacles = parse_obstacles(&ctx, root.get("obstacles"))?;
-    let robot_specs = parse_robots(&ctx, root.get("robots"), horizon)?;
+    let robot_specs = match root.get("robots") {
+        None => match misplaced(root, "robots") {
+            // `robots = []` written below a [table] header belongs to that table.
+            Some(path) => {
+                return ctx.err(
+                    "robots",
+                    format!(
+                        "missing at the top level; found `{path}` instead (a `robots = …` line \
+                         below a [table] header belongs to that table: put it before the first \
+                         header, or write [[robots]] entries); at least one robot is needed"
+                    ),
+                )
+            }
+            None => parse_robots(&ctx, None, horizon)?,
+        },
+        v => parse_robots(&ctx, v, horizon)?,
+    };
     let global_dynamics = match root.get("dynamics") {
         Some(v) => parse_dynamics(&ctx, "dynamics", v, None)?,
         None => BTreeMap::new(),
@@ -393,6 +413,19 @@ struct RobotSpec {
     slot: [f64; 2],
     dynamics: BTreeMap<String, DynPartial>,
     objective: Vec<TermSpec>,
+}
+
+/// The key path of a `key` inside a top-level table or array of tables (`objective[2].robots`).
+fn misplaced(root: &Table, key: &str) -> Option<String> {
+    root.iter().find_map(|(name, v)| match v {
+        Value::Table(t) if t.contains_key(key) => Some(format!("{name}.{key}")),
+        Value::Array(a) => a.iter().enumerate().find_map(|(i, e)| {
+            e.as_table()
+                .filter(|t| t.contains_key(key))
+                .map(|_| format!("{name}[{i}].{key}"))
+        }),
+        _ => None,
+    })
 }
 
 fn parse_robots(ctx: &Ctx, v: Option<&Value>, horizon: usize) -> Res<Vec<RobotSpec>> {
@@ -700,6 +733,7 @@ fn parse_learning(ctx: &Ctx, v: &Value) -> Res<LearningSpec> {
     )?;
     let d = LearningSpec::default();
     let solver = tab.opt("solver", parsed)?.unwrap_or(d.solver);
+    let grad = tab.opt("grad", parsed)?.unwrap_or(d.grad);
     Ok(LearningSpec {
         demos: tab
             .opt("demos", |c, k, v| as_usize_min(c, k, v, 1))?
@@ -711,8 +745,14 @@ fn parse_learning(ctx: &Ctx, v: &Value) -> Res<LearningSpec> {
             .unwrap_or(d.perturbation),
         lr: tab.opt("lr", as_positive)?.unwrap_or(d.lr),
         iters: tab.opt("iters", as_usize)?.unwrap_or(d.iters),
-        optimizer: tab.opt("optimizer", parsed)?.unwrap_or(d.optimizer),
-        grad: tab.opt("grad", parsed)?.unwrap_or(d.grad),
+        optimizer: tab
+            .opt("optimizer", parsed)?
+            .unwrap_or(if grad == GradientMode::Full {
+                OptimizerKind::Adam
+            } else {
+                d.optimizer
+            }),
+        grad,
         solver,
         cold_solver: tab.opt("cold_solver", parsed)?.unwrap_or(solver),
         sweep: tab.opt("sweep", parsed)?.unwrap_or(d.sweep),

@@ -192,6 +192,8 @@ pub struct BackwardWorkspace {
     pub robots: Vec<RobotWorkspace>,
     /// The global LU (direct).
     pub global: Option<SparseLu>,
+    /// `direct`'s buffers (values of `A`, stacked right-hand sides), kept across solves.
+    direct_buf: (Vec<f64>, Vec<f64>),
 }
 
 /// What one robot ends a distributed backward solve with: its block of the solution and
@@ -527,14 +529,15 @@ fn direct(
         }
     }
     let lu = ws.global.as_mut().expect("set above");
-    let mut vals = Vec::new();
-    kkt.values(&mut vals);
-    if lu.factor(&vals).is_err() {
+    let (vals, stacked) = &mut ws.direct_buf;
+    kkt.values(vals);
+    if lu.factor(vals).is_err() {
         return Err(Status::Singular);
     }
     // Stack the right-hand sides: total × c, column-major.
     let n = layout.total;
-    let mut stacked = vec![0.0; n * c];
+    stacked.clear();
+    stacked.resize(n * c, 0.0);
     for (i, rows) in sys.rows.iter().enumerate() {
         let (o, s, r) = (layout.offset[i], layout.size(i), &rows.rhs);
         for col in 0..c {
@@ -542,8 +545,8 @@ fn direct(
         }
     }
     let ok = match side {
-        Side::Forward => lu.solve_in_place(&mut stacked),
-        Side::Transposed => lu.solve_transpose_in_place(&mut stacked),
+        Side::Forward => lu.solve_in_place(stacked),
+        Side::Transposed => lu.solve_transpose_in_place(stacked),
     };
     if ok.is_err() {
         return Err(Status::Singular);

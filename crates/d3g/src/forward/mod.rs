@@ -450,10 +450,12 @@ pub fn solve(
 }
 
 /// What repeated solves of one game (as in learning) keep: the sparse LU's symbolic
-/// analysis and whether Assumption 1 was checked.
+/// analysis, newton's KKT buffers and whether Assumption 1 was checked.
 #[derive(Default)]
 pub struct ForwardWorkspace {
     pub(crate) lu: Option<(usize, usize, SparseLu)>,
+    /// newton's KKT buffers (current point, line-search trial), kept across solves.
+    pub(crate) kkt: [Kkt; 2],
     convexity_checked: bool,
 }
 
@@ -468,6 +470,7 @@ pub fn solve_with(
 ) -> Result<Solution, GameError> {
     game.validate()?;
     settings.validate()?;
+    crate::size::check(game)?;
     let layout = game.layout();
     let z = match warm {
         Some(w) => {
@@ -484,6 +487,7 @@ pub fn solve_with(
         }
         None => cold_start(game),
     };
+    crate::feasibility::check_start(game, &z, warm.is_none())?;
     if !ws.convexity_checked {
         check_control_convexity(game, &z)?;
         ws.convexity_checked = true;
@@ -499,13 +503,26 @@ pub(crate) fn finish(
     game: &Game,
     layout: &Layout,
     solver: SolverKind,
-    mut status: Status,
+    status: Status,
     iterations: usize,
     traffic: Traffic,
     z: Vec<Vec<f64>>,
 ) -> Solution {
     let mut kkt = Kkt::default();
     kkt.evaluate(game, layout, &z, Order::Residual);
+    finish_evaluated(&kkt, solver, status, iterations, traffic, z)
+}
+
+/// [`finish`] with the KKT system already evaluated at `z` (its residual and costs; any
+/// order), e.g. by the solver's last line-search trial: no evaluation.
+pub(crate) fn finish_evaluated(
+    kkt: &Kkt,
+    solver: SolverKind,
+    mut status: Status,
+    iterations: usize,
+    traffic: Traffic,
+    z: Vec<Vec<f64>>,
+) -> Solution {
     let residual = kkt.residual_inf();
     if !residual.is_finite() {
         status = Status::Diverged;
