@@ -119,7 +119,8 @@ fn learner_agents_equal_the_central_learner(
         seen += 1;
         true
     })
-    .unwrap();
+    .unwrap()
+    .result;
     assert_eq!(seen, got.history.len(), "the observer sees every record");
     assert_eq!(want.stop, got.stop);
     assert_eq!(want.history.len(), got.history.len());

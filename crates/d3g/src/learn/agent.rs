@@ -12,7 +12,7 @@
 
 use super::record::{Evaluation, IterationRecord, LearnResult, StopReason};
 use super::theta::Theta;
-use super::{GradientMode, LearnSettings};
+use super::{driver, GradientMode, LearnSettings};
 use crate::backward::Side;
 use crate::error::GameError;
 use crate::forward::{cold_start, own_copy, share_states, Status};
@@ -50,6 +50,8 @@ pub struct RobotLearned {
     pub result: LearnResult,
     /// Its unknowns at the last evaluation, per demonstration.
     pub z: Vec<Vec<f64>>,
+    /// Evaluations rejected (failed steps taken back), as the driver counts them.
+    pub rejected: usize,
 }
 
 /// Robot i's evaluation at its current parameters.
@@ -65,6 +67,15 @@ struct RobotEval {
     backward_rounds: usize,
     forward_seconds: f64,
     backward_seconds: f64,
+}
+
+/// One forward solve's result at robot i: its copy of the unknowns, the team's status,
+/// rounds and residual.
+struct Attempt {
+    z: Vec<Vec<f64>>,
+    status: Status,
+    iterations: usize,
+    residual: f64,
 }
 
 /// Robot i's state across iterations.
@@ -141,35 +152,51 @@ pub fn learn_agent(
     let mut optimizer = s.optimizer.build(&theta);
     let mut history = Vec::new();
     let mut stop = StopReason::MaxIterations;
+    let mut rejected = 0;
+    let ls = s.loop_settings();
+    // The driver's loop (learn/driver.rs: `run_counted`), robot by robot: a step whose
+    // evaluation fails is halved towards the last good parameters, at most MAX_HALVINGS
+    // times; every decision is the team's (losses and statuses are gathered or agreed).
+    let (mut e, mut record) = me.evaluate_team(&theta, ep, 0)?;
     for iter in 0..=s.max_iters {
-        // A stop request (Ctrl-C) ends learning with the iterations recorded so far; every
-        // robot holds the same records.
-        let (e, record) = match me.evaluate_team(&theta, ep, iter) {
-            Err(NetError::Interrupted) if !history.is_empty() => {
-                stop = StopReason::Interrupted;
-                break;
-            }
-            other => other?,
-        };
-        let keep_going = observer(&record);
-        history.push(record);
+        let keep_going = observer(&record) && !crate::interrupt::requested();
+        history.push(record.clone());
         let go = ep.max(if keep_going { 0.0 } else { 1.0 })? == 0.0;
-        if let Some(reason) = stop_after(&e, go, s) {
+        if let Some(reason) = driver::stop_after(&e, go, &ls) {
             stop = reason;
             break;
         }
         if iter == s.max_iters {
             break;
         }
-        let change = ep.max(optimizer.step(&mut theta, &e, s.lr))?;
+        let mut trial = theta.clone();
+        let change = ep.max(optimizer.step(&mut trial, &e, s.lr))?;
+        // A stop request (Ctrl-C) ends learning with the iterations recorded so far; every
+        // robot holds the same records.
+        let mut evaluated = match me.evaluate_team(&trial, ep, iter + 1) {
+            Err(NetError::Interrupted) => {
+                stop = StopReason::Interrupted;
+                break;
+            }
+            other => other?,
+        };
+        let mut halvings = 0;
+        while driver::failed(&evaluated.0) && halvings < driver::MAX_HALVINGS {
+            rejected += 1;
+            halvings += 1;
+            driver::halve_towards(&mut trial, &theta);
+            evaluated = me.evaluate_team(&trial, ep, iter + 1)?;
+        }
+        if driver::failed(&evaluated.0) {
+            rejected += 1;
+            stop = StopReason::SolverFailure;
+            break;
+        }
+        theta = trial;
+        (e, record) = evaluated;
         if change <= s.param_tol {
-            stop = match me.evaluate_team(&theta, ep, iter + 1) {
-                Err(NetError::Interrupted) => StopReason::Interrupted,
-                other => {
-                    history.push(other?.1);
-                    StopReason::ParameterChange
-                }
-            };
+            history.push(record);
+            stop = StopReason::ParameterChange;
             break;
         }
     }
@@ -191,21 +218,8 @@ pub fn learn_agent(
             stop,
         },
         z,
+        rejected,
     })
-}
-
-/// The driver's stop rules on the team's evaluation.
-fn stop_after(e: &Evaluation, keep_going: bool, s: &LearnSettings) -> Option<StopReason> {
-    let total = e.total();
-    if !total.is_finite() || matches!(e.forward_status, Status::Diverged | Status::Singular) {
-        Some(StopReason::SolverFailure)
-    } else if total <= s.loss_tol {
-        Some(StopReason::LossTolerance)
-    } else if !keep_going {
-        Some(StopReason::Interrupted)
-    } else {
-        None
-    }
 }
 
 impl RobotLearner<'_> {
@@ -286,28 +300,78 @@ impl RobotLearner<'_> {
             {
                 p.value = v;
             }
-            let z = self.forward(d, ep, &mut ev)?;
+            let (z, broke) = self.forward(d, ep, &mut ev)?;
             let dl = self.loss(d, &z[i], &mut ev);
+            if broke {
+                // Not silently dropped: a failed solve's point is no equilibrium, so this
+                // demonstration's loss is unknown and the evaluation fails (every robot
+                // knows: the status is the team's).
+                ev.loss = f64::NAN;
+            }
             self.backward(d, theta, dl, ep, &mut ev)?;
         }
         Ok(ev)
     }
 
-    /// Demonstration d's forward solve (robot i's part), then one exchange of states at
-    /// the equilibrium and robot i's own KKT rows there. Returns robot i's copy of the
-    /// unknowns (its own and its neighbours' states).
+    /// Demonstration d's forward solve (robot i's part) from its warm start, and once more
+    /// from a cold start if that broke (as the centralized learner does); robot i's own
+    /// KKT rows at the result. Returns robot i's copy of the unknowns (its own and its
+    /// neighbours' states) and whether the solve broke (diverged or singular).
     fn forward(
         &mut self,
         d: usize,
         ep: &mut Endpoint,
         ev: &mut RobotEval,
-    ) -> Result<Vec<Vec<f64>>, NetError> {
-        let (i, game, layout) = (self.i, &self.games[d], &self.layout);
-        let zi = match self.warm[d].take() {
-            Some(w) => w,
-            None => cold_start(game).swap_remove(i),
-        };
+    ) -> Result<(Vec<Vec<f64>>, bool), NetError> {
+        let broke = |s: Status| matches!(s, Status::Diverged | Status::Singular);
         let t0 = Instant::now();
+        let warm = self.warm[d].take();
+        let had_warm = warm.is_some();
+        let mut out = self.solve_once(d, warm, ep)?;
+        if broke(out.status) && had_warm {
+            let cold = self.solve_once(d, None, ep)?;
+            if broke(cold.status) {
+                // Robot i's rows again at the kept (warm) result.
+                let (game, layout) = (&self.games[d], &self.layout);
+                evaluate_robot(
+                    game,
+                    layout,
+                    self.i,
+                    &out.z,
+                    Order::Full,
+                    &mut self.scratch,
+                    &mut self.kkt,
+                );
+            } else {
+                out = cold;
+            }
+        }
+        ev.forward_seconds += t0.elapsed().as_secs_f64();
+        ev.forward_iterations += out.iterations;
+        ev.forward_residual = if out.residual.is_nan() {
+            f64::NAN
+        } else {
+            ev.forward_residual.max(out.residual)
+        };
+        if out.status != Status::Converged {
+            ev.forward_status = out.status;
+        }
+        let failed = broke(out.status);
+        // A failed solve's point is no start for the next one.
+        self.warm[d] = (out.residual.is_finite() && !failed).then(|| out.z[self.i].clone());
+        Ok((out.z, failed))
+    }
+
+    /// One forward solve of demonstration d (robot i's part) from `warm` (or cold), one
+    /// exchange of states at its end, robot i's KKT rows there and the team's residual.
+    fn solve_once(
+        &mut self,
+        d: usize,
+        warm: Option<Vec<f64>>,
+        ep: &mut Endpoint,
+    ) -> Result<Attempt, NetError> {
+        let (i, game, layout) = (self.i, &self.games[d], &self.layout);
+        let zi = warm.unwrap_or_else(|| cold_start(game).swap_remove(i));
         let solver = self.s.forward.active();
         let sol = solver.agent(game, layout, zi, ep).ok_or_else(|| {
             NetError::Transport(format!(
@@ -327,25 +391,18 @@ impl RobotLearner<'_> {
             &mut self.scratch,
             &mut self.kkt,
         );
-        let own = crate::forward::inf_norm(&self.kkt.residual);
-        let residual = ep.max(own)?;
-        ev.forward_seconds += t0.elapsed().as_secs_f64();
-        ev.forward_iterations += sol.iterations;
-        ev.forward_residual = if residual.is_nan() {
-            f64::NAN
-        } else {
-            ev.forward_residual.max(residual)
-        };
+        let residual = ep.max(crate::forward::inf_norm(&self.kkt.residual))?;
         let status = if residual.is_finite() {
             sol.status
         } else {
             Status::Diverged
         };
-        if status != Status::Converged {
-            ev.forward_status = status;
-        }
-        self.warm[d] = residual.is_finite().then(|| z[i].clone());
-        Ok(z)
+        Ok(Attempt {
+            z,
+            status,
+            iterations: sol.iterations,
+            residual,
+        })
     }
 
     /// Adds demonstration d's loss of robot i to `ev` and returns `∂L_i/∂z_i`.
@@ -493,9 +550,8 @@ pub fn check_task(task: &RobotTask<'_>, robot: usize) -> Result<(), GameError> {
 
 /// Learns with one [`learn_agent`] per robot in this process (robot 0's on the calling
 /// thread, with the observer), from every robot's rows of `demos` and the initial values
-/// `init`; `warm[d]` (if any) starts demonstration d's first forward solve. Returns the
-/// team's result (robot 0's copy of it) and each robot's final unknowns per
-/// demonstration.
+/// `init`; `warm[d]` (if any) starts demonstration d's first forward solve. Returns robot
+/// 0's outcome: the team's result and the number of rejected evaluations.
 pub fn learn_in_process(
     game: &Game,
     demos: &[crate::demo::Demo],
@@ -503,7 +559,7 @@ pub fn learn_in_process(
     warm: &[Option<Vec<Vec<f64>>>],
     s: &LearnSettings,
     observer: &mut dyn FnMut(&IterationRecord) -> bool,
-) -> Result<LearnResult, GameError> {
+) -> Result<RobotLearned, GameError> {
     let task = |i: usize| RobotTask {
         game,
         demos: demos.iter().map(|d| d.robots[i].clone()).collect(),
@@ -536,5 +592,5 @@ pub fn learn_in_process(
         .next()
         .and_then(Result::ok)
         .ok_or_else(|| GameError::Invalid("a game without robots".into()))?;
-    Ok(lead.result)
+    Ok(lead)
 }

@@ -119,13 +119,13 @@ pub fn run_counted(
 }
 
 /// Whether an evaluation failed: a non-finite total loss or a diverged/singular solve.
-fn failed(e: &Evaluation) -> bool {
+pub(crate) fn failed(e: &Evaluation) -> bool {
     !e.total().is_finite() || matches!(e.forward_status, Status::Diverged | Status::Singular)
 }
 
 /// Moves every learnable parameter of `trial` halfway back to `good` (inside the bounds,
 /// since both points are).
-fn halve_towards(trial: &mut Theta, good: &Theta) {
+pub(crate) fn halve_towards(trial: &mut Theta, good: &Theta) {
     for c in 0..good.columns().len() {
         let (i, k) = good.columns()[c];
         let (g, t) = (good.values()[i][k], trial.values()[i][k]);
@@ -134,7 +134,7 @@ fn halve_towards(trial: &mut Theta, good: &Theta) {
 }
 
 /// The stop rule an evaluation triggers, if any.
-fn stop_after(e: &Evaluation, keep_going: bool, s: &LoopSettings) -> Option<StopReason> {
+pub(crate) fn stop_after(e: &Evaluation, keep_going: bool, s: &LoopSettings) -> Option<StopReason> {
     if failed(e) {
         Some(StopReason::SolverFailure)
     } else if e.total() <= s.loss_tol {

@@ -139,18 +139,20 @@ pub fn learn(
     let layout = game.layout();
     let warm: Vec<_> = demos.iter().map(|d| Some(d.warm_start(&layout))).collect();
     let t0 = Instant::now();
-    let result = if runs_as_agents(settings) {
+    let (result, rejected) = if runs_as_agents(settings) {
         // Every robot its own learner (the same agents a robot process runs).
         crate::learn::agent::learn_in_process(game, &demos, &sc.init, &warm, settings, observer)
+            .map(|lead| (lead.result, lead.rejected))
     } else {
         for (d, w) in warm.into_iter().enumerate() {
             learner.warm_start(d, w.expect("set above"));
         }
-        learner.run(&sc.init, observer)
+        learner
+            .run(&sc.init, observer)
+            .map(|r| (r, learner.rejected()))
     }
     .map_err(PipelineError::Learning)?;
     let seconds = t0.elapsed().as_secs_f64();
-    let rejected = learner.rejected();
     let failed_demos = learner
         .demo_failures()
         .iter()
