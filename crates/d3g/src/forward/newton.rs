@@ -228,7 +228,7 @@ impl Work {
     ) -> (Vec<Vec<f64>>, Status) {
         self.kkt.evaluate(game, layout, &z, Order::Jacobian);
         let mut k = 0;
-        let mut scale = 1.0f64;
+        let (mut scale, mut prev) = (1.0f64, f64::INFINITY);
         loop {
             let res = prox_residual(&self.kkt, layout, &z, prox);
             let r = res.iter().fold(0.0f64, |m, v| {
@@ -240,17 +240,19 @@ impl Work {
             });
             // Scaled tolerances (docs/maths.md): divergence is a growth by `divergence` over
             // the start's max(1, ‖K(z_start)‖∞); where `tol` is below what rounding leaves
-            // (large weights or states) the rounding floor is enough, and at a stall or the
-            // limit ‖K‖∞ ≤ tol·max(1, ‖K(z_start)‖∞) is.
+            // (large weights or states) the rounding floor is enough once a step stops
+            // halving ‖K‖, and at a stall or the limit ‖K‖∞ ≤ tol·max(1, ‖K(z_start)‖∞) is.
             if k == 0 && r.is_finite() {
                 scale = r.max(1.0);
             }
             if !r.is_finite() || r > divergence * scale {
                 return (z, Status::Diverged);
             }
-            if r <= tol || (k > 0 && r <= rounding_floor(&self.kkt, &z)) {
+            // At the rounding floor and no longer halving: nothing more to gain.
+            if r <= tol || (r > 0.5 * prev && r <= rounding_floor(&self.kkt, &z)) {
                 return (z, Status::Converged);
             }
+            prev = r;
             let give_up = |kkt: &Kkt, z: &[Vec<f64>], st| {
                 if r <= tol * scale || r <= rounding_floor(kkt, z) {
                     Status::Converged
