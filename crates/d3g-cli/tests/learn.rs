@@ -74,6 +74,13 @@ fn run_writes_every_file_and_recovers_the_parameters() {
         ["iter", "total", "loss_0", "loss_1", "loss_2", "loss_3"]
     );
     assert_eq!(header[6], "r0.goal.weight");
+    // ... and the gradient dL/dθ at each of them (finite).
+    let g = header
+        .iter()
+        .position(|h| *h == "grad.r0.goal.weight")
+        .expect("a gradient column per learnable parameter");
+    let first: Vec<&str> = csv.lines().nth(1).unwrap().split(',').collect();
+    assert!(first[g].parse::<f64>().unwrap().is_finite(), "{}", first[g]);
     assert_eq!(
         header[header.len() - 6..],
         [

@@ -7,9 +7,10 @@ use d3g::learn::IterationRecord;
 use d3g::Game;
 use serde::Serialize;
 
-/// The history table: header `iter,total,loss_<i>…,r<i>.<parameter>…,forward_seconds,
-/// backward_seconds,messages,bytes,forward_status,backward_status` (the learnable
-/// parameters only) and one row per record.
+/// The history table: header `iter,total,loss_<i>…,r<i>.<parameter>…,
+/// grad.r<i>.<parameter>…,forward_seconds,backward_seconds,messages,bytes,forward_status,
+/// backward_status` (the learnable parameters only; `grad.` is the update's gradient
+/// dL/dθ there) and one row per record.
 pub fn history_table(game: &Game, history: &[IterationRecord]) -> (Vec<String>, Vec<Vec<String>>) {
     let m = game.robots.len();
     let learnable: Vec<(usize, usize, String)> = game
@@ -27,6 +28,7 @@ pub fn history_table(game: &Game, history: &[IterationRecord]) -> (Vec<String>, 
     let mut header = vec!["iter".to_string(), "total".to_string()];
     header.extend((0..m).map(|i| format!("loss_{i}")));
     header.extend(learnable.iter().map(|(_, _, n)| n.clone()));
+    header.extend(learnable.iter().map(|(_, _, n)| format!("grad.{n}")));
     header.extend(
         [
             "forward_seconds",
@@ -44,6 +46,15 @@ pub fn history_table(game: &Game, history: &[IterationRecord]) -> (Vec<String>, 
             let mut row = vec![h.iter.to_string(), cell(h.total)];
             row.extend(h.losses.iter().map(|&l| cell(l)));
             row.extend(learnable.iter().map(|&(i, k, _)| cell(h.params[i][k])));
+            row.extend(learnable.iter().map(|&(i, k, _)| {
+                cell(
+                    h.grads
+                        .get(i)
+                        .and_then(|g| g.get(k))
+                        .copied()
+                        .unwrap_or(f64::NAN),
+                )
+            }));
             row.extend([
                 cell(h.forward_seconds),
                 cell(h.backward_seconds),

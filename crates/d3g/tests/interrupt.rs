@@ -31,17 +31,20 @@ fn a_requested_stop_ends_newton_and_learning_early() {
     // Requested from another thread during a solve that would not end by itself (a
     // tolerance no iterate meets, and no iteration limit to speak of): newton, its
     // stall recovery included, returns soon after.
+    // (`swap`: a cold solve that takes many iterations; lq-formation now reaches its
+    // rounding floor within the 300 ms.)
+    let swap = d3g::scenario::builtin("swap").unwrap().unwrap();
     let endless = newton
         .clone()
         .with_tol(1e-300)
         .with_max_iters(usize::MAX / 2);
     let (sol, late) = std::thread::scope(|s| {
         let asked = s.spawn(|| {
-            std::thread::sleep(Duration::from_millis(300));
+            std::thread::sleep(Duration::from_millis(50));
             interrupt::request();
             Instant::now()
         });
-        let sol = forward::solve(&sc.game, &endless, None).unwrap();
+        let sol = forward::solve(&swap.game, &endless, None).unwrap();
         let done = Instant::now();
         (sol, done - asked.join().unwrap())
     });

@@ -235,12 +235,23 @@ impl RobotLearner<'_> {
         let before = ep.traffic().clone();
         let mine = self.evaluate(theta, ep)?;
         let sent = sent_since(ep.traffic(), &before);
-        let mut packet = vec![mine.loss, sent.messages as f64, sent.bytes as f64];
+        // The team's record: every robot's loss, message counts, parameters and gradient.
+        let r = theta.len(i);
+        let mut packet = vec![mine.loss, sent.messages as f64, sent.bytes as f64, r as f64];
         packet.extend_from_slice(&theta.values()[i]);
+        packet.extend_from_slice(&mine.grad);
         let team = ep.gather(&packet)?;
         let losses: Vec<f64> = team.iter().map(|p| p[0]).collect();
-        let mut params: Vec<Vec<f64>> = team.iter().map(|p| p[3..].to_vec()).collect();
+        let split = |p: &Vec<f64>| {
+            let rj = p.get(3).map_or(0, |&v| v as usize);
+            let body = p.get(4..).unwrap_or(&[]);
+            let (a, b) = body.split_at(rj.min(body.len()));
+            (a.to_vec(), b.to_vec())
+        };
+        let (mut params, mut grads): (Vec<Vec<f64>>, Vec<Vec<f64>>) =
+            team.iter().map(split).unzip();
         params[i] = theta.values()[i].clone();
+        grads[i].clone_from(&mine.grad);
         let mut e = Evaluation::zero(theta);
         e.losses.clone_from(&losses);
         e.grads[i].clone_from(&mine.grad);
@@ -262,6 +273,7 @@ impl RobotLearner<'_> {
             total: losses.iter().sum(),
             losses,
             params,
+            grads,
             forward_seconds: mine.forward_seconds,
             backward_seconds: mine.backward_seconds,
             forward_iterations: mine.forward_iterations,

@@ -101,6 +101,9 @@ pub struct IterationRecord {
     pub losses: Vec<f64>,
     /// Per-robot parameter values at which the loss was evaluated.
     pub params: Vec<Vec<f64>>,
+    /// Per-robot gradients there, `dL/dθ_i` (the update's: the local or the full one;
+    /// zero for parameters that are not learnable).
+    pub grads: Vec<Vec<f64>>,
     /// Forward time (s).
     pub forward_seconds: f64,
     /// Backward time (s).
@@ -125,6 +128,7 @@ impl IterationRecord {
             total: e.total(),
             losses: e.losses.clone(),
             params: theta.values().to_vec(),
+            grads: e.grads.clone(),
             forward_seconds: e.forward_seconds,
             backward_seconds: e.backward_seconds,
             forward_iterations: e.forward_iterations,
