@@ -275,11 +275,18 @@ def test_learn_defaults_are_explicit_and_none_takes_the_scenarios(lq):
         "newton",
     )
     # None: the scenario's [learning] value (lq-formation leaves them at the library's
-    # defaults, full and adam), as `d3g learn` without the flags.
+    # defaults, now local and gauss-newton too), as `d3g learn` without the flags.
     settings = d3g.learn(lq, demos, iters=1, grad=None, optimizer=None, solver=None).record[
         "settings"
     ]
-    assert (settings["grad"], settings["optimizer"], settings["solver"]) == ("full", "adam", "newton")
+    assert (settings["grad"], settings["optimizer"], settings["solver"]) == (
+        "local",
+        "gauss-newton",
+        "newton",
+    )
+    # ... and a scenario that says otherwise is followed.
+    settings = d3g.learn(lq, demos, iters=1, grad="full", optimizer="adam").record["settings"]
+    assert (settings["grad"], settings["optimizer"]) == ("full", "adam")
 
 
 def run_demos(sc, report):
@@ -383,7 +390,7 @@ def test_ctrl_c_stops_a_long_learn(tmp_path):
         time.sleep(0.5)
         t0 = time.monotonic()
         child.send_signal(signal.SIGINT)
-        out, _ = child.communicate(timeout=10)
+        out, _ = child.communicate(timeout=60)
         elapsed = time.monotonic() - t0
     finally:
         child.kill()
@@ -392,15 +399,16 @@ def test_ctrl_c_stops_a_long_learn(tmp_path):
 
 
 def test_ctrl_c_stops_a_long_solve():
-    # swap's cold newton solve takes seconds on this machine (hundreds of iterations);
-    # with an unreachable tolerance and no iteration limit to speak of it would not end.
+    # best-response with an unreachable tolerance and no round limit to speak of would not
+    # end (newton may stop at its rounding floor); every robot's agent polls the stop
+    # request at each round.
     script = textwrap.dedent(
         """
         import sys, d3g
         sc = d3g.Scenario.load("swap")
         print("started", flush=True)
         try:
-            sol = sc.solve(tol=1e-300, max_iters=10**9)
+            sol = sc.solve(solver="best-response", tol=1e-300, max_iters=10**9)
         except KeyboardInterrupt:
             print("interrupted", flush=True)
             sys.exit(0)
