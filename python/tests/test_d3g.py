@@ -368,7 +368,9 @@ def test_learned_toml_is_byte_identical_to_the_clis(lq, tmp_path):
 def test_ctrl_c_stops_a_long_learn(tmp_path):
     script = textwrap.dedent(
         """
-        import sys, d3g
+        import signal, sys, d3g
+        # A child started from a background job inherits SIGINT ignored: take it back.
+        signal.signal(signal.SIGINT, signal.default_int_handler)
         sc = d3g.Scenario.load("lq-formation")
         demos = sc.demonstrations(count=3)
         def started(rec):
@@ -404,7 +406,9 @@ def test_ctrl_c_stops_a_long_solve():
     # request at each round.
     script = textwrap.dedent(
         """
-        import sys, d3g
+        import signal, sys, d3g
+        # A child started from a background job inherits SIGINT ignored: take it back.
+        signal.signal(signal.SIGINT, signal.default_int_handler)
         sc = d3g.Scenario.load("swap")
         print("started", flush=True)
         try:
