@@ -419,17 +419,13 @@ impl RobotLearner<'_> {
 
     /// Adds demonstration d's loss of robot i to `ev` and returns `∂L_i/∂z_i`.
     fn loss(&self, d: usize, zi: &[f64], ev: &mut RobotEval) -> Vec<f64> {
-        let mut g = vec![0.0; self.layout.size(self.i)];
-        for (k, &tv) in self.targets[d].iter().enumerate() {
-            if tv.is_nan() {
-                continue; // not observed
-            }
-            let wk = self.weights[d][k];
-            let e = zi[k] - tv;
-            ev.loss += wk * e * e;
-            g[k] = 2.0 * wk * e;
-        }
-        g
+        super::loss::robot_loss_gradient(
+            &self.targets[d],
+            zi,
+            &self.weights[d],
+            self.layout.size(self.i),
+            &mut ev.loss,
+        )
     }
 
     /// Robot i's part of demonstration d's backward solve and its gradient contribution.

@@ -52,21 +52,38 @@ pub(crate) fn loss_gradient(
 ) -> Vec<Vec<f64>> {
     (0..z.len())
         .map(|i| {
-            let target = demo.xi(layout, i);
-            let mut g = vec![0.0; layout.size(i)];
-            for (k, &tv) in target.iter().enumerate() {
-                // An entry that was not observed (NaN) has no loss.
-                if tv.is_nan() {
-                    continue;
-                }
-                let wk = weights[i][k];
-                let e = z[i][k] - tv;
-                losses[i] += wk * e * e;
-                g[k] = 2.0 * wk * e;
-            }
-            g
+            robot_loss_gradient(
+                &demo.xi(layout, i),
+                &z[i],
+                &weights[i],
+                layout.size(i),
+                &mut losses[i],
+            )
         })
         .collect()
+}
+
+/// One robot's part of [`loss_gradient`]: adds `Σ_k w_k (z_k − target_k)²` over the
+/// observed entries (a NaN target has no loss) to `loss` and returns `∂L_i/∂z_i` (length
+/// `size`).
+pub(crate) fn robot_loss_gradient(
+    target: &[f64],
+    zi: &[f64],
+    weights: &[f64],
+    size: usize,
+    loss: &mut f64,
+) -> Vec<f64> {
+    let mut g = vec![0.0; size];
+    for (k, &tv) in target.iter().enumerate() {
+        if tv.is_nan() {
+            continue;
+        }
+        let wk = weights[k];
+        let e = zi[k] - tv;
+        *loss += wk * e * e;
+        g[k] = 2.0 * wk * e;
+    }
+    g
 }
 
 /// `weights` (per robot, per ξ entry) with zero where `demo` did not observe the entry
