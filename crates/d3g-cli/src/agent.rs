@@ -68,10 +68,10 @@ pub struct AgentArgs {
 /// `--solver`, the backward one must be distributed).
 #[derive(Debug, Clone, Args)]
 pub struct AgentLearnOpts {
-    /// Gradient each robot descends [default: the scenario's learning.grad, else full].
+    /// Gradient each robot descends [default: the scenario's learning.grad, else local].
     #[arg(long, value_enum)]
     pub grad: Option<GradArg>,
-    /// Update rule [default: learning.optimizer, else adam].
+    /// Update rule [default: learning.optimizer, else gauss-newton (adam with --grad full)].
     #[arg(long, value_enum)]
     pub optimizer: Option<OptimizerArg>,
     /// Learning rate η [default: the scenario's learning.lr].
@@ -93,6 +93,9 @@ pub struct AgentLearnOpts {
     /// learn`].
     #[arg(long, value_name = "N", value_parser = crate::solve::at_least_one)]
     pub max_rounds: Option<usize>,
+    /// Print the team's loss every 10 iterations on stderr.
+    #[arg(long)]
+    pub progress: bool,
 }
 
 /// One parameter of the robot as `agent.json` (learn mode) records it.
@@ -111,8 +114,8 @@ pub struct LearnedParam {
 }
 
 /// What `agent.json` holds in learn mode.
-#[derive(Debug, Clone, Serialize)]
-pub struct LearnAgentRecord<'a> {
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct LearnAgentRecord {
     /// Scenario name.
     pub scenario: String,
     /// This robot.
@@ -120,7 +123,7 @@ pub struct LearnAgentRecord<'a> {
     /// Its neighbours.
     pub neighbours: Vec<usize>,
     /// `learn`.
-    pub mode: &'static str,
+    pub mode: String,
     /// Forward and backward solvers.
     pub solvers: [String; 2],
     /// Its parameters: initial and learned.
@@ -129,21 +132,23 @@ pub struct LearnAgentRecord<'a> {
     pub stop: d3g::learn::StopReason,
     /// Learning iterations run.
     pub iterations: usize,
+    /// Evaluations the team rejected (failed steps taken back).
+    pub rejected: usize,
     /// The team's record per iteration as this robot received it (every robot's loss and
     /// parameters, from the gathers).
-    pub history: &'a [d3g::learn::IterationRecord],
-    /// What this robot sent.
-    pub traffic: Sent,
-    /// What its endpoint dropped.
-    pub dropped: DroppedRecord,
-    /// Seconds from the end of the handshake to the end of learning.
-    pub seconds: f64,
-    /// Of which computing.
-    pub compute_seconds: f64,
-    /// Of which waiting for messages.
-    pub waiting_seconds: f64,
-    /// Seconds the handshake took.
-    pub handshake_seconds: f64,
+    pub history: Vec<d3g::learn::IterationRecord>,
+    /// Its traffic and times (from the end of the handshake to the end of learning).
+    #[serde(flatten)]
+    pub net: NetStats,
+}
+
+impl LearnedParam {
+    /// The learned value exactly as the robot held it.
+    pub fn value(&self) -> Result<f64> {
+        u64::from_str_radix(&self.learned_bits, 16)
+            .map(f64::from_bits)
+            .map_err(|e| anyhow!("parameter {}: learned_bits: {e}", self.name))
+    }
 }
 
 fn parse_peer(s: &str) -> Result<(usize, String), String> {
@@ -188,11 +193,25 @@ pub struct AgentRecord {
     pub status: String,
     /// Rounds of the solver's main loop.
     pub iterations: usize,
+    /// Its traffic and times.
+    #[serde(flatten)]
+    pub net: NetStats,
+    /// Neighbours that did not say bye before this robot closed its session.
+    pub missing_byes: Vec<usize>,
+    /// The robot's unknowns `z_i` (for reading by humans).
+    pub z: Vec<f64>,
+    /// The same, bit for bit: 16 hex digits (`f64::to_bits`) per value.
+    pub z_bits: String,
+}
+
+/// What one robot sent, dropped and how it spent its time (in both kinds of `agent.json`).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct NetStats {
     /// What this robot sent: messages, payload bytes, consensus messages, rounds.
     pub traffic: Sent,
     /// Messages this robot's endpoint dropped: stale, duplicate, refused.
     pub dropped: DroppedRecord,
-    /// Seconds from the end of the handshake to the end of the solve.
+    /// Seconds from the end of the handshake to the end of the solve (or of learning).
     pub seconds: f64,
     /// Of which computing (between rounds).
     pub compute_seconds: f64,
@@ -200,12 +219,25 @@ pub struct AgentRecord {
     pub waiting_seconds: f64,
     /// Seconds the start-up handshake took.
     pub handshake_seconds: f64,
-    /// Neighbours that did not say bye before this robot closed its session.
-    pub missing_byes: Vec<usize>,
-    /// The robot's unknowns `z_i` (for reading by humans).
-    pub z: Vec<f64>,
-    /// The same, bit for bit: 16 hex digits (`f64::to_bits`) per value.
-    pub z_bits: String,
+}
+
+impl NetStats {
+    fn of(ep: &Endpoint, seconds: f64, handshake_seconds: f64) -> Self {
+        let (compute_seconds, waiting_seconds) = ep.times();
+        NetStats {
+            traffic: Sent::from(ep.traffic()),
+            dropped: DroppedRecord::from(ep.dropped()),
+            seconds,
+            compute_seconds,
+            waiting_seconds,
+            handshake_seconds,
+        }
+    }
+
+    /// Share of the busy time spent waiting, in per cent.
+    pub fn waiting_percent(&self) -> f64 {
+        100.0 * self.waiting_seconds / (self.compute_seconds + self.waiting_seconds).max(1e-12)
+    }
 }
 
 /// What one robot sent (its [`Traffic`]).
@@ -255,17 +287,7 @@ impl From<&Dropped> for DroppedRecord {
 
 /// A status back from its name.
 pub fn status_named(name: &str) -> Result<Status> {
-    [
-        Status::Converged,
-        Status::MaxIterations,
-        Status::Diverged,
-        Status::Singular,
-        Status::Stalled,
-        Status::Interrupted,
-    ]
-    .into_iter()
-    .find(|s| s.name() == name)
-    .ok_or_else(|| anyhow!("unknown status `{name}`"))
+    Status::named(name).ok_or_else(|| anyhow!("unknown status `{name}`"))
 }
 
 impl AgentRecord {
@@ -445,10 +467,7 @@ pub fn run(args: &AgentArgs) -> Result<()> {
         .active()
         .agent(game, &layout, zi, &mut ep)
         .expect("a distributed solver has an agent");
-    let seconds = t1.elapsed().as_secs_f64();
-    let (compute, waiting) = ep.times();
-    let traffic = ep.traffic().clone();
-    let dropped = ep.dropped().clone();
+    let net = NetStats::of(&ep, t1.elapsed().as_secs_f64(), handshake);
     let rounds = ep.round();
     drop(ep);
     let sol = match result {
@@ -470,12 +489,7 @@ pub fn run(args: &AgentArgs) -> Result<()> {
         solver: settings.solver.name().to_string(),
         status: sol.status.name().to_string(),
         iterations: sol.iterations,
-        traffic: Sent::from(&traffic),
-        dropped: DroppedRecord::from(&dropped),
-        seconds,
-        compute_seconds: compute,
-        waiting_seconds: waiting,
-        handshake_seconds: handshake,
+        net,
         missing_byes,
         z: sol.z.clone(),
         z_bits: bits(&sol.z),
@@ -500,13 +514,13 @@ pub fn run(args: &AgentArgs) -> Result<()> {
         sol.status,
         record.iterations,
         record.solver,
-        record.traffic.messages,
-        record.traffic.bytes,
-        record.dropped.stale,
-        record.dropped.duplicate,
-        record.dropped.refused,
-        seconds,
-        100.0 * waiting / (compute + waiting).max(1e-12),
+        record.net.traffic.messages,
+        record.net.traffic.bytes,
+        record.net.dropped.stale,
+        record.net.dropped.duplicate,
+        record.net.dropped.refused,
+        record.net.seconds,
+        record.net.waiting_percent(),
         target.display()
     );
     Ok(())
@@ -546,6 +560,7 @@ pub struct LearnSetup {
     demos: Vec<Trajectory>,
     warm: Vec<Option<Vec<f64>>>,
     init: Vec<f64>,
+    progress: bool,
 }
 
 fn learn_setup(args: &AgentArgs, path: &std::path::Path, i: usize) -> Result<LearnSetup> {
@@ -598,6 +613,7 @@ fn learn_setup(args: &AgentArgs, path: &std::path::Path, i: usize) -> Result<Lea
         demos,
         warm,
         init,
+        progress: l.progress,
     })
 }
 
@@ -622,11 +638,20 @@ fn learn_run(
     };
     d3g::learn::agent::check_task(&task, i).map_err(|e| anyhow!("{}: {e}", sc.origin))?;
     let t1 = Instant::now();
-    let result = d3g::learn::agent::learn_agent(task, &l.settings, &mut ep, &mut |_| true);
-    let seconds = t1.elapsed().as_secs_f64();
-    let (compute, waiting) = ep.times();
-    let traffic = ep.traffic().clone();
-    let dropped = ep.dropped().clone();
+    let iters = l.settings.max_iters;
+    let mut progress = |r: &d3g::learn::IterationRecord| {
+        if l.progress && (r.iter.is_multiple_of(10) || r.iter == iters) {
+            eprintln!(
+                "learning: iteration {:>5}/{iters}  loss {:.4e}  {:.1} it/s",
+                r.iter,
+                r.total,
+                r.iter as f64 / t1.elapsed().as_secs_f64().max(1e-9)
+            );
+        }
+        true
+    };
+    let result = d3g::learn::agent::learn_agent(task, &l.settings, &mut ep, &mut progress);
+    let net = NetStats::of(&ep, t1.elapsed().as_secs_f64(), handshake);
     let rounds = ep.round();
     drop(ep);
     let learned = match result {
@@ -654,7 +679,7 @@ fn learn_run(
         scenario: sc.name.clone(),
         robot: i,
         neighbours: place.neighbours.clone(),
-        mode: "learn",
+        mode: "learn".into(),
         solvers: [
             l.settings.forward.solver.name().to_string(),
             l.settings.backward.solver.to_string(),
@@ -662,13 +687,9 @@ fn learn_run(
         parameters,
         stop: learned.result.stop,
         iterations: learned.result.history.len().saturating_sub(1),
-        history: &learned.result.history,
-        traffic: Sent::from(&traffic),
-        dropped: DroppedRecord::from(&dropped),
-        seconds,
-        compute_seconds: compute,
-        waiting_seconds: waiting,
-        handshake_seconds: handshake,
+        rejected: learned.rejected,
+        history: learned.result.history,
+        net,
     };
     write_json(&out.path().join("agent.json"), &record)?;
     let target = out.target().to_path_buf();
@@ -678,9 +699,9 @@ fn learn_run(
          waiting){}; wrote agent.json in {}",
         record.iterations,
         learned.result.stop,
-        record.traffic.messages,
-        seconds,
-        100.0 * waiting / (compute + waiting).max(1e-12),
+        record.net.traffic.messages,
+        record.net.seconds,
+        record.net.waiting_percent(),
         if missing.is_empty() {
             String::new()
         } else {

@@ -5,7 +5,7 @@ use crate::demo_io;
 use crate::learn_out::{write_learning, FitFigure};
 use crate::load::{load, Loaded};
 use crate::outdir::{interrupted, safe_name, OutputDir};
-use crate::solve::{at_least_one, positive_finite, SolverArg};
+use crate::solve::{at_least_one, positive_finite, SolverArg, TransportArg};
 use crate::Verdict;
 use anyhow::{anyhow, Result};
 use clap::{Args, ValueEnum};
@@ -149,12 +149,22 @@ pub struct LearnOpts {
     /// Learning iterations [default: learning.iters].
     #[arg(long, value_name = "K")]
     pub iters: Option<usize>,
-    /// Backward (diff-KKT) linear solver.
-    #[arg(long, value_enum, default_value_t = BackwardArg::Direct)]
-    pub backward: BackwardArg,
-    /// Forward Nash solver [default: learning.solver, else newton].
+    /// Backward (diff-KKT) linear solver [default: direct; block-jacobi with --transport
+    /// zenoh].
+    #[arg(long, value_enum)]
+    pub backward: Option<BackwardArg>,
+    /// Forward Nash solver [default: learning.solver, else newton; with --transport zenoh
+    /// a distributed one: learning.solver if it is, else best-response].
     #[arg(long, value_enum)]
     pub solver: Option<SolverArg>,
+    /// `in-process` (robots' agents on threads of this process) or `zenoh` (one `d3g agent`
+    /// process per robot on this machine, loopback TCP; distributed solvers only).
+    #[arg(long, value_enum, default_value_t = TransportArg::InProcess)]
+    pub transport: TransportArg,
+    /// With `--transport zenoh`: seconds a robot waits for a neighbour's message (and for
+    /// the start-up handshake) before it declares the neighbour lost.
+    #[arg(long, value_name = "SECONDS", value_parser = positive_finite, default_value_t = 5.0)]
+    pub timeout: f64,
     /// Stop when the total loss is at most this.
     #[arg(long, value_name = "X", value_parser = nonnegative, default_value_t = 0.0, allow_negative_numbers = true)]
     pub loss_tol: f64,
@@ -176,15 +186,29 @@ pub struct LearnOpts {
 }
 
 impl LearnOpts {
-    /// The library's learning options.
-    pub(crate) fn options(&self) -> LearnOptions {
+    /// The library's learning options for scenario `sc` (whose `learning.solver` is the
+    /// default forward solver, unless the transport needs a distributed one).
+    pub(crate) fn options(&self, sc: &d3g::scenario::Scenario) -> LearnOptions {
+        let zenoh = self.transport == TransportArg::Zenoh;
+        let backward = self.backward.unwrap_or(if zenoh {
+            BackwardArg::BlockJacobi
+        } else {
+            BackwardArg::Direct
+        });
+        let solver = match self.solver {
+            Some(s) => Some(s.into()),
+            None if zenoh && !sc.learning.solver.is_distributed() => {
+                Some(d3g::forward::SolverKind::BestResponse)
+            }
+            None => None,
+        };
         LearnOptions {
             grad: self.grad.map(Into::into),
             optimizer: self.optimizer.map(Into::into),
             lr: self.lr,
             iters: self.iters,
-            backward: self.backward.into(),
-            solver: self.solver.map(Into::into),
+            backward: backward.into(),
+            solver,
             loss_tol: self.loss_tol,
             param_tol: self.param_tol,
             threads: self.threads,
@@ -330,7 +354,19 @@ pub(crate) fn learn(
     progress: bool,
 ) -> Result<Learned> {
     let sc = &loaded.scenario;
-    let settings = opts.options().settings(sc);
+    let settings = opts.options(sc).settings(sc);
+    if opts.transport == TransportArg::Zenoh {
+        let timeout = std::time::Duration::from_secs_f64(opts.timeout);
+        return crate::processes::learn(
+            &loaded.spec,
+            loaded,
+            demos,
+            source,
+            &settings,
+            timeout,
+            progress,
+        );
+    }
     let bar = Progress::new(settings.max_iters, progress);
     let learned = pipeline::learn(sc, &loaded.origin, demos, source, &settings, &mut |rec| {
         bar.observe(rec);

@@ -10,6 +10,9 @@ pub struct Loaded {
     pub scenario: Scenario,
     /// `builtin:NAME` or the path as given.
     pub origin: String,
+    /// The argument as given (a built-in name or a path): what a robot process is given
+    /// to read the same scenario.
+    pub spec: String,
 }
 
 /// The one-line form of a scenario error: `<origin>: <key>: <message>`.
@@ -39,6 +42,7 @@ pub fn load(spec: &str) -> Result<Loaded> {
         return Ok(Loaded {
             scenario,
             origin: spec.to_string(),
+            spec: spec.to_string(),
         });
     }
     match scenario::builtin(spec) {
@@ -47,6 +51,7 @@ pub fn load(spec: &str) -> Result<Loaded> {
             Ok(Loaded {
                 scenario,
                 origin: format!("builtin:{spec}"),
+                spec: spec.to_string(),
             })
         }
         None => {

@@ -4,7 +4,7 @@
 //! the timeout (plus a grace) for the others to stop on their own, kills what is left,
 //! and reports which robot was lost in which round.
 
-use crate::agent::{AgentRecord, FailureRecord, NetFailure};
+use crate::agent::{AgentRecord, FailureRecord, LearnAgentRecord, NetFailure, NetStats};
 use crate::load::Loaded;
 use crate::solve::SolverOptions;
 use anyhow::{anyhow, bail, Context, Result};
@@ -27,6 +27,8 @@ pub struct Launch<'a> {
     pub graph: &'a Graph,
     /// Further arguments of every child (solver options).
     pub args: Vec<String>,
+    /// Further arguments of robot 0 only (e.g. `--progress`).
+    pub lead_args: Vec<String>,
     /// Each child's `--timeout`.
     pub timeout: Duration,
     /// Environment variables set in every child (test and benchmark hooks).
@@ -36,9 +38,9 @@ pub struct Launch<'a> {
 }
 
 /// What a successful team run gives back.
-pub struct TeamOutput {
+pub struct TeamOutput<R> {
     /// Every robot's `agent.json`, by robot.
-    pub records: Vec<AgentRecord>,
+    pub records: Vec<R>,
     /// Seconds from the first spawn to the last exit.
     pub wall_seconds: f64,
 }
@@ -57,10 +59,11 @@ pub fn free_ports(n: usize) -> Result<Vec<u16>> {
 }
 
 /// A folder for the children's files, removed when dropped.
-struct Scratch(PathBuf);
+pub struct Scratch(PathBuf);
 
 impl Scratch {
-    fn new() -> Result<Scratch> {
+    /// A new empty folder under the system's temporary folder.
+    pub fn new() -> Result<Scratch> {
         let nanos = std::time::SystemTime::now()
             .duration_since(std::time::UNIX_EPOCH)
             .map(|d| d.subsec_nanos())
@@ -105,7 +108,7 @@ const GRACE: Duration = Duration::from_secs(3);
 
 /// Starts one `d3g agent` per robot, waits (polling, with deadlines) until all have exited,
 /// and returns their records; on a failure, an error naming the lost robot and round.
-pub fn run_team(l: &Launch) -> Result<TeamOutput> {
+pub fn run_team<R: serde::de::DeserializeOwned>(l: &Launch) -> Result<TeamOutput<R>> {
     let m = l.graph.len();
     let exe = std::env::current_exe().context("cannot find the d3g executable")?;
     let ports = free_ports(m)?;
@@ -132,6 +135,7 @@ pub fn run_team(l: &Launch) -> Result<TeamOutput> {
             .arg("--out")
             .arg(&out)
             .args(&l.args)
+            .args(if i == 0 { &l.lead_args[..] } else { &[] })
             .envs(l.env.iter().map(|(k, v)| (k, v)))
             .stdin(Stdio::null())
             .stdout(Stdio::null())
@@ -219,7 +223,7 @@ pub fn run_team(l: &Launch) -> Result<TeamOutput> {
     Err(failure(&team, &stderr, &stragglers).into())
 }
 
-fn read_record(dir: &Path) -> Result<AgentRecord> {
+fn read_record<R: serde::de::DeserializeOwned>(dir: &Path) -> Result<R> {
     let p = dir.join("agent.json");
     let text =
         std::fs::read_to_string(&p).with_context(|| format!("cannot read `{}`", p.display()))?;
@@ -320,31 +324,33 @@ pub fn solve(
     crate::agent::check_distributed(settings)?;
     let z0 = d3g::forward::cold_start(game);
     d3g::forward::check_control_convexity(game, &z0).map_err(|e| anyhow!("{origin}: {e}"))?;
-    let team = run_team(&Launch {
+    let team = run_team::<AgentRecord>(&Launch {
         spec,
         graph: &game.graph,
         args: options.to_args(),
+        lead_args: Vec::new(),
         timeout,
         env: Vec::new(),
         echo: true,
     })?;
-    print_team(&team);
+    print_team(
+        team.wall_seconds,
+        team.records.iter().map(|r| (r.robot, &r.net)),
+    );
     assemble(game, settings, &team)
 }
 
 /// One line per robot: what it sent and dropped, and how it spent its time.
-pub fn print_team(team: &TeamOutput) {
+pub fn print_team<'a>(wall_seconds: f64, robots: impl ExactSizeIterator<Item = (usize, &'a NetStats)>) {
     println!(
-        "transport zenoh: {} robot processes, {:.3} s from the first start to the last exit",
-        team.records.len(),
-        team.wall_seconds
+        "transport zenoh: {} robot processes, {wall_seconds:.3} s from the first start to the \
+         last exit",
+        robots.len()
     );
-    for r in &team.records {
-        let busy = r.compute_seconds + r.waiting_seconds;
+    for (i, r) in robots {
         println!(
-            "  robot {}: {} messages, {} bytes sent, dropped {} stale, {} duplicate, {} \
-             refused; handshake {:.0} ms, solve {:.3} s ({:.0} % waiting)",
-            r.robot,
+            "  robot {i}: {} messages, {} bytes sent, dropped {} stale, {} duplicate, {} \
+             refused; handshake {:.0} ms, {:.3} s ({:.0} % waiting)",
             r.traffic.messages,
             r.traffic.bytes,
             r.dropped.stale,
@@ -352,13 +358,17 @@ pub fn print_team(team: &TeamOutput) {
             r.dropped.refused,
             r.handshake_seconds * 1e3,
             r.seconds,
-            100.0 * r.waiting_seconds / busy.max(1e-12)
+            r.waiting_percent()
         );
     }
 }
 
 /// The team's solution from every robot's record.
-pub fn assemble(game: &Game, settings: &ForwardSettings, team: &TeamOutput) -> Result<Solution> {
+pub fn assemble(
+    game: &Game,
+    settings: &ForwardSettings,
+    team: &TeamOutput<AgentRecord>,
+) -> Result<Solution> {
     let recs = &team.records;
     let first = recs.first().ok_or_else(|| anyhow!("no robots"))?;
     let first_status = crate::agent::status_named(&first.status)?;
@@ -382,10 +392,11 @@ pub fn assemble(game: &Game, settings: &ForwardSettings, team: &TeamOutput) -> R
     let layout = game.layout();
     let mut traffic = Traffic::default();
     for r in recs {
-        traffic.messages += r.traffic.messages;
-        traffic.bytes += r.traffic.bytes;
-        traffic.consensus_messages += r.traffic.consensus_messages;
-        traffic.rounds = traffic.rounds.max(r.traffic.rounds);
+        let t = &r.net.traffic;
+        traffic.messages += t.messages;
+        traffic.bytes += t.bytes;
+        traffic.consensus_messages += t.consensus_messages;
+        traffic.rounds = traffic.rounds.max(t.rounds);
     }
     let mut kkt = Kkt::default();
     kkt.evaluate(game, &layout, &z, Order::Residual);
@@ -401,8 +412,117 @@ pub fn assemble(game: &Game, settings: &ForwardSettings, team: &TeamOutput) -> R
         iterations: first.iterations,
         residual,
         costs: kkt.costs(),
-        seconds: recs.iter().map(|r| r.seconds).fold(0.0, f64::max),
+        seconds: recs.iter().map(|r| r.net.seconds).fold(0.0, f64::max),
         traffic,
         z,
+    })
+}
+
+/// `d3g learn --transport zenoh` (and `d3g run`'s learning stage): every robot's learning
+/// loop in its own `d3g agent --demos` process, reading its own rows of the demonstrations
+/// (written to a temporary file first); the learned parameters (bit for bit), the team's
+/// history and stop reason come back from every robot's `agent.json` and go on as the
+/// in-process loop's outcome (the fit solves for the figures then run in this process).
+pub fn learn(
+    spec: &str,
+    loaded: &Loaded,
+    demos: Vec<d3g::demo::Demo>,
+    source: d3g::pipeline::DemoSource,
+    settings: &d3g::learn::LearnSettings,
+    timeout: Duration,
+    progress: bool,
+) -> Result<d3g::pipeline::Learned> {
+    let sc = &loaded.scenario;
+    let game = &sc.game;
+    let origin = &loaded.origin;
+    if !d3g::pipeline::learning::runs_as_agents(settings) {
+        bail!(
+            "--transport zenoh runs distributed solvers only: --solver {} with --backward {} \
+             (give --solver best-response or gradient-play and --backward block-jacobi, \
+             network-flow or network-flow-plain)",
+            settings.forward.solver,
+            settings.backward.solver
+        );
+    }
+    let files = Scratch::new()?;
+    let demo_file = files.0.join("demos.npz");
+    crate::demo_io::write(&demo_file, &sc.name, game, &demos)?;
+    let t0 = Instant::now();
+    let team = run_team::<LearnAgentRecord>(&Launch {
+        spec,
+        graph: &game.graph,
+        args: learn_args(&demo_file, settings),
+        lead_args: if progress {
+            vec!["--progress".into()]
+        } else {
+            Vec::new()
+        },
+        timeout,
+        env: Vec::new(),
+        echo: progress,
+    })?;
+    let seconds = t0.elapsed().as_secs_f64();
+    if progress {
+        print_team(
+            team.wall_seconds,
+            team.records.iter().map(|r| (r.robot, &r.net)),
+        );
+    }
+    let outcome = team_outcome(&team.records, seconds)?;
+    d3g::pipeline::learning::finish(sc, origin, demos, source, settings, outcome)
+        .map_err(|e| anyhow!("{origin}: {e}"))
+}
+
+/// The `d3g agent` options that give every robot exactly `settings`.
+fn learn_args(demo_file: &Path, s: &d3g::learn::LearnSettings) -> Vec<String> {
+    let mut a: Vec<String> = vec!["--demos".into(), demo_file.display().to_string()];
+    let mut put = |k: &str, v: String| a.extend([k.to_string(), v]);
+    put("--solver", s.forward.solver.name().into());
+    put("--max-iters", s.forward.max_iters().to_string());
+    put("--grad", s.mode.to_string());
+    put("--optimizer", s.optimizer.to_string());
+    put("--lr", format!("{:e}", s.lr));
+    put("--iters", s.max_iters.to_string());
+    put("--backward", s.backward.solver.name().into());
+    put("--max-rounds", s.backward.max_rounds.to_string());
+    put("--loss-tol", format!("{:e}", s.loss_tol));
+    put("--param-tol", format!("{:e}", s.param_tol));
+    a
+}
+
+/// The team's learning outcome from every robot's record: robot i's own learned values
+/// (bit for bit), robot 0's copy of the team history (every robot holds the same one;
+/// checked).
+fn team_outcome(
+    recs: &[LearnAgentRecord],
+    seconds: f64,
+) -> Result<d3g::pipeline::learning::LoopOutcome> {
+    let first = recs.first().ok_or_else(|| anyhow!("no robots"))?;
+    if let Some(r) = recs.iter().find(|r| {
+        r.stop != first.stop || r.iterations != first.iterations || r.rejected != first.rejected
+    }) {
+        bail!(
+            "robots disagree on the outcome: robot 0 stopped ({:?}) after {} iterations, \
+             robot {} ({:?}) after {}",
+            first.stop,
+            first.iterations,
+            r.robot,
+            r.stop,
+            r.iterations
+        );
+    }
+    let params = recs
+        .iter()
+        .map(|r| r.parameters.iter().map(|p| p.value()).collect::<Result<Vec<_>>>())
+        .collect::<Result<Vec<_>>>()?;
+    Ok(d3g::pipeline::learning::LoopOutcome {
+        result: d3g::learn::LearnResult {
+            params,
+            history: first.history.clone(),
+            stop: first.stop,
+        },
+        rejected: first.rejected,
+        failed_demos: Vec::new(),
+        seconds,
     })
 }

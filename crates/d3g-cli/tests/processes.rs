@@ -442,3 +442,104 @@ fn robots_learning_as_processes_learn_what_the_in_process_team_learns() {
     }
     assert!(compared >= 4, "{report}");
 }
+
+/// learn.json without its times, history.csv without its time columns: what an in-process
+/// and a zenoh run must agree on exactly.
+fn learning_files(dir: &Path) -> (String, serde_json::Value, Vec<Vec<String>>) {
+    let toml = std::fs::read_to_string(dir.join("learned.toml")).unwrap();
+    let mut record = json(&dir.join("learn.json"));
+    record.as_object_mut().unwrap().remove("timing");
+    // `d3g run` names its own output folder's demos.csv.
+    record["demos"].as_object_mut().unwrap().remove("file");
+    let history = std::fs::read_to_string(dir.join("history.csv")).unwrap();
+    let rows: Vec<Vec<&str>> = history.lines().map(|l| l.split(',').collect()).collect();
+    let timed: Vec<usize> = (0..rows[0].len())
+        .filter(|&k| rows[0][k].ends_with("_seconds"))
+        .collect();
+    assert!(!timed.is_empty(), "{:?}", rows[0]);
+    let table = rows
+        .iter()
+        .map(|r| {
+            (0..r.len())
+                .filter(|k| !timed.contains(k))
+                .map(|k| r[k].to_string())
+                .collect()
+        })
+        .collect();
+    (toml, record, table)
+}
+
+/// `d3g <cmd> ... --transport zenoh` writes what the in-process run writes: learned.toml
+/// byte for byte, learn.json and history.csv but for their times.
+fn learning_equal(name: &str, cmd: &[&str], files: &[&str]) {
+    let dir = scratch(name);
+    let mut runs = Vec::new();
+    for (out, transport) in [("inproc", "in-process"), ("zenoh", "zenoh")] {
+        let mut args = cmd.to_vec();
+        args.extend(["-o", out, "--transport", transport, "--timeout", "20", "-q"]);
+        let o = d3g(&args, &dir);
+        runs.push(o.status.code());
+        assert!(
+            matches!(o.status.code(), Some(0 | 2)),
+            "{transport}: {}",
+            text(&o.stderr)
+        );
+        for f in files {
+            assert!(dir.join(out).join(f).is_file(), "{transport}: no {f}");
+        }
+    }
+    assert_eq!(runs[0], runs[1]);
+    let (a, b) = (
+        learning_files(&dir.join("inproc")),
+        learning_files(&dir.join("zenoh")),
+    );
+    assert!(a.0 == b.0, "learned.toml differs");
+    assert_eq!(a.1, b.1, "learn.json differs");
+    assert_eq!(a.2, b.2, "history.csv differs");
+}
+
+#[test]
+fn learn_over_processes_writes_what_in_process_learning_writes() {
+    let dir = scratch("proc-learn-cli");
+    common::run_ok(
+        &["demo", "lq-formation", "--count", "2", "-o", "demos.csv"],
+        &dir,
+    );
+    let demos = dir.join("demos.csv").display().to_string();
+    for backward in ["block-jacobi", "network-flow"] {
+        learning_equal(
+            &format!("proc-learn-{backward}"),
+            &[
+                "learn",
+                "lq-formation",
+                "--demos",
+                &demos,
+                "--solver",
+                "best-response",
+                "--backward",
+                backward,
+                "--iters",
+                "3",
+            ],
+            &["learned.toml", "history.csv", "learn.json", "fit.png"],
+        );
+    }
+}
+
+#[test]
+fn run_over_processes_writes_what_the_in_process_run_writes() {
+    learning_equal(
+        "proc-run",
+        &[
+            "run",
+            "formation-gap",
+            "--iters",
+            "2",
+            "--solver",
+            "best-response",
+            "--backward",
+            "block-jacobi",
+        ],
+        &["demos.csv", "learned.toml", "report.json", "generalize.png"],
+    );
+}

@@ -11,6 +11,7 @@ use super::{
     robots_arg, write_rows, Machine,
 };
 use crate::io::{ensure_dir, write_atomic, write_json};
+use crate::agent::AgentRecord;
 use crate::processes::{run_team, Launch};
 use anyhow::{bail, Result};
 use clap::Args;
@@ -214,10 +215,11 @@ pub fn processes(args: &ProcessesArgs) -> Result<()> {
             } else {
                 Vec::new()
             };
-            let team = run_team(&Launch {
+            let team = run_team::<AgentRecord>(&Launch {
                 spec: &spec,
                 graph: &game.graph,
                 args: solver_args.clone(),
+                lead_args: Vec::new(),
                 timeout: Duration::from_secs_f64(args.timeout),
                 env,
                 echo: false,
@@ -229,16 +231,20 @@ pub fn processes(args: &ProcessesArgs) -> Result<()> {
                     status: r.status.clone(),
                     iterations: r.iterations,
                     traffic: Traffic {
-                        messages: r.traffic.messages,
-                        bytes: r.traffic.bytes,
-                        consensus_messages: r.traffic.consensus_messages,
-                        rounds: r.traffic.rounds,
+                        messages: r.net.traffic.messages,
+                        bytes: r.net.traffic.bytes,
+                        consensus_messages: r.net.traffic.consensus_messages,
+                        rounds: r.net.traffic.rounds,
                     },
-                    compute: r.compute_seconds,
-                    waiting: r.waiting_seconds,
+                    compute: r.net.compute_seconds,
+                    waiting: r.net.waiting_seconds,
                 });
             }
-            let solve_s = team.records.iter().map(|r| r.seconds).fold(0.0, f64::max);
+            let solve_s = team
+                .records
+                .iter()
+                .map(|r| r.net.seconds)
+                .fold(0.0, f64::max);
             let row = row_of(
                 m,
                 "processes",

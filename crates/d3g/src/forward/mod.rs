@@ -287,6 +287,20 @@ impl Status {
         self == Status::Converged
     }
 
+    /// The status whose [`name`](Status::name) is `name`.
+    pub fn named(name: &str) -> Option<Status> {
+        [
+            Status::Converged,
+            Status::MaxIterations,
+            Status::Diverged,
+            Status::Singular,
+            Status::Stalled,
+            Status::Interrupted,
+        ]
+        .into_iter()
+        .find(|s| s.name() == name)
+    }
+
     /// The one machine spelling (snake_case), as written to CSV and JSON files.
     pub fn name(self) -> &'static str {
         match self {
@@ -303,6 +317,14 @@ impl Status {
 impl serde::Serialize for Status {
     fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
         s.serialize_str(self.name())
+    }
+}
+
+impl<'de> serde::Deserialize<'de> for Status {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        let name = String::deserialize(d)?;
+        Status::named(&name)
+            .ok_or_else(|| serde::de::Error::custom(format!("unknown status `{name}`")))
     }
 }
 

@@ -90,23 +90,30 @@ fn worst(acc: f64, new: f64) -> f64 {
     }
 }
 
-/// One learning iteration's record.
-#[derive(Debug, Clone, serde::Serialize)]
+/// One learning iteration's record. Read back from JSON (a robot process's `agent.json`)
+/// with `null` as NaN: JSON has no NaN, and serde_json writes non-finite numbers as `null`.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct IterationRecord {
     /// Iteration (0 = the initial parameters).
     pub iter: usize,
     /// Total loss.
+    #[serde(deserialize_with = "nullable::number")]
     pub total: f64,
     /// Per-robot losses.
+    #[serde(deserialize_with = "nullable::list")]
     pub losses: Vec<f64>,
     /// Per-robot parameter values at which the loss was evaluated.
+    #[serde(deserialize_with = "nullable::lists")]
     pub params: Vec<Vec<f64>>,
     /// Per-robot gradients there, `dL/dθ_i` (the update's: the local or the full one;
     /// zero for parameters that are not learnable).
+    #[serde(deserialize_with = "nullable::lists")]
     pub grads: Vec<Vec<f64>>,
     /// Forward time (s).
+    #[serde(deserialize_with = "nullable::number")]
     pub forward_seconds: f64,
     /// Backward time (s).
+    #[serde(deserialize_with = "nullable::number")]
     pub backward_seconds: f64,
     /// Forward iterations (summed over demonstrations).
     pub forward_iterations: usize,
@@ -140,8 +147,30 @@ impl IterationRecord {
     }
 }
 
+/// Numbers that JSON wrote as `null` (NaN, ±∞) read back as NaN.
+mod nullable {
+    use serde::{Deserialize, Deserializer};
+
+    fn nan(v: Option<f64>) -> f64 {
+        v.unwrap_or(f64::NAN)
+    }
+
+    pub fn number<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+        Option::<f64>::deserialize(d).map(nan)
+    }
+
+    pub fn list<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<f64>, D::Error> {
+        Vec::<Option<f64>>::deserialize(d).map(|v| v.into_iter().map(nan).collect())
+    }
+
+    pub fn lists<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<Vec<f64>>, D::Error> {
+        Vec::<Vec<Option<f64>>>::deserialize(d)
+            .map(|v| v.into_iter().map(|r| r.into_iter().map(nan).collect()).collect())
+    }
+}
+
 /// Why learning stopped.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum StopReason {
     /// Iteration limit.

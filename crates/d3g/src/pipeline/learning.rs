@@ -163,6 +163,46 @@ pub fn learn(
             reason: f.reason.clone(),
         })
         .collect();
+    let outcome = LoopOutcome {
+        result,
+        rejected,
+        failed_demos,
+        seconds,
+    };
+    finish(sc, origin, demos, source, settings, outcome)
+}
+
+/// What a learning loop gave: in this process ([`learn`]) or from robot processes (the
+/// CLI's `--transport zenoh` gathers it from every robot's files).
+pub struct LoopOutcome {
+    /// Learned parameters, history and stop reason.
+    pub result: LearnResult,
+    /// Evaluations rejected (failed steps taken back).
+    pub rejected: usize,
+    /// Demonstrations whose solves failed.
+    pub failed_demos: Vec<DemoFailureRecord>,
+    /// Seconds of the learning loop.
+    pub seconds: f64,
+}
+
+/// The rest of the learning stage after the loop: the fit equilibria at the learned
+/// parameters (solved in this process with `settings.forward`), the initial guess's
+/// equilibrium and the learn.json record.
+pub fn finish(
+    sc: &Scenario,
+    origin: &str,
+    demos: Vec<Demo>,
+    source: DemoSource,
+    settings: &LearnSettings,
+    outcome: LoopOutcome,
+) -> Result<Learned, PipelineError> {
+    let LoopOutcome {
+        result,
+        rejected,
+        failed_demos,
+        seconds,
+    } = outcome;
+    let game = &sc.game;
     if result.history.is_empty() {
         return Err(PipelineError::NoIterations);
     }
