@@ -61,6 +61,28 @@ fn grid_robot(model: &str, i: usize, cols: usize) -> Robot {
     r
 }
 
+/// [`grid_game`] as a scenario to learn: the learnable weights start at 1.5 × their true
+/// values; learning with the local gradient and gauss-newton, lr 0.5 (what `d3g bench
+/// processes` and `d3g agent bench-grid:…` learn with).
+pub fn grid_scenario(model: &str, m: usize, horizon: usize) -> d3g::scenario::Scenario {
+    let game = grid_game(model, m, horizon);
+    let init = game
+        .robots
+        .iter()
+        .map(|r| {
+            r.params
+                .iter()
+                .map(|p| if p.learnable { 1.5 * p.value } else { p.value })
+                .collect()
+        })
+        .collect();
+    let learning = d3g::scenario::LearningSpec {
+        lr: 0.5,
+        ..Default::default()
+    };
+    d3g::scenario::Scenario::from_game(&format!("grid-{m}"), game, init, learning)
+}
+
 /// A graph kind's short name (`knn4`, `complete`, …), as the study's files spell it.
 pub fn graph_name(kind: &GraphKind) -> String {
     match kind {

@@ -339,6 +339,18 @@ pub struct AgentScenario {
 
 /// Reads `spec` (see [`AgentScenario`]).
 pub fn agent_scenario(spec: &str) -> Result<AgentScenario> {
+    let (sc, origin) = full_scenario(spec)?;
+    Ok(AgentScenario {
+        name: sc.name,
+        origin,
+        game: sc.game,
+    })
+}
+
+/// The scenario `spec` names, with its origin: a built-in name, a file, or
+/// `bench-grid:MODEL:ROBOTS:HORIZON` (the benchmarks' grid game, learnable weights starting
+/// at 1.5 × their true values).
+fn full_scenario(spec: &str) -> Result<(d3g::scenario::Scenario, String)> {
     if let Some(rest) = spec.strip_prefix("bench-grid:") {
         let parts: Vec<&str> = rest.split(':').collect();
         let [model, m, t] = parts[..] else {
@@ -352,18 +364,13 @@ pub fn agent_scenario(spec: &str) -> Result<AgentScenario> {
         if m < 2 || t == 0 {
             bail!("`{spec}`: needs at least 2 robots and a horizon of at least 1");
         }
-        return Ok(AgentScenario {
-            name: format!("grid-{m}"),
-            origin: spec.to_string(),
-            game: d3g_bench::game::grid_game(model, m, t),
-        });
+        return Ok((
+            d3g_bench::game::grid_scenario(model, m, t),
+            spec.to_string(),
+        ));
     }
     let loaded = load(spec)?;
-    Ok(AgentScenario {
-        name: loaded.scenario.name.clone(),
-        origin: loaded.origin,
-        game: loaded.scenario.game,
-    })
+    Ok((loaded.scenario, loaded.origin))
 }
 
 /// Robot i's place in the team, from the scenario's graph.
@@ -564,15 +571,9 @@ pub struct LearnSetup {
 }
 
 fn learn_setup(args: &AgentArgs, path: &std::path::Path, i: usize) -> Result<LearnSetup> {
-    if args.scenario.starts_with("bench-grid:") {
-        bail!(
-            "--demos needs a scenario with learning settings, not `{}`",
-            args.scenario
-        );
-    }
-    let loaded = load(&args.scenario)?;
-    let sc = &loaded.scenario;
-    d3g::pipeline::preflight(sc).map_err(|e| anyhow!("{}: {e}", loaded.origin))?;
+    let (sc, origin) = full_scenario(&args.scenario)?;
+    let sc = &sc;
+    d3g::pipeline::preflight(sc).map_err(|e| anyhow!("{origin}: {e}"))?;
     let l = &args.learning;
     let options = d3g::pipeline::LearnOptions {
         grad: l.grad.map(Into::into),

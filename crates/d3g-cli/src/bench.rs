@@ -22,6 +22,7 @@ mod learn;
 mod loss;
 mod machine;
 mod processes;
+mod processes_learn;
 mod scale;
 
 pub(crate) use crate::solve::at_least_one;
@@ -57,10 +58,11 @@ pub enum BenchCommand {
     /// iteration, IKKT's learned parameters evaluated by forward solves, parameter errors.
     /// Writes DIR/loss-<scenario>.png (+svg, csv) and loss.json.
     Loss(loss::LossArgs),
-    /// One distributed forward solve of the grid game in-process (threads) against one
-    /// `d3g agent` process per robot over zenoh, with and without a per-link delay
-    /// injected in the transport: wall clock, rounds, messages and bytes per robot, share
-    /// of time waiting on the network. Writes DIR/processes.csv, .json and .txt.
+    /// Learning iterations (`--mode learn`, the default) or one forward solve (`--mode
+    /// solve`) of the grid game in-process (threads) against one `d3g agent` process per
+    /// robot over zenoh, with and without a per-link delay injected in the transport: wall
+    /// clock, rounds, messages and bytes per robot, share of time waiting on the network.
+    /// Writes DIR/processes-learn.{csv,json,txt} (learn) or DIR/processes.* (solve).
     Processes(processes::ProcessesArgs),
     /// One learning iteration's time on scenario files, as `d3g run` learns them (its
     /// demonstrations and learning settings, backward direct), median of whole runs.

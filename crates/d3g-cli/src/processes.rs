@@ -62,6 +62,11 @@ pub fn free_ports(n: usize) -> Result<Vec<u16>> {
 pub struct Scratch(PathBuf);
 
 impl Scratch {
+    /// The folder.
+    pub fn path(&self) -> &Path {
+        &self.0
+    }
+
     /// A new empty folder under the system's temporary folder.
     pub fn new() -> Result<Scratch> {
         let nanos = std::time::SystemTime::now()
@@ -341,7 +346,10 @@ pub fn solve(
 }
 
 /// One line per robot: what it sent and dropped, and how it spent its time.
-pub fn print_team<'a>(wall_seconds: f64, robots: impl ExactSizeIterator<Item = (usize, &'a NetStats)>) {
+pub fn print_team<'a>(
+    wall_seconds: f64,
+    robots: impl ExactSizeIterator<Item = (usize, &'a NetStats)>,
+) {
     println!(
         "transport zenoh: {} robot processes, {wall_seconds:.3} s from the first start to the \
          last exit",
@@ -474,7 +482,7 @@ pub fn learn(
 }
 
 /// The `d3g agent` options that give every robot exactly `settings`.
-fn learn_args(demo_file: &Path, s: &d3g::learn::LearnSettings) -> Vec<String> {
+pub(crate) fn learn_args(demo_file: &Path, s: &d3g::learn::LearnSettings) -> Vec<String> {
     let mut a: Vec<String> = vec!["--demos".into(), demo_file.display().to_string()];
     let mut put = |k: &str, v: String| a.extend([k.to_string(), v]);
     put("--solver", s.forward.solver.name().into());
@@ -513,7 +521,12 @@ fn team_outcome(
     }
     let params = recs
         .iter()
-        .map(|r| r.parameters.iter().map(|p| p.value()).collect::<Result<Vec<_>>>())
+        .map(|r| {
+            r.parameters
+                .iter()
+                .map(|p| p.value())
+                .collect::<Result<Vec<_>>>()
+        })
         .collect::<Result<Vec<_>>>()?;
     Ok(d3g::pipeline::learning::LoopOutcome {
         result: d3g::learn::LearnResult {

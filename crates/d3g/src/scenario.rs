@@ -51,6 +51,20 @@ pub struct Scenario {
 }
 
 impl Scenario {
+    /// A scenario built in code (benchmarks), not parsed from a file: it has no TOML text,
+    /// so [`rewrite`] of it gives only the header.
+    pub fn from_game(name: &str, game: Game, init: Vec<Vec<f64>>, learning: LearningSpec) -> Self {
+        Scenario {
+            name: name.to_string(),
+            description: String::new(),
+            game,
+            init,
+            learning,
+            generalize: None,
+            text: String::new(),
+        }
+    }
+
     /// The TOML text the scenario was parsed from, comments and layout included.
     pub fn text(&self) -> &str {
         &self.text

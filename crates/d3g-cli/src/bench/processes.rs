@@ -10,8 +10,8 @@ use super::{
     at_least_one, command_line, human_time, load_average, model_arg, parse_with, positive,
     robots_arg, write_rows, Machine,
 };
-use crate::io::{ensure_dir, write_atomic, write_json};
 use crate::agent::AgentRecord;
+use crate::io::{ensure_dir, write_atomic, write_json};
 use crate::processes::{run_team, Launch};
 use anyhow::{bail, Result};
 use clap::Args;
@@ -22,9 +22,24 @@ use std::fmt::Write as _;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
+/// What `d3g bench processes` runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum ProcessesMode {
+    /// Learning iterations (forward + backward + update): DIR/processes-learn.*.
+    Learn,
+    /// One forward solve: DIR/processes.*.
+    Solve,
+}
+
 /// Options of `d3g bench processes`.
 #[derive(Debug, Args)]
 pub struct ProcessesArgs {
+    /// Learning iterations or one forward solve.
+    #[arg(long, value_enum, default_value_t = ProcessesMode::Learn)]
+    pub mode: ProcessesMode,
+    /// Learning iterations (learn mode): the loss is evaluated this many times + 1.
+    #[arg(long, default_value_t = 1)]
+    pub iters: usize,
     /// Robot counts, comma-separated.
     #[arg(long, value_delimiter = ',', value_parser = robots_arg, default_value = "2,4,8,16")]
     pub robots: Vec<usize>,
@@ -169,6 +184,9 @@ pub fn processes(args: &ProcessesArgs) -> Result<()> {
     }
     if args.delays_ms.iter().any(|d| !(d.is_finite() && *d >= 0.0)) {
         bail!("--delays-ms: delays must be finite and at least 0");
+    }
+    if args.mode == ProcessesMode::Learn {
+        return super::processes_learn::learn_processes(args);
     }
     ensure_dir(&args.out)?;
     let machine = Machine::describe();

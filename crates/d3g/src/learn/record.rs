@@ -164,8 +164,11 @@ mod nullable {
     }
 
     pub fn lists<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<Vec<f64>>, D::Error> {
-        Vec::<Vec<Option<f64>>>::deserialize(d)
-            .map(|v| v.into_iter().map(|r| r.into_iter().map(nan).collect()).collect())
+        Vec::<Vec<Option<f64>>>::deserialize(d).map(|v| {
+            v.into_iter()
+                .map(|r| r.into_iter().map(nan).collect())
+                .collect()
+        })
     }
 }
 
