@@ -423,6 +423,11 @@ pub fn run(args: &AgentArgs) -> Result<()> {
         Some(path) => Some(learn_setup(args, path, i)?),
         None => None,
     };
+    if learning.is_some() {
+        // Ctrl-C ends learning after the iteration, agreed by the team (the stop flag goes
+        // through the loop's max-consensus), as in process.
+        crate::outdir::catch_ctrl_c();
+    }
     let place = place(game, i);
     let mut given: Vec<usize> = args.peers.iter().map(|p| p.0).collect();
     given.sort_unstable();
@@ -649,7 +654,7 @@ fn learn_run(
                 r.iter as f64 / t1.elapsed().as_secs_f64().max(1e-9)
             );
         }
-        true
+        !crate::outdir::interrupted()
     };
     let result = d3g::learn::agent::learn_agent(task, &l.settings, &mut ep, &mut progress);
     let net = NetStats::of(&ep, t1.elapsed().as_secs_f64(), handshake);

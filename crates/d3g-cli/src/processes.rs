@@ -176,7 +176,14 @@ pub fn run_team<R: serde::de::DeserializeOwned>(l: &Launch) -> Result<TeamOutput
     }
     // Poll until everyone has exited; after a failure give the others timeout + grace.
     let mut failed_at: Option<Instant> = None;
+    let mut forwarded = false;
     loop {
+        if !forwarded && crate::outdir::interrupted() {
+            // A Ctrl-C that reached only the launcher: pass it on (learning robots then
+            // stop together after the iteration).
+            forwarded = true;
+            interrupt_all(&team);
+        }
         for r in team.0.iter_mut().filter(|r| r.exit.is_none()) {
             if let Some(s) = r
                 .child
@@ -226,6 +233,19 @@ pub fn run_team<R: serde::de::DeserializeOwned>(l: &Launch) -> Result<TeamOutput
         });
     }
     Err(failure(&team, &stderr, &stragglers).into())
+}
+
+/// Sends SIGINT to every child still running.
+fn interrupt_all(team: &Team) {
+    #[cfg(unix)]
+    for r in team.0.iter().filter(|r| r.exit.is_none()) {
+        if let Ok(pid) = libc::pid_t::try_from(r.child.id()) {
+            // SAFETY: kill has no memory effects; the pid is our own child's.
+            unsafe {
+                libc::kill(pid, libc::SIGINT);
+            }
+        }
+    }
 }
 
 fn read_record<R: serde::de::DeserializeOwned>(dir: &Path) -> Result<R> {

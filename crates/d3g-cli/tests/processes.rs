@@ -543,3 +543,77 @@ fn run_over_processes_writes_what_the_in_process_run_writes() {
         &["demos.csv", "learned.toml", "report.json", "generalize.png"],
     );
 }
+
+#[test]
+fn ctrl_c_ends_learning_as_processes_after_the_iteration_with_results() {
+    let dir = scratch("proc-learn-sigint");
+    common::run_ok(
+        &["demo", "lq-formation", "--count", "1", "-o", "demos.csv"],
+        &dir,
+    );
+    // Many iterations (a loss tolerance of 0 is never met); stopped by the SIGINT below.
+    let mut launcher = Command::new(env!("CARGO_BIN_EXE_d3g"))
+        .args([
+            "learn",
+            "lq-formation",
+            "--demos",
+            "demos.csv",
+            "--iters",
+            "100000",
+            "--transport",
+            "zenoh",
+            "--timeout",
+            "10",
+            "-o",
+            "out",
+        ])
+        .current_dir(&dir)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let lines = lines_of(&mut launcher);
+    let deadline = Instant::now() + Duration::from_secs(60);
+    // Robot 0 reports every 10 iterations: wait for iteration 10.
+    let mut seen = Vec::new();
+    loop {
+        let line = lines
+            .recv_timeout(deadline.saturating_duration_since(Instant::now()))
+            .unwrap_or_else(|_| panic!("no progress: {seen:#?}"));
+        let at_ten = line.contains("learning: iteration") && line.contains(" 10/");
+        seen.push(line);
+        if at_ten {
+            break;
+        }
+    }
+    // Only the launcher gets the signal: it passes it on to the robots.
+    let pid = launcher.id().to_string();
+    assert!(Command::new("kill")
+        .args(["-INT", &pid])
+        .status()
+        .unwrap()
+        .success());
+    let t = Instant::now();
+    let status = loop {
+        if let Some(s) = launcher.try_wait().unwrap() {
+            break s;
+        }
+        if t.elapsed() > Duration::from_secs(30) {
+            let _ = launcher.kill();
+            panic!("the launcher did not stop");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let all: Vec<String> = seen.into_iter().chain(lines.try_iter()).collect();
+    assert_eq!(status.code(), Some(130), "{all:#?}");
+    let record = json(&dir.join("out/learn.json"));
+    assert_eq!(record["stop"], "interrupted", "{record}");
+    let iterations = record["iterations"].as_u64().unwrap();
+    assert!(iterations >= 10, "{iterations}");
+    let history = std::fs::read_to_string(dir.join("out/history.csv")).unwrap();
+    assert_eq!(
+        history.lines().count() as u64,
+        iterations + 2,
+        "header + 0..=n"
+    );
+}
