@@ -328,25 +328,29 @@ fn traffic_is_what_the_agents_sent() {
             Side::Transposed => (6, 16 * entries),
         };
         let c = if side == Side::Forward { 2 } else { 1 };
-        // Every round: X_i to each neighbour; then a consensus per round, one more for
-        // the final residual (the checks ride on the round's consensus when the update
-        // did not vanish).
+        // Every round: X_i to each neighbour, nothing else; a consensus on the first round
+        // and every check_every-th (flag, update, residual), one more for the final
+        // residual (2 values).
+        assert!(rounds > 1, "{rounds}");
+        let checks = 1 + rounds / s.check_every as u64;
         assert_eq!(
             t.messages - t.consensus_messages,
             setup + 6 * rounds,
             "{side:?}"
         );
-        assert_eq!(t.consensus_messages, 18 * (rounds + 1), "{side:?}");
+        assert_eq!(t.consensus_messages, 18 * (checks + 1), "{side:?}");
         let iterate: u64 = (0..4).map(|i| degree[i] * 8 * sizes[i] * c).sum();
-        // Round consensus: (flag, update), and the residual on check rounds; final: 2.
-        let checks = rounds / s.check_every as u64;
-        let consensus_bytes = 18 * 8 * (2 * rounds + checks + 2);
+        let consensus_bytes = 18 * 8 * (3 * checks + 2);
         assert_eq!(
             t.bytes,
             setup_bytes + iterate * rounds + consensus_bytes,
             "{side:?}"
         );
-        assert_eq!(t.rounds, u64::from(setup > 0) + rounds * 4 + 3, "{side:?}");
+        assert_eq!(
+            t.rounds,
+            u64::from(setup > 0) + rounds + 3 * checks + 3,
+            "{side:?}"
+        );
     }
     // network-flow: Z_i every round, Y_i at every check and at the end (unless the last
     // round was a check).

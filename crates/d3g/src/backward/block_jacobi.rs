@@ -1,23 +1,24 @@
 //! `block-jacobi`: `X_i ← B_ii⁻¹ (R_i − Σ_j B_ij X_j)` with neighbours' `X_j` from the last
 //! round. Converges iff the spectral radius of `D⁻¹(B − D)` is below 1; the contraction is
-//! estimated from successive update norms and a run that is not contracting stops and says so.
+//! estimated from the update norms at successive checks and a run that is not contracting
+//! stops and says so.
 //!
 //! Robot i's agent holds its rows ([`Rows`]), its factorisation of `A_ii` and its copies of
 //! its neighbours' blocks. What it sends, with `d` its degree and `D` the graph's diameter:
 //!
 //! - set-up, `Aᵀ` only: one `Setup` round, `A_ij` to each neighbour j (16 bytes an entry);
-//! - every round: its new `X_i` to each neighbour (`Iterate`, `8 · size_i · c` bytes), then
-//!   a max-consensus (`D` rounds of `d` `Max` messages) of `(failure flag, ||ΔX_i||∞)` —
-//!   every robot gets the same update maximum, hence the same contraction ratios — which
-//!   on every `check_every`-th round also carries its own rows' relative residual (the
-//!   residual check);
-//! - a round whose update maximum is 0 off the check rhythm: one more consensus for the
-//!   residual check;
+//! - every round: its new `X_i` to each neighbour (`Iterate`, `8 · size_i · c` bytes) —
+//!   nothing else;
+//! - on the first round and every `check_every`-th: a max-consensus (`D` rounds of `d` `Max`
+//!   messages) of `(failure flag since the last check, ||ΔX_i||∞, own rows' relative
+//!   residual)`: every robot gets the same numbers, so all stop at the same round. The
+//!   stopping rule costs `D / check_every` message rounds per round instead of `D`;
 //! - at the end: one consensus of `(own rows' residual, ||R_i||∞)` for the reported
 //!   relative residual.
 //!
 //! A robot whose `A_ii` cannot be factored (or solved with) raises the failure flag of the
-//! first round's consensus, and every robot stops `Singular`.
+//! first check, and every robot stops `Singular` (a failed solve later is reported at the
+//! next check; the robot keeps its block meanwhile).
 
 use super::blocks::{DiagonalFactor, Rows, Side};
 use super::{final_status, own_rows, share, team_max, team_residual, zero_copy};
@@ -30,12 +31,14 @@ use crate::runtime::{Endpoint, NetError};
 const NOT_FACTORED: f64 = 2.0;
 const SOLVE_FAILED: f64 = 1.0;
 
-/// The iteration's progress: status, rounds, the ratios of successive update norms and
-/// the residual at the last check.
+/// The iteration's progress: status, rounds, the update norm at the last check (and its
+/// round), the mean per-round update ratio over each check interval and the residual at
+/// the last check.
 struct Run {
     status: Status,
     rounds: usize,
     prev_update: f64,
+    prev_round: usize,
     ratios: Vec<f64>,
     last_residual: f64,
 }
@@ -55,26 +58,35 @@ pub(super) fn agent(
         status: Status::MaxIterations,
         rounds: 0,
         prev_update: f64::NAN,
+        prev_round: 0,
         ratios: Vec::new(),
         last_residual: f64::INFINITY,
     };
     // A singular A_jj somewhere, found before iterating: zero blocks, no rounds.
     let mut stopped = false;
+    // The worst failure flag since the last check.
+    let mut flag = 0.0f64;
     while run.rounds < s.max_rounds {
         run.rounds += 1;
         // X_i ← B_ii⁻¹ (R_i − Σ_j B_ij X_j) with the X_j it last received.
-        let (flag, change) = match factored.then(|| update(&rows, factor, p.side, &mut x)) {
-            None => (NOT_FACTORED, 0.0),
-            Some(None) => (SOLVE_FAILED, 0.0),
-            Some(Some(change)) => (0.0, change),
+        let change = match factored.then(|| update(&rows, factor, p.side, &mut x)) {
+            None => {
+                flag = flag.max(NOT_FACTORED);
+                0.0
+            }
+            Some(None) => {
+                flag = flag.max(SOLVE_FAILED);
+                0.0
+            }
+            Some(Some(change)) => change,
         };
         share(ep, &mut x)?;
-        let check = run.rounds.is_multiple_of(s.check_every);
-        let mut mine = vec![flag, if change.is_finite() { change } else { f64::NAN }];
-        if check {
-            mine.push(local_residual(&rows, &x));
+        if !(run.rounds == 1 || run.rounds.is_multiple_of(s.check_every)) {
+            continue;
         }
-        let team = team_max(ep, &mine)?;
+        let change = if change.is_finite() { change } else { f64::NAN };
+        let team = team_max(ep, &[flag, change, local_residual(&rows, &x)])?;
+        flag = 0.0;
         if team[0] >= SOLVE_FAILED {
             stopped = team[0] >= NOT_FACTORED;
             run.status = Status::Singular;
@@ -86,24 +98,17 @@ pub(super) fn agent(
             break;
         }
         if run.prev_update > 0.0 && update > 0.0 {
-            run.ratios.push(update / run.prev_update);
+            let n = (run.rounds - run.prev_round) as f64;
+            run.ratios.push((update / run.prev_update).powf(1.0 / n));
         }
         run.prev_update = update;
-        let residual = if check {
-            Some(team[2])
-        } else if update == 0.0 {
-            Some(ep.max(local_residual(&rows, &x))?)
-        } else {
-            None
-        };
-        if let Some(r) = residual {
-            if let Err(status) = judge(&mut run, r, s.tol) {
-                run.status = status;
-                break;
-            }
-            if run.status == Status::Converged {
-                break;
-            }
+        run.prev_round = run.rounds;
+        if let Err(status) = judge(&mut run, team[2], s.tol) {
+            run.status = status;
+            break;
+        }
+        if run.status == Status::Converged {
+            break;
         }
     }
     if stopped {
@@ -153,20 +158,18 @@ fn judge(run: &mut Run, residual: f64, tol: f64) -> Result<(), Status> {
         run.status = Status::Converged;
         return Ok(());
     }
-    // Not contracting: the residual grew since the last check and the geometric mean of
-    // the last 10 update ratios is ≥ 1 (rounding noise near the solution shrinks the
-    // residual, so it is not mistaken for divergence).
-    if run.ratios.len() >= 20 && contraction(&run.ratios) >= 1.0 && residual > run.last_residual {
+    // Not contracting: the residual grew since the last check and the update norm did not
+    // shrink over the last check interval, after at least two intervals (rounding noise
+    // near the solution shrinks the residual, so it is not mistaken for divergence).
+    if run.ratios.len() >= 2 && contraction(&run.ratios) >= 1.0 && residual > run.last_residual {
         return Err(Status::Diverged);
     }
     run.last_residual = residual;
     Ok(())
 }
 
+/// The mean per-round update ratio over the last check interval,
+/// `(||ΔX||ₖ / ||ΔX||ₖ₋ₙ)^(1/n)` — the geometric mean of the interval's per-round ratios.
 fn contraction(ratios: &[f64]) -> f64 {
-    let tail = &ratios[ratios.len().saturating_sub(10)..];
-    if tail.is_empty() {
-        return 0.0;
-    }
-    (tail.iter().map(|r| r.ln()).sum::<f64>() / tail.len() as f64).exp()
+    ratios.last().copied().unwrap_or(0.0)
 }
