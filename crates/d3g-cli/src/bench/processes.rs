@@ -277,30 +277,43 @@ pub fn processes(args: &ProcessesArgs) -> Result<()> {
         }
     }
     let total_seconds = start.elapsed().as_secs_f64();
-    write_rows(&args.out.join("processes.csv"), &rows)?;
-    write_json(
-        &args.out.join("processes.json"),
-        &Report {
-            command: command_line(),
-            machine: &machine,
-            model: &args.model,
-            horizon: args.horizon,
-            solver: args.solver.name(),
-            delay: "inside the transport: each arriving message is held the delay before the \
-                    robot sees it (D3G_TEST_DELAY_MS), i.e. a one-way latency per link",
-            in_process_threads: threads,
-            rows: &rows,
-            total_seconds,
-            load_average_at_end: load_average(),
-        },
-    )?;
+    let report = Report {
+        command: command_line(),
+        machine: &machine,
+        model: &args.model,
+        horizon: args.horizon,
+        solver: args.solver.name(),
+        delay: DELAY,
+        in_process_threads: threads,
+        rows: &rows,
+        total_seconds,
+        load_average_at_end: load_average(),
+    };
     let text = table(args, &machine, &rows, threads);
-    write_atomic(&args.out.join("processes.txt"), text.as_bytes())?;
+    write_outputs(&args.out, "processes", &rows, &report, &text, total_seconds)
+}
+
+/// How the benchmark delays messages.
+pub(super) const DELAY: &str = "inside the transport: each arriving message is held the \
+    delay before the robot sees it (D3G_TEST_DELAY_MS), i.e. a one-way latency per link";
+
+/// Writes DIR/STEM.csv (the rows), .json (the report) and .txt (the table), and prints the
+/// table.
+pub(super) fn write_outputs<R: Serialize + Default, J: Serialize>(
+    dir: &std::path::Path,
+    stem: &str,
+    rows: &[R],
+    report: &J,
+    text: &str,
+    total_seconds: f64,
+) -> Result<()> {
+    write_rows(&dir.join(format!("{stem}.csv")), rows)?;
+    write_json(&dir.join(format!("{stem}.json")), report)?;
+    write_atomic(&dir.join(format!("{stem}.txt")), text.as_bytes())?;
     print!("{text}");
     println!(
-        "wrote processes.csv, processes.json, processes.txt in {} (total {:.0} s)",
-        args.out.display(),
-        total_seconds
+        "wrote {stem}.csv, {stem}.json, {stem}.txt in {} (total {total_seconds:.0} s)",
+        dir.display()
     );
     Ok(())
 }

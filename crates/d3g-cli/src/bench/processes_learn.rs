@@ -5,10 +5,10 @@
 //! agents, settings and demonstration both ways; the learned parameters are compared bit
 //! for bit.
 
-use super::processes::ProcessesArgs;
-use super::{command_line, human_time, load_average, write_rows, Machine};
+use super::processes::{write_outputs, ProcessesArgs, DELAY};
+use super::{command_line, human_time, load_average, Machine};
 use crate::agent::LearnAgentRecord;
-use crate::io::{ensure_dir, write_atomic, write_json};
+use crate::io::ensure_dir;
 use crate::processes::{learn_args, run_team, Launch, Scratch};
 use anyhow::{anyhow, Result};
 use d3g::backward::BackwardKind;
@@ -172,34 +172,29 @@ pub fn learn_processes(args: &ProcessesArgs) -> Result<()> {
         }
     }
     let total_seconds = start.elapsed().as_secs_f64();
-    write_rows(&args.out.join("processes-learn.csv"), &rows)?;
-    write_json(
-        &args.out.join("processes-learn.json"),
-        &Report {
-            command: command_line(),
-            machine: &machine,
-            model: &args.model,
-            horizon: args.horizon,
-            solver: args.solver.name(),
-            backward: "block-jacobi",
-            learning: LEARNING,
-            delay: "inside the transport: each arriving message is held the delay before the \
-                    robot sees it (D3G_TEST_DELAY_MS), i.e. a one-way latency per link",
-            in_process_threads: threads,
-            rows: &rows,
-            total_seconds,
-            load_average_at_end: load_average(),
-        },
-    )?;
+    let report = Report {
+        command: command_line(),
+        machine: &machine,
+        model: &args.model,
+        horizon: args.horizon,
+        solver: args.solver.name(),
+        backward: "block-jacobi",
+        learning: LEARNING,
+        delay: DELAY,
+        in_process_threads: threads,
+        rows: &rows,
+        total_seconds,
+        load_average_at_end: load_average(),
+    };
     let text = table(args, &machine, &rows, threads);
-    write_atomic(&args.out.join("processes-learn.txt"), text.as_bytes())?;
-    print!("{text}");
-    println!(
-        "wrote processes-learn.csv, .json, .txt in {} (total {:.0} s)",
-        args.out.display(),
-        total_seconds
-    );
-    Ok(())
+    write_outputs(
+        &args.out,
+        "processes-learn",
+        &rows,
+        &report,
+        &text,
+        total_seconds,
+    )
 }
 
 /// The row of one team of robot processes.
