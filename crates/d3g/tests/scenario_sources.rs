@@ -176,3 +176,51 @@ fn transfer_matches_by_identity_not_by_display_name() {
         .zip(&g.game.robots)
         .any(|(t, r)| t.iter().zip(&r.params).any(|(v, p)| *v != p.value)));
 }
+
+/// The planar quadrotor's gravity and arm are parameters like its mass: a scenario sets
+/// them (the paper authors' g = 10, arm 0.1) or learns them, and one step uses them.
+#[test]
+fn quadrotor_gravity_and_arm_are_dynamics_parameters() {
+    let text = r#"
+name = "quad-g10"
+horizon = 3
+dt = 0.1
+[graph]
+kind = "complete"
+[dynamics]
+gravity = 10.0
+arm = { value = 0.1, learn = true, init = 0.2, lower = 0.01, upper = 1.0 }
+[[objective]]
+term = "goal"
+weight = 1.0
+[[robots]]
+model = "planar_quadrotor"
+x0 = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+goal = [0.0, 1.0]
+"#;
+    let sc = scenario::parse(text, "quad-g10.toml").expect("parses");
+    let r = &sc.game.robots[0];
+    let value = |name: &str| r.params[r.param_index(name).expect(name)].clone();
+    assert_eq!(value("dynamics.gravity").value, 10.0);
+    assert_eq!(
+        value("dynamics.gravity").source,
+        ParamSource::Global("dynamics.gravity".into())
+    );
+    assert!(value("dynamics.arm").learnable);
+    assert_eq!(value("dynamics.mass").value, 1.0);
+    let p: Vec<f64> = r.model_params.iter().map(|&k| r.params[k].value).collect();
+    // f1 − f2 = 1 N: ω⁺ = dt·arm/J = 0.1·arm/0.1 = arm; gravity alone acts on vy.
+    let mut out = vec![0.0; 6];
+    r.model.step_f64(&r.x0, &[1.0, 0.0], &p, 0.1, &mut out);
+    let arm = value("dynamics.arm").value;
+    assert!((out[5] - arm).abs() < 1e-15, "ω⁺ = {}", out[5]);
+    assert!(
+        (out[3] - 0.1 * (1.0 - 10.0)).abs() < 1e-15,
+        "vy⁺ = {}",
+        out[3]
+    );
+    let defaults = d3g::model::builtin("planar_quadrotor")
+        .unwrap()
+        .default_params();
+    assert_eq!(defaults, vec![1.0, 0.1, 9.81, 0.25]);
+}

@@ -203,12 +203,14 @@ impl Model for Unicycle {
 
 /// Planar quadrotor, explicit Euler: state `(px, py, vx, vy, phi, omega)`, control `(f1, f2)`
 /// rotor thrusts. `v̇ = (1/mass)(−sin φ, cos φ)(f1 + f2) − (0, g)`,
-/// `ω̇ = (arm/J)(f1 − f2)`. Learnable `mass` and `inertia` (J).
+/// `ω̇ = (arm/J)(f1 − f2)`. Parameters `mass`, `inertia` (J), `gravity` (g) and `arm`, all
+/// learnable-capable; the fields are the defaults of the last two (the footprint is drawn
+/// with the default arm).
 #[derive(Debug, Clone)]
 pub struct PlanarQuadrotor {
-    /// Gravity (m/s²).
+    /// Default gravity (m/s²).
     pub gravity: f64,
-    /// Rotor arm length (m).
+    /// Default rotor arm length (m); also the footprint's half length.
     pub arm: f64,
 }
 
@@ -221,6 +223,12 @@ impl Default for PlanarQuadrotor {
     }
 }
 
+/// Indices of the quadrotor's parameters in `p`.
+const MASS: usize = 0;
+const INERTIA: usize = 1;
+const GRAVITY: usize = 2;
+const ARM: usize = 3;
+
 impl Model for PlanarQuadrotor {
     fn name(&self) -> &str {
         "planar_quadrotor"
@@ -232,20 +240,20 @@ impl Model for PlanarQuadrotor {
         &["f1", "f2"]
     }
     fn param_names(&self) -> &[&'static str] {
-        &["mass", "inertia"]
+        &["mass", "inertia", "gravity", "arm"]
     }
     fn default_params(&self) -> Vec<f64> {
-        vec![1.0, 0.1]
+        vec![1.0, 0.1, self.gravity, self.arm]
     }
     fn step<D: Scalar>(&self, x: &[D], u: &[D], p: &[D], dt: f64, out: &mut [D]) {
-        let thrust = (u[0] + u[1]) / p[0];
+        let thrust = (u[0] + u[1]) / p[MASS];
         let (sin, cos) = x[4].sin_cos();
         out[0] = x[0] + x[2] * dt;
         out[1] = x[1] + x[3] * dt;
         out[2] = x[2] - sin * thrust * dt;
-        out[3] = x[3] + (cos * thrust - self.gravity) * dt;
+        out[3] = x[3] + (cos * thrust - p[GRAVITY]) * dt;
         out[4] = x[4] + x[5] * dt;
-        out[5] = x[5] + (u[0] - u[1]) * (self.arm * dt) / p[1];
+        out[5] = x[5] + (u[0] - u[1]) * p[ARM] * dt / p[INERTIA];
     }
     fn kinematics<D: Scalar>(&self, x: &[D]) -> Kinematics<D> {
         Kinematics {
@@ -266,7 +274,7 @@ impl Model for PlanarQuadrotor {
             width: 0.1,
         }
     }
-    /// Closed forms; variables `(px, py, vx, vy, φ, ω, f1, f2, mass, J)`.
+    /// Closed forms; variables `(px, py, vx, vy, φ, ω, f1, f2, mass, J, g, arm)`.
     fn step_derivatives(
         &self,
         x: &[f64],
@@ -276,11 +284,11 @@ impl Model for PlanarQuadrotor {
         lam: Option<&[f64]>,
         out: &mut StepDerivatives,
     ) -> bool {
-        let (mass, inertia) = (p[0], p[1]);
+        let (mass, inertia, arm) = (p[MASS], p[INERTIA], p[ARM]);
         let thrust = (u[0] + u[1]) / mass;
         let (sin, cos) = x[4].sin_cos();
-        let c = self.arm * dt;
-        out.reset(6, 2, 2);
+        let c = arm * dt;
+        out.reset(6, 2, 4);
         for k in 0..6 {
             out.set_jac(k, k, 1.0);
         }
@@ -298,6 +306,8 @@ impl Model for PlanarQuadrotor {
         out.set_jac(5, 6, c / inertia);
         out.set_jac(5, 7, -c / inertia);
         out.set_jac(5, 9, -(u[0] - u[1]) * c / (inertia * inertia));
+        out.set_jac(3, 10, -dt);
+        out.set_jac(5, 11, (u[0] - u[1]) * dt / inertia);
         if let Some(l) = lam {
             // λ2·(−sin φ·T·dt) + λ3·(cos φ·T·dt) + λ5·(f1 − f2)·c/J, T = (f1 + f2)/mass.
             let (a, b) = (l[2] * dt, l[3] * dt);
@@ -309,6 +319,8 @@ impl Model for PlanarQuadrotor {
             out.add_hess(4, 8, (a * cos + b * sin) * thrust / mass);
             out.add_hess(6, 9, -l[5] * c / (inertia * inertia));
             out.add_hess(7, 9, l[5] * c / (inertia * inertia));
+            out.add_hess(6, 11, l[5] * dt / inertia);
+            out.add_hess(7, 11, -l[5] * dt / inertia);
         }
         true
     }
