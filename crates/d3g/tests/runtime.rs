@@ -24,14 +24,14 @@ fn best_response_on_threads_equals_sequential_and_counts_messages() {
     );
     assert_eq!(seq.traffic, par.traffic);
     // Complete graph on 3 robots (diameter 1): 6 state messages per round plus the initial
-    // exchange, and max-consensus rounds of 6 messages each (residual, collision check).
+    // exchange and the one round computed past the decided one (the stopping rule rides
+    // on the states messages); no consensus messages (no collided responses here).
     let rounds = seq.iterations as u64;
     assert_eq!(
         seq.traffic.messages - seq.traffic.consensus_messages,
-        6 * (rounds + 1)
+        6 * (rounds + 2)
     );
-    assert_eq!(seq.traffic.consensus_messages % 6, 0);
-    assert!(seq.traffic.consensus_messages >= 6 * (rounds + 1));
+    assert_eq!(seq.traffic.consensus_messages, 0);
     let newton = solve(&game, &ForwardSettings::default(), None).unwrap();
     assert_eq!(
         newton.status,

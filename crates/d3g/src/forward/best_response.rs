@@ -1,9 +1,15 @@
 //! `best-response`: each robot takes Newton steps on its own KKT rows with its neighbours'
 //! trajectories fixed (Jacobi rounds), then sends its new states to its neighbours. The
-//! global stopping rule `max_i ||K_i||∞ ≤ tol` is a max-consensus over the graph.
+//! global stopping rule `max_i ||K_i||∞ ≤ tol` and the failure flags are team maxima: with
+//! the Jacobi sweep they ride on the states messages ([`super::waves`]: no consensus rounds;
+//! the decided round is reached `diameter` rounds later and every robot goes back to it),
+//! with the colored sweep (or `consensus_every_round`) a max-consensus after every round.
+//! Both give the same result bit for bit.
 
 use super::ilqr::LocalIlqr;
 use super::newton::MAX_BACKTRACKS;
+use super::share_states_with;
+use super::waves::{Wave, Waves};
 use super::{own_copy, require_at_least_one, require_positive, share_states, solve_in_process};
 use super::{ForwardSolver, ForwardWorkspace, RobotSolution, Solution, SolverKind, Status, Sweep};
 use crate::error::GameError;
@@ -140,6 +146,10 @@ pub struct BestResponseSettings {
     pub execution: Execution,
     /// Who responds when within a round.
     pub sweep: Sweep,
+    /// Agree on the stopping rule by a max-consensus after every round (`diameter` message
+    /// rounds each) instead of carrying it on the states messages; the same result, more
+    /// messages, fewer rounds of computation. The colored sweep always does.
+    pub consensus_every_round: bool,
 }
 
 impl Default for BestResponseSettings {
@@ -151,6 +161,7 @@ impl Default for BestResponseSettings {
             divergence: 1e12,
             execution: Execution::Sequential,
             sweep: Sweep::Jacobi,
+            consensus_every_round: false,
         }
     }
 }
@@ -220,6 +231,15 @@ const NEWTON_ZONE: f64 = 1e-2;
 const SINGULAR: f64 = 2.0;
 const NOT_FINITE: f64 = 1.0;
 
+/// The failure flag of a residual: [`NOT_FINITE`] if it is not finite.
+fn finite_flag(residual: f64) -> f64 {
+    if residual.is_finite() {
+        0.0
+    } else {
+        NOT_FINITE
+    }
+}
+
 /// `best-response` with one agent per robot in this process.
 pub(super) fn solve(
     game: &Game,
@@ -257,39 +277,17 @@ pub(super) fn agent(
         residual: f64::INFINITY,
         previous: Vec::new(),
     };
-    // Who responds when: everyone at once (Jacobi) or colour class by colour class.
-    let (my_phase, phases) = match s.sweep {
-        Sweep::Jacobi => (0, 1),
-        Sweep::Colored => distributed_colouring(ep)?,
+    let (status, rounds) = match s.sweep {
+        Sweep::Jacobi if !s.consensus_every_round => a.run_carried(ep)?,
+        sweep => {
+            // Who responds when: everyone at once (Jacobi) or colour class by colour class.
+            let (my_phase, phases) = match sweep {
+                Sweep::Jacobi => (0, 1),
+                Sweep::Colored => distributed_colouring(ep)?,
+            };
+            a.run_consensus(ep, my_phase, phases)?
+        }
     };
-    share_states(ep, layout, &mut a.z)?;
-    a.update_residual();
-    let mut status = Status::MaxIterations;
-    let mut rounds = 0;
-    // The network agrees on the largest own-row residual by max-consensus (after a round,
-    // on the same consensus as the round's failure flags).
-    let mut worst = ep.max(a.residual)?;
-    loop {
-        if !worst.is_finite() || worst > s.divergence {
-            status = Status::Diverged;
-            break;
-        }
-        if worst <= s.tol {
-            status = Status::Converged;
-            break;
-        }
-        if rounds == s.max_iters {
-            break;
-        }
-        rounds += 1;
-        match a.round(ep, my_phase, phases) {
-            Ok(w) => worst = w,
-            Err(st) => {
-                status = st;
-                break;
-            }
-        }
-    }
     Ok(RobotSolution {
         z: std::mem::take(&mut a.z[i]),
         status,
@@ -297,7 +295,183 @@ pub(super) fn agent(
     })
 }
 
+/// What a robot needs to go back to a round: its unknowns after the round and before its
+/// response, and its iLQR regularisation.
+struct Snapshot {
+    z: Vec<f64>,
+    before: Vec<f64>,
+    mu: f64,
+}
+
+/// What a decided round means for the loop.
+enum Decision {
+    /// Stop with this status after that many rounds (the unknowns are that round's).
+    Stop(Status, usize),
+    /// The round's responses collided: the team went back to it, damped, and goes on
+    /// from there.
+    Resume(usize),
+    /// Nothing: keep going.
+    Continue,
+}
+
 impl Agent<'_> {
+    /// Rounds with a max-consensus after each (the colored sweep's phases each share and
+    /// agree). Returns the status and the rounds.
+    fn run_consensus(
+        &mut self,
+        ep: &mut Endpoint,
+        my_phase: usize,
+        phases: usize,
+    ) -> Result<(Status, usize), NetError> {
+        let s = self.s;
+        share_states(ep, self.layout, &mut self.z)?;
+        self.update_residual();
+        let mut status = Status::MaxIterations;
+        let mut rounds = 0;
+        // The network agrees on the largest own-row residual by max-consensus (after a
+        // round, on the same consensus as the round's failure flags).
+        let mut worst = ep.max(self.residual)?;
+        loop {
+            if !worst.is_finite() || worst > s.divergence {
+                status = Status::Diverged;
+                break;
+            }
+            if worst <= s.tol {
+                status = Status::Converged;
+                break;
+            }
+            if rounds == s.max_iters {
+                break;
+            }
+            rounds += 1;
+            match self.round(ep, my_phase, phases) {
+                Ok(w) => worst = w,
+                Err(st) => {
+                    status = st;
+                    break;
+                }
+            }
+        }
+        Ok((status, rounds))
+    }
+
+    /// Jacobi rounds whose stopping rule and failure flags ride on the states messages
+    /// ([`Waves`]); a decided round that stops the team (or needs damping) sends every robot
+    /// back to it. The same iterates, status and rounds as [`run_consensus`] with one
+    /// phase.
+    fn run_carried(&mut self, ep: &mut Endpoint) -> Result<(Status, usize), NetError> {
+        let i = self.i;
+        share_states(ep, self.layout, &mut self.z)?;
+        self.update_residual();
+        let mut waves = Waves::new(ep.diameter());
+        let start = self.snapshot(self.z[i].clone());
+        waves.push(0, vec![0.0, self.residual], start);
+        let mut rounds = 0;
+        loop {
+            while let Some(w) = waves.pop_decided() {
+                match self.decide(w, ep)? {
+                    Decision::Stop(status, round) => return Ok((status, round)),
+                    Decision::Resume(round) => {
+                        rounds = round;
+                        waves.clear();
+                    }
+                    Decision::Continue => {}
+                }
+            }
+            if rounds == self.s.max_iters {
+                // No more responses: the open rounds' maxima travel on alone.
+                let theirs = ep.exchange(Kind::Max, &waves.values())?;
+                waves.merge(&theirs);
+                continue;
+            }
+            rounds += 1;
+            let before = self.z[i].clone();
+            self.previous.clone_from(&before);
+            let failure = self.respond();
+            let theirs = share_states_with(ep, self.layout, &mut self.z, &waves.values())?;
+            waves.merge(&theirs);
+            self.update_residual();
+            let flag = if failure == Some(Status::Singular) {
+                SINGULAR
+            } else {
+                finite_flag(self.residual)
+            };
+            let snapshot = Snapshot {
+                z: self.z[i].clone(),
+                before,
+                mu: self.ilqr.regularisation(),
+            };
+            waves.push(rounds, vec![flag, self.residual], snapshot);
+        }
+    }
+
+    fn snapshot(&self, z: Vec<f64>) -> Snapshot {
+        Snapshot {
+            before: z.clone(),
+            z,
+            mu: self.ilqr.regularisation(),
+        }
+    }
+
+    /// Goes back to a decided round's unknowns (and the regularisation after it).
+    fn go_back(&mut self, w: &Wave<Snapshot>) {
+        self.z[self.i].clone_from(&w.snapshot.z);
+        self.previous.clone_from(&w.snapshot.before);
+        self.ilqr.set_regularisation(w.snapshot.mu);
+    }
+
+    /// What round `w`'s team maxima decide, exactly as the consensus after that round
+    /// would: stop (singular, diverged, converged, the round limit), or damp the round's
+    /// collided responses (back to it; the damping agrees by consensus, as it is rare).
+    fn decide(&mut self, w: Wave<Snapshot>, ep: &mut Endpoint) -> Result<Decision, NetError> {
+        let s = self.s;
+        if w.max[0] >= SINGULAR {
+            self.go_back(&w);
+            return Ok(Decision::Stop(Status::Singular, w.round));
+        }
+        let mut worst = w.max[1];
+        let mut damped = false;
+        if w.max[0] > 0.0 {
+            self.go_back(&w);
+            share_states(ep, self.layout, &mut self.z)?;
+            self.update_residual();
+            let mut team = w.max.clone();
+            for _ in 0..20 {
+                if team[0] == 0.0 {
+                    break;
+                }
+                let i = self.i;
+                for (v, p) in self.z[i].iter_mut().zip(&self.previous) {
+                    *v = 0.5 * (*v + p);
+                }
+                share_states(ep, self.layout, &mut self.z)?;
+                self.update_residual();
+                team = ep.max_all(&[finite_flag(self.residual), self.residual])?;
+            }
+            worst = team[1];
+            damped = true;
+        }
+        let stop = if !worst.is_finite() || worst > s.divergence {
+            Some(Status::Diverged)
+        } else if worst <= s.tol {
+            Some(Status::Converged)
+        } else if w.round == s.max_iters {
+            Some(Status::MaxIterations)
+        } else {
+            None
+        };
+        match stop {
+            Some(status) => {
+                if !damped {
+                    self.go_back(&w);
+                }
+                Ok(Decision::Stop(status, w.round))
+            }
+            None if damped => Ok(Decision::Resume(w.round)),
+            None => Ok(Decision::Continue),
+        }
+    }
+
     fn update_residual(&mut self) {
         self.residual = self
             .newton
@@ -332,7 +506,7 @@ impl Agent<'_> {
         let lost = |_| Status::Diverged;
         share_states(ep, self.layout, &mut self.z).map_err(lost)?;
         self.update_residual();
-        let flag = |r: f64| if r.is_finite() { 0.0 } else { NOT_FINITE };
+        let flag = finite_flag;
         let first = if singular {
             SINGULAR
         } else {

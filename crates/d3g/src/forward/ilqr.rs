@@ -19,6 +19,17 @@ pub(crate) struct LocalIlqr {
 }
 
 impl LocalIlqr {
+    /// The Levenberg–Marquardt regularisation it carries from one step to the next (what a
+    /// solver that goes back to an earlier round must restore).
+    pub(crate) fn regularisation(&self) -> f64 {
+        self.mu
+    }
+
+    /// Restores a regularisation from [`regularisation`](Self::regularisation).
+    pub(crate) fn set_regularisation(&mut self, mu: f64) {
+        self.mu = mu;
+    }
+
     pub(crate) fn new() -> Self {
         LocalIlqr {
             kkt: RobotKkt::default(),
