@@ -328,29 +328,36 @@ fn traffic_is_what_the_agents_sent() {
             Side::Transposed => (6, 16 * entries),
         };
         let c = if side == Side::Forward { 2 } else { 1 };
-        // Every round: X_i to each neighbour, nothing else; a consensus on the first round
-        // and every check_every-th (flag, update, residual), one more for the final
-        // residual (2 values).
+        // Every round: X_i to each neighbour, with the running maxima (flag, update,
+        // residual: 3 numbers) of the checks still travelling — the first round and every
+        // check_every-th; a check is decided once its maxima have made D = 3 hops, so the
+        // team runs D rounds past the decided one, goes back to it and shares its blocks
+        // once more; then one consensus (2 values) for the final residual.
+        let diameter = 3u64;
+        let ce = s.check_every as u64;
         assert!(rounds > 1, "{rounds}");
-        let checks = 1 + rounds / s.check_every as u64;
+        assert!(
+            rounds == 1 || rounds.is_multiple_of(ce),
+            "decided at a check: {rounds}"
+        );
+        let ran = rounds + diameter;
+        let is_check = |k: u64| k == 1 || k.is_multiple_of(ce);
+        // Checks open while round k's message is sent: pushed before k, not yet decided.
+        let open = |k: u64| (1..k).filter(|&c| is_check(c) && c + diameter >= k).count() as u64;
         assert_eq!(
             t.messages - t.consensus_messages,
-            setup + 6 * rounds,
+            setup + 6 * (ran + 1),
             "{side:?}"
         );
-        assert_eq!(t.consensus_messages, 18 * (checks + 1), "{side:?}");
+        assert_eq!(t.consensus_messages, 18, "{side:?}");
         let iterate: u64 = (0..4).map(|i| degree[i] * 8 * sizes[i] * c).sum();
-        let consensus_bytes = 18 * 8 * (3 * checks + 2);
+        let riding: u64 = (1..=ran).map(|k| 6 * 8 * 3 * open(k)).sum();
         assert_eq!(
             t.bytes,
-            setup_bytes + iterate * rounds + consensus_bytes,
+            setup_bytes + iterate * (ran + 1) + riding + 18 * 8 * 2,
             "{side:?}"
         );
-        assert_eq!(
-            t.rounds,
-            u64::from(setup > 0) + rounds + 3 * checks + 3,
-            "{side:?}"
-        );
+        assert_eq!(t.rounds, u64::from(setup > 0) + ran + 1 + 3, "{side:?}");
     }
     // network-flow: Z_i every round, Y_i at every check and at the end (unless the last
     // round was a check).

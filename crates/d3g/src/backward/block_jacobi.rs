@@ -21,10 +21,11 @@
 //! next check; the robot keeps its block meanwhile).
 
 use super::blocks::{DiagonalFactor, Rows, Side};
-use super::{final_status, own_rows, share, team_max, team_residual, zero_copy};
+use super::{final_status, own_rows, share, share_with, team_residual, zero_copy};
 use super::{Problem, RobotBackward};
 use crate::forward::Status;
-use crate::runtime::{Endpoint, NetError};
+use crate::runtime::waves::{Wave, Waves};
+use crate::runtime::{Endpoint, Kind, NetError};
 
 /// The failure flag of a round's consensus: robot i's `A_ii` could not be factored (stop
 /// before iterating, zero blocks) or a solve with it failed (stop where it is).
@@ -66,8 +67,32 @@ pub(super) fn agent(
     let mut stopped = false;
     // The worst failure flag since the last check.
     let mut flag = 0.0f64;
-    while run.rounds < s.max_rounds {
-        run.rounds += 1;
+    // The checks whose team maxima are still travelling on the Iterate messages.
+    let mut waves: Waves<Vec<f64>> = Waves::new(ep.diameter());
+    let mut decided: Option<(usize, Status)> = None;
+    let mut rounds = 0;
+    while decided.is_none() {
+        while let Some(w) = waves.pop_decided() {
+            if let Some(status) = decide(&mut run, &w, s.tol) {
+                stopped = status == Status::Singular && w.max[0] >= NOT_FACTORED;
+                x[i].clone_from(&w.snapshot);
+                decided = Some((w.round, status));
+                break;
+            }
+        }
+        if decided.is_some() {
+            break;
+        }
+        if rounds == s.max_rounds {
+            if waves.is_empty() {
+                break;
+            }
+            // No more updates: the open checks' maxima travel on alone.
+            let theirs = ep.exchange(Kind::Max, &waves.values())?;
+            waves.merge(&theirs);
+            continue;
+        }
+        rounds += 1;
         // X_i ← B_ii⁻¹ (R_i − Σ_j B_ij X_j) with the X_j it last received.
         let change = match factored.then(|| update(&rows, factor, p.side, &mut x)) {
             None => {
@@ -80,36 +105,23 @@ pub(super) fn agent(
             }
             Some(Some(change)) => change,
         };
-        share(ep, &mut x)?;
-        if !(run.rounds == 1 || run.rounds.is_multiple_of(s.check_every)) {
-            continue;
+        let theirs = share_with(ep, &mut x, &waves.values(), |j| p.layout.size(j) * p.c)?;
+        waves.merge(&theirs);
+        if rounds == 1 || rounds.is_multiple_of(s.check_every) {
+            let change = if change.is_finite() { change } else { f64::NAN };
+            let own = vec![flag, change, local_residual(&rows, &x)];
+            waves.push(rounds, own, x[i].clone());
+            flag = 0.0;
         }
-        let change = if change.is_finite() { change } else { f64::NAN };
-        let team = team_max(ep, &[flag, change, local_residual(&rows, &x)])?;
-        flag = 0.0;
-        if team[0] >= SOLVE_FAILED {
-            stopped = team[0] >= NOT_FACTORED;
-            run.status = Status::Singular;
-            break;
-        }
-        let update = team[1];
-        if !update.is_finite() {
-            run.status = Status::Diverged;
-            break;
-        }
-        if run.prev_update > 0.0 && update > 0.0 {
-            let n = (run.rounds - run.prev_round) as f64;
-            run.ratios.push((update / run.prev_update).powf(1.0 / n));
-        }
-        run.prev_update = update;
-        run.prev_round = run.rounds;
-        if let Err(status) = judge(&mut run, team[2], s.tol) {
+    }
+    match decided {
+        Some((round, status)) => {
             run.status = status;
-            break;
+            run.rounds = round;
+            // Everyone went back to the decided check: the neighbours' blocks of it.
+            share(ep, &mut x)?;
         }
-        if run.status == Status::Converged {
-            break;
-        }
+        None => run.rounds = rounds,
     }
     if stopped {
         x.iter_mut().flatten().for_each(|v| *v = 0.0);
@@ -123,6 +135,29 @@ pub(super) fn agent(
         contraction: (!stopped).then(|| contraction(&run.ratios)),
         delta: None,
     })
+}
+
+/// What a check's team maxima `(failure flag, update norm, residual)` decide, in check
+/// order: a status that stops the team, or `None`.
+fn decide(run: &mut Run, w: &Wave<Vec<f64>>, tol: f64) -> Option<Status> {
+    if w.max[0] >= SOLVE_FAILED {
+        return Some(Status::Singular);
+    }
+    let update = w.max[1];
+    if !update.is_finite() {
+        return Some(Status::Diverged);
+    }
+    if run.prev_update > 0.0 && update > 0.0 {
+        let n = (w.round - run.prev_round) as f64;
+        run.ratios.push((update / run.prev_update).powf(1.0 / n));
+    }
+    run.prev_update = update;
+    run.prev_round = w.round;
+    match judge(run, w.max[2], tol) {
+        Err(status) => Some(status),
+        Ok(()) if run.status == Status::Converged => Some(Status::Converged),
+        Ok(()) => None,
+    }
 }
 
 /// Robot i's update with the neighbours' blocks it last received; returns `||ΔX_i||∞`, or

@@ -463,6 +463,29 @@ pub(crate) fn share(ep: &mut Endpoint, x: &mut [Vec<f64>]) -> Result<(), NetErro
     Ok(())
 }
 
+/// [`share`] with `extra` numbers riding on the `Iterate` message (e.g. the running maxima
+/// of a stopping rule); `len(j)` is robot j's block length. Returns each neighbour's extra
+/// numbers, in neighbour order.
+pub(crate) fn share_with(
+    ep: &mut Endpoint,
+    x: &mut [Vec<f64>],
+    extra: &[f64],
+    len: impl Fn(usize) -> usize,
+) -> Result<Vec<Vec<f64>>, NetError> {
+    let i = ep.robot();
+    let mut payload = Vec::with_capacity(x[i].len() + extra.len());
+    payload.extend_from_slice(&x[i]);
+    payload.extend_from_slice(extra);
+    let got = ep.exchange(Kind::Iterate, &payload)?;
+    let mut extras = Vec::with_capacity(got.len());
+    for (&j, mut data) in ep.neighbours().iter().zip(got) {
+        let n = len(j).min(data.len());
+        extras.push(data.split_off(n));
+        x[j] = data;
+    }
+    Ok(extras)
+}
+
 /// Element-wise max-consensus on a few numbers at once (`diameter` rounds of `Max`
 /// messages, one per directed edge, each carrying the running maxima); NaN wins.
 pub(crate) fn team_max(ep: &mut Endpoint, values: &[f64]) -> Result<Vec<f64>, NetError> {

@@ -1,7 +1,7 @@
 //! `best-response`: each robot takes Newton steps on its own KKT rows with its neighbours'
 //! trajectories fixed (Jacobi rounds), then sends its new states to its neighbours. The
 //! global stopping rule `max_i ||K_i||∞ ≤ tol` and the failure flags are team maxima: with
-//! the Jacobi sweep they ride on the states messages ([`super::waves`]: no consensus rounds;
+//! the Jacobi sweep they ride on the states messages ([`crate::runtime::waves`]: no consensus rounds;
 //! the decided round is reached `diameter` rounds later and every robot goes back to it),
 //! with the colored sweep (or `consensus_every_round`) a max-consensus after every round.
 //! Both give the same result bit for bit.
@@ -9,13 +9,13 @@
 use super::ilqr::LocalIlqr;
 use super::newton::MAX_BACKTRACKS;
 use super::share_states_with;
-use super::waves::{Wave, Waves};
 use super::{own_copy, require_at_least_one, require_positive, share_states, solve_in_process};
 use super::{ForwardSolver, ForwardWorkspace, RobotSolution, Solution, SolverKind, Status, Sweep};
 use crate::error::GameError;
 use crate::game::{Game, Layout};
 use crate::kkt::{evaluate_robot, Order, RobotKkt, Scratch};
 use crate::linalg::SparseLu;
+use crate::runtime::waves::{Wave, Waves};
 use crate::runtime::{Endpoint, Execution, Kind, NetError};
 
 /// One robot's agent state: its factorisation (pattern analysed once) and buffers.

@@ -8,7 +8,6 @@ mod best_response;
 mod gradient_play;
 mod ilqr;
 mod newton;
-mod waves;
 
 pub use best_response::distributed_colouring;
 pub(crate) use best_response::inf_norm;

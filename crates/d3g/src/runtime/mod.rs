@@ -5,6 +5,7 @@
 mod endpoint;
 mod message;
 mod team;
+pub(crate) mod waves;
 
 pub use endpoint::{Dropped, Endpoint, Gate, Link, NetError, Place};
 pub use message::{Kind, Message, WireError};

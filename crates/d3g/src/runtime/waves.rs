@@ -35,6 +35,11 @@ impl<S> Waves<S> {
         }
     }
 
+    /// Whether no wave is open.
+    pub(crate) fn is_empty(&self) -> bool {
+        self.open.is_empty()
+    }
+
     /// Starts round `round`'s wave with this robot's own values.
     pub(crate) fn push(&mut self, round: usize, own: Vec<f64>, snapshot: S) {
         self.open.push_back(Wave {
