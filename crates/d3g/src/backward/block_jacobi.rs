@@ -7,12 +7,13 @@
 //! its neighbours' blocks. What it sends, with `d` its degree and `D` the graph's diameter:
 //!
 //! - set-up, `Aᵀ` only: one `Setup` round, `A_ij` to each neighbour j (16 bytes an entry);
-//! - every round: its new `X_i` to each neighbour (`Iterate`, `8 · size_i · c` bytes) —
-//!   nothing else;
-//! - on the first round and every `check_every`-th: a max-consensus (`D` rounds of `d` `Max`
-//!   messages) of `(failure flag since the last check, ||ΔX_i||∞, own rows' relative
-//!   residual)`: every robot gets the same numbers, so all stop at the same round. The
-//!   stopping rule costs `D / check_every` message rounds per round instead of `D`;
+//! - every round: its new `X_i` to each neighbour (`Iterate`, `8 · size_i · c` bytes), and
+//!   on it the running maxima of the checks still travelling ([`Waves`]);
+//! - a check on the first round and every `check_every`-th: `(failure flag since the last
+//!   check, ||ΔX_i||∞, own rows' relative residual)`, decided once its maxima have made `D`
+//!   hops — every robot then holds the same numbers, so all stop at the same check and go
+//!   back to their block of it (one more `Iterate` round). No consensus rounds of its own:
+//!   the stopping rule costs `D` cheap rounds of iteration past the decided check;
 //! - at the end: one consensus of `(own rows' residual, ||R_i||∞)` for the reported
 //!   relative residual.
 //!
