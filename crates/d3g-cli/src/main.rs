@@ -20,6 +20,7 @@ mod output;
 mod plot;
 mod processes;
 mod solve;
+mod tracks;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -53,6 +54,10 @@ enum Command {
     Run(learn_cmd::RunArgs),
     /// Benchmarks: forward-solve and learning-iteration time against the number of robots.
     Bench(bench::BenchArgs),
+    /// Real pedestrian tracks (ETH/UCY format): learn shared cost parameters from track
+    /// files (`tracks learn`) and predict a scene's windows against constant velocity
+    /// (`tracks predict`).
+    Tracks(tracks::TracksArgs),
     /// Run one robot of a distributed solve as this process, talking zenoh (TCP) to its
     /// graph neighbours; writes only this robot's results (agent.json, trajectory.csv).
     Agent(agent::AgentArgs),
@@ -134,6 +139,11 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         }
         Command::Agent(args) => {
             agent::run(&args)?;
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Tracks(args) => {
+            outdir::catch_ctrl_c();
+            tracks::run(&args)?;
             Ok(ExitCode::SUCCESS)
         }
         Command::Scenarios => {

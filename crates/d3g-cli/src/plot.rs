@@ -173,13 +173,18 @@ trait Figure {
 
 /// Renders `fig` to `path`: PNG for `.png`, SVG for `.svg`.
 fn render(path: &Path, fig: &impl Figure) -> Result<()> {
+    render_sized(path, fig, SIZE)
+}
+
+/// Renders `fig` to `path` at `size` pixels: PNG for `.png`, SVG for `.svg`.
+fn render_sized(path: &Path, fig: &impl Figure, size: (u32, u32)) -> Result<()> {
     register_fonts()?;
     let ext = path
         .extension()
         .map(|e| e.to_string_lossy().to_ascii_lowercase());
     match ext.as_deref() {
         Some("png") => with_atomic_path(path, |tmp| {
-            let root = BitMapBackend::new(tmp, SIZE).into_drawing_area();
+            let root = BitMapBackend::new(tmp, size).into_drawing_area();
             fig.draw(&root)
                 .map_err(|e| anyhow!("drawing failed: {e}"))?;
             root.present()
@@ -189,7 +194,7 @@ fn render(path: &Path, fig: &impl Figure) -> Result<()> {
         Some("svg") => {
             let mut svg = String::new();
             {
-                let root = SVGBackend::with_string(&mut svg, SIZE).into_drawing_area();
+                let root = SVGBackend::with_string(&mut svg, size).into_drawing_area();
                 fig.draw(&root)
                     .map_err(|e| anyhow!("drawing `{}` failed: {e}", path.display()))?;
                 root.present()
@@ -207,6 +212,28 @@ fn render(path: &Path, fig: &impl Figure) -> Result<()> {
 /// Draws the scene (equal-aspect axes in metres, legend on the right) to a `.png` or `.svg`.
 pub fn plot_trajectories(path: &Path, scene: &Scene) -> Result<()> {
     render(path, scene)
+}
+
+/// Draws several scenes in a grid of `cols` columns (row by row) into one `.png` or `.svg`
+/// of `size` pixels: several panels that share a legend style, e.g. a few windows of a
+/// pedestrian scene.
+pub fn plot_grid(path: &Path, scenes: &[Scene], cols: usize, size: (u32, u32)) -> Result<()> {
+    struct Grid<'a>(&'a [Scene], usize);
+    impl Figure for Grid<'_> {
+        fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> DrawResult<DB> {
+            root.fill(&WHITE)?;
+            let cols = self.1.max(1);
+            let rows = self.0.len().div_ceil(cols).max(1);
+            for (area, scene) in root.split_evenly((rows, cols)).iter().zip(self.0) {
+                scene.draw(area)?;
+            }
+            Ok(())
+        }
+    }
+    if scenes.is_empty() {
+        bail!("cannot draw `{}`: no panels", path.display());
+    }
+    render_sized(path, &Grid(scenes, cols), size)
 }
 
 /// Pixel size of animation frames (smaller than figures: GIFs grow with the area).

@@ -15,6 +15,7 @@ mod json_file;
 mod numpy;
 pub mod records;
 pub mod table;
+pub mod tracks;
 
 pub use fsio::{temp_path, write_atomic};
 

@@ -27,6 +27,7 @@ pub mod runtime;
 pub mod scalar;
 pub mod scenario;
 pub mod size;
+pub mod tracks;
 pub mod trajectory;
 
 pub use error::GameError;
