@@ -51,7 +51,7 @@ struct LearnArgs {
     #[arg(long, default_value_t = 30)]
     max_windows: usize,
     /// Adam iterations (on the logarithm of each parameter).
-    #[arg(long, default_value_t = 30)]
+    #[arg(long, default_value_t = 40)]
     iterations: usize,
     /// Adam step.
     #[arg(long, default_value_t = 0.15)]

@@ -32,7 +32,7 @@ pub struct TrackLearnSettings {
 impl Default for TrackLearnSettings {
     fn default() -> Self {
         TrackLearnSettings {
-            iterations: 30,
+            iterations: 40,
             lr: 0.15,
             pedestrians: PedestrianSettings::default(),
             forward: ForwardSettings::default(),
