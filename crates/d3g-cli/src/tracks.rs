@@ -50,6 +50,10 @@ struct LearnArgs {
     /// overlap in 19 of their 20 frames).
     #[arg(long, default_value_t = 30)]
     max_windows: usize,
+    /// About this many people per file (fewer windows from crowded scenes), so that every
+    /// training scene weighs about the same in the shared loss.
+    #[arg(long, default_value_t = 150)]
+    max_people: usize,
     /// Adam iterations (on the logarithm of each parameter).
     #[arg(long, default_value_t = 40)]
     iterations: usize,
@@ -178,7 +182,7 @@ fn learn(a: &LearnArgs) -> Result<()> {
     let mut files = Vec::new();
     for f in &a.files {
         let all = load_windows(f, spec)?;
-        let used = subsample(&all, a.max_windows);
+        let used = subsample(&all, a.max_windows, a.max_people);
         eprintln!(
             "{}: {} windows, {} used for training",
             f.display(),

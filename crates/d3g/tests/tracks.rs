@@ -179,3 +179,19 @@ fn shared_parameter_gradient_matches_central_finite_differences() {
         );
     }
 }
+
+#[test]
+fn training_subsample_is_evenly_spaced_and_within_the_people_budget() {
+    use d3g::tracks::window::subsample;
+    let frames: Vec<i64> = (0..29).map(|k| 10 * k).collect();
+    let t = tracks(&frames, &[1, 2, 3], |p, k| Some([k as f64, p as f64]));
+    let all = windows(&t, WindowSpec::default());
+    assert_eq!(all.len(), 10);
+    let starts = |w: &[Window]| w.iter().map(|w| w.start_frame / 10).collect::<Vec<_>>();
+    // 3 players per window: 9 people → 3 windows, at the middles of three equal parts.
+    assert_eq!(starts(&subsample(&all, 30, 9)), vec![1, 5, 8]);
+    assert_eq!(starts(&subsample(&all, 2, 1000)), vec![2, 7]);
+    assert_eq!(subsample(&all, 30, 1).len(), 1, "at least one window");
+    assert_eq!(subsample(&all, 30, 1000).len(), 10);
+    assert!(subsample(&all, 0, 1000).is_empty());
+}

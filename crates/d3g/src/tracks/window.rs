@@ -98,17 +98,19 @@ pub fn windows(tracks: &Tracks, spec: WindowSpec) -> Vec<Window> {
     out
 }
 
-/// Every `stride`-th window, keeping at most `max` (evenly spaced over the scene): the
-/// training subsample (windows one frame apart overlap in 19 of 20 frames).
-pub fn subsample(windows: &[Window], max: usize) -> Vec<Window> {
-    if windows.len() <= max || max == 0 {
-        return if max == 0 {
-            Vec::new()
-        } else {
-            windows.to_vec()
-        };
+/// The training subsample of one scene: at most `max_windows` windows, and about
+/// `max_people` players in all (the count of windows is cut to `max_people` over the
+/// scene's mean players per window, at least one), evenly spaced over the scene. Windows one
+/// frame apart overlap in 19 of 20 frames, and the people budget keeps a crowded scene from
+/// outweighing a quiet one in the shared loss.
+pub fn subsample(windows: &[Window], max_windows: usize, max_people: usize) -> Vec<Window> {
+    if windows.is_empty() || max_windows == 0 || max_people == 0 {
+        return Vec::new();
     }
-    (0..max)
-        .map(|k| windows[k * windows.len() / max].clone())
+    let mean = windows.iter().map(Window::len).sum::<usize>() as f64 / windows.len() as f64;
+    let by_people = ((max_people as f64 / mean).floor() as usize).max(1);
+    let n = max_windows.min(by_people).min(windows.len());
+    (0..n)
+        .map(|k| windows[(2 * k + 1) * windows.len() / (2 * n)].clone())
         .collect()
 }
