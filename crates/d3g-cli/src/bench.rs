@@ -16,6 +16,7 @@ use std::path::Path;
 use std::str::FromStr;
 
 mod alloc;
+mod cold;
 mod forward;
 mod iteration;
 mod learn;
@@ -68,6 +69,10 @@ pub enum BenchCommand {
     /// demonstrations and learning settings, backward direct), median of whole runs.
     /// Writes DIR/iteration.csv and iteration.json.
     Iteration(iteration::IterationArgs),
+    /// Cold solves that used to stall (the 6-quadrotor game without inertia, the diametral
+    /// 16-robot swap, payload), from zero controls and from the models' own start; median
+    /// of repeated solves. Writes DIR/cold.csv, cold.json and cold.txt.
+    Cold(cold::ColdArgs),
 }
 
 /// Runs `d3g bench …`.
@@ -80,6 +85,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         BenchCommand::Loss(a) => loss::loss(a),
         BenchCommand::Processes(a) => processes::processes(a),
         BenchCommand::Iteration(a) => iteration::iteration(a),
+        BenchCommand::Cold(a) => cold::cold(a),
     }
 }
 

@@ -5,6 +5,7 @@
 //! numerical failure is a status, never a silent NaN.
 
 mod best_response;
+mod cold;
 mod gradient_play;
 mod ilqr;
 mod newton;
@@ -12,6 +13,7 @@ mod newton;
 pub use best_response::distributed_colouring;
 pub(crate) use best_response::inf_norm;
 pub use best_response::BestResponseSettings;
+pub use cold::{cold_start, model_cold_start, robot_cold_start, robot_model_start};
 pub use gradient_play::{estimate_kappa, GradientPlaySettings};
 pub use newton::NewtonSettings;
 
@@ -375,18 +377,6 @@ impl Solution {
             .map(|t| self.z[i][layout.u(i, t)..layout.u(i, t) + layout.m[i]].to_vec())
             .collect()
     }
-}
-
-/// Unknowns of a cold start: zero controls, states rolled out from x^0, zero co-states.
-pub fn cold_start(game: &Game) -> Vec<Vec<f64>> {
-    let layout = game.layout();
-    (0..game.robots.len())
-        .map(|i| {
-            let mut z = vec![0.0; layout.size(i)];
-            rollout(game, &layout, i, &mut z);
-            z
-        })
-        .collect()
 }
 
 /// Overwrites robot i's states in `z` by rolling the dynamics out from x^0 with its controls.

@@ -15,7 +15,7 @@ use super::theta::Theta;
 use super::{driver, GradientMode, LearnSettings};
 use crate::backward::Side;
 use crate::error::GameError;
-use crate::forward::{cold_start, own_copy, share_states, Status};
+use crate::forward::{own_copy, robot_cold_start, share_states, Status};
 use crate::game::{Game, Layout};
 use crate::kkt::{evaluate_robot, Order, RobotKkt, Scratch};
 use crate::runtime::{Endpoint, Kind, NetError, Traffic};
@@ -383,7 +383,7 @@ impl RobotLearner<'_> {
         ep: &mut Endpoint,
     ) -> Result<Attempt, NetError> {
         let (i, game, layout) = (self.i, &self.games[d], &self.layout);
-        let zi = warm.unwrap_or_else(|| cold_start(game).swap_remove(i));
+        let zi = warm.unwrap_or_else(|| robot_cold_start(game, layout, i));
         let solver = self.s.forward.active();
         let sol = solver.agent(game, layout, zi, ep).ok_or_else(|| {
             NetError::Transport(format!(

@@ -156,6 +156,38 @@ impl Model for Unicycle {
     fn heading(&self, x: &[f64]) -> Option<f64> {
         Some(x[2])
     }
+    /// Turn towards the goal (at most 0.8 ω_max) and drive at the speed that reaches it at
+    /// the end of the horizon (at most 0.8 v_max, scaled down while facing away), i.e. a
+    /// straight line at constant speed once turned; no goal: stand still.
+    fn cold_control(
+        &self,
+        x: &[f64],
+        p: &[f64],
+        goal: Option<[f64; 2]>,
+        steps_left: usize,
+        dt: f64,
+        u: &mut [f64],
+    ) {
+        u.fill(0.0);
+        let Some(goal) = goal else { return };
+        // Where this step takes the robot (the control acts on the next steps).
+        let s = smooth_saturate(x[3], self.v_max);
+        let p1 = [x[0] + s * x[2].cos() * dt, x[1] + s * x[2].sin() * dt];
+        let (dx, dy) = (goal[0] - p1[0], goal[1] - p1[1]);
+        let dist = dx.hypot(dy);
+        let err = wrap_angle(dy.atan2(dx) - x[2]);
+        let turn = (err / dt).clamp(-0.8 * self.omega_max, 0.8 * self.omega_max);
+        u[1] = self.omega_max * (turn / self.omega_max).atanh();
+        let speed = if steps_left > 1 && dist > 1e-9 {
+            (dist / ((steps_left - 1) as f64 * dt)).min(0.8 * self.v_max) * err.cos().max(0.0)
+        } else {
+            0.0
+        };
+        let v_next = self.v_max * (speed / self.v_max).atanh();
+        if p[0].abs() > 1e-12 {
+            u[0] = (v_next - x[3]) / (p[0] * dt);
+        }
+    }
     fn position_indices(&self) -> Option<[usize; 2]> {
         Some([0, 1])
     }
@@ -198,6 +230,16 @@ impl Model for Unicycle {
             out.add_hess(4, 6, dt * l[3]);
         }
         true
+    }
+}
+
+/// `a` wrapped into `(−π, π]`.
+fn wrap_angle(a: f64) -> f64 {
+    let w = a.rem_euclid(std::f64::consts::TAU);
+    if w > std::f64::consts::PI {
+        w - std::f64::consts::TAU
+    } else {
+        w
     }
 }
 
@@ -264,6 +306,18 @@ impl Model for PlanarQuadrotor {
     }
     fn heading(&self, x: &[f64]) -> Option<f64> {
         Some(x[4])
+    }
+    /// Hover: both rotors at `m g / 2` (from the robot's own mass and gravity).
+    fn cold_control(
+        &self,
+        _x: &[f64],
+        p: &[f64],
+        _goal: Option<[f64; 2]>,
+        _steps_left: usize,
+        _dt: f64,
+        u: &mut [f64],
+    ) {
+        u.fill(0.5 * p[MASS] * p[GRAVITY]);
     }
     fn position_indices(&self) -> Option<[usize; 2]> {
         Some([0, 1])

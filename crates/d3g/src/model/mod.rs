@@ -70,6 +70,22 @@ pub trait Model: Send + Sync + 'static {
     fn position_indices(&self) -> Option<[usize; 2]> {
         None
     }
+    /// The control a cold start applies at state `x` with `steps_left` (≥ 1) steps of the
+    /// horizon to go: what the robot would do on its own, knowing only its model, its
+    /// parameters `p` and its `goal` (if it has a goal term). The cold start rolls the
+    /// dynamics out under it. The default is zero controls (nothing better is known); the
+    /// built-ins hover (quadrotor) or drive straight towards the goal (unicycles).
+    fn cold_control(
+        &self,
+        _x: &[f64],
+        _p: &[f64],
+        _goal: Option<[f64; 2]>,
+        _steps_left: usize,
+        _dt: f64,
+        u: &mut [f64],
+    ) {
+        u.fill(0.0);
+    }
     /// Closed-form derivatives of one step at `(x, u; p)`, if the model has them: the
     /// library then skips automatic differentiation of the dynamics (the built-ins' are a
     /// few lines and several times cheaper than hyper-dual numbers). Fill `out` after
@@ -141,6 +157,15 @@ pub trait DynModel: Send + Sync {
     fn footprint(&self) -> Footprint;
     fn position_indices(&self) -> Option<[usize; 2]>;
     fn step_f64(&self, x: &[f64], u: &[f64], p: &[f64], dt: f64, out: &mut [f64]);
+    fn cold_control(
+        &self,
+        x: &[f64],
+        p: &[f64],
+        goal: Option<[f64; 2]>,
+        steps_left: usize,
+        dt: f64,
+        u: &mut [f64],
+    );
     fn step_dual(&self, x: &[Dual64], u: &[Dual64], p: &[Dual64], dt: f64, out: &mut [Dual64]);
     fn step_hyper(
         &self,
@@ -194,6 +219,17 @@ impl<M: Model> DynModel for M {
     }
     fn step_dual(&self, x: &[Dual64], u: &[Dual64], p: &[Dual64], dt: f64, out: &mut [Dual64]) {
         self.step(x, u, p, dt, out)
+    }
+    fn cold_control(
+        &self,
+        x: &[f64],
+        p: &[f64],
+        goal: Option<[f64; 2]>,
+        steps_left: usize,
+        dt: f64,
+        u: &mut [f64],
+    ) {
+        Model::cold_control(self, x, p, goal, steps_left, dt, u)
     }
     fn step_hyper(
         &self,
