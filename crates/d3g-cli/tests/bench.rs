@@ -196,6 +196,7 @@ fn bench_refuses_unknown_names() {
         &["bench", "forward", "--model", "tank"][..],
         &["bench", "learn", "--backward", "cholesky"][..],
         &["bench", "forward", "--robots", "1"][..],
+        &["bench", "cold", "--workloads", "swap99"][..],
     ] {
         let out = d3g(args, &dir);
         assert_eq!(out.status.code(), Some(1), "{args:?}");
@@ -454,4 +455,41 @@ fn bench_loss_skips_unknown_scenarios_with_a_message() {
         &dir,
     );
     assert_nonempty(&out.join("loss-mine.png"));
+}
+
+#[test]
+fn bench_cold_writes_csv_json_and_text() {
+    let dir = scratch("bench-cold");
+    let out = dir.join("out");
+    let o = out.to_str().unwrap();
+    let stdout = run_ok(
+        &[
+            "bench",
+            "cold",
+            "--workloads",
+            "payload-best-response",
+            "--repeats",
+            "1",
+            "--out",
+            o,
+        ],
+        &dir,
+    );
+    assert!(stdout.contains("payload-best-response"), "{stdout}");
+    let (header, rows) = read_csv(&out.join("cold.csv"));
+    assert_eq!(rows.len(), 2, "zero and model starts");
+    for col in [
+        "workload",
+        "start",
+        "status",
+        "iterations",
+        "median_s",
+        "before",
+        "target",
+    ] {
+        assert!(header.iter().any(|h| h == col), "no {col} in {header:?}");
+    }
+    assert_eq!(column(&header, &rows, "start"), ["zero", "model"]);
+    check_json(&out.join("cold.json"), 2);
+    assert_nonempty(&out.join("cold.txt"));
 }

@@ -24,8 +24,9 @@ pub struct ColdArgs {
     /// The diametral 16-robot swap.
     #[arg(long, value_name = "FILE", default_value = "bench/swap16.toml")]
     pub swap16: PathBuf,
-    /// Workloads to run (default: all).
-    #[arg(long, value_delimiter = ',', default_values_t = Workload::ALL.map(|w| w.name().to_string()))]
+    /// Workloads to run, comma-separated: quad6-newton, quad6-best-response, swap16,
+    /// payload-best-response [default: all].
+    #[arg(long, value_delimiter = ',', value_parser = workload_arg)]
     pub workloads: Vec<String>,
     /// Solves per row (the median is reported).
     #[arg(long, value_parser = at_least_one, default_value_t = 3)]
@@ -33,6 +34,17 @@ pub struct ColdArgs {
     /// Output directory.
     #[arg(long, value_name = "DIR", default_value = "bench")]
     pub out: PathBuf,
+}
+
+fn workload_arg(s: &str) -> Result<String, String> {
+    if Workload::ALL.iter().any(|w| w.name() == s) {
+        Ok(s.to_string())
+    } else {
+        Err(format!(
+            "unknown workload `{s}`; expected one of {}",
+            Workload::ALL.map(|w| w.name()).join(", ")
+        ))
+    }
 }
 
 /// One workload of the table.
@@ -139,7 +151,7 @@ pub fn cold(args: &ColdArgs) -> Result<()> {
     let machine = Machine::describe();
     let mut rows = Vec::new();
     for w in Workload::ALL {
-        if !args.workloads.iter().any(|n| n == w.name()) {
+        if !(args.workloads.is_empty() || args.workloads.iter().any(|n| n == w.name())) {
             continue;
         }
         let sc = workload_scenario(w, args)?;
