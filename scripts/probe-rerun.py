@@ -303,6 +303,17 @@ def _():
     return run(["solve", "--sweep", "colored", "--out", "o"])
 
 
+@case("out_mixed (solve over another scenario's files, a plot that cannot be written)")
+def _():
+    run(["solve", "lq-formation", "--out", "mixed"])
+    before = {f: open(os.path.join(WORK, "mixed", f), "rb").read() for f in ("trajectory.csv", "solution.json", "trajectories.svg")}
+    os.remove(os.path.join(WORK, "mixed", "trajectories.png"))
+    os.mkdir(os.path.join(WORK, "mixed", "trajectories.png"))
+    code, err, out = run(["solve", "swap", "--out", "mixed"])
+    same = all(open(os.path.join(WORK, "mixed", f), "rb").read() == b for f, b in before.items())
+    return code, err + f"\nearlier csv, json, svg unchanged: {same}", out
+
+
 @case("run_all_out_file")
 def _():
     put("afile", "x")

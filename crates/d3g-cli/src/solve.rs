@@ -1,7 +1,8 @@
 //! `d3g solve`: the forward solve of a scenario and its output files.
 
-use crate::io::{ensure_dir, write_csv, write_json};
+use crate::io::{write_csv, write_json};
 use crate::load::load;
+use crate::outdir::{FileSet, SOLVE_FILES as FILES};
 use crate::output::{solution_scene, trajectories, trajectory_table, SolutionRecord};
 use crate::plot::plot_trajectories;
 use anyhow::{anyhow, Context, Result};
@@ -158,50 +159,41 @@ pub fn run(args: &SolveArgs) -> Result<bool> {
         eprintln!("{w}");
     }
     crate::limits::announce("solving", game);
-    let sol = match args.transport {
-        TransportArg::InProcess => {
-            solve(game, &settings, None).map_err(|e| anyhow!("{origin}: {e}"))?
-        }
-        TransportArg::Zenoh => {
-            // Refuse what cannot run before starting any process.
-            let out = args
-                .out
-                .clone()
-                .unwrap_or_else(|| PathBuf::from("out").join(crate::outdir::safe_name(&sc.name)));
-            crate::outdir::check_dir_path(&out)?;
-            crate::processes::solve(
-                &args.scenario,
-                &loaded,
-                &settings,
-                &args.solver,
-                std::time::Duration::from_secs_f64(args.timeout),
-            )?
-        }
-    };
-
     let out = args
         .out
         .clone()
         .unwrap_or_else(|| PathBuf::from("out").join(crate::outdir::safe_name(&sc.name)));
-    ensure_dir(&out)?;
+    // Checked and locked before any work; the files are written as a set at the end.
+    let mut set = FileSet::begin(&out)?;
+    let sol = match args.transport {
+        TransportArg::InProcess => {
+            solve(game, &settings, None).map_err(|e| anyhow!("{origin}: {e}"))?
+        }
+        TransportArg::Zenoh => crate::processes::solve(
+            &args.scenario,
+            &loaded,
+            &settings,
+            &args.solver,
+            std::time::Duration::from_secs_f64(args.timeout),
+        )?,
+    };
+
+    let staging = set.stage()?;
     let trajs = trajectories(game, &sol);
     let (header, rows) = trajectory_table(game, &trajs);
-    let files = [
-        out.join("trajectory.csv"),
-        out.join("solution.json"),
-        out.join("trajectories.png"),
-        out.join("trajectories.svg"),
-    ];
-    write_csv(&files[0], &header, &rows)?;
+    write_csv(&staging.join(FILES[0]), &header, &rows)?;
     write_json(
-        &files[1],
+        &staging.join(FILES[1]),
         &SolutionRecord::new(&sc.name, origin, game, &settings, &sol),
     )?;
     let title = format!("{} — {} ({})", sc.name, sol.solver, sol.status);
     let scene = solution_scene(game, &trajs, title);
-    for f in &files[2..] {
-        plot_trajectories(f, &scene).with_context(|| format!("plotting {}", f.display()))?;
+    for name in &FILES[2..] {
+        plot_trajectories(&staging.join(name), &scene)
+            .with_context(|| format!("plotting {}", out.join(name).display()))?;
     }
+    set.commit(&FILES)?;
+    let files: Vec<PathBuf> = FILES.iter().map(|n| out.join(n)).collect();
 
     print_summary(&sc.name, origin, &settings, &sol, &files, &out);
     if !sol.status.is_converged() {

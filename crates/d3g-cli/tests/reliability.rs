@@ -417,3 +417,158 @@ fn two_runs_into_one_folder_do_not_mix() {
         assert!(stray_files(&dir).is_empty(), "{:?}", stray_files(&dir));
     }
 }
+
+// ---- `d3g solve`'s files: one set among the folder's other files ----
+
+const SOLVE_SET: [&str; 4] = [
+    "trajectory.csv",
+    "solution.json",
+    "trajectories.png",
+    "trajectories.svg",
+];
+
+/// The scenario whose solve set `dir` holds: its csv and plots must be byte-equal to one
+/// reference solve (`refs`: scenario name, folder), and solution.json must name it.
+fn solve_set_of(dir: &Path, refs: &[(&str, std::path::PathBuf)]) -> String {
+    let record = json(&dir.join("solution.json"));
+    let name = record["scenario"].as_str().unwrap().to_string();
+    let (_, reference) = refs
+        .iter()
+        .find(|(n, _)| *n == name)
+        .unwrap_or_else(|| panic!("solution.json of an unknown scenario {name}"));
+    for f in &SOLVE_SET[..] {
+        if *f != "solution.json" {
+            assert!(
+                std::fs::read(dir.join(f)).unwrap() == std::fs::read(reference.join(f)).unwrap(),
+                "{f} in {dir:?} is not {name}'s: a mixed set"
+            );
+        }
+    }
+    name
+}
+
+fn hidden_entries(dir: &Path) -> Vec<String> {
+    std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with('.'))
+        .collect()
+}
+
+fn references(dir: &Path) -> Vec<(&'static str, std::path::PathBuf)> {
+    ["swap", "lq-formation"]
+        .into_iter()
+        .map(|s| {
+            let out = d3g(&["solve", s, "--out", &format!("ref-{s}")], dir);
+            assert_eq!(code(&out), Some(0), "{}", streams(&out));
+            (s, dir.join(format!("ref-{s}")))
+        })
+        .collect()
+}
+
+#[test]
+fn a_solve_that_fails_while_writing_leaves_the_earlier_solves_files() {
+    let dir = scratch("rel-solve-fail");
+    let refs = references(&dir);
+    let solve = |s: &str| d3g(&["solve", s, "--out", "o"], &dir);
+    assert_eq!(code(&solve("lq-formation")), Some(0));
+    // A folder where a plot goes: the new set cannot be put in place.
+    std::fs::remove_file(dir.join("o/trajectories.png")).unwrap();
+    std::fs::create_dir(dir.join("o/trajectories.png")).unwrap();
+    let out = solve("swap");
+    assert_eq!(code(&out), Some(1), "{}", streams(&out));
+    assert!(
+        text(&out.stderr)
+            .contains("o/trajectories.png`: it is a folder (nothing in `o` was changed)"),
+        "{}",
+        streams(&out)
+    );
+    for f in ["trajectory.csv", "trajectories.svg"] {
+        assert!(
+            std::fs::read(dir.join("o").join(f)).unwrap()
+                == std::fs::read(refs[1].1.join(f)).unwrap(),
+            "{f} was changed by the failed solve"
+        );
+    }
+    assert_eq!(
+        json(&dir.join("o/solution.json"))["scenario"],
+        "lq-formation"
+    );
+    assert!(
+        hidden_entries(&dir.join("o")).is_empty(),
+        "{:?}",
+        hidden_entries(&dir.join("o"))
+    );
+    std::fs::remove_dir(dir.join("o/trajectories.png")).unwrap();
+    assert_eq!(code(&solve("swap")), Some(0));
+    assert_eq!(solve_set_of(&dir.join("o"), &refs), "swap");
+}
+
+#[test]
+fn two_solves_into_one_folder_never_mix_and_keep_a_runs_files() {
+    let dir = scratch("rel-solve-concurrent");
+    let refs = references(&dir);
+    let spawn = |s: &str| {
+        Command::new(env!("CARGO_BIN_EXE_d3g"))
+            .args(["solve", s, "--out", "o"])
+            .current_dir(&dir)
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap()
+    };
+    for _ in 0..5 {
+        let (a, b) = (spawn("swap"), spawn("lq-formation"));
+        for out in [a.wait_with_output().unwrap(), b.wait_with_output().unwrap()] {
+            if out.status.code() == Some(1) {
+                assert!(
+                    text(&out.stderr).contains("is being written by another d3g run"),
+                    "{}",
+                    text(&out.stderr)
+                );
+            } else {
+                assert_eq!(out.status.code(), Some(0), "{}", text(&out.stderr));
+            }
+        }
+        solve_set_of(&dir.join("o"), &refs);
+        assert!(hidden_entries(&dir.join("o")).is_empty());
+    }
+    // SIGKILL while the set is being written: the earlier set or the new one.
+    for wait_for_staging in [false, true] {
+        let before = solve_set_of(&dir.join("o"), &refs);
+        let other = if before == "swap" {
+            "lq-formation"
+        } else {
+            "swap"
+        };
+        let mut child = spawn(other);
+        if wait_for_staging {
+            poll(Duration::from_secs(60), || {
+                !hidden_entries(&dir.join("o")).is_empty() || child.try_wait().unwrap().is_some()
+            });
+        }
+        let _ = child.kill();
+        let _ = child.wait();
+        let now = solve_set_of(&dir.join("o"), &refs);
+        assert!(now == before || now == other);
+    }
+    // A run into the folder replaces its own set and keeps the solve's; a solve after it
+    // leaves the run's files.
+    let out = d3g(
+        &["run", "lq-formation", "--iters", "1", "-q", "-o", "o"],
+        &dir,
+    );
+    assert_eq!(code(&out), Some(0), "{}", streams(&out));
+    let solved = solve_set_of(&dir.join("o"), &refs);
+    let learned = std::fs::read(dir.join("o/learned.toml")).unwrap();
+    let other = if solved == "swap" {
+        "lq-formation"
+    } else {
+        "swap"
+    };
+    assert_eq!(code(&d3g(&["solve", other, "--out", "o"], &dir)), Some(0));
+    assert_eq!(solve_set_of(&dir.join("o"), &refs), other);
+    assert_eq!(std::fs::read(dir.join("o/learned.toml")).unwrap(), learned);
+    assert!(dir.join("o/report.json").exists() && dir.join("o/learn.json").exists());
+    assert!(hidden_entries(&dir.join("o")).is_empty());
+}
