@@ -218,18 +218,37 @@ fn scaled_lq(factor: f64) -> d3g::Game {
 
 #[test]
 fn exact_lq_games_with_large_weights_converge() {
+    // Reference: the unscaled game. Multiplying every cost by one factor leaves the Nash
+    // equilibrium (each robot's minimiser) unchanged, so the trajectories must agree.
+    let reference = solve(&scaled_lq(1.0), &ForwardSettings::default(), None).unwrap();
+    let ref_game = scaled_lq(1.0);
+    let ref_traj = d3g::trajectory::from_unknowns(&ref_game, &reference.z);
     for factor in [1e6, 1e12] {
-        let sol = solve(&scaled_lq(factor), &ForwardSettings::default(), None).unwrap();
+        let game = scaled_lq(factor);
+        let sol = solve(&game, &ForwardSettings::default(), None).unwrap();
         assert!(
-            // Converged (not max_iterations): the tolerance scales with the start's
-            // residual; a few more Newton steps than the exact LQ step are rounding.
-            // (×1e12 takes up to the 100-iteration limit since the Newton changes of the
-            // speed work and is then accepted by the scaled tolerance: slow, not wrong.)
-            sol.status.is_converged() && (factor > 1e6 || sol.iterations <= 20),
+            // Converged (not max_iterations) within 3 iterations: the exact LQ step, then
+            // the rounding floor once a step no longer halves ‖K‖ (docs/maths.md §5).
+            sol.status.is_converged() && sol.iterations <= 3,
             "weights ×{factor}: {} after {} iterations, ||K|| = {:e}",
             sol.status,
             sol.iterations,
             sol.residual
+        );
+        let traj = d3g::trajectory::from_unknowns(&game, &sol.z);
+        let mut err = 0.0f64;
+        for (a, b) in traj.iter().zip(&ref_traj) {
+            let pairs = a.states.iter().chain(&a.controls).flatten();
+            let refs = b.states.iter().chain(&b.controls).flatten();
+            for (x, y) in pairs.zip(refs) {
+                err = err.max((x - y).abs());
+            }
+        }
+        // Tolerance 1e-8 (states of order 1): the rounding left by weights ×1e12 is 1e-14
+        // relative to the KKT entries.
+        assert!(
+            err <= 1e-8,
+            "weights ×{factor}: trajectories differ by {err:e}"
         );
     }
 }

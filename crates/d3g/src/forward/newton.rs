@@ -268,6 +268,9 @@ impl Work {
         self.kkt.evaluate(game, layout, &z, Order::Residual);
         let mut k = 0;
         let (mut scale, mut prev) = (1.0f64, f64::INFINITY);
+        // ‖A‖_max of the last Jacobian evaluated (that of the step to `z`): the trial points
+        // are evaluated for their residual only, so `self.kkt` holds no A at the checks.
+        let mut a_max = 0.0f64;
         loop {
             let res = prox_residual(&self.kkt, layout, &z, prox);
             let r = res.iter().fold(0.0f64, |m, v| {
@@ -288,7 +291,7 @@ impl Work {
                 return (z, Status::Diverged);
             }
             // At the rounding floor and no longer halving: nothing more to gain.
-            if r <= tol || (r > 0.5 * prev && r <= rounding_floor(&self.kkt, &z)) {
+            if r <= tol || (r > 0.5 * prev && r <= rounding_floor(a_max, &z)) {
                 return (z, Status::Converged);
             }
             // A requested stop (Ctrl-C from Python, a signal handler): checked once per
@@ -297,20 +300,21 @@ impl Work {
                 return (z, Status::Interrupted);
             }
             prev = r;
-            let give_up = |kkt: &Kkt, z: &[Vec<f64>], st| {
-                if r <= tol * scale || r <= rounding_floor(kkt, z) {
+            let give_up = |a_max: f64, z: &[Vec<f64>], st| {
+                if r <= tol * scale || r <= rounding_floor(a_max, z) {
                     Status::Converged
                 } else {
                     st
                 }
             };
             if k == max_iters {
-                let st = give_up(&self.kkt, &z, Status::MaxIterations);
+                let st = give_up(a_max, &z, Status::MaxIterations);
                 return (z, st);
             }
             k += 1;
             self.iters += 1;
             self.kkt.evaluate(game, layout, &z, Order::Jacobian);
+            a_max = jacobian_max(&self.kkt);
             let res = prox_residual(&self.kkt, layout, &z, prox);
             regularised_values(
                 &self.kkt,
@@ -350,17 +354,24 @@ impl Work {
                 alpha *= 0.5;
             }
             if !accepted {
-                let st = give_up(&self.kkt, &z, Status::Stalled);
+                let st = give_up(a_max, &z, Status::Stalled);
                 return (z, st);
             }
         }
     }
 }
 
-/// What rounding alone leaves in `‖K‖∞` at `z`: `64 ε ‖A‖_max max(1, ‖z‖∞)` (docs/maths.md).
-fn rounding_floor(kkt: &Kkt, z: &[Vec<f64>]) -> f64 {
-    let a = kkt
-        .robots
+/// What rounding alone leaves in `‖K‖∞` at `z`: `64 ε ‖A‖_max max(1, ‖z‖∞)` (docs/maths.md),
+/// with `a_max = ‖A‖_max` of the last Jacobian evaluated.
+fn rounding_floor(a_max: f64, z: &[Vec<f64>]) -> f64 {
+    let zmax = z.iter().flatten().fold(1.0f64, |m, v| m.max(v.abs()));
+    64.0 * f64::EPSILON * a_max * zmax
+}
+
+/// `‖A‖_max`: the largest entry of the Jacobian in `kkt` (zero where only the residual was
+/// evaluated).
+fn jacobian_max(kkt: &Kkt) -> f64 {
+    kkt.robots
         .iter()
         .flat_map(|r| {
             r.a_own
@@ -368,9 +379,7 @@ fn rounding_floor(kkt: &Kkt, z: &[Vec<f64>]) -> f64 {
                 .iter()
                 .chain(r.a_nbr.iter().flat_map(|t| &t.vals))
         })
-        .fold(0.0f64, |m, v| m.max(v.abs()));
-    let zmax = z.iter().flatten().fold(1.0f64, |m, v| m.max(v.abs()));
-    64.0 * f64::EPSILON * a * zmax
+        .fold(0.0f64, |m, v| m.max(v.abs()))
 }
 
 /// `K(z) + ρP(z − z̄)` stacked.
