@@ -19,7 +19,7 @@ use std::path::PathBuf;
 #[derive(Debug, Args)]
 pub struct IterationArgs {
     /// Built-in scenario names or paths to scenario TOML files (e.g.
-    /// `../shared/bench/quad6.toml`).
+    /// `bench/quad6.toml`).
     #[arg(default_values_t = ["swap".to_string()])]
     pub scenarios: Vec<String>,
     /// Backward solver.
