@@ -357,15 +357,7 @@ pub(crate) fn learn(
     let settings = opts.options(sc).settings(sc);
     if opts.transport == TransportArg::Zenoh {
         let timeout = std::time::Duration::from_secs_f64(opts.timeout);
-        return crate::processes::learn(
-            &loaded.spec,
-            loaded,
-            demos,
-            source,
-            &settings,
-            timeout,
-            progress,
-        );
+        return crate::processes::learn(loaded, demos, source, &settings, timeout, progress);
     }
     let bar = Progress::new(settings.max_iters, progress);
     let learned = pipeline::learn(sc, &loaded.origin, demos, source, &settings, &mut |rec| {

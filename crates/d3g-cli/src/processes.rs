@@ -337,7 +337,6 @@ fn failure(team: &Team, stderr: &[Vec<String>], stragglers: &[usize]) -> NetFail
 /// together as the in-process solve's [`Solution`] (the same unknowns, status, iterations
 /// and traffic; residual and costs evaluated the same way).
 pub fn solve(
-    spec: &str,
     loaded: &Loaded,
     settings: &ForwardSettings,
     options: &SolverOptions,
@@ -350,7 +349,7 @@ pub fn solve(
     let z0 = d3g::forward::cold_start(game);
     d3g::forward::check_control_convexity(game, &z0).map_err(|e| anyhow!("{origin}: {e}"))?;
     let team = run_team::<AgentRecord>(&Launch {
-        spec,
+        spec: &loaded.spec,
         graph: &game.graph,
         args: options.to_args(),
         lead_args: Vec::new(),
@@ -452,7 +451,6 @@ pub fn assemble(
 /// history and stop reason come back from every robot's `agent.json` and go on as the
 /// in-process loop's outcome (the fit solves for the figures then run in this process).
 pub fn learn(
-    spec: &str,
     loaded: &Loaded,
     demos: Vec<d3g::demo::Demo>,
     source: d3g::pipeline::DemoSource,
@@ -477,7 +475,7 @@ pub fn learn(
     crate::demo_io::write(&demo_file, &sc.name, game, &demos)?;
     let t0 = Instant::now();
     let team = run_team::<LearnAgentRecord>(&Launch {
-        spec,
+        spec: &loaded.spec,
         graph: &game.graph,
         args: learn_args(&demo_file, settings),
         lead_args: if progress {

@@ -170,7 +170,6 @@ pub fn run(args: &SolveArgs) -> Result<bool> {
             solve(game, &settings, None).map_err(|e| anyhow!("{origin}: {e}"))?
         }
         TransportArg::Zenoh => crate::processes::solve(
-            &args.scenario,
             &loaded,
             &settings,
             &args.solver,
