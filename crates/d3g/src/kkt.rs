@@ -109,10 +109,19 @@ pub(crate) trait Ad: Scalar {
         others: &[Agent<Self>],
         p: &[Self],
     ) -> Self;
+    /// The term's affine residuals (`None` for the hyper-dual type: not needed).
+    fn residuals(
+        t: &dyn DynTerm,
+        c: &TermContext,
+        me: &Agent<Self>,
+        others: &[Agent<Self>],
+        p: &[Self],
+        out: &mut [Self],
+    ) -> Option<usize>;
 }
 
 macro_rules! impl_ad {
-    ($t:ty, $kin:ident, $step:ident, $feat:ident) => {
+    ($t:ty, $kin:ident, $step:ident, $feat:ident, $res:ident) => {
         impl Ad for $t {
             fn kin(m: &dyn DynModel, x: &[Self]) -> Kinematics<Self> {
                 m.$kin(x)
@@ -136,39 +145,75 @@ macro_rules! impl_ad {
             ) -> Self {
                 t.$feat(c, me, others, p)
             }
+            fn residuals(
+                t: &dyn DynTerm,
+                c: &TermContext,
+                me: &Agent<Self>,
+                others: &[Agent<Self>],
+                p: &[Self],
+                out: &mut [Self],
+            ) -> Option<usize> {
+                $res!(t, c, me, others, p, out)
+            }
         }
     };
 }
-impl_ad!(f64, kin_f64, step_f64, feature_f64);
-impl_ad!(Dual64, kin_dual, step_dual, feature_dual);
-impl_ad!(HyperDual64, kin_hyper, step_hyper, feature_hyper);
+macro_rules! residuals_f64 {
+    ($t:ident, $c:ident, $me:ident, $o:ident, $p:ident, $out:ident) => {
+        $t.affine_residuals_f64($c, $me, $o, $p, $out)
+    };
+}
+macro_rules! residuals_dual {
+    ($t:ident, $c:ident, $me:ident, $o:ident, $p:ident, $out:ident) => {
+        $t.affine_residuals_dual($c, $me, $o, $p, $out)
+    };
+}
+macro_rules! no_residuals {
+    ($t:ident, $c:ident, $me:ident, $o:ident, $p:ident, $out:ident) => {{
+        let _ = ($t, $c, $me, $o, $p, $out);
+        None
+    }};
+}
+impl_ad!(f64, kin_f64, step_f64, feature_f64, residuals_f64);
+impl_ad!(Dual64, kin_dual, step_dual, feature_dual, residuals_dual);
+impl_ad!(HyperDual64, kin_hyper, step_hyper, feature_hyper, no_residuals);
 
 /// Largest state that term evaluations keep on the stack (larger ones use the heap).
 const MAX_STATE: usize = 12;
 /// States up to this size (every built-in model's) use arrays of this size instead.
 const SMALL_STATE: usize = 6;
+/// Most residuals of an affine sum-of-squares term the Gauss–Newton path evaluates (more
+/// take the hyper-dual path).
+const MAX_RESIDUALS: usize = 8;
+
+/// Which kinematic quantity a reduced slot's two variables are.
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum Reduced {
+    Position,
+    Velocity,
+}
 
 /// One agent's part of a term's variable vector `[me | u_i | partners… | w | params]`:
-/// its whole state, or (position-only terms) just the two position components, the rest
-/// held at `base`.
+/// its whole state, or (position- or velocity-only terms) just the two state components
+/// that are its position (velocity), the rest held at `base`.
 #[derive(Clone, Copy)]
 struct Slot<'a> {
     model: &'a dyn DynModel,
     /// The agent's state at this step.
     base: &'a [f64],
-    /// `Some([a, b])`: only `x[a], x[b]` are variables.
-    pos: Option<[usize; 2]>,
-    /// With `pos`: the kinematics at `base` (velocity and speed are constants of a
-    /// position-only evaluation, so they are computed once, in `f64`).
+    /// `Some(([a, b], what))`: only `x[a], x[b]` are variables, and they are `what`.
+    pos: Option<([usize; 2], Reduced)>,
+    /// With `pos`: the kinematics at `base` (the other quantities are constants of a
+    /// reduced evaluation, so they are computed once, in `f64`).
     kin0: Option<Kinematics<f64>>,
 }
 
 impl<'a> Slot<'a> {
-    fn new(model: &'a dyn DynModel, base: &'a [f64], reduce: bool) -> Self {
-        let pos = if reduce {
-            model.position_indices()
-        } else {
-            None
+    fn new(model: &'a dyn DynModel, base: &'a [f64], reduce: Option<Reduced>) -> Self {
+        let pos = match reduce {
+            Some(Reduced::Position) => model.position_indices().map(|ab| (ab, Reduced::Position)),
+            Some(Reduced::Velocity) => model.velocity_indices().map(|ab| (ab, Reduced::Velocity)),
+            None => None,
         };
         Slot {
             model,
@@ -178,18 +223,9 @@ impl<'a> Slot<'a> {
         }
     }
 
-    /// The kinematics of the state `x` built by [`Slot::fill`]: the model's, or for a
-    /// position-only slot the positions of `x` with the constant rest (no AD of the
-    /// model's trigonometry for a term that reads only positions).
-    fn kin<D: Ad>(&self, x: &[D]) -> Kinematics<D> {
-        match (self.pos, &self.kin0) {
-            (Some([a, b]), Some(k)) => Kinematics {
-                pos: [x[a], x[b]],
-                vel: [D::from(k.vel[0]), D::from(k.vel[1])],
-                speed: D::from(k.speed),
-            },
-            _ => D::kin(self.model, x),
-        }
+    /// Whether only two components of the state are variables.
+    fn reduced(&self) -> bool {
+        self.pos.is_some()
     }
 
     fn vars(&self) -> usize {
@@ -200,20 +236,36 @@ impl<'a> Slot<'a> {
         }
     }
 
-    /// The agent's state as AD scalars from its variables.
-    fn fill<'b, D: Ad>(&self, vars: &[D], buf: &'b mut [D]) -> &'b [D] {
-        let n = self.base.len();
-        match self.pos {
-            None => buf[..n].copy_from_slice(&vars[..n]),
-            Some([a, b]) => {
-                for (d, &x) in buf.iter_mut().zip(self.base) {
-                    *d = D::from(x);
-                }
-                buf[a] = vars[0];
-                buf[b] = vars[1];
+    /// The agent's state and kinematics from its variables: the whole state (copied into
+    /// `buf`) with the model's kinematics, or for a reduced slot no state (a position- or
+    /// velocity-only term reads none) and the two variables with the constant rest (no AD
+    /// of the model's trigonometry).
+    fn parts<'b, D: Ad>(&self, vars: &'b [D], buf: &'b mut [D]) -> (&'b [D], Kinematics<D>) {
+        let c = |v: f64| D::from(v);
+        match (self.pos, &self.kin0) {
+            (Some((_, Reduced::Position)), Some(k)) => (
+                &[],
+                Kinematics {
+                    pos: [vars[0], vars[1]],
+                    vel: [c(k.vel[0]), c(k.vel[1])],
+                    speed: c(k.speed),
+                },
+            ),
+            (Some((_, Reduced::Velocity)), Some(k)) => (
+                &[],
+                Kinematics {
+                    pos: [c(k.pos[0]), c(k.pos[1])],
+                    vel: [vars[0], vars[1]],
+                    speed: c(k.speed),
+                },
+            ),
+            _ => {
+                let n = self.base.len();
+                buf[..n].copy_from_slice(&vars[..n]);
+                let x = &buf[..n];
+                (x, D::kin(self.model, x))
             }
         }
-        &buf[..n]
     }
 
     /// This agent's entries of `at` (values) and their targets.
@@ -223,7 +275,7 @@ impl<'a> Slot<'a> {
                 at.extend_from_slice(self.base);
                 targets.extend((0..self.base.len()).map(target));
             }
-            Some(ab) => {
+            Some((ab, _)) => {
                 for k in ab {
                     at.push(self.base[k]);
                     targets.push(target(k));
@@ -233,92 +285,74 @@ impl<'a> Slot<'a> {
     }
 }
 
-fn term_value<D: Ad>(
-    term: &dyn DynTerm,
-    ctx: &TermContext,
+/// Calls `f(me, others, w, params)` with the term's agents built from the variables `v`
+/// (`[me | u_i | partners… | w | params]`).
+fn with_agents<D: Ad, R>(
     me: &Slot,
     mu: usize,
     partners: &[Slot],
     v: &[D],
-) -> D {
-    let n_me = me.vars();
-    let ui = &v[n_me..n_me + mu];
-    let start = n_me + mu;
-    let nvar: usize = partners.iter().map(Slot::vars).sum();
-    let w = v[start + nvar];
-    let p = &v[start + nvar + 1..];
+    f: impl FnOnce(&Agent<D>, &[Agent<D>], D, &[D]) -> R,
+) -> R {
     let largest = partners
         .iter()
         .map(|s| s.base.len())
         .fold(me.base.len(), usize::max);
-    if partners.len() <= 1 && largest <= SMALL_STATE {
-        w * small_feature::<D, SMALL_STATE>(term, ctx, me, ui, partners, &v[start..], v)
+    let reduced = me.reduced() && partners.iter().all(Slot::reduced);
+    if partners.len() <= 1 && reduced {
+        // No state buffers at all: reduced slots pass no state.
+        small_agents::<D, R, 0>(me, mu, partners, v, f)
+    } else if partners.len() <= 1 && largest <= SMALL_STATE {
+        small_agents::<D, R, SMALL_STATE>(me, mu, partners, v, f)
     } else if partners.len() <= 1 && largest <= MAX_STATE {
-        w * small_feature::<D, MAX_STATE>(term, ctx, me, ui, partners, &v[start..], v)
+        small_agents::<D, R, MAX_STATE>(me, mu, partners, v, f)
     } else {
+        let n_me = me.vars();
+        let ui = &v[n_me..n_me + mu];
+        let mut off = n_me + mu;
         let mut a = vec![D::from(0.0); me.base.len()];
-        let xi = me.fill(&v[..n_me], &mut a);
-        let me_agent = Agent {
-            x: xi,
-            u: ui,
-            kin: me.kin(xi),
-        };
-        let mut off = start;
-        let states: Vec<Vec<D>> = partners
+        let (xi, kin) = me.parts(&v[..n_me], &mut a);
+        let me_agent = Agent { x: xi, u: ui, kin };
+        let mut states: Vec<Vec<D>> = partners
             .iter()
-            .map(|s| {
-                let mut b = vec![D::from(0.0); s.base.len()];
-                s.fill(&v[off..off + s.vars()], &mut b);
-                off += s.vars();
-                b
-            })
+            .map(|s| vec![D::from(0.0); s.base.len()])
             .collect();
         let others: Vec<Agent<D>> = partners
             .iter()
-            .zip(&states)
-            .map(|(s, x)| Agent {
-                x,
-                u: &[],
-                kin: s.kin(x),
+            .zip(&mut states)
+            .map(|(s, b)| {
+                let (x, kin) = s.parts(&v[off..off + s.vars()], b);
+                off += s.vars();
+                Agent { x, u: &[], kin }
             })
             .collect();
-        w * D::feature(term, ctx, &me_agent, &others, p)
+        f(&me_agent, &others, v[off], &v[off + 1..])
     }
 }
 
-/// The feature with robot i's and at most one partner's states in stack arrays of `N`
-/// (no allocation; `N` small so that the zeroing is cheap). `rest` starts at the
-/// partner's variables.
-fn small_feature<D: Ad, const N: usize>(
-    term: &dyn DynTerm,
-    ctx: &TermContext,
+/// [`with_agents`] with robot i's and at most one partner's states in stack arrays of `N`
+/// (no allocation; `N` small so that the zeroing is cheap; 0 when both are reduced).
+fn small_agents<D: Ad, R, const N: usize>(
     me: &Slot,
-    ui: &[D],
+    mu: usize,
     partners: &[Slot],
-    rest: &[D],
     v: &[D],
-) -> D {
+    f: impl FnOnce(&Agent<D>, &[Agent<D>], D, &[D]) -> R,
+) -> R {
     let n_me = me.vars();
-    let nvar: usize = partners.iter().map(Slot::vars).sum();
-    let p = &rest[nvar + 1..];
+    let ui = &v[n_me..n_me + mu];
+    let start = n_me + mu;
     let mut a = [D::from(0.0); N];
-    let xi = me.fill(&v[..n_me], &mut a);
-    let me_agent = Agent {
-        x: xi,
-        u: ui,
-        kin: me.kin(xi),
-    };
+    let (xi, kin) = me.parts(&v[..n_me], &mut a);
+    let me_agent = Agent { x: xi, u: ui, kin };
     match partners {
-        [] => D::feature(term, ctx, &me_agent, &[], p),
+        [] => f(&me_agent, &[], v[start], &v[start + 1..]),
         [s] => {
+            let nj = s.vars();
             let mut b = [D::from(0.0); N];
-            let xj = s.fill(&rest[..s.vars()], &mut b);
-            let other = Agent {
-                x: xj,
-                u: &[],
-                kin: s.kin(xj),
-            };
-            D::feature(term, ctx, &me_agent, &[other], p)
+            let (xj, kin) = s.parts(&v[start..start + nj], &mut b);
+            let other = Agent { x: xj, u: &[], kin };
+            f(&me_agent, &[other], v[start + nj], &v[start + nj + 1..])
         }
         _ => unreachable!("small evaluations have at most one partner"),
     }
@@ -351,6 +385,8 @@ pub struct Scratch {
     f64_out: Vec<f64>,
     local: LocalDerivatives,
     step: StepDerivatives,
+    /// A Gauss–Newton term's `∂r/∂v`, column-major (residuals × variables).
+    gn_jac: Vec<f64>,
 }
 
 /// State x_j^t of robot j from its unknowns (t = 0 gives x_j^0).
@@ -469,7 +505,23 @@ struct TermCall<'a> {
 impl TermCall<'_> {
     /// `w · feature` at the variables `v`.
     fn value<D: Ad>(&self, v: &[D]) -> D {
-        term_value::<D>(self.tr, &self.ctx, &self.me, self.mu, &self.partners, v)
+        with_agents(&self.me, self.mu, &self.partners, v, |me, others, w, p| {
+            w * D::feature(self.tr, &self.ctx, me, others, p)
+        })
+    }
+
+    /// The term's affine residuals at `v` into `out` (see
+    /// [`crate::cost::CostTerm::affine_residuals`]).
+    fn residuals<D: Ad>(&self, v: &[D], out: &mut [D]) -> Option<usize> {
+        with_agents(&self.me, self.mu, &self.partners, v, |me, others, _, p| {
+            D::residuals(self.tr, &self.ctx, me, others, p, out)
+        })
+    }
+
+    /// Whether every agent's variables are two kinematic components (a reduced slot):
+    /// then an affine residual is affine in the variables themselves.
+    fn reduced(&self) -> bool {
+        self.me.reduced() && self.partners.iter().all(Slot::reduced)
     }
 }
 
@@ -584,12 +636,25 @@ impl Eval<'_> {
             0
         };
         let mi = self.robot.model.as_ref();
-        // Position-only terms are differentiated w.r.t. the positions alone.
-        let reduce = tr.position_only()
-            && mi.position_indices().is_some()
-            && group
-                .iter()
-                .all(|&(_, j)| game.robots[j].model.position_indices().is_some());
+        // Position-only (velocity-only) terms are differentiated w.r.t. the positions
+        // (velocities) alone, where every model involved declares them.
+        let declares = |m: &dyn DynModel, r: Reduced| match r {
+            Reduced::Position => m.position_indices().is_some(),
+            Reduced::Velocity => m.velocity_indices().is_some(),
+        };
+        let reduce = [
+            (tr.position_only(), Reduced::Position),
+            (tr.velocity_only(), Reduced::Velocity),
+        ]
+        .into_iter()
+        .find(|&(claimed, r)| {
+            claimed
+                && declares(mi, r)
+                && group
+                    .iter()
+                    .all(|&(_, j)| declares(game.robots[j].model.as_ref(), r))
+        })
+        .map(|(_, r)| r);
         let slot = |model, base| Slot::new(model, base, reduce);
         let me = slot(mi, self.xi(t));
         let partners: Vec<Slot> = group
@@ -662,6 +727,9 @@ impl Eval<'_> {
         out: &mut RobotKkt,
     ) {
         let rows = call.me.vars() + call.mu;
+        if !self.ad_only && call.reduced() && self.gauss_newton_term(call, n_params, scratch, out) {
+            return;
+        }
         match self.order {
             Order::Residual => {
                 let (v, g) = gradient(&scratch.at, rows, &mut scratch.dual, |v| {
@@ -688,6 +756,79 @@ impl Eval<'_> {
                 scatter_full(&scratch.local, &scratch.targets, rows, self.size, out);
             }
         }
+    }
+
+    /// A term `w Σ_k r_k²` with affine residuals ([`crate::cost::CostTerm::affine_residuals`])
+    /// on reduced slots: `r` in `f64`, `J = ∂r/∂v` by one dual evaluation per variable
+    /// column, then the value `w rᵀr`, gradient `2w Jᵀr`, Hessian `2w JᵀJ` (exact: `∇²r = 0`)
+    /// and the weight's column `2Jᵀr`. `false` (nothing written) if the term has no such
+    /// form here.
+    fn gauss_newton_term(
+        &self,
+        call: &TermCall,
+        n_params: usize,
+        scratch: &mut Scratch,
+        out: &mut RobotKkt,
+    ) -> bool {
+        let rows = call.me.vars() + call.mu;
+        let nv = scratch.at.len();
+        let w_idx = nv - 1 - n_params;
+        let w = scratch.at[w_idx];
+        let mut r = [0.0; MAX_RESIDUALS];
+        let Some(k) = call.residuals::<f64>(&scratch.at, &mut r) else {
+            return false;
+        };
+        // The Jacobian's columns: the rows' variables for a residual, else every variable
+        // the order needs (the weight's column is 2Jᵀr, not a column of J).
+        let ncols = match self.order {
+            Order::Residual => rows,
+            Order::Full => nv,
+            Order::Jacobian | Order::GaussNewton => w_idx,
+        };
+        let jac = &mut scratch.gn_jac;
+        jac.clear();
+        jac.resize(ncols * k, 0.0);
+        let dual = &mut scratch.dual;
+        dual.clear();
+        dual.extend(scratch.at.iter().map(|&v| Dual64::from(v)));
+        let mut rd = [Dual64::from(0.0); MAX_RESIDUALS];
+        for b in (0..ncols).filter(|&b| b != w_idx) {
+            dual[b].eps = 1.0;
+            let got = call.residuals::<Dual64>(dual, &mut rd);
+            dual[b].eps = 0.0;
+            if got != Some(k) {
+                return false;
+            }
+            for (q, d) in rd[..k].iter().enumerate() {
+                jac[b * k + q] = d.eps;
+            }
+        }
+        let r = &r[..k];
+        let local = &mut scratch.local;
+        local.value = w * r.iter().map(|e| e * e).sum::<f64>();
+        let jtr = |a: usize| 2.0 * jac[a * k..(a + 1) * k].iter().zip(r).map(|(j, e)| j * e).sum::<f64>();
+        local.grad.clear();
+        local.grad.extend((0..rows).map(|a| w * jtr(a)));
+        out.cost += local.value;
+        if self.order == Order::Residual {
+            scatter_grad(&local.grad, &scratch.targets, out);
+            return true;
+        }
+        local.hess.clear();
+        local.hess.resize(rows * nv, 0.0);
+        for a in 0..rows {
+            let ja = &jac[a * k..(a + 1) * k];
+            for b in 0..ncols {
+                local.hess[a * nv + b] = if b == w_idx {
+                    jtr(a)
+                } else {
+                    let jb = &jac[b * k..(b + 1) * k];
+                    2.0 * w * ja.iter().zip(jb).map(|(x, y)| x * y).sum::<f64>()
+                };
+            }
+        }
+        scatter_full(local, &scratch.targets, rows, self.size, out);
+        true
     }
 
     /// Dynamics at step t: `(λ^{t+1})ᵀ f(x^t, u^t; θ_dyn)` and the constraint rows

@@ -90,6 +90,11 @@ impl SparseLu {
         self.n
     }
 
+    /// Whether the last [`SparseLu::factor`] succeeded (its factors can be solved with).
+    pub fn is_factored(&self) -> bool {
+        self.factored
+    }
+
     /// Numeric factorisation of the matrix with these values (in the order of the pattern
     /// given to [`SparseLu::new`]).
     pub fn factor(&mut self, vals: &[f64]) -> Result<(), FactorError> {

@@ -109,6 +109,29 @@ fn closed_form_step_derivatives_match_ad_for_every_builtin_model() {
     }
 }
 
+/// The state components the models declare as their position and velocity are them
+/// exactly (what lets the assembly differentiate position- and velocity-only terms with
+/// respect to those two alone).
+#[test]
+fn declared_position_and_velocity_components_are_the_kinematics() {
+    let mut rng = StdRng::seed_from_u64(5);
+    for name in BUILTIN_MODELS {
+        let model = builtin(name).unwrap();
+        for _ in 0..20 {
+            let (x, _) = model_point(name, &mut rng);
+            let kin = model.kin_f64(&x);
+            if let Some([a, b]) = model.position_indices() {
+                assert_eq!(kin.pos, [x[a], x[b]], "{name}: position components");
+            }
+            if let Some([a, b]) = model.velocity_indices() {
+                assert_eq!(kin.vel, [x[a], x[b]], "{name}: velocity components");
+            }
+        }
+    }
+    let declared = |n: &&str| builtin(n).unwrap().velocity_indices().is_some();
+    assert!(BUILTIN_MODELS.iter().any(declared), "some model declares its velocity");
+}
+
 /// Every built-in term (both collision variants, control with a reference) on `models`
 /// (one robot each), complete graph, horizon 5, two obstacles, non-default parameters.
 fn all_terms_game(models: &[&str]) -> (Game, Vec<&'static str>) {
@@ -308,4 +331,132 @@ fn fast_kkt_matches_the_hyper_dual_path_on_every_builtin_term_and_model() {
             "model {name} not covered"
         );
     }
+}
+
+/// The affine residuals the Gauss–Newton path uses: wherever a built-in term returns them,
+/// `Σ r_k²` is its feature (to 1e-12) and every `r_k` has zero second derivatives with
+/// respect to every pair of what the term reads (positions, velocities, speeds, controls,
+/// parameters of both agents), by hyper-dual numbers. The terms that are sums of affine
+/// squares must return them (else the fast path would silently not be taken).
+#[test]
+fn affine_residuals_square_to_the_feature_and_have_no_curvature() {
+    use d3g::cost::{Agent, CostTerm, TermContext};
+    use d3g::model::Kinematics;
+    fn check<T: CostTerm>(term: &T, expect: bool, rng: &mut StdRng) {
+        let obstacles = [Obstacle {
+            center: [0.6, 0.55],
+            radius: 0.1,
+        }];
+        // Variables: me (pos 2, vel 2, speed, u 2), other (pos 2, vel 2, speed), params 3.
+        let nv = 7 + 5 + 3;
+        for trial in 0..10 {
+            let at: Vec<f64> = (0..nv).map(|_| rng.gen_range(-1.5..1.5)).collect();
+            let ctx = TermContext {
+                t: 2,
+                horizon: 5,
+                terminal: false,
+                dt: 0.1,
+                goal: [0.4, -0.7],
+                slot: [0.3, 0.1],
+                other_slot: [-0.2, 0.5],
+                radius: 0.1,
+                other_radius: 0.12,
+                obstacles: &obstacles,
+            };
+            let eval = |v: &[HyperDual64], q: usize| -> (HyperDual64, Option<HyperDual64>) {
+                let kin = |o: usize| Kinematics {
+                    pos: [v[o], v[o + 1]],
+                    vel: [v[o + 2], v[o + 3]],
+                    speed: v[o + 4],
+                };
+                let x: Vec<HyperDual64> = v[..5].to_vec();
+                let me = Agent {
+                    x: &x,
+                    u: &v[5..7],
+                    kin: kin(0),
+                };
+                let xo: Vec<HyperDual64> = v[7..12].to_vec();
+                let other = Agent {
+                    x: &xo,
+                    u: &[],
+                    kin: kin(7),
+                };
+                let others = [other];
+                let p = &v[12..12 + term.param_names().len()];
+                let phi = term.feature(&ctx, &me, &others, p);
+                let mut r = [HyperDual64::from(0.0); 8];
+                let k = term.affine_residuals(&ctx, &me, &others, p, &mut r);
+                (phi, k.map(|k| if q < k { r[q] } else { HyperDual64::from(f64::NAN) }))
+            };
+            let base: Vec<HyperDual64> = at.iter().map(|&v| HyperDual64::from(v)).collect();
+            let (phi, first) = eval(&base, 0);
+            assert_eq!(first.is_some(), expect, "{}: residuals offered", term.name());
+            if !expect {
+                continue;
+            }
+            // Σ r² against the feature.
+            let mut sum = 0.0;
+            let mut q = 0;
+            while let (_, Some(r)) = eval(&base, q) {
+                if r.re.is_nan() {
+                    break;
+                }
+                sum += r.re * r.re;
+                q += 1;
+            }
+            assert!(
+                (sum - phi.re).abs() <= 1e-12 * phi.re.abs().max(1.0),
+                "{} trial {trial}: Σr² = {sum} vs φ = {}",
+                term.name(),
+                phi.re
+            );
+            for k in 0..q {
+                for a in 0..nv {
+                    for b in a..nv {
+                        let mut v = base.clone();
+                        v[a].eps1 = 1.0;
+                        v[b].eps2 = 1.0;
+                        let r = eval(&v, k).1.unwrap();
+                        assert!(
+                            r.eps1eps2 == 0.0,
+                            "{}: ∂²r_{k}/∂v{a}∂v{b} = {}",
+                            term.name(),
+                            r.eps1eps2
+                        );
+                    }
+                }
+            }
+        }
+    }
+    let mut rng = StdRng::seed_from_u64(7);
+    check(&Goal, true, &mut rng);
+    check(
+        &Control {
+            reference: vec![0.3, -0.2],
+        },
+        true,
+        &mut rng,
+    );
+    check(&Formation, true, &mut rng);
+    check(&VelocityConsensus, true, &mut rng);
+    check(
+        &Waypoint {
+            points: vec![(2, [0.5, 0.6]), (2, [0.1, 0.2]), (4, [0.7, 0.9])],
+        },
+        true,
+        &mut rng,
+    );
+    // Not sums of affine squares: they keep the hyper-dual path.
+    check(&Speed, false, &mut rng);
+    check(&FormationDistance, false, &mut rng);
+    check(
+        &Collision {
+            from_footprint: false,
+        },
+        false,
+        &mut rng,
+    );
+    check(&ObstacleTerm, false, &mut rng);
+    check(&PayloadBalance, false, &mut rng);
+    check(&PayloadHeight, false, &mut rng);
 }

@@ -194,6 +194,9 @@ pub struct BackwardWorkspace {
     pub global: Option<SparseLu>,
     /// `direct`'s buffers (values of `A`, stacked right-hand sides), kept across solves.
     direct_buf: (Vec<f64>, Vec<f64>),
+    /// `direct`'s refinement: the pattern of `A` (rows, cols; rebuilt when its size
+    /// changes), the stacked right-hand sides and the residuals.
+    refine_buf: (Vec<usize>, Vec<usize>, Vec<f64>, Vec<f64>),
 }
 
 /// What one robot ends a distributed backward solve with: its block of the solution and
@@ -554,9 +557,6 @@ fn direct(
     let lu = ws.global.as_mut().expect("set above");
     let (vals, stacked) = &mut ws.direct_buf;
     kkt.values(vals);
-    if lu.factor(vals).is_err() {
-        return Err(Status::Singular);
-    }
     // Stack the right-hand sides: total × c, column-major.
     let n = layout.total;
     stacked.clear();
@@ -567,12 +567,32 @@ fn direct(
             stacked[col * n + o..col * n + o + s].copy_from_slice(&r[col * s..(col + 1) * s]);
         }
     }
-    let ok = match side {
-        Side::Forward => lu.solve_in_place(stacked),
-        Side::Transposed => lu.solve_transpose_in_place(stacked),
+    // Factors of a nearby matrix (newton's last step, lent by the learner) solve this one
+    // by iterative refinement to the rounding level when they are close enough; else
+    // (or when refinement does not converge) `A` is factored anew.
+    let (prows, pcols, b, r) = &mut ws.refine_buf;
+    if prows.len() != vals.len() {
+        (*prows, *pcols) = kkt.pattern(game, layout);
+    }
+    b.clone_from(stacked);
+    let pattern = Pattern {
+        rows: prows,
+        cols: pcols,
+        vals,
     };
-    if ok.is_err() {
-        return Err(Status::Singular);
+    let refined = lu.is_factored() && refine(lu, &pattern, side, b, stacked, r, c);
+    if !refined {
+        stacked.clone_from(b);
+        if lu.factor(vals).is_err() {
+            return Err(Status::Singular);
+        }
+        let ok = match side {
+            Side::Forward => lu.solve_in_place(stacked),
+            Side::Transposed => lu.solve_transpose_in_place(stacked),
+        };
+        if ok.is_err() {
+            return Err(Status::Singular);
+        }
     }
     let x = (0..sys.rows.len())
         .map(|i| {
@@ -585,6 +605,81 @@ fn direct(
         })
         .collect();
     Ok(x)
+}
+
+/// The global `A` as entries (duplicates summed by the products).
+struct Pattern<'a> {
+    rows: &'a [usize],
+    cols: &'a [usize],
+    vals: &'a [f64],
+}
+
+/// Most refinement steps with factors of another matrix.
+const MAX_REFINE: usize = 8;
+
+/// Solves `A x = b` (or `Aᵀ x = b`; `c` columns of `n`, column-major) into `x` with the
+/// factors `lu` of a matrix near `A`: `x ← x + LU⁻¹(b − A x)` until every column's residual
+/// is at the rounding level, `‖b − A x‖∞ ≤ 4ε ‖|A||x| + |b|‖∞`, or stops halving once it is
+/// below `64ε ‖|A||x| + |b|‖∞` (what a fresh factorisation's solve leaves). `false` if it
+/// does not get there (factors too far from `A`), `x` then undefined.
+fn refine(
+    lu: &SparseLu,
+    a: &Pattern,
+    side: Side,
+    b: &[f64],
+    x: &mut [f64],
+    r: &mut Vec<f64>,
+    c: usize,
+) -> bool {
+    let solve = |v: &mut [f64]| match side {
+        Side::Forward => lu.solve_in_place(v),
+        Side::Transposed => lu.solve_transpose_in_place(v),
+    };
+    if solve(x).is_err() {
+        return false;
+    }
+    let n = lu.dim();
+    let mut scale = vec![0.0; n * c];
+    let mut prev = f64::INFINITY;
+    for _ in 0..MAX_REFINE {
+        r.clear();
+        r.extend_from_slice(b);
+        scale.iter_mut().zip(b).for_each(|(s, v)| *s = v.abs());
+        for ((&i, &j), &v) in a.rows.iter().zip(a.cols).zip(a.vals) {
+            let (i, j) = match side {
+                Side::Forward => (i, j),
+                Side::Transposed => (j, i),
+            };
+            for col in 0..c {
+                let xj = x[col * n + j];
+                r[col * n + i] -= v * xj;
+                scale[col * n + i] += (v * xj).abs();
+            }
+        }
+        // The worst column's residual relative to its rounding scale.
+        let mut worst = 0.0f64;
+        for col in 0..c {
+            let rn = blocks::inf_norm_or_nan(&r[col * n..(col + 1) * n]);
+            let sn = blocks::inf_norm_or_nan(&scale[col * n..(col + 1) * n]);
+            let rel = if sn > 0.0 { rn / sn } else { rn };
+            worst = if rel.is_finite() { worst.max(rel) } else { f64::NAN };
+        }
+        if !worst.is_finite() {
+            return false;
+        }
+        if worst <= 4.0 * f64::EPSILON || (worst <= 64.0 * f64::EPSILON && worst > 0.5 * prev) {
+            return true;
+        }
+        if worst > 0.5 * prev {
+            return false;
+        }
+        prev = worst;
+        if solve(r).is_err() {
+            return false;
+        }
+        x.iter_mut().zip(r.iter()).for_each(|(a, d)| *a += d);
+    }
+    false
 }
 
 #[cfg(test)]

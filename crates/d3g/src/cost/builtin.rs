@@ -9,6 +9,17 @@ fn sq_dist<D: Scalar>(a: [D; 2], b: [D; 2]) -> D {
     dx * dx + dy * dy
 }
 
+/// Copies the residuals `r` into `out` (`None` if they do not fit).
+fn put<D: Scalar>(r: &[D], out: &mut [D]) -> Option<usize> {
+    out.get_mut(..r.len())?.copy_from_slice(r);
+    Some(r.len())
+}
+
+/// `Σ r_k²`.
+fn sum_sq<D: Scalar>(r: &[D]) -> D {
+    r.iter().fold(D::from(0.0), |acc, &e| acc + e * e)
+}
+
 /// Smoothing length inside square roots of distances (m); keeps `||·||` C² at 0.
 pub const DISTANCE_SMOOTHING: f64 = 1e-3;
 
@@ -24,6 +35,16 @@ impl CostTerm for Goal {
     }
     fn feature<D: Scalar>(&self, c: &TermContext, me: &Agent<D>, _: &[Agent<D>], _: &[D]) -> D {
         sq_dist(me.kin.pos, [D::from(c.goal[0]), D::from(c.goal[1])])
+    }
+    fn affine_residuals<D: Scalar>(
+        &self,
+        c: &TermContext,
+        me: &Agent<D>,
+        _: &[Agent<D>],
+        _: &[D],
+        out: &mut [D],
+    ) -> Option<usize> {
+        put(&[me.kin.pos[0] - c.goal[0], me.kin.pos[1] - c.goal[1]], out)
     }
 }
 
@@ -51,6 +72,20 @@ impl CostTerm for Control {
             let e = u - self.reference.get(k).copied().unwrap_or(0.0);
             acc + e * e
         })
+    }
+    fn affine_residuals<D: Scalar>(
+        &self,
+        _: &TermContext,
+        me: &Agent<D>,
+        _: &[Agent<D>],
+        _: &[D],
+        out: &mut [D],
+    ) -> Option<usize> {
+        let out = out.get_mut(..me.u.len())?;
+        for (k, (o, &u)) in out.iter_mut().zip(me.u).enumerate() {
+            *o = u - self.reference.get(k).copied().unwrap_or(0.0);
+        }
+        Some(me.u.len())
     }
 }
 
@@ -100,11 +135,29 @@ impl CostTerm for Formation {
         others: &[Agent<D>],
         p: &[D],
     ) -> D {
-        let o = &others[0];
-        let ex = me.kin.pos[0] - o.kin.pos[0] - p[0] * (c.slot[0] - c.other_slot[0]);
-        let ey = me.kin.pos[1] - o.kin.pos[1] - p[0] * (c.slot[1] - c.other_slot[1]);
-        ex * ex + ey * ey
+        sum_sq(&formation_residuals(c, me, others, p))
     }
+    fn affine_residuals<D: Scalar>(
+        &self,
+        c: &TermContext,
+        me: &Agent<D>,
+        others: &[Agent<D>],
+        p: &[D],
+        out: &mut [D],
+    ) -> Option<usize> {
+        put(&formation_residuals(c, me, others, p), out)
+    }
+}
+
+/// `(p_i − p_j) − scale·(s_i − s_j)`.
+fn formation_residuals<D: Scalar>(
+    c: &TermContext,
+    me: &Agent<D>,
+    others: &[Agent<D>],
+    p: &[D],
+) -> [D; 2] {
+    let o = &others[0];
+    [0, 1].map(|k| me.kin.pos[k] - o.kin.pos[k] - p[0] * (c.slot[k] - c.other_slot[k]))
 }
 
 /// `(||p_i − p_j||_ε − d)²` per neighbour, with the smooth norm `sqrt(|·|² + ε²) − ε`.
@@ -149,6 +202,9 @@ impl CostTerm for VelocityConsensus {
     fn coupling(&self) -> Coupling {
         Coupling::Neighbours
     }
+    fn velocity_only(&self) -> bool {
+        true
+    }
     fn feature<D: Scalar>(
         &self,
         _: &TermContext,
@@ -158,6 +214,17 @@ impl CostTerm for VelocityConsensus {
     ) -> D {
         let o = &others[0];
         sq_dist(me.kin.vel, o.kin.vel)
+    }
+    fn affine_residuals<D: Scalar>(
+        &self,
+        _: &TermContext,
+        me: &Agent<D>,
+        others: &[Agent<D>],
+        _: &[D],
+        out: &mut [D],
+    ) -> Option<usize> {
+        let o = &others[0];
+        put(&[0, 1].map(|k| me.kin.vel[k] - o.kin.vel[k]), out)
     }
 }
 
@@ -252,6 +319,21 @@ impl CostTerm for Waypoint {
             .fold(D::from(0.0), |acc, (_, q)| {
                 acc + sq_dist(me.kin.pos, [D::from(q[0]), D::from(q[1])])
             })
+    }
+    fn affine_residuals<D: Scalar>(
+        &self,
+        c: &TermContext,
+        me: &Agent<D>,
+        _: &[Agent<D>],
+        _: &[D],
+        out: &mut [D],
+    ) -> Option<usize> {
+        let mut k = 0;
+        for (_, q) in self.points.iter().filter(|(t, _)| *t == c.t) {
+            put(&[me.kin.pos[0] - q[0], me.kin.pos[1] - q[1]], out.get_mut(k..)?)?;
+            k += 2;
+        }
+        Some(k)
     }
 }
 

@@ -94,10 +94,35 @@ pub trait CostTerm: Send + Sync + 'static {
     /// Whether φ reads the states only through the positions `kin.pos` (its own and its
     /// neighbours'; the control may still be read). The library then differentiates it
     /// with respect to the position components alone, when the models declare them
-    /// ([`crate::model::Model::position_indices`]). Claiming it for a term that reads
-    /// anything else of the state gives wrong derivatives (the FD tests would catch it).
+    /// ([`crate::model::Model::position_indices`]), and passes it an empty state `x`.
+    /// Claiming it for a term that reads anything else of the state gives wrong
+    /// derivatives (the FD tests would catch it).
     fn position_only(&self) -> bool {
         false
+    }
+    /// Whether φ reads the states only through the velocities `kin.vel` (its own and its
+    /// neighbours'): the library then differentiates it with respect to the velocity
+    /// components alone, when the models declare them
+    /// ([`crate::model::Model::velocity_indices`]), and passes it an empty state `x`. Same
+    /// caveat as [`CostTerm::position_only`].
+    fn velocity_only(&self) -> bool {
+        false
+    }
+    /// The feature as a sum of squares `φ = Σ_k r_k²` whose residuals `r_k` are affine in
+    /// what φ reads (`kin.pos`, `kin.vel`, `u`, the parameters): writes the `r_k` into `out`
+    /// and returns how many, or `None` (the default) if φ is not of that form at this step
+    /// or the residuals do not fit. Its Hessian is then `2 JᵀJ` exactly (J = ∂r, constant),
+    /// which the library uses instead of second-order AD where the term is differentiated
+    /// with respect to positions or velocities alone (the reduced slots above).
+    fn affine_residuals<D: Scalar>(
+        &self,
+        _ctx: &TermContext,
+        _me: &Agent<D>,
+        _others: &[Agent<D>],
+        _params: &[D],
+        _out: &mut [D],
+    ) -> Option<usize> {
+        None
     }
     /// Whether the term has a terminal part at t = T.
     fn has_terminal(&self) -> bool {
@@ -128,6 +153,7 @@ pub trait DynTerm: Send + Sync {
     fn coupling(&self) -> Coupling;
     fn uses_control(&self) -> bool;
     fn position_only(&self) -> bool;
+    fn velocity_only(&self) -> bool;
     fn has_terminal(&self) -> bool;
     fn active(&self, ctx: &TermContext) -> bool;
     fn feature_f64(
@@ -151,6 +177,22 @@ pub trait DynTerm: Send + Sync {
         others: &[Agent<HyperDual64>],
         p: &[HyperDual64],
     ) -> HyperDual64;
+    fn affine_residuals_f64(
+        &self,
+        ctx: &TermContext,
+        me: &Agent<f64>,
+        others: &[Agent<f64>],
+        p: &[f64],
+        out: &mut [f64],
+    ) -> Option<usize>;
+    fn affine_residuals_dual(
+        &self,
+        ctx: &TermContext,
+        me: &Agent<Dual64>,
+        others: &[Agent<Dual64>],
+        p: &[Dual64],
+        out: &mut [Dual64],
+    ) -> Option<usize>;
 }
 
 impl<T: CostTerm> DynTerm for T {
@@ -171,6 +213,9 @@ impl<T: CostTerm> DynTerm for T {
     }
     fn position_only(&self) -> bool {
         CostTerm::position_only(self)
+    }
+    fn velocity_only(&self) -> bool {
+        CostTerm::velocity_only(self)
     }
     fn has_terminal(&self) -> bool {
         CostTerm::has_terminal(self)
@@ -204,6 +249,26 @@ impl<T: CostTerm> DynTerm for T {
         p: &[HyperDual64],
     ) -> HyperDual64 {
         self.feature(ctx, me, others, p)
+    }
+    fn affine_residuals_f64(
+        &self,
+        ctx: &TermContext,
+        me: &Agent<f64>,
+        others: &[Agent<f64>],
+        p: &[f64],
+        out: &mut [f64],
+    ) -> Option<usize> {
+        self.affine_residuals(ctx, me, others, p, out)
+    }
+    fn affine_residuals_dual(
+        &self,
+        ctx: &TermContext,
+        me: &Agent<Dual64>,
+        others: &[Agent<Dual64>],
+        p: &[Dual64],
+        out: &mut [Dual64],
+    ) -> Option<usize> {
+        self.affine_residuals(ctx, me, others, p, out)
     }
 }
 

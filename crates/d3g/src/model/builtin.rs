@@ -35,6 +35,9 @@ impl Model for DoubleIntegrator {
     fn position_indices(&self) -> Option<[usize; 2]> {
         Some([0, 1])
     }
+    fn velocity_indices(&self) -> Option<[usize; 2]> {
+        Some([2, 3])
+    }
     fn footprint(&self) -> Footprint {
         Footprint {
             length: 0.2,
@@ -321,6 +324,9 @@ impl Model for PlanarQuadrotor {
     }
     fn position_indices(&self) -> Option<[usize; 2]> {
         Some([0, 1])
+    }
+    fn velocity_indices(&self) -> Option<[usize; 2]> {
+        Some([2, 3])
     }
     fn footprint(&self) -> Footprint {
         Footprint {

@@ -70,6 +70,12 @@ pub trait Model: Send + Sync + 'static {
     fn position_indices(&self) -> Option<[usize; 2]> {
         None
     }
+    /// The state components `[a, b]` with `kinematics(x).vel == [x[a], x[b]]` exactly, if
+    /// there are such (a velocity that is part of the state): velocity-only cost terms
+    /// are then differentiated with respect to those two components alone.
+    fn velocity_indices(&self) -> Option<[usize; 2]> {
+        None
+    }
     /// The control a cold start applies at state `x` with `steps_left` (≥ 1) steps of the
     /// horizon to go: what the robot would do on its own, knowing only its model, its
     /// parameters `p` and its `goal` (if it has a goal term). The cold start rolls the
@@ -156,6 +162,7 @@ pub trait DynModel: Send + Sync {
     fn heading(&self, x: &[f64]) -> Option<f64>;
     fn footprint(&self) -> Footprint;
     fn position_indices(&self) -> Option<[usize; 2]>;
+    fn velocity_indices(&self) -> Option<[usize; 2]>;
     fn step_f64(&self, x: &[f64], u: &[f64], p: &[f64], dt: f64, out: &mut [f64]);
     fn cold_control(
         &self,
@@ -213,6 +220,9 @@ impl<M: Model> DynModel for M {
     }
     fn position_indices(&self) -> Option<[usize; 2]> {
         Model::position_indices(self)
+    }
+    fn velocity_indices(&self) -> Option<[usize; 2]> {
+        Model::velocity_indices(self)
     }
     fn step_f64(&self, x: &[f64], u: &[f64], p: &[f64], dt: f64, out: &mut [f64]) {
         self.step(x, u, p, dt, out)
