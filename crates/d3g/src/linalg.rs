@@ -32,6 +32,8 @@ pub struct SparseLu {
     lu_symbolic: SymbolicLu<usize>,
     numeric: NumericLu<usize, f64>,
     factored: bool,
+    /// Numeric factorisations done so far.
+    factorizations: usize,
     factor_scratch: MemBuffer,
 }
 
@@ -81,6 +83,7 @@ impl SparseLu {
             lu_symbolic,
             numeric: NumericLu::new(),
             factored: false,
+            factorizations: 0,
             factor_scratch,
         })
     }
@@ -95,10 +98,17 @@ impl SparseLu {
         self.factored
     }
 
+    /// How many numeric factorisations this LU has done (for tests and benchmarks of
+    /// the work saved).
+    pub fn factorizations(&self) -> usize {
+        self.factorizations
+    }
+
     /// Numeric factorisation of the matrix with these values (in the order of the pattern
     /// given to [`SparseLu::new`]).
     pub fn factor(&mut self, vals: &[f64]) -> Result<(), FactorError> {
         self.factored = false;
+        self.factorizations += 1;
         if vals.iter().any(|v| !v.is_finite()) {
             return Err(FactorError::Singular);
         }

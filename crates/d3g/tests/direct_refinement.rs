@@ -1,0 +1,83 @@
+//! The `direct` backward solve with factors of another matrix in its workspace (newton's
+//! last step, lent by the learner): iterative refinement must give what a fresh
+//! factorisation gives, and factors too far from the matrix must be replaced, not used.
+
+mod common;
+
+use d3g::backward::{self, BackwardKind, BackwardSettings, BackwardWorkspace, Side};
+use d3g::forward::{self, ForwardSettings, Status};
+use d3g::kkt::{Kkt, Order};
+use d3g::linalg::SparseLu;
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
+
+/// Agreement with the fresh factorisation's solution, relative to the largest entry.
+const TOL: f64 = 1e-10;
+
+fn max_rel_diff(a: &[Vec<f64>], b: &[Vec<f64>]) -> f64 {
+    let scale = b.iter().flatten().fold(1e-300f64, |m, v| m.max(v.abs()));
+    a.iter()
+        .flatten()
+        .zip(b.iter().flatten())
+        .fold(0.0f64, |m, (x, y)| m.max((x - y).abs()))
+        / scale
+}
+
+#[test]
+fn refined_solves_with_nearby_factors_equal_fresh_ones() {
+    let game = common::unicycle_game(12);
+    let layout = game.layout();
+    let sol = forward::solve(&game, &ForwardSettings::default(), None).unwrap();
+    assert_eq!(sol.status, Status::Converged);
+    let mut kkt = Kkt::default();
+    kkt.evaluate(&game, &layout, &sol.z, Order::Full);
+    let settings = BackwardSettings::for_solver(BackwardKind::Direct);
+    let mut rng = StdRng::seed_from_u64(3);
+    let c = 3;
+    let rhs: Vec<Vec<f64>> = (0..game.robots.len())
+        .map(|i| (0..layout.size(i) * c).map(|_| rng.gen_range(-1.0..1.0)).collect())
+        .collect();
+    let rhs1: Vec<Vec<f64>> = rhs.iter().map(|r| r[..r.len() / c].to_vec()).collect();
+    for (side, b, cols) in [(Side::Forward, &rhs, c), (Side::Transposed, &rhs1, 1)] {
+        let fresh = || {
+            let mut ws = BackwardWorkspace::default();
+            backward::solve(&game, &kkt, side, b.clone(), cols, &settings, &mut ws).unwrap()
+        };
+        let (x_ref, rep_ref) = fresh();
+        assert_eq!(rep_ref.status, Status::Converged);
+        // Factors of A at a perturbed point: near (as newton's last step) and far.
+        for delta in [1e-7, 1e-4, 0.3] {
+            let z: Vec<Vec<f64>> = sol
+                .z
+                .iter()
+                .map(|zi| zi.iter().map(|v| v + delta * rng.gen_range(-1.0..1.0)).collect())
+                .collect();
+            let mut other = Kkt::default();
+            other.evaluate(&game, &layout, &z, Order::Jacobian);
+            let (rows, cols_p) = other.pattern(&game, &layout);
+            let mut lu = SparseLu::new(layout.total, &rows, &cols_p).unwrap();
+            let mut vals = Vec::new();
+            other.values(&mut vals);
+            lu.factor(&vals).unwrap();
+            let mut ws = BackwardWorkspace::default();
+            ws.global = Some(lu);
+            let (x, rep) =
+                backward::solve(&game, &kkt, side, b.clone(), cols, &settings, &mut ws).unwrap();
+            let factored = ws.global.as_ref().unwrap().factorizations();
+            // Near factors are refined (no new factorisation); far ones are replaced.
+            if delta <= 1e-4 {
+                assert_eq!(factored, 1, "{side:?} δ = {delta}: refined, not refactored");
+            } else {
+                assert_eq!(factored, 2, "{side:?} δ = {delta}: refactored");
+            }
+            assert_eq!(rep.status, Status::Converged, "{side:?} δ = {delta}");
+            assert!(
+                rep.residual <= 1e-12,
+                "{side:?} δ = {delta}: residual {:e}",
+                rep.residual
+            );
+            let d = max_rel_diff(&x, &x_ref);
+            assert!(d <= TOL, "{side:?} δ = {delta}: differs from the fresh solve by {d:e}");
+        }
+    }
+}
