@@ -727,7 +727,11 @@ impl Eval<'_> {
         out: &mut RobotKkt,
     ) {
         let rows = call.me.vars() + call.mu;
-        if !self.ad_only && call.reduced() && self.gauss_newton_term(call, n_params, scratch, out) {
+        if !self.ad_only
+            && call.reduced()
+            && (self.gauss_newton_term(call, n_params, scratch, out)
+                || self.radial_term(call, n_params, scratch, out))
+        {
             return;
         }
         match self.order {
@@ -828,6 +832,85 @@ impl Eval<'_> {
             }
         }
         scatter_full(local, &scratch.targets, rows, self.size, out);
+        true
+    }
+
+    /// A pairwise position term `w φ(s)` of the squared distance `s = |Δp|²`, `Δp = p_i − p_j`
+    /// ([`crate::cost::CostTerm::radial`]): `φ, φ', φ''` (and `∂φ'/∂θ` for `Full`) by
+    /// hyper-duals in `s` alone, then the chain rule `∇_{p_i} = 2φ'Δp`,
+    /// `∇²_{p_i p_i} = 4φ''ΔpΔpᵀ + 2φ'I = −∇²_{p_i p_j}`. `false` (nothing written) if the
+    /// term is not radial or the slots are not both positions.
+    fn radial_term(
+        &self,
+        call: &TermCall,
+        n_params: usize,
+        scratch: &mut Scratch,
+        out: &mut RobotKkt,
+    ) -> bool {
+        let positions = |s: &Slot| matches!(s.pos, Some((_, Reduced::Position)));
+        if call.mu != 0 || !positions(&call.me) || !matches!(call.partners[..], [ref p] if positions(p))
+        {
+            return false;
+        }
+        let at = &scratch.at;
+        let nv = at.len();
+        let w_idx = 4;
+        debug_assert_eq!(nv, 5 + n_params);
+        let w = at[w_idx];
+        let dp = [at[0] - at[2], at[1] - at[3]];
+        let s = dp[0] * dp[0] + dp[1] * dp[1];
+        let params = &mut scratch.hyper;
+        params.clear();
+        params.extend(at[w_idx + 1..].iter().map(|&v| HyperDual64::from(v)));
+        let hs = HyperDual64::new(s, 1.0, 1.0, 0.0);
+        let Some(f) = call.tr.radial_hyper(&call.ctx, hs, params) else {
+            return false;
+        };
+        let (phi, d1, d2) = (f.re, f.eps1, f.eps1eps2);
+        // ∂φ'/∂θ_k for the parameter columns (Full only).
+        let mut dtheta = [0.0; 4];
+        if self.order == Order::Full {
+            if n_params > dtheta.len() {
+                return false;
+            }
+            let s1 = HyperDual64::new(s, 1.0, 0.0, 0.0);
+            for k in 0..n_params {
+                params[k].eps2 = 1.0;
+                let g = call.tr.radial_hyper(&call.ctx, s1, params);
+                params[k].eps2 = 0.0;
+                match g {
+                    Some(g) => dtheta[k] = g.eps1eps2,
+                    None => return false,
+                }
+            }
+        }
+        let local = &mut scratch.local;
+        local.value = w * phi;
+        local.grad.clear();
+        local.grad.extend(dp.iter().map(|&d| w * 2.0 * d1 * d));
+        out.cost += local.value;
+        if self.order == Order::Residual {
+            scatter_grad(&local.grad, &scratch.targets, out);
+            return true;
+        }
+        local.hess.clear();
+        local.hess.resize(2 * nv, 0.0);
+        for a in 0..2 {
+            let row = &mut local.hess[a * nv..(a + 1) * nv];
+            for b in 0..2 {
+                let delta = if a == b { 2.0 * d1 } else { 0.0 };
+                let h = w * (4.0 * d2 * dp[a] * dp[b] + delta);
+                row[b] = h;
+                row[2 + b] = -h;
+            }
+            if self.order == Order::Full {
+                row[w_idx] = 2.0 * d1 * dp[a];
+                for k in 0..n_params {
+                    row[w_idx + 1 + k] = w * 2.0 * dtheta[k] * dp[a];
+                }
+            }
+        }
+        scatter_full(local, &scratch.targets, 2, self.size, out);
         true
     }
 

@@ -187,9 +187,17 @@ impl CostTerm for FormationDistance {
         p: &[D],
     ) -> D {
         let o = &others[0];
-        let e = smooth_sqrt(sq_dist(me.kin.pos, o.kin.pos), DISTANCE_SMOOTHING) - p[0];
-        e * e
+        distance_error(sq_dist(me.kin.pos, o.kin.pos), p)
     }
+    fn radial<D: Scalar>(&self, _: &TermContext, s: D, p: &[D]) -> Option<D> {
+        Some(distance_error(s, p))
+    }
+}
+
+/// `(||·||_ε − distance)²` of a squared distance `s`.
+fn distance_error<D: Scalar>(s: D, p: &[D]) -> D {
+    let e = smooth_sqrt(s, DISTANCE_SMOOTHING) - p[0];
+    e * e
 }
 
 /// `||v_i − v_j||²` per neighbour (velocity vectors).
@@ -259,7 +267,17 @@ impl CostTerm for Collision {
         p: &[D],
     ) -> D {
         let o = &others[0];
-        let d = smooth_sqrt(sq_dist(me.kin.pos, o.kin.pos), DISTANCE_SMOOTHING);
+        self.of_squared_distance(c, sq_dist(me.kin.pos, o.kin.pos), p)
+    }
+    fn radial<D: Scalar>(&self, c: &TermContext, s: D, p: &[D]) -> Option<D> {
+        Some(self.of_squared_distance(c, s, p))
+    }
+}
+
+impl Collision {
+    /// The barrier of a squared distance `s`.
+    fn of_squared_distance<D: Scalar>(&self, c: &TermContext, s: D, p: &[D]) -> D {
+        let d = smooth_sqrt(s, DISTANCE_SMOOTHING);
         let r = if self.from_footprint {
             p[0] + c.radius + c.other_radius
         } else {

@@ -124,6 +124,14 @@ pub trait CostTerm: Send + Sync + 'static {
     ) -> Option<usize> {
         None
     }
+    /// For a pairwise, position-only term whose feature depends on the two positions only
+    /// through their squared distance `s = ||p_i − p_j||²` (and the parameters): φ as that
+    /// function of `s`, or `None` (the default). The library then takes the second
+    /// derivatives of this one-variable function and applies the chain rule, instead of
+    /// differentiating φ pair by pair of position components.
+    fn radial<D: Scalar>(&self, _ctx: &TermContext, _s: D, _params: &[D]) -> Option<D> {
+        None
+    }
     /// Whether the term has a terminal part at t = T.
     fn has_terminal(&self) -> bool {
         true
@@ -193,6 +201,12 @@ pub trait DynTerm: Send + Sync {
         p: &[Dual64],
         out: &mut [Dual64],
     ) -> Option<usize>;
+    fn radial_hyper(
+        &self,
+        ctx: &TermContext,
+        s: HyperDual64,
+        p: &[HyperDual64],
+    ) -> Option<HyperDual64>;
 }
 
 impl<T: CostTerm> DynTerm for T {
@@ -269,6 +283,14 @@ impl<T: CostTerm> DynTerm for T {
         out: &mut [Dual64],
     ) -> Option<usize> {
         self.affine_residuals(ctx, me, others, p, out)
+    }
+    fn radial_hyper(
+        &self,
+        ctx: &TermContext,
+        s: HyperDual64,
+        p: &[HyperDual64],
+    ) -> Option<HyperDual64> {
+        self.radial(ctx, s, p)
     }
 }
 
