@@ -176,7 +176,13 @@ macro_rules! no_residuals {
 }
 impl_ad!(f64, kin_f64, step_f64, feature_f64, residuals_f64);
 impl_ad!(Dual64, kin_dual, step_dual, feature_dual, residuals_dual);
-impl_ad!(HyperDual64, kin_hyper, step_hyper, feature_hyper, no_residuals);
+impl_ad!(
+    HyperDual64,
+    kin_hyper,
+    step_hyper,
+    feature_hyper,
+    no_residuals
+);
 
 /// Largest state that term evaluations keep on the stack (larger ones use the heap).
 const MAX_STATE: usize = 12;
@@ -810,7 +816,13 @@ impl Eval<'_> {
         let r = &r[..k];
         let local = &mut scratch.local;
         local.value = w * r.iter().map(|e| e * e).sum::<f64>();
-        let jtr = |a: usize| 2.0 * jac[a * k..(a + 1) * k].iter().zip(r).map(|(j, e)| j * e).sum::<f64>();
+        let jtr = |a: usize| {
+            2.0 * jac[a * k..(a + 1) * k]
+                .iter()
+                .zip(r)
+                .map(|(j, e)| j * e)
+                .sum::<f64>()
+        };
         local.grad.clear();
         local.grad.extend((0..rows).map(|a| w * jtr(a)));
         out.cost += local.value;
@@ -848,7 +860,9 @@ impl Eval<'_> {
         out: &mut RobotKkt,
     ) -> bool {
         let positions = |s: &Slot| matches!(s.pos, Some((_, Reduced::Position)));
-        if call.mu != 0 || !positions(&call.me) || !matches!(call.partners[..], [ref p] if positions(p))
+        if call.mu != 0
+            || !positions(&call.me)
+            || !matches!(call.partners[..], [ref p] if positions(p))
         {
             return false;
         }

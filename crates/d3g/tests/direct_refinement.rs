@@ -35,7 +35,11 @@ fn refined_solves_with_nearby_factors_equal_fresh_ones() {
     let mut rng = StdRng::seed_from_u64(3);
     let c = 3;
     let rhs: Vec<Vec<f64>> = (0..game.robots.len())
-        .map(|i| (0..layout.size(i) * c).map(|_| rng.gen_range(-1.0..1.0)).collect())
+        .map(|i| {
+            (0..layout.size(i) * c)
+                .map(|_| rng.gen_range(-1.0..1.0))
+                .collect()
+        })
         .collect();
     let rhs1: Vec<Vec<f64>> = rhs.iter().map(|r| r[..r.len() / c].to_vec()).collect();
     for (side, b, cols) in [(Side::Forward, &rhs, c), (Side::Transposed, &rhs1, 1)] {
@@ -50,7 +54,11 @@ fn refined_solves_with_nearby_factors_equal_fresh_ones() {
             let z: Vec<Vec<f64>> = sol
                 .z
                 .iter()
-                .map(|zi| zi.iter().map(|v| v + delta * rng.gen_range(-1.0..1.0)).collect())
+                .map(|zi| {
+                    zi.iter()
+                        .map(|v| v + delta * rng.gen_range(-1.0..1.0))
+                        .collect()
+                })
                 .collect();
             let mut other = Kkt::default();
             other.evaluate(&game, &layout, &z, Order::Jacobian);
@@ -71,13 +79,18 @@ fn refined_solves_with_nearby_factors_equal_fresh_ones() {
                 assert_eq!(factored, 2, "{side:?} δ = {delta}: refactored");
             }
             assert_eq!(rep.status, Status::Converged, "{side:?} δ = {delta}");
+            // As small as the fresh factorisation's own residual (rounding level).
             assert!(
-                rep.residual <= 1e-12,
-                "{side:?} δ = {delta}: residual {:e}",
-                rep.residual
+                rep.residual <= 10.0 * rep_ref.residual.max(1e-14),
+                "{side:?} δ = {delta}: residual {:e} vs fresh {:e}",
+                rep.residual,
+                rep_ref.residual
             );
             let d = max_rel_diff(&x, &x_ref);
-            assert!(d <= TOL, "{side:?} δ = {delta}: differs from the fresh solve by {d:e}");
+            assert!(
+                d <= TOL,
+                "{side:?} δ = {delta}: differs from the fresh solve by {d:e}"
+            );
         }
     }
 }

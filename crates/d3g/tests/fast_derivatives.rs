@@ -129,7 +129,10 @@ fn declared_position_and_velocity_components_are_the_kinematics() {
         }
     }
     let declared = |n: &&str| builtin(n).unwrap().velocity_indices().is_some();
-    assert!(BUILTIN_MODELS.iter().any(declared), "some model declares its velocity");
+    assert!(
+        BUILTIN_MODELS.iter().any(declared),
+        "some model declares its velocity"
+    );
 }
 
 /// Every built-in term (both collision variants, control with a reference) on `models`
@@ -386,11 +389,25 @@ fn affine_residuals_square_to_the_feature_and_have_no_curvature() {
                 let phi = term.feature(&ctx, &me, &others, p);
                 let mut r = [HyperDual64::from(0.0); 8];
                 let k = term.affine_residuals(&ctx, &me, &others, p, &mut r);
-                (phi, k.map(|k| if q < k { r[q] } else { HyperDual64::from(f64::NAN) }))
+                (
+                    phi,
+                    k.map(|k| {
+                        if q < k {
+                            r[q]
+                        } else {
+                            HyperDual64::from(f64::NAN)
+                        }
+                    }),
+                )
             };
             let base: Vec<HyperDual64> = at.iter().map(|&v| HyperDual64::from(v)).collect();
             let (phi, first) = eval(&base, 0);
-            assert_eq!(first.is_some(), expect, "{}: residuals offered", term.name());
+            assert_eq!(
+                first.is_some(),
+                expect,
+                "{}: residuals offered",
+                term.name()
+            );
             if !expect {
                 continue;
             }

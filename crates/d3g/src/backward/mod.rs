@@ -662,7 +662,11 @@ fn refine(
             let rn = blocks::inf_norm_or_nan(&r[col * n..(col + 1) * n]);
             let sn = blocks::inf_norm_or_nan(&scale[col * n..(col + 1) * n]);
             let rel = if sn > 0.0 { rn / sn } else { rn };
-            worst = if rel.is_finite() { worst.max(rel) } else { f64::NAN };
+            worst = if rel.is_finite() {
+                worst.max(rel)
+            } else {
+                f64::NAN
+            };
         }
         if !worst.is_finite() {
             return false;

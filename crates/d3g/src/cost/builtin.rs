@@ -348,7 +348,10 @@ impl CostTerm for Waypoint {
     ) -> Option<usize> {
         let mut k = 0;
         for (_, q) in self.points.iter().filter(|(t, _)| *t == c.t) {
-            put(&[me.kin.pos[0] - q[0], me.kin.pos[1] - q[1]], out.get_mut(k..)?)?;
+            put(
+                &[me.kin.pos[0] - q[0], me.kin.pos[1] - q[1]],
+                out.get_mut(k..)?,
+            )?;
             k += 2;
         }
         Some(k)
