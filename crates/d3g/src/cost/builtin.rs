@@ -15,6 +15,11 @@ fn put<D: Scalar>(r: &[D], out: &mut [D]) -> Option<usize> {
     Some(r.len())
 }
 
+/// `p − q`.
+fn offset<D: Scalar>(p: [D; 2], q: [f64; 2]) -> [D; 2] {
+    [p[0] - q[0], p[1] - q[1]]
+}
+
 /// `Σ r_k²`.
 fn sum_sq<D: Scalar>(r: &[D]) -> D {
     r.iter().fold(D::from(0.0), |acc, &e| acc + e * e)
@@ -44,7 +49,7 @@ impl CostTerm for Goal {
         _: &[D],
         out: &mut [D],
     ) -> Option<usize> {
-        put(&[me.kin.pos[0] - c.goal[0], me.kin.pos[1] - c.goal[1]], out)
+        put(&offset(me.kin.pos, c.goal), out)
     }
 }
 
