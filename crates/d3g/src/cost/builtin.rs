@@ -9,6 +9,22 @@ fn sq_dist<D: Scalar>(a: [D; 2], b: [D; 2]) -> D {
     dx * dx + dy * dy
 }
 
+/// Copies the residuals `r` into `out` (`None` if they do not fit).
+fn put<D: Scalar>(r: &[D], out: &mut [D]) -> Option<usize> {
+    out.get_mut(..r.len())?.copy_from_slice(r);
+    Some(r.len())
+}
+
+/// `p − q`.
+fn offset<D: Scalar>(p: [D; 2], q: [f64; 2]) -> [D; 2] {
+    [p[0] - q[0], p[1] - q[1]]
+}
+
+/// `Σ r_k²`.
+fn sum_sq<D: Scalar>(r: &[D]) -> D {
+    r.iter().fold(D::from(0.0), |acc, &e| acc + e * e)
+}
+
 /// Smoothing length inside square roots of distances (m); keeps `||·||` C² at 0.
 pub const DISTANCE_SMOOTHING: f64 = 1e-3;
 
@@ -24,6 +40,16 @@ impl CostTerm for Goal {
     }
     fn feature<D: Scalar>(&self, c: &TermContext, me: &Agent<D>, _: &[Agent<D>], _: &[D]) -> D {
         sq_dist(me.kin.pos, [D::from(c.goal[0]), D::from(c.goal[1])])
+    }
+    fn affine_residuals<D: Scalar>(
+        &self,
+        c: &TermContext,
+        me: &Agent<D>,
+        _: &[Agent<D>],
+        _: &[D],
+        out: &mut [D],
+    ) -> Option<usize> {
+        put(&offset(me.kin.pos, c.goal), out)
     }
 }
 
@@ -51,6 +77,20 @@ impl CostTerm for Control {
             let e = u - self.reference.get(k).copied().unwrap_or(0.0);
             acc + e * e
         })
+    }
+    fn affine_residuals<D: Scalar>(
+        &self,
+        _: &TermContext,
+        me: &Agent<D>,
+        _: &[Agent<D>],
+        _: &[D],
+        out: &mut [D],
+    ) -> Option<usize> {
+        let out = out.get_mut(..me.u.len())?;
+        for (k, (o, &u)) in out.iter_mut().zip(me.u).enumerate() {
+            *o = u - self.reference.get(k).copied().unwrap_or(0.0);
+        }
+        Some(me.u.len())
     }
 }
 
@@ -100,11 +140,29 @@ impl CostTerm for Formation {
         others: &[Agent<D>],
         p: &[D],
     ) -> D {
-        let o = &others[0];
-        let ex = me.kin.pos[0] - o.kin.pos[0] - p[0] * (c.slot[0] - c.other_slot[0]);
-        let ey = me.kin.pos[1] - o.kin.pos[1] - p[0] * (c.slot[1] - c.other_slot[1]);
-        ex * ex + ey * ey
+        sum_sq(&formation_residuals(c, me, others, p))
     }
+    fn affine_residuals<D: Scalar>(
+        &self,
+        c: &TermContext,
+        me: &Agent<D>,
+        others: &[Agent<D>],
+        p: &[D],
+        out: &mut [D],
+    ) -> Option<usize> {
+        put(&formation_residuals(c, me, others, p), out)
+    }
+}
+
+/// `(p_i − p_j) − scale·(s_i − s_j)`.
+fn formation_residuals<D: Scalar>(
+    c: &TermContext,
+    me: &Agent<D>,
+    others: &[Agent<D>],
+    p: &[D],
+) -> [D; 2] {
+    let o = &others[0];
+    [0, 1].map(|k| me.kin.pos[k] - o.kin.pos[k] - p[0] * (c.slot[k] - c.other_slot[k]))
 }
 
 /// `(||p_i − p_j||_ε − d)²` per neighbour, with the smooth norm `sqrt(|·|² + ε²) − ε`.
@@ -134,9 +192,17 @@ impl CostTerm for FormationDistance {
         p: &[D],
     ) -> D {
         let o = &others[0];
-        let e = smooth_sqrt(sq_dist(me.kin.pos, o.kin.pos), DISTANCE_SMOOTHING) - p[0];
-        e * e
+        distance_error(sq_dist(me.kin.pos, o.kin.pos), p)
     }
+    fn radial<D: Scalar>(&self, _: &TermContext, s: D, p: &[D]) -> Option<D> {
+        Some(distance_error(s, p))
+    }
+}
+
+/// `(||·||_ε − distance)²` of a squared distance `s`.
+fn distance_error<D: Scalar>(s: D, p: &[D]) -> D {
+    let e = smooth_sqrt(s, DISTANCE_SMOOTHING) - p[0];
+    e * e
 }
 
 /// `||v_i − v_j||²` per neighbour (velocity vectors).
@@ -149,6 +215,9 @@ impl CostTerm for VelocityConsensus {
     fn coupling(&self) -> Coupling {
         Coupling::Neighbours
     }
+    fn velocity_only(&self) -> bool {
+        true
+    }
     fn feature<D: Scalar>(
         &self,
         _: &TermContext,
@@ -158,6 +227,17 @@ impl CostTerm for VelocityConsensus {
     ) -> D {
         let o = &others[0];
         sq_dist(me.kin.vel, o.kin.vel)
+    }
+    fn affine_residuals<D: Scalar>(
+        &self,
+        _: &TermContext,
+        me: &Agent<D>,
+        others: &[Agent<D>],
+        _: &[D],
+        out: &mut [D],
+    ) -> Option<usize> {
+        let o = &others[0];
+        put(&[0, 1].map(|k| me.kin.vel[k] - o.kin.vel[k]), out)
     }
 }
 
@@ -192,7 +272,17 @@ impl CostTerm for Collision {
         p: &[D],
     ) -> D {
         let o = &others[0];
-        let d = smooth_sqrt(sq_dist(me.kin.pos, o.kin.pos), DISTANCE_SMOOTHING);
+        self.of_squared_distance(c, sq_dist(me.kin.pos, o.kin.pos), p)
+    }
+    fn radial<D: Scalar>(&self, c: &TermContext, s: D, p: &[D]) -> Option<D> {
+        Some(self.of_squared_distance(c, s, p))
+    }
+}
+
+impl Collision {
+    /// The barrier of a squared distance `s`.
+    fn of_squared_distance<D: Scalar>(&self, c: &TermContext, s: D, p: &[D]) -> D {
+        let d = smooth_sqrt(s, DISTANCE_SMOOTHING);
         let r = if self.from_footprint {
             p[0] + c.radius + c.other_radius
         } else {
@@ -252,6 +342,24 @@ impl CostTerm for Waypoint {
             .fold(D::from(0.0), |acc, (_, q)| {
                 acc + sq_dist(me.kin.pos, [D::from(q[0]), D::from(q[1])])
             })
+    }
+    fn affine_residuals<D: Scalar>(
+        &self,
+        c: &TermContext,
+        me: &Agent<D>,
+        _: &[Agent<D>],
+        _: &[D],
+        out: &mut [D],
+    ) -> Option<usize> {
+        let mut k = 0;
+        for (_, q) in self.points.iter().filter(|(t, _)| *t == c.t) {
+            put(
+                &[me.kin.pos[0] - q[0], me.kin.pos[1] - q[1]],
+                out.get_mut(k..)?,
+            )?;
+            k += 2;
+        }
+        Some(k)
     }
 }
 
