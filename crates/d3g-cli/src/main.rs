@@ -12,6 +12,7 @@ mod experiment;
 mod figures;
 mod io;
 mod learn_cmd;
+mod learn_joint;
 mod learn_out;
 mod limits;
 mod load;
@@ -46,6 +47,10 @@ enum Command {
     /// Learn every robot's parameters from demonstrations (paper Algorithm 1), starting from
     /// the scenario's `init` values; write the learned values, history and plots.
     Learn(learn_cmd::LearnArgs),
+    /// Learn several games (scenarios with their demonstrations) together from a study
+    /// file, one unknown per parameter they share; write each game's learned.toml and the
+    /// shared values.
+    LearnJoint(learn_joint::JointArgs),
     /// The main job in one command: generate demonstrations, learn from them, print true vs
     /// learned parameters, solve the scenario's generalisation scene with the learned game
     /// and write everything (learn.png, generalize.png, loss.png, motion.gif, report.json)
@@ -132,6 +137,10 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Learn(args) => {
             outdir::catch_ctrl_c();
             Ok(learn_cmd::run_learn(&args)?.code())
+        }
+        Command::LearnJoint(args) => {
+            outdir::catch_ctrl_c();
+            Ok(learn_joint::run(&args)?.code())
         }
         Command::Run(args) => {
             outdir::catch_ctrl_c();

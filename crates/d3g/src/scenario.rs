@@ -9,10 +9,13 @@
 
 mod params;
 mod rewrite;
+mod study;
 mod terms;
+mod ties;
 mod values;
 
 pub use rewrite::rewrite;
+pub use study::{parse_study, Study, StudyGame};
 
 use crate::cost::Obstacle;
 use crate::error::GameError;
@@ -119,6 +122,8 @@ pub struct LearningSpec {
     pub cold_solver: SolverKind,
     /// Response order of best-response solves (`sweep = "jacobi"` or `"colored"`).
     pub sweep: Sweep,
+    /// Tied parameters (`tie = ["collision.weight"]`): each tie's copies are one unknown.
+    pub ties: Vec<crate::learn::Tie>,
 }
 
 impl Default for LearningSpec {
@@ -139,6 +144,7 @@ impl Default for LearningSpec {
             solver: SolverKind::Newton,
             cold_solver: SolverKind::Newton,
             sweep: Sweep::Jacobi,
+            ties: Vec::new(),
         }
     }
 }
@@ -373,7 +379,7 @@ fn parse_root(ctx: &Ctx, root: &Table) -> Res<Scenario> {
 
     let positions: Vec<[f64; 2]> = robots.iter().map(|r| r.model.kin_f64(&r.x0).pos).collect();
     let graph = parse_graph(&ctx, root.get("graph"), &positions)?;
-    let learning = match root.get("learning") {
+    let mut learning = match root.get("learning") {
         Some(v) => parse_learning(&ctx, v)?,
         None => LearningSpec::default(),
     };
@@ -386,6 +392,9 @@ fn parse_root(ctx: &Ctx, root: &Table) -> Res<Scenario> {
         obstacles,
     };
     game.validate().map_err(|e| game_error(&ctx, e))?;
+    if let Some(v) = root.get("learning").and_then(|l| l.get("tie")) {
+        learning.ties = ties::parse_ties(&ctx, v, &game, &init)?;
+    }
     Ok(Scenario {
         name,
         description,
@@ -742,6 +751,7 @@ fn parse_learning(ctx: &Ctx, v: &Value) -> Res<LearningSpec> {
             "solver",
             "cold_solver",
             "sweep",
+            "tie",
         ],
         " in [learning]",
     )?;
@@ -770,6 +780,8 @@ fn parse_learning(ctx: &Ctx, v: &Value) -> Res<LearningSpec> {
         solver,
         cold_solver: tab.opt("cold_solver", parsed)?.unwrap_or(solver),
         sweep: tab.opt("sweep", parsed)?.unwrap_or(d.sweep),
+        // Resolved against the game once it is built.
+        ties: Vec::new(),
     })
 }
 

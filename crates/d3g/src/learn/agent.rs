@@ -90,6 +90,12 @@ struct RobotLearner<'a> {
     weights: Vec<Vec<f64>>,
     /// Every learnable column of the team (static: the scenario says what is learnable).
     columns: Vec<(usize, usize)>,
+    /// The team's parameters with their ties (what the gathered gradients are summed by).
+    team: Theta,
+    /// The robots linked to this one by ties (itself included): its optimizer moves
+    /// their parameters too, from the gathered evaluation, so that every copy of a tied
+    /// parameter takes the same step.
+    linked: Vec<usize>,
     warm: Vec<Option<Vec<f64>>>,
     scratch: Scratch,
     kkt: RobotKkt,
@@ -124,8 +130,12 @@ pub fn learn_agent(
         }
         games.push(g);
     }
-    let full_theta = Theta::from_game(game);
-    let mut theta = full_theta.only(i);
+    let full_theta = Theta::from_game(game)
+        .tied(&s.ties)
+        .map_err(|e| NetError::Transport(format!("robot {i}'s tied parameters: {e}")))?;
+    let linked = full_theta.linked(i);
+    // Without ties: only robot i's own parameters.
+    let mut theta = full_theta.only_robots(&linked);
     let mut values = theta.values().to_vec();
     values[i].clone_from(&task.init);
     theta.set_values(&values);
@@ -141,6 +151,8 @@ pub fn learn_agent(
         },
         targets: task.demos.iter().map(|d| d.xi(&layout, i)).collect(),
         columns: full_theta.columns().to_vec(),
+        team: full_theta,
+        linked,
         warm: task.warm,
         games,
         layout,
@@ -157,7 +169,7 @@ pub fn learn_agent(
     // The driver's loop (learn/driver.rs: `run_counted`), robot by robot: a step whose
     // evaluation fails is halved towards the last good parameters, at most MAX_HALVINGS
     // times; every decision is the team's (losses and statuses are gathered or agreed).
-    let (mut e, mut record) = me.evaluate_team(&theta, ep, 0)?;
+    let (mut e, mut record) = me.evaluate_team(&mut theta, ep, 0)?;
     for iter in 0..=s.max_iters {
         let keep_going = observer(&record) && !crate::interrupt::requested();
         history.push(record.clone());
@@ -173,7 +185,7 @@ pub fn learn_agent(
         let change = ep.max(optimizer.step(&mut trial, &e, s.lr))?;
         // A stop request (Ctrl-C) ends learning with the iterations recorded so far; every
         // robot holds the same records.
-        let mut evaluated = match me.evaluate_team(&trial, ep, iter + 1) {
+        let mut evaluated = match me.evaluate_team(&mut trial, ep, iter + 1) {
             Err(NetError::Interrupted) => {
                 stop = StopReason::Interrupted;
                 break;
@@ -185,7 +197,7 @@ pub fn learn_agent(
             rejected += 1;
             halvings += 1;
             driver::halve_towards(&mut trial, &theta);
-            evaluated = me.evaluate_team(&trial, ep, iter + 1)?;
+            evaluated = me.evaluate_team(&mut trial, ep, iter + 1)?;
         }
         if driver::failed(&evaluated.0) {
             rejected += 1;
@@ -224,10 +236,13 @@ pub fn learn_agent(
 
 impl RobotLearner<'_> {
     /// Evaluates robot i and gathers the team: the evaluation the optimizer reads (robot
-    /// i's entries and everyone's losses) and the team's record of iteration `iter`.
+    /// i's entries and everyone's losses; with ties, its linked robots' gradients and
+    /// Gauss–Newton matrices too, every tie's gradient summed over its copies in robot
+    /// order) and the team's record of iteration `iter`. With ties, the linked robots'
+    /// values in `theta` are set to what they sent.
     fn evaluate_team(
         &mut self,
-        theta: &Theta,
+        theta: &mut Theta,
         ep: &mut Endpoint,
         iter: usize,
     ) -> Result<(Evaluation, IterationRecord), NetError> {
@@ -235,29 +250,43 @@ impl RobotLearner<'_> {
         let before = ep.traffic().clone();
         let mine = self.evaluate(theta, ep)?;
         let sent = sent_since(ep.traffic(), &before);
-        // The team's record: every robot's loss, message counts, parameters and gradient.
+        let share_normal = self.linked.len() > 1 && !mine.normal.is_empty();
+        // The team's record: every robot's loss, message counts, parameters and gradient
+        // (and, for linked robots' joint Gauss–Newton steps, its Gauss–Newton matrix).
         let r = theta.len(i);
         let mut packet = vec![mine.loss, sent.messages as f64, sent.bytes as f64, r as f64];
         packet.extend_from_slice(&theta.values()[i]);
         packet.extend_from_slice(&mine.grad);
+        if share_normal {
+            packet.extend_from_slice(&mine.normal);
+        }
         let team = ep.gather(&packet)?;
         let losses: Vec<f64> = team.iter().map(|p| p[0]).collect();
         let split = |p: &Vec<f64>| {
             let rj = p.get(3).map_or(0, |&v| v as usize);
             let body = p.get(4..).unwrap_or(&[]);
-            let (a, b) = body.split_at(rj.min(body.len()));
-            (a.to_vec(), b.to_vec())
+            let (a, rest) = body.split_at(rj.min(body.len()));
+            let (b, n) = rest.split_at(rj.min(rest.len()));
+            (a.to_vec(), (b.to_vec(), n.to_vec()))
         };
-        let (mut params, mut grads): (Vec<Vec<f64>>, Vec<Vec<f64>>) =
+        let (mut params, (mut grads, normals)): (Vec<Vec<f64>>, (Vec<Vec<f64>>, Vec<Vec<f64>>)) =
             team.iter().map(split).unzip();
         params[i] = theta.values()[i].clone();
         grads[i].clone_from(&mine.grad);
+        self.team.sum_ties(&mut grads);
         let mut e = Evaluation::zero(theta);
         e.losses.clone_from(&losses);
-        e.grads[i].clone_from(&mine.grad);
+        e.grads[i].clone_from(&grads[i]);
         if !mine.normal.is_empty() {
             e.normal = theta.zeros().iter().map(|_| Vec::new()).collect();
             e.normal[i].clone_from(&mine.normal);
+        }
+        for &j in self.linked.iter().filter(|&&j| j != i) {
+            theta.set_robot_values(j, &params[j]);
+            e.grads[j].clone_from(&grads[j]);
+            if share_normal {
+                e.normal[j].clone_from(&normals[j]);
+            }
         }
         e.forward_status = mine.forward_status;
         e.forward_iterations = mine.forward_iterations;
@@ -582,6 +611,11 @@ pub fn learn_in_process(
     for i in 0..game.robots.len() {
         check_task(&task(i), i)?;
     }
+    let mut team = Theta::from_game(game)
+        .tied(&s.ties)
+        .map_err(GameError::Invalid)?;
+    team.set_values(init);
+    team.check_tied_values().map_err(GameError::Invalid)?;
     let exec = s.forward.execution();
     let run = crate::runtime::run_in_process_led(
         &game.graph,

@@ -76,12 +76,15 @@ impl Learner {
                     .into(),
             ));
         }
+        let theta = Theta::from_game(game)
+            .tied(&settings.ties)
+            .map_err(GameError::Invalid)?;
         let games: Vec<Game> = demos.iter().map(|d| d.game_for(game)).collect();
         let n = demos.len();
         Ok(Learner {
             game: game.clone(),
             layout: game.layout(),
-            theta: Theta::from_game(game),
+            theta,
             demos,
             games,
             warm: vec![None; n],
@@ -129,10 +132,18 @@ impl Learner {
         Ok((e.losses, e.forward_status))
     }
 
-    /// Losses and gradients at parameters `thetas`.
+    /// Losses and gradients at parameters `thetas` (a tied parameter's gradient, the sum
+    /// over its copies, at every copy).
     pub fn evaluate(&mut self, thetas: &[Vec<f64>]) -> Result<Evaluation, GameError> {
         let theta = self.at(thetas);
         self.evaluate_theta(&theta, true)
+    }
+
+    /// Losses and gradients at `theta` (this learner's parameters with any values), each
+    /// copy of a tied parameter with its own gradient (not summed over the tie): what a
+    /// joint learner adds up across games before it sums its ties.
+    pub(crate) fn evaluate_copies(&mut self, theta: &Theta) -> Result<Evaluation, GameError> {
+        self.evaluate_untied(theta, true)
     }
 
     /// Runs Algorithm 1 from `init` (the [driver](super::driver)'s loop with the settings'
@@ -143,6 +154,7 @@ impl Learner {
         observer: &mut dyn FnMut(&IterationRecord) -> bool,
     ) -> Result<LearnResult, GameError> {
         let theta = self.at(init);
+        theta.check_tied_values().map_err(GameError::Invalid)?;
         let mut optimizer = self.settings.optimizer.build(&theta);
         let s = self.settings.loop_settings();
         let (result, rejected) =
@@ -183,7 +195,18 @@ impl Learner {
         theta
     }
 
+    /// The evaluation with every tie's gradient summed over its copies.
     fn evaluate_theta(
+        &mut self,
+        theta: &Theta,
+        with_gradient: bool,
+    ) -> Result<Evaluation, GameError> {
+        let mut eval = self.evaluate_untied(theta, with_gradient)?;
+        theta.sum_ties(&mut eval.grads);
+        Ok(eval)
+    }
+
+    fn evaluate_untied(
         &mut self,
         theta: &Theta,
         with_gradient: bool,

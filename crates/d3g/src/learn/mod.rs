@@ -16,19 +16,23 @@
 pub mod agent;
 pub mod driver;
 mod gradient;
+pub mod joint;
 mod learner;
 pub mod loss;
 pub mod optimizer;
 pub mod record;
 pub mod theta;
+pub mod tie;
 
 pub use driver::{LoopSettings, Objective};
+pub use joint::{JointLearner, JointPart};
 pub use learner::{DemoFailure, Learner};
 pub(crate) use loss::loss_gradient;
 pub use loss::LossWeights;
 pub use optimizer::{Adam, GradientDescent, LevenbergMarquardt, Optimizer};
 pub use record::{Evaluation, IterationRecord, LearnResult, StopReason};
 pub use theta::Theta;
+pub use tie::Tie;
 
 use crate::backward::BackwardSettings;
 use crate::forward::ForwardSettings;
@@ -125,6 +129,9 @@ pub struct LearnSettings {
     pub param_tol: f64,
     /// Loss weights.
     pub weights: LossWeights,
+    /// Tied parameters: each tie's copies are one unknown (its gradient the sum of the
+    /// copies' gradients); disjoint (see [`tie::merge`]).
+    pub ties: Vec<Tie>,
 }
 
 impl Default for LearnSettings {
@@ -139,6 +146,7 @@ impl Default for LearnSettings {
             loss_tol: 0.0,
             param_tol: 0.0,
             weights: LossWeights::default(),
+            ties: Vec::new(),
         }
     }
 }

@@ -113,45 +113,99 @@ impl LevenbergMarquardt {
 impl Optimizer for LevenbergMarquardt {
     /// `Δθ_i = −(2N_i + μ_i diag(2N_i))⁻¹ g_i` over robot i's learnable parameters, scaled
     /// so that no parameter changes by more than `lr·max(|θ|, 1e-3)`, then projected onto
-    /// the bounds.
+    /// the bounds. Robots linked by tied parameters take one joint step over their
+    /// unknowns (a tie is one unknown): the normal equations `Σ_i Pᵢᵀ(2N_i + μ_i
+    /// diag(2N_i))Pᵢ Δu = −g` summed over the linked robots (`P_i` maps the unknowns to
+    /// robot i's copies; `g` is the tied gradient, already summed over the copies).
     fn step(&mut self, theta: &mut Theta, e: &Evaluation, lr: f64) -> f64 {
         let mut change: f64 = 0.0;
+        let mut done = vec![false; theta.robots()];
         for i in 0..theta.robots() {
-            let idx: Vec<usize> = theta.learnable_indices(i).collect();
-            if idx.is_empty() {
+            if done[i] || theta.learnable_indices(i).next().is_none() {
                 continue;
             }
-            let mu = self.damping(i, e.losses[i]);
-            let (rn, q) = (theta.len(i), idx.len());
-            let h = nalgebra::DMatrix::from_fn(q, q, |a, b| {
-                let v = 2.0 * e.normal[i][idx[a] * rn + idx[b]];
-                if a == b {
-                    v * (1.0 + mu) + 1e-12
-                } else {
-                    v
-                }
-            });
-            let g = nalgebra::DVector::from_fn(q, |a, _| -e.grads[i][idx[a]]);
-            let step = match h.lu().solve(&g) {
-                Some(s) if s.iter().all(|v| v.is_finite()) => s,
-                _ => continue,
-            };
-            let scale = idx
-                .iter()
-                .zip(step.iter())
-                .map(|(&k, d)| {
-                    let cap = lr * theta.values()[i][k].abs().max(1e-3);
-                    if d.abs() > cap {
-                        cap / d.abs()
-                    } else {
-                        1.0
+            let robots: Vec<usize> = theta
+                .linked(i)
+                .into_iter()
+                .filter(|&j| theta.learnable_indices(j).next().is_some())
+                .collect();
+            robots.iter().for_each(|&j| done[j] = true);
+            change = change.max(self.joint_step(theta, e, lr, &robots));
+        }
+        change
+    }
+}
+
+/// The unknowns of a group of linked robots: every learnable copy `(robot, k)` in robot
+/// order with the unknown it holds (tied copies share one, named by their first copy).
+fn unknowns(theta: &Theta, robots: &[usize]) -> (Vec<(usize, usize, usize)>, Vec<(usize, usize)>) {
+    let mut copies = Vec::new();
+    let mut first: Vec<(usize, usize)> = Vec::new();
+    let mut of_tie: Vec<(usize, usize)> = Vec::new();
+    for &j in robots {
+        for k in theta.learnable_indices(j) {
+            let u = match theta.tie_of(j, k) {
+                Some(t) => match of_tie.iter().find(|&&(tt, _)| tt == t) {
+                    Some(&(_, u)) => u,
+                    None => {
+                        of_tie.push((t, first.len()));
+                        first.push((j, k));
+                        first.len() - 1
                     }
-                })
-                .fold(1.0, f64::min);
-            for (&k, d) in idx.iter().zip(step.iter()) {
-                let old = theta.values()[i][k];
-                change = change.max(theta.update(i, k, old + scale * d));
+                },
+                None => {
+                    first.push((j, k));
+                    first.len() - 1
+                }
+            };
+            copies.push((j, k, u));
+        }
+    }
+    (copies, first)
+}
+
+impl LevenbergMarquardt {
+    /// One damped Gauss–Newton step of the linked `robots` (one robot without ties).
+    fn joint_step(&mut self, theta: &mut Theta, e: &Evaluation, lr: f64, robots: &[usize]) -> f64 {
+        let (copies, first) = unknowns(theta, robots);
+        let q = first.len();
+        let mut h = nalgebra::DMatrix::<f64>::zeros(q, q);
+        for &j in robots {
+            let mu = self.damping(j, e.losses[j]);
+            let rn = theta.len(j);
+            let own: Vec<&(usize, usize, usize)> =
+                copies.iter().filter(|&&(r, _, _)| r == j).collect();
+            for &&(_, ka, ua) in &own {
+                for &&(_, kb, ub) in &own {
+                    let v = 2.0 * e.normal[j][ka * rn + kb];
+                    h[(ua, ub)] += if ka == kb { v * (1.0 + mu) } else { v };
+                }
             }
+        }
+        for u in 0..q {
+            h[(u, u)] += 1e-12;
+        }
+        let g = nalgebra::DVector::from_fn(q, |u, _| -e.grads[first[u].0][first[u].1]);
+        let step = match h.lu().solve(&g) {
+            Some(s) if s.iter().all(|v| v.is_finite()) => s,
+            _ => return 0.0,
+        };
+        let scale = first
+            .iter()
+            .zip(step.iter())
+            .map(|(&(j, k), d)| {
+                let cap = lr * theta.values()[j][k].abs().max(1e-3);
+                if d.abs() > cap {
+                    cap / d.abs()
+                } else {
+                    1.0
+                }
+            })
+            .fold(1.0, f64::min);
+        let mut change: f64 = 0.0;
+        for &(j, k, u) in &copies {
+            let old = theta.values()[j][k];
+            change = change.max(theta.update(j, k, old + scale * step[u]));
         }
         change
     }

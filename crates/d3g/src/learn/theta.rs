@@ -4,7 +4,12 @@
 //! Built once from the game; the learner and the optimizers read the mask and the bounds
 //! only from here, and an evaluation writes the values into its games at one point
 //! ([`Theta::apply`]).
+//!
+//! Ties ([`Theta::tied`]) make several robots' copies of a parameter one unknown: the
+//! copies keep their own columns, hold the same value, and [`Theta::sum_ties`] gives every
+//! copy the sum of the copies' gradients.
 
+use super::tie::Tie;
 use crate::game::Game;
 
 /// Per-robot parameter values with the learnable mask and the projection bounds.
@@ -16,6 +21,11 @@ pub struct Theta {
     upper: Vec<Vec<f64>>,
     /// `(robot, parameter index)` of every learnable parameter, robot by robot.
     columns: Vec<(usize, usize)>,
+    /// Display names (for messages).
+    names: Vec<Vec<String>>,
+    /// The ties (disjoint), and per robot and parameter the tie it belongs to.
+    ties: Vec<Tie>,
+    tie_of: Vec<Vec<Option<usize>>>,
 }
 
 impl Theta {
@@ -44,11 +54,157 @@ impl Theta {
             .collect();
         Theta {
             values: per_robot(&|p| p.value),
+            tie_of: learnable.iter().map(|l| vec![None; l.len()]).collect(),
             learnable,
             lower: per_robot(&|p| p.lower),
             upper: per_robot(&|p| p.upper),
             columns,
+            names: game
+                .robots
+                .iter()
+                .map(|r| r.params.iter().map(|p| p.name.clone()).collect())
+                .collect(),
+            ties: Vec::new(),
         }
+    }
+
+    /// Several parameter sets as one, robot after robot (e.g. the games of a joint
+    /// learning run: game g's robot i is robot `offset_g + i` here), with their ties.
+    pub fn stack(parts: &[Theta]) -> Theta {
+        let mut t = Theta {
+            values: Vec::new(),
+            learnable: Vec::new(),
+            lower: Vec::new(),
+            upper: Vec::new(),
+            columns: Vec::new(),
+            names: Vec::new(),
+            ties: Vec::new(),
+            tie_of: Vec::new(),
+        };
+        for p in parts {
+            let offset = t.values.len();
+            let n_ties = t.ties.len();
+            t.values.extend(p.values.iter().cloned());
+            t.learnable.extend(p.learnable.iter().cloned());
+            t.lower.extend(p.lower.iter().cloned());
+            t.upper.extend(p.upper.iter().cloned());
+            t.names.extend(p.names.iter().cloned());
+            t.columns
+                .extend(p.columns.iter().map(|&(i, k)| (i + offset, k)));
+            t.ties.extend(p.ties.iter().map(|x| x.shifted(offset)));
+            t.tie_of.extend(
+                p.tie_of
+                    .iter()
+                    .map(|r| r.iter().map(|o| o.map(|x| x + n_ties)).collect()),
+            );
+        }
+        t
+    }
+
+    /// The same parameters with `ties` (disjoint, see [`merge`](super::tie::merge)) added:
+    /// refuses a copy that is out of range, not learnable, already tied, or whose bounds
+    /// differ from the tie's first copy (naming the tie, the robot and the parameter).
+    pub fn tied(mut self, ties: &[Tie]) -> Result<Theta, String> {
+        for tie in ties {
+            let t = self.ties.len();
+            let Some(&(i0, k0)) = tie.copies.first() else {
+                return Err(format!("tie `{}` has no parameter", tie.name));
+            };
+            for &(i, k) in &tie.copies {
+                if i >= self.robots() || k >= self.len(i) {
+                    return Err(format!(
+                        "tie `{}`: robot {i} has no parameter {k}",
+                        tie.name
+                    ));
+                }
+                let what = format!("tie `{}`: robot {i}'s `{}`", tie.name, self.names[i][k]);
+                if !self.learnable[i][k] {
+                    return Err(format!("{what} is not learnable"));
+                }
+                if let Some(other) = self.tie_of[i][k] {
+                    return Err(format!(
+                        "{what} is already in tie `{}`",
+                        self.ties[other].name
+                    ));
+                }
+                let (lo, hi) = (self.lower[i][k], self.upper[i][k]);
+                let (lo0, hi0) = (self.lower[i0][k0], self.upper[i0][k0]);
+                if lo.to_bits() != lo0.to_bits() || hi.to_bits() != hi0.to_bits() {
+                    return Err(format!(
+                        "{what} has bounds [{lo}, {hi}], robot {i0}'s `{}` [{lo0}, {hi0}]: \
+                         tied copies need the same bounds",
+                        self.names[i0][k0]
+                    ));
+                }
+                self.tie_of[i][k] = Some(t);
+            }
+            self.ties.push(tie.clone());
+        }
+        Ok(self)
+    }
+
+    /// The ties.
+    pub fn ties(&self) -> &[Tie] {
+        &self.ties
+    }
+
+    /// The tie robot i's parameter k belongs to, if any.
+    pub fn tie_of(&self, i: usize, k: usize) -> Option<usize> {
+        self.tie_of[i][k]
+    }
+
+    /// Refuses values in which the copies of a tie differ (naming the tie and two
+    /// copies): a tie is one unknown, so it starts from one value.
+    pub fn check_tied_values(&self) -> Result<(), String> {
+        for tie in &self.ties {
+            let (i0, k0) = tie.copies[0];
+            let v0 = self.values[i0][k0];
+            for &(i, k) in &tie.copies[1..] {
+                let v = self.values[i][k];
+                if v.to_bits() != v0.to_bits() {
+                    return Err(format!(
+                        "tie `{}`: robot {i0} starts `{}` at {v0}, robot {i} at {v}: tied \
+                         copies need the same initial value",
+                        tie.name, self.names[i0][k0]
+                    ));
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Replaces every tied copy's entry of per-robot vectors (gradients) by the sum of the
+    /// tie's copies, summed in the order of the copies (ascending robot), so that every
+    /// copy gets the same bits.
+    pub fn sum_ties(&self, per_robot: &mut [Vec<f64>]) {
+        for tie in &self.ties {
+            let total = tie
+                .copies
+                .iter()
+                .fold(0.0, |acc, &(i, k)| acc + per_robot[i][k]);
+            for &(i, k) in &tie.copies {
+                per_robot[i][k] = total;
+            }
+        }
+    }
+
+    /// The robots linked to robot i through ties (directly or through other robots),
+    /// robot i included, ascending: the robots whose parameters move together with its.
+    pub fn linked(&self, i: usize) -> Vec<usize> {
+        let mut seen = vec![false; self.robots()];
+        let mut stack = vec![i];
+        seen[i] = true;
+        while let Some(j) = stack.pop() {
+            for t in self.tie_of[j].iter().flatten() {
+                for r in self.ties[*t].robots() {
+                    if !seen[r] {
+                        seen[r] = true;
+                        stack.push(r);
+                    }
+                }
+            }
+        }
+        (0..self.robots()).filter(|&j| seen[j]).collect()
     }
 
     /// The same parameters with only robot i's learnable: what robot i's own optimizer
@@ -64,6 +220,20 @@ impl Theta {
         t
     }
 
+    /// The same parameters with only the robots in `robots` learnable (e.g. robot i's
+    /// [`linked`](Theta::linked) robots: what robot i's own optimizer must move together
+    /// when it shares parameters); without ties, `only_robots(&[i])` is [`Theta::only`].
+    pub fn only_robots(&self, robots: &[usize]) -> Self {
+        let mut t = self.clone();
+        for (j, l) in t.learnable.iter_mut().enumerate() {
+            if !robots.contains(&j) {
+                l.iter_mut().for_each(|on| *on = false);
+            }
+        }
+        t.columns.retain(|&(j, _)| robots.contains(&j));
+        t
+    }
+
     /// Per-robot values θ_i (all parameters, fixed ones included).
     pub fn values(&self) -> &[Vec<f64>] {
         &self.values
@@ -76,6 +246,13 @@ impl Theta {
             for (a, &b) in mine.iter_mut().zip(theirs) {
                 *a = b;
             }
+        }
+    }
+
+    /// Replaces robot i's values (all its parameters).
+    pub fn set_robot_values(&mut self, i: usize, values: &[f64]) {
+        for (a, &b) in self.values[i].iter_mut().zip(values) {
+            *a = b;
         }
     }
 

@@ -136,6 +136,7 @@ impl LearnOptions {
             max_iters: self.iters.unwrap_or(l.iters),
             loss_tol: self.loss_tol,
             param_tol: self.param_tol,
+            ties: l.ties.clone(),
             ..Default::default()
         }
     }
