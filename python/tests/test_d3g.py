@@ -470,3 +470,14 @@ def test_quickstart_example_runs(tmp_path):
     )
     assert done.returncode == 0, done.stderr
     assert "learned" in done.stdout
+
+
+def test_tied_parameters_from_the_scenario_move_as_one():
+    text = d3g.Scenario.load("lq-formation").to_toml().replace("horizon = 50", "horizon = 20")
+    tied = d3g.Scenario.from_toml(text + 'tie = ["goal.weight"]\n')
+    demos = tied.demonstrations(count=2, noise=0.0, seed=1)
+    res = d3g.learn(tied, demos, iters=5)
+    goal = [p["value"] for p in res.parameters if p["name"] == "goal.weight"]
+    assert len(goal) == 4 and all(v == goal[0] for v in goal)
+    with pytest.raises(Exception, match="learning.tie"):
+        d3g.Scenario.from_toml(text + 'tie = ["goal.wieght"]\n')
