@@ -134,7 +134,10 @@ pub fn run(args: &JointArgs) -> Result<Verdict> {
     let result = joint
         .run(&init, &mut |rec| {
             if !quiet && rec.iter.is_multiple_of(10) {
-                eprintln!("learning: iteration {:>5}  loss {:.4e}", rec.iter, rec.total);
+                eprintln!(
+                    "learning: iteration {:>5}  loss {:.4e}",
+                    rec.iter, rec.total
+                );
             }
             !interrupted()
         })
@@ -144,11 +147,17 @@ pub fn run(args: &JointArgs) -> Result<Verdict> {
     if !quiet {
         print_summary(&record, out_target(args, &stem));
     }
-    let last = result.history.last().ok_or_else(|| anyhow!("no iterations"))?;
+    let last = result
+        .history
+        .last()
+        .ok_or_else(|| anyhow!("no iterations"))?;
     let converged = result.stop != StopReason::SolverFailure
         && last.forward_status.is_converged()
         && last.backward_status.is_converged();
-    Ok(Verdict::of(result.stop == StopReason::Interrupted, converged))
+    Ok(Verdict::of(
+        result.stop == StopReason::Interrupted,
+        converged,
+    ))
 }
 
 fn out_target(args: &JointArgs, stem: &str) -> PathBuf {
@@ -176,10 +185,16 @@ fn load_game(base: &Path, g: usize, sg: &d3g::scenario::StudyGame) -> Result<Gam
         None => {
             let spec = d3g::pipeline::DemoOptions::default().spec(&loaded.scenario);
             let demos = crate::learn_cmd::generate_demos(&loaded, &spec)?;
-            (demos, format!("generated ({})", crate::learn_cmd::spec_text(&spec)))
+            (
+                demos,
+                format!("generated ({})", crate::learn_cmd::spec_text(&spec)),
+            )
         }
     };
-    let name = sg.name.clone().unwrap_or_else(|| loaded.scenario.name.clone());
+    let name = sg
+        .name
+        .clone()
+        .unwrap_or_else(|| loaded.scenario.name.clone());
     Ok(Game {
         name,
         loaded,
@@ -251,7 +266,11 @@ fn write(
     )?;
     let mut rows = Vec::new();
     for (s, &(g, i)) in whose.iter().enumerate() {
-        for (k, p) in games[g].loaded.scenario.game.robots[i].params.iter().enumerate() {
+        for (k, p) in games[g].loaded.scenario.game.robots[i]
+            .params
+            .iter()
+            .enumerate()
+        {
             if p.learnable {
                 rows.push(vec![
                     games[g].name.clone(),
@@ -269,7 +288,15 @@ fn write(
     }
     write_csv(
         &dir.join("parameters.csv"),
-        &["game", "robot", "parameter", "truth", "init", "learned", "tie"],
+        &[
+            "game",
+            "robot",
+            "parameter",
+            "truth",
+            "init",
+            "learned",
+            "tie",
+        ],
         &rows,
     )?;
     let game_loss = |rec: &d3g::learn::IterationRecord, g: usize| -> f64 {
@@ -292,7 +319,10 @@ fn write(
         })
         .collect();
     write_csv(&dir.join("history.csv"), &header, &history)?;
-    let (first, last) = (&result.history[0], &result.history[result.history.len() - 1]);
+    let (first, last) = (
+        &result.history[0],
+        &result.history[result.history.len() - 1],
+    );
     let mut names: Vec<String> = Vec::new();
     for (g, game) in games.iter().enumerate() {
         // Two games of one scenario get distinct folders.

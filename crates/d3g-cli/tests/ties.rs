@@ -34,18 +34,39 @@ fn tied_learning_over_processes_writes_what_in_process_learning_writes() {
         "path",
         "tie = [\"goal.weight\", { param = \"formation.weight\", robots = [1, 3] }]\n",
     );
-    run_ok(&["demo", "tied.toml", "--count", "2", "-o", "demos.csv"], &dir);
+    run_ok(
+        &["demo", "tied.toml", "--count", "2", "-o", "demos.csv"],
+        &dir,
+    );
     let mut files = Vec::new();
     for (out, transport) in [("inproc", "in-process"), ("zenoh", "zenoh")] {
         let o = d3g(
             &[
-                "learn", "tied.toml", "--demos", "demos.csv", "--solver", "best-response",
-                "--backward", "block-jacobi", "--iters", "3", "-o", out, "--transport",
-                transport, "--timeout", "20", "-q",
+                "learn",
+                "tied.toml",
+                "--demos",
+                "demos.csv",
+                "--solver",
+                "best-response",
+                "--backward",
+                "block-jacobi",
+                "--iters",
+                "3",
+                "-o",
+                out,
+                "--transport",
+                transport,
+                "--timeout",
+                "20",
+                "-q",
             ],
             &dir,
         );
-        assert!(matches!(o.status.code(), Some(0 | 2)), "{transport}: {}", text(&o.stderr));
+        assert!(
+            matches!(o.status.code(), Some(0 | 2)),
+            "{transport}: {}",
+            text(&o.stderr)
+        );
         let toml = std::fs::read_to_string(dir.join(out).join("learned.toml")).unwrap();
         let mut record = json(&dir.join(out).join("learn.json"));
         record.as_object_mut().unwrap().remove("timing");
@@ -62,7 +83,10 @@ fn tied_learning_over_processes_writes_what_in_process_learning_writes() {
         .map(|p| p["learned"].as_f64().unwrap())
         .collect();
     assert_eq!(goal.len(), 4);
-    assert!(goal.iter().all(|&v| v.to_bits() == goal[0].to_bits()), "{goal:?}");
+    assert!(
+        goal.iter().all(|&v| v.to_bits() == goal[0].to_bits()),
+        "{goal:?}"
+    );
     assert_ne!(goal[0], 0.5, "learning moved the shared value");
 }
 
@@ -79,19 +103,37 @@ fn learn_joint_learns_two_scenarios_with_a_shared_parameter() {
     .unwrap();
     let out = d3g(&["learn-joint", "study.toml", "-o", "res"], &dir);
     ok(&out, "d3g learn-joint");
-    assert!(text(&out.stdout).contains("shared goal.weight"), "{}", text(&out.stdout));
+    assert!(
+        text(&out.stdout).contains("shared goal.weight"),
+        "{}",
+        text(&out.stdout)
+    );
     let res = dir.join("res");
-    for f in ["shared.csv", "parameters.csv", "history.csv", "joint.json", "a/learned.toml", "b/learned.toml"] {
+    for f in [
+        "shared.csv",
+        "parameters.csv",
+        "history.csv",
+        "joint.json",
+        "a/learned.toml",
+        "b/learned.toml",
+    ] {
         assert!(res.join(f).is_file(), "no {f}");
     }
     let (h, rows) = read_csv(&res.join("shared.csv"));
     assert_eq!(h, ["name", "copies", "init", "learned", "truth"]);
     let goal = rows.iter().find(|r| r[0] == "goal.weight").unwrap();
-    assert_eq!(goal[1].split(' ').count(), 8, "4 robots of each game: {}", goal[1]);
+    assert_eq!(
+        goal[1].split(' ').count(),
+        8,
+        "4 robots of each game: {}",
+        goal[1]
+    );
     assert_eq!(goal[4], "1.0", "the common truth");
     let learned: f64 = goal[3].parse().unwrap();
     assert!((learned - 1.0).abs() < 1e-3, "shared goal.weight {learned}");
-    assert!(rows.iter().any(|r| r[0] == "formation.weight" && r[1].split(' ').count() == 4));
+    assert!(rows
+        .iter()
+        .any(|r| r[0] == "formation.weight" && r[1].split(' ').count() == 4));
     let (h, rows) = read_csv(&res.join("parameters.csv"));
     let col = |n: &str| h.iter().position(|c| c == n).unwrap();
     let copies: Vec<&str> = rows
@@ -120,9 +162,18 @@ fn learn_joint_refuses_a_bad_study_with_the_key() {
     let dir = scratch("ties-joint-bad");
     scenario(&dir, "a.toml", 10, "path", "");
     let cases = [
-        ("share = [\"goal.wieght\"]\n[[game]]\nscenario = \"a.toml\"\n", "share: shared parameter `goal.wieght`"),
-        ("[[game]]\nscenario = \"a.toml\"\ndemo = \"x.csv\"\n", "game[0].demo: unknown key"),
-        ("[[game]]\nscenario = \"a.toml\"\n[learning]\ntie = [\"goal.weight\"]\n", "learning.tie"),
+        (
+            "share = [\"goal.wieght\"]\n[[game]]\nscenario = \"a.toml\"\n",
+            "share: shared parameter `goal.wieght`",
+        ),
+        (
+            "[[game]]\nscenario = \"a.toml\"\ndemo = \"x.csv\"\n",
+            "game[0].demo: unknown key",
+        ),
+        (
+            "[[game]]\nscenario = \"a.toml\"\n[learning]\ntie = [\"goal.weight\"]\n",
+            "learning.tie",
+        ),
         ("[[game]]\nscenario = \"missing.toml\"\n", "missing.toml"),
     ];
     for (study, want) in cases {

@@ -111,7 +111,10 @@ fn tied_gradient_matches_central_differences_within_one_game() {
             ties: ties.clone(),
             ..Default::default()
         };
-        let e = Learner::new(&g, d.clone(), s).unwrap().evaluate(&theta).unwrap();
+        let e = Learner::new(&g, d.clone(), s)
+            .unwrap()
+            .evaluate(&theta)
+            .unwrap();
         for tie in &ties {
             let fd = match mode {
                 GradientMode::Full => central(&theta, tie, &mut |t| loss(t).iter().sum()),
@@ -165,15 +168,28 @@ fn tied_gradient_across_two_games_matches_central_differences() {
     let ties = shared_ties(&parts, &["goal.weight".to_string()]).unwrap();
     assert_eq!(ties.len(), 1);
     assert_eq!(ties[0].copies.len(), 7, "every robot of both games");
-    let stacked: Vec<Vec<f64>> = start(&a, &[])
-        .into_iter()
-        .chain(start(&b, &[]))
-        .collect();
+    let stacked: Vec<Vec<f64>> = start(&a, &[]).into_iter().chain(start(&b, &[])).collect();
     let mut theta = stacked;
     let v = 1.3;
     set_tie(&mut theta, &ties[0], v);
-    let mut la = Learner::new(&a, da, LearnSettings { forward: tight(), ..Default::default() }).unwrap();
-    let mut lb = Learner::new(&b, db, LearnSettings { forward: tight(), ..Default::default() }).unwrap();
+    let mut la = Learner::new(
+        &a,
+        da,
+        LearnSettings {
+            forward: tight(),
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    let mut lb = Learner::new(
+        &b,
+        db,
+        LearnSettings {
+            forward: tight(),
+            ..Default::default()
+        },
+    )
+    .unwrap();
     let mut losses = |t: &[Vec<f64>]| -> Vec<f64> {
         let (x, sx) = la.loss(&t[..3]).unwrap();
         let (y, sy) = lb.loss(&t[3..]).unwrap();
@@ -286,7 +302,11 @@ fn joint_and_alone(a: &Game, b: &Game, seed: u64) -> (f64, f64, f64) {
     let (i, k) = ties[0].copies[0];
     let v = r.params[i][k];
     for &(j, kk) in &ties[0].copies {
-        assert_eq!(r.params[j][kk].to_bits(), v.to_bits(), "the copies stay equal");
+        assert_eq!(
+            r.params[j][kk].to_bits(),
+            v.to_bits(),
+            "the copies stay equal"
+        );
     }
     assert!(r.history.last().unwrap().total < r.history[0].total / 10.0);
     (v, va, vb)
@@ -309,7 +329,10 @@ fn two_games_learned_together_recover_the_shared_parameter() {
         }
     }
     let rms = sq.map(f64::sqrt);
-    eprintln!("RMS error: joint {:.2e}, alone {:.2e} / {:.2e}", rms[0], rms[1], rms[2]);
+    eprintln!(
+        "RMS error: joint {:.2e}, alone {:.2e} / {:.2e}",
+        rms[0], rms[1], rms[2]
+    );
     assert!(
         rms[0] <= rms[1].min(rms[2]),
         "joint RMS {:.2e} not below both games alone ({:.2e}, {:.2e})",
@@ -398,12 +421,25 @@ fn tied_copies_move_as_one() {
             ties: vec![tie.clone()],
             ..s.clone()
         };
-        let a = Learner::new(&g, d.clone(), tied).unwrap().run(&init, &mut |_| true).unwrap();
-        let b = Learner::new(&g, d.clone(), s).unwrap().run(&init, &mut |_| true).unwrap();
+        let a = Learner::new(&g, d.clone(), tied)
+            .unwrap()
+            .run(&init, &mut |_| true)
+            .unwrap();
+        let b = Learner::new(&g, d.clone(), s)
+            .unwrap()
+            .run(&init, &mut |_| true)
+            .unwrap();
         for &(i, k) in &tie.copies {
-            assert_eq!(a.params[i][k].to_bits(), a.params[0][tie.copies[0].1].to_bits());
+            assert_eq!(
+                a.params[i][k].to_bits(),
+                a.params[0][tie.copies[0].1].to_bits()
+            );
         }
-        assert_ne!(bits(&a.params), bits(&b.params), "{optimizer}: the tie changed nothing");
+        assert_ne!(
+            bits(&a.params),
+            bits(&b.params),
+            "{optimizer}: the tie changed nothing"
+        );
     }
 }
 
@@ -447,7 +483,9 @@ fn with_learning(extra: &str) -> String {
 }
 
 fn refusal(extra: &str) -> (String, String) {
-    let e = d3g::scenario::parse(&with_learning(extra), "t.toml").err().unwrap();
+    let e = d3g::scenario::parse(&with_learning(extra), "t.toml")
+        .err()
+        .unwrap();
     (e.key, e.message)
 }
 
@@ -467,14 +505,22 @@ fn scenario_ties_parse_and_bad_ones_are_refused() {
 
     let (key, msg) = refusal("tie = [\"formation.wieght\"]\n");
     assert_eq!(key, "learning.tie[0]");
-    assert!(msg.contains("unknown parameter `formation.wieght`") && msg.contains("goal.weight"), "{msg}");
+    assert!(
+        msg.contains("unknown parameter `formation.wieght`") && msg.contains("goal.weight"),
+        "{msg}"
+    );
     let (key, msg) = refusal("tie = [{ param = \"control.weight\", robots = [0, 1] }]\n");
     assert_eq!(key, "learning.tie[0]");
-    assert!(msg.contains("robot 0's `control.weight` is not learnable"), "{msg}");
+    assert!(
+        msg.contains("robot 0's `control.weight` is not learnable"),
+        "{msg}"
+    );
     let (key, msg) = refusal("tie = [{ param = \"goal.weight\", robots = [0, 7] }]\n");
     assert_eq!(key, "learning.tie[0].robots[1]");
     assert!(msg.contains("out of range"), "{msg}");
-    let (key, msg) = refusal("tie = [\"goal.weight\", { param = \"goal.weight\", robots = [1], name = \"x\" }]\n");
+    let (key, msg) = refusal(
+        "tie = [\"goal.weight\", { param = \"goal.weight\", robots = [1], name = \"x\" }]\n",
+    );
     assert_eq!(key, "learning.tie[1]");
     assert!(msg.contains("also in learning.tie[0]"), "{msg}");
     let (key, msg) = refusal("tie = [\"goal.weight\", \"goal.weight\"]\n");
@@ -500,7 +546,8 @@ fn scenario_ties_with_conflicting_init_or_bounds_are_refused() {
     let e = d3g::scenario::parse(&text, "t.toml").err().unwrap();
     assert_eq!(e.key, "learning.tie[0]");
     assert!(
-        e.message.contains("robot 0 starts `formation.weight` at 1.5, robot 1 at 2"),
+        e.message
+            .contains("robot 0 starts `formation.weight` at 1.5, robot 1 at 2"),
         "{}",
         e.message
     );

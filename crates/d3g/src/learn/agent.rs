@@ -262,15 +262,21 @@ impl RobotLearner<'_> {
         }
         let team = ep.gather(&packet)?;
         let losses: Vec<f64> = team.iter().map(|p| p[0]).collect();
-        let split = |p: &Vec<f64>| {
+        // Each packet: [loss, messages, bytes, r, θ (r), gradient (r), N (r², if shared)].
+        let part = |p: &Vec<f64>, which: usize| -> Vec<f64> {
             let rj = p.get(3).map_or(0, |&v| v as usize);
             let body = p.get(4..).unwrap_or(&[]);
-            let (a, rest) = body.split_at(rj.min(body.len()));
-            let (b, n) = rest.split_at(rj.min(rest.len()));
-            (a.to_vec(), (b.to_vec(), n.to_vec()))
+            let start = (which * rj).min(body.len());
+            let end = if which == 2 {
+                body.len()
+            } else {
+                (start + rj).min(body.len())
+            };
+            body[start..end].to_vec()
         };
-        let (mut params, (mut grads, normals)): (Vec<Vec<f64>>, (Vec<Vec<f64>>, Vec<Vec<f64>>)) =
-            team.iter().map(split).unzip();
+        let mut params: Vec<Vec<f64>> = team.iter().map(|p| part(p, 0)).collect();
+        let mut grads: Vec<Vec<f64>> = team.iter().map(|p| part(p, 1)).collect();
+        let normals: Vec<Vec<f64>> = team.iter().map(|p| part(p, 2)).collect();
         params[i] = theta.values()[i].clone();
         grads[i].clone_from(&mine.grad);
         self.team.sum_ties(&mut grads);

@@ -107,7 +107,12 @@ impl JointLearner {
             names.push(p.name);
             learners.push(l);
         }
-        let stacked = Theta::stack(&learners.iter().map(|l| l.theta().clone()).collect::<Vec<_>>());
+        let stacked = Theta::stack(
+            &learners
+                .iter()
+                .map(|l| l.theta().clone())
+                .collect::<Vec<_>>(),
+        );
         let theta = stacked.tied(&merge(ties)).map_err(GameError::Invalid)?;
         Ok(JointLearner {
             learners,

@@ -136,9 +136,15 @@ impl Optimizer for LevenbergMarquardt {
     }
 }
 
-/// The unknowns of a group of linked robots: every learnable copy `(robot, k)` in robot
-/// order with the unknown it holds (tied copies share one, named by their first copy).
-fn unknowns(theta: &Theta, robots: &[usize]) -> (Vec<(usize, usize, usize)>, Vec<(usize, usize)>) {
+/// The unknowns of a group of linked robots.
+struct Unknowns {
+    /// Every learnable copy `(robot, k, unknown)`, in robot order.
+    copies: Vec<(usize, usize, usize)>,
+    /// Each unknown's first copy `(robot, k)` (tied copies share one unknown).
+    first: Vec<(usize, usize)>,
+}
+
+fn unknowns(theta: &Theta, robots: &[usize]) -> Unknowns {
     let mut copies = Vec::new();
     let mut first: Vec<(usize, usize)> = Vec::new();
     let mut of_tie: Vec<(usize, usize)> = Vec::new();
@@ -161,13 +167,13 @@ fn unknowns(theta: &Theta, robots: &[usize]) -> (Vec<(usize, usize, usize)>, Vec
             copies.push((j, k, u));
         }
     }
-    (copies, first)
+    Unknowns { copies, first }
 }
 
 impl LevenbergMarquardt {
     /// One damped Gauss–Newton step of the linked `robots` (one robot without ties).
     fn joint_step(&mut self, theta: &mut Theta, e: &Evaluation, lr: f64, robots: &[usize]) -> f64 {
-        let (copies, first) = unknowns(theta, robots);
+        let Unknowns { copies, first } = unknowns(theta, robots);
         let q = first.len();
         let mut h = nalgebra::DMatrix::<f64>::zeros(q, q);
         for &j in robots {

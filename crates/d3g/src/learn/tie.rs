@@ -25,10 +25,7 @@ impl Tie {
         let mut copies = Vec::with_capacity(robots.len());
         for &i in robots {
             let r = game.robots.get(i).ok_or_else(|| {
-                format!(
-                    "robot {i} is out of range ({} robots)",
-                    game.robots.len()
-                )
+                format!("robot {i} is out of range ({} robots)", game.robots.len())
             })?;
             let k = r
                 .param_index(param)

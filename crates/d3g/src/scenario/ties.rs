@@ -102,12 +102,7 @@ fn parse_entry(ctx: &Ctx, key: &str, entry: &Value, game: &Game) -> Res<Tie> {
             for &i in &robots {
                 let r = &game.robots[i];
                 match r.param_index(param) {
-                    None => {
-                        return ctx.err(
-                            key,
-                            format!("robot {i} has no parameter `{param}`"),
-                        )
-                    }
+                    None => return ctx.err(key, format!("robot {i} has no parameter `{param}`")),
                     Some(k) if !r.params[k].learnable => {
                         return ctx.err(
                             key,
@@ -133,7 +128,12 @@ fn known_param(ctx: &Ctx, key: &str, param: &str, game: &Game) -> Res<()> {
     let mut learnable: Vec<&str> = game
         .robots
         .iter()
-        .flat_map(|r| r.params.iter().filter(|p| p.learnable).map(|p| p.name.as_str()))
+        .flat_map(|r| {
+            r.params
+                .iter()
+                .filter(|p| p.learnable)
+                .map(|p| p.name.as_str())
+        })
         .collect();
     learnable.sort_unstable();
     learnable.dedup();
@@ -163,7 +163,10 @@ fn robot_list(ctx: &Ctx, key: &str, v: &Value, game: &Game) -> Res<Vec<usize>> {
         if i >= m {
             return ctx.err(
                 &k,
-                format!("robot index {i} is out of range; expected 0..={} ({m} robots)", m - 1),
+                format!(
+                    "robot index {i} is out of range; expected 0..={} ({m} robots)",
+                    m - 1
+                ),
             );
         }
         out.push(i);
