@@ -29,6 +29,16 @@ fn demos(g: &Game, count: usize, noise: f64, seed: u64) -> Vec<Demo> {
     generate(g, &spec, &tight()).unwrap()
 }
 
+/// A learner without ties with tight forward solves: the losses the references are
+/// differences of.
+fn fd_learner(g: &Game, d: Vec<Demo>) -> Learner {
+    let s = LearnSettings {
+        forward: tight(),
+        ..Default::default()
+    };
+    Learner::new(g, d, s).unwrap()
+}
+
 /// Every copy of `tie` set to `v`.
 fn set_tie(theta: &mut [Vec<f64>], tie: &Tie, v: f64) {
     for &(i, k) in &tie.copies {
@@ -49,6 +59,44 @@ fn central(theta: &[Vec<f64>], tie: &Tie, f: &mut dyn FnMut(&[Vec<f64>]) -> f64)
     set_tie(&mut tp, tie, v + h);
     set_tie(&mut tm, tie, v - h);
     (f(&tp) - f(&tm)) / (2.0 * h)
+}
+
+/// The tied gradient's reference by central differences of `losses` (per-robot losses
+/// through the forward solve): full mode d(Σ L)/dv of the shared value v; local mode Σ
+/// over the copies (i, k) of ∂L_i/∂θ_i[k] with only that copy moved.
+fn tied_fd(
+    theta: &[Vec<f64>],
+    tie: &Tie,
+    mode: GradientMode,
+    losses: &mut dyn FnMut(&[Vec<f64>]) -> Vec<f64>,
+) -> f64 {
+    match mode {
+        GradientMode::Full => central(theta, tie, &mut |t| losses(t).iter().sum()),
+        GradientMode::Local => tie
+            .copies
+            .iter()
+            .map(|&(i, k)| {
+                let one = Tie {
+                    name: tie.name.clone(),
+                    copies: vec![(i, k)],
+                };
+                central(theta, &one, &mut |t| losses(t)[i])
+            })
+            .sum(),
+    }
+}
+
+/// Every copy of `tie` carries the reference `fd` to 1e-6 relative.
+fn assert_tied(grads: &[Vec<f64>], tie: &Tie, fd: f64, what: &str) {
+    for &(i, k) in &tie.copies {
+        let a = grads[i][k];
+        assert!(
+            rel(a, fd) <= 1e-6,
+            "{what} {}: robot {i}'s copy {a:.10e} vs FD {fd:.10e} (rel {:.2e})",
+            tie.name,
+            rel(a, fd)
+        );
+    }
 }
 
 /// Learnable values 20–30 % off the truth, every tie's copies at the first copy's value.
@@ -90,15 +138,7 @@ fn tied_gradient_matches_central_differences_within_one_game() {
     ];
     let d = demos(&g, 2, 0.05, 7);
     let theta = start(&g, &ties);
-    let mut plain = Learner::new(
-        &g,
-        d.clone(),
-        LearnSettings {
-            forward: tight(),
-            ..Default::default()
-        },
-    )
-    .unwrap();
+    let mut plain = fd_learner(&g, d.clone());
     let mut loss = |t: &[Vec<f64>]| {
         let (l, s) = plain.loss(t).unwrap();
         assert_eq!(s, Status::Converged);
@@ -116,29 +156,8 @@ fn tied_gradient_matches_central_differences_within_one_game() {
             .evaluate(&theta)
             .unwrap();
         for tie in &ties {
-            let fd = match mode {
-                GradientMode::Full => central(&theta, tie, &mut |t| loss(t).iter().sum()),
-                GradientMode::Local => tie
-                    .copies
-                    .iter()
-                    .map(|&(i, k)| {
-                        let one = Tie {
-                            name: tie.name.clone(),
-                            copies: vec![(i, k)],
-                        };
-                        central(&theta, &one, &mut |t| loss(t)[i])
-                    })
-                    .sum(),
-            };
-            for &(i, k) in &tie.copies {
-                let a = e.grads[i][k];
-                assert!(
-                    rel(a, fd) <= 1e-6,
-                    "{mode} {}: robot {i}'s copy {a:.10e} vs FD {fd:.10e} (rel {:.2e})",
-                    tie.name,
-                    rel(a, fd)
-                );
-            }
+            let fd = tied_fd(&theta, tie, mode, &mut loss);
+            assert_tied(&e.grads, tie, fd, &mode.to_string());
         }
     }
 }
@@ -172,24 +191,8 @@ fn tied_gradient_across_two_games_matches_central_differences() {
     let mut theta = stacked;
     let v = 1.3;
     set_tie(&mut theta, &ties[0], v);
-    let mut la = Learner::new(
-        &a,
-        da,
-        LearnSettings {
-            forward: tight(),
-            ..Default::default()
-        },
-    )
-    .unwrap();
-    let mut lb = Learner::new(
-        &b,
-        db,
-        LearnSettings {
-            forward: tight(),
-            ..Default::default()
-        },
-    )
-    .unwrap();
+    let mut la = fd_learner(&a, da);
+    let mut lb = fd_learner(&b, db);
     let mut losses = |t: &[Vec<f64>]| -> Vec<f64> {
         let (x, sx) = la.loss(&t[..3]).unwrap();
         let (y, sy) = lb.loss(&t[3..]).unwrap();
@@ -204,29 +207,8 @@ fn tied_gradient_across_two_games_matches_central_differences() {
         };
         let mut joint = JointLearner::new(parts.clone(), &ties, s).unwrap();
         let e = joint.evaluate(&theta).unwrap();
-        let tie = &ties[0];
-        let fd = match mode {
-            GradientMode::Full => central(&theta, tie, &mut |t| losses(t).iter().sum()),
-            GradientMode::Local => tie
-                .copies
-                .iter()
-                .map(|&(i, k)| {
-                    let one = Tie {
-                        name: tie.name.clone(),
-                        copies: vec![(i, k)],
-                    };
-                    central(&theta, &one, &mut |t| losses(t)[i])
-                })
-                .sum(),
-        };
-        for &(i, k) in &tie.copies {
-            let g = e.grads[i][k];
-            assert!(
-                rel(g, fd) <= 1e-6,
-                "{mode}: stacked robot {i}'s copy {g:.10e} vs FD {fd:.10e} (rel {:.2e})",
-                rel(g, fd)
-            );
-        }
+        let fd = tied_fd(&theta, &ties[0], mode, &mut losses);
+        assert_tied(&e.grads, &ties[0], fd, &format!("{mode}, two games"));
     }
 }
 

@@ -52,6 +52,18 @@ pub fn run(
     run_counted(objective, theta, optimizer, s, observer).map(|(r, _)| r)
 }
 
+/// [`run_counted`] with the optimizer and the loop settings of `settings`.
+pub fn run_with_settings(
+    objective: &mut dyn Objective,
+    theta: Theta,
+    settings: &super::LearnSettings,
+    observer: &mut dyn FnMut(&IterationRecord) -> bool,
+) -> Result<(LearnResult, usize), GameError> {
+    let mut optimizer = settings.optimizer.build(&theta);
+    let s = settings.loop_settings();
+    run_counted(objective, theta, optimizer.as_mut(), &s, observer)
+}
+
 /// How many times a failed step is halved towards the last good parameters before the loop
 /// gives up (stopping with those parameters, [`StopReason::SolverFailure`]).
 pub const MAX_HALVINGS: usize = 4;

@@ -155,10 +155,8 @@ impl Learner {
     ) -> Result<LearnResult, GameError> {
         let theta = self.at(init);
         theta.check_tied_values().map_err(GameError::Invalid)?;
-        let mut optimizer = self.settings.optimizer.build(&theta);
-        let s = self.settings.loop_settings();
-        let (result, rejected) =
-            driver::run_counted(self, theta, optimizer.as_mut(), &s, observer)?;
+        let settings = self.settings.clone();
+        let (result, rejected) = driver::run_with_settings(self, theta, &settings, observer)?;
         self.rejected = rejected;
         Ok(result)
     }
