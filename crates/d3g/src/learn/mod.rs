@@ -12,6 +12,8 @@
 //! backward solver), [`Optimizer`] (gd, adam, Levenberg–Marquardt: each writes only its
 //! step), [`driver`] (the one loop, its stop rules and the observer, shared with the
 //! GT-IRL baseline) and [`record`] (evaluation, iteration record, stop reason).
+//! [`tie`]: parameters shared by several robots (one unknown, the copies' gradients
+//! summed); [`joint`]: several games learned together, sharing parameters by ties.
 
 pub mod agent;
 pub mod driver;

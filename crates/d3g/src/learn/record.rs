@@ -10,7 +10,8 @@ use crate::runtime::Traffic;
 pub struct Evaluation {
     /// Per-robot losses L_i (summed over demonstrations).
     pub losses: Vec<f64>,
-    /// Per-robot gradients (length r_i; zero for parameters that are not learnable).
+    /// Per-robot gradients (length r_i; zero for parameters that are not learnable; every
+    /// copy of a tied parameter holds the tie's gradient, the sum over its copies).
     pub grads: Vec<Vec<f64>>,
     /// Worst forward status over the demonstrations.
     pub forward_status: Status,
