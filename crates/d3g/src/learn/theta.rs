@@ -175,15 +175,21 @@ impl Theta {
 
     /// Replaces every tied copy's entry of per-robot vectors (gradients) by the sum of the
     /// tie's copies, summed in the order of the copies (ascending robot), so that every
-    /// copy gets the same bits.
+    /// copy gets the same bits. A missing entry (a robot's vector too short, e.g. a
+    /// message that did not arrive) makes the sum NaN: a failed evaluation, not a panic.
     pub fn sum_ties(&self, per_robot: &mut [Vec<f64>]) {
         for tie in &self.ties {
-            let total = tie
-                .copies
-                .iter()
-                .fold(0.0, |acc, &(i, k)| acc + per_robot[i][k]);
+            let total = tie.copies.iter().fold(0.0, |acc, &(i, k)| {
+                acc + per_robot
+                    .get(i)
+                    .and_then(|v| v.get(k))
+                    .copied()
+                    .unwrap_or(f64::NAN)
+            });
             for &(i, k) in &tie.copies {
-                per_robot[i][k] = total;
+                if let Some(x) = per_robot.get_mut(i).and_then(|v| v.get_mut(k)) {
+                    *x = total;
+                }
             }
         }
     }
