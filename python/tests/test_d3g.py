@@ -479,5 +479,5 @@ def test_tied_parameters_from_the_scenario_move_as_one():
     res = d3g.learn(tied, demos, iters=5)
     goal = [p["value"] for p in res.parameters if p["name"] == "goal.weight"]
     assert len(goal) == 4 and all(v == goal[0] for v in goal)
-    with pytest.raises(Exception, match="learning.tie"):
+    with pytest.raises(d3g.ScenarioError, match="learning.tie"):
         d3g.Scenario.from_toml(text + 'tie = ["goal.wieght"]\n')
