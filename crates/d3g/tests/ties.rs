@@ -212,11 +212,15 @@ fn tied_gradient_across_two_games_matches_central_differences() {
     }
 }
 
-/// Double integrators on a path graph whose goal weight (true value 1.0 for every robot
-/// of both games) is the learned shared parameter; the formation weight stays at its
-/// true value.
-fn shared_goal_game(m: usize) -> Game {
+/// Double integrators (on a path graph, or `complete`) whose goal weight (true value 1.0
+/// for every robot of both games) is the learned shared parameter; the formation weight
+/// stays at its true value.
+fn shared_goal_game(m: usize, complete: bool) -> Game {
     let mut g = common::lq_game(m, 10);
+    if complete {
+        let pos: Vec<[f64; 2]> = g.robots.iter().map(|r| [r.x0[0], r.x0[1]]).collect();
+        g.graph = d3g::Graph::build(&d3g::GraphKind::Complete, m, &pos).unwrap();
+    }
     for r in &mut g.robots {
         for p in &mut r.params {
             p.learnable = p.name == "goal.weight";
@@ -294,13 +298,13 @@ fn joint_and_alone(a: &Game, b: &Game, seed: u64) -> (f64, f64, f64) {
     (v, va, vb)
 }
 
-/// Two games of different sizes and graphs (2 and 5 robots on paths), noisy
+/// Two games of different sizes and graphs (2 robots on a path, 5 on a complete graph), noisy
 /// demonstrations (σ = 0.03) generated with the same true goal weight 1.0, over 6 noise
 /// seeds: learned together, every run's shared value is within 2 % of the truth, and the
 /// RMS error over the seeds is no larger than either game's learned alone.
 #[test]
 fn two_games_learned_together_recover_the_shared_parameter() {
-    let (a, b) = (shared_goal_game(2), shared_goal_game(5));
+    let (a, b) = (shared_goal_game(2, false), shared_goal_game(5, true));
     let mut sq = [0.0; 3];
     for seed in 0..6 {
         let (v, va, vb) = joint_and_alone(&a, &b, 20 + seed);
