@@ -85,7 +85,7 @@ impl Demo {
                     .position(|v| !v.is_finite() && (t == 0 || !v.is_nan()))
                 {
                     let why = if t == 0 {
-                        "is not finite (the initial state must be known)"
+                        "is not finite (the initial state must be known, or the component learned: learning.unknown_x0)"
                     } else {
                         "is infinite (an unobserved entry is NaN)"
                     };

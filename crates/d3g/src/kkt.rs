@@ -88,11 +88,20 @@ pub struct RobotKkt {
     pub c: Vec<f64>,
     /// Number of parameters r_i.
     pub n_params: usize,
+    /// `∂K_i/∂x_i^0`, `size_i × n_i`, column-major (`Order::Full` only): how robot i's
+    /// rows move with its own initial state (the first dynamics constraint and the t = 0
+    /// stage terms), the columns of a learnable initial state.
+    pub x0_own: Vec<f64>,
+    /// `∂K_i/∂x_j^0` for each neighbour j (graph order), `size_i × n_j`, column-major
+    /// (`Order::Full` only; non-zero only for terms that couple u_i^0 with x_j^0).
+    pub x0_nbr: Vec<Vec<f64>>,
 }
 
 #[derive(Debug, Clone, Copy)]
 enum Target {
-    Fixed,
+    /// Component k of an initial state: robot i's own (`slot` 0) or its neighbour's in
+    /// graph slot `slot − 1`. Not an unknown: its derivatives go to `x0_own`/`x0_nbr`.
+    Initial(usize, usize),
     Own(usize),
     Neighbour(usize, usize),
     Param(usize),
@@ -501,8 +510,16 @@ impl Eval<'_> {
         out.a_nbr.resize_with(n_nbrs, Triplets::default);
         out.a_nbr.iter_mut().for_each(Triplets::clear);
         out.c.clear();
+        out.x0_own.clear();
+        out.x0_nbr.resize_with(n_nbrs, Vec::new);
+        out.x0_nbr.iter_mut().for_each(Vec::clear);
         if self.order == Order::Full {
             out.c.resize(size * r, 0.0);
+            out.x0_own.resize(size * self.layout.n[self.i], 0.0);
+            let nbrs = self.game.graph.neighbours(self.i);
+            for (col, &j) in out.x0_nbr.iter_mut().zip(nbrs) {
+                col.resize(size * self.layout.n[j], 0.0);
+            }
         }
         if self.order != Order::Residual {
             for k in 0..size {
@@ -529,7 +546,7 @@ impl Eval<'_> {
     /// Where component k of robot i's state at step t goes.
     fn own_x(&self, t: usize, k: usize) -> Target {
         if t == 0 {
-            Target::Fixed
+            Target::Initial(0, k)
         } else {
             Target::Own(self.layout.x(self.i, t) + k)
         }
@@ -638,7 +655,7 @@ impl Eval<'_> {
         for (&(s, j), p) in group.iter().zip(&call.partners) {
             p.push(&mut scratch.at, &mut scratch.targets, |k| {
                 if t == 0 {
-                    Target::Fixed
+                    Target::Initial(s + 1, k)
                 } else {
                     Target::Neighbour(s, layout.x(j, t) + k)
                 }
@@ -916,12 +933,26 @@ impl Eval<'_> {
                         out.a_own.push(c, lrow + k, d);
                     }
                     Target::Param(p) if !out.c.is_empty() => out.c[p * size + lrow + k] += d,
+                    Target::Initial(s, c) => add_initial(out, s, c, size, lrow + k, d),
                     _ => {}
                 }
             }
             out.a_own.push(lrow + k, xrow + k, -1.0);
             out.a_own.push(xrow + k, lrow + k, -1.0);
         }
+    }
+}
+
+/// Adds `v` to row `row` of the initial-state column (slot `s`, component `k`), if those
+/// columns are being computed (`Order::Full`).
+fn add_initial(out: &mut RobotKkt, s: usize, k: usize, size: usize, row: usize, v: f64) {
+    let col = if s == 0 {
+        &mut out.x0_own
+    } else {
+        &mut out.x0_nbr[s - 1]
+    };
+    if let Some(e) = col.get_mut(k * size + row) {
+        *e += v;
     }
 }
 
@@ -951,7 +982,7 @@ fn scatter_full(
                 Target::Neighbour(s, c) => out.a_nbr[s].push(r, c, h),
                 Target::Param(p) if !out.c.is_empty() => out.c[p * size + r] += h,
                 Target::Param(_) => {}
-                Target::Fixed => {}
+                Target::Initial(s, k) => add_initial(out, s, k, size, r, h),
             }
         }
     }

@@ -1,10 +1,13 @@
 //! One demonstration's gradient contribution from the diff-KKT system at its equilibrium,
-//! through the backward solver, for the learnable columns of [`Theta`] only:
+//! through the backward solver, for the learnable columns of [`Theta`] only (parameters,
+//! and the demonstration's own learned initial states):
 //!
 //! - [`full`]: `dL/dθ_i = −w_iᵀ C_i` with `Aᵀ w = ∂L/∂z` (one right-hand side);
+//!   an initial-state column sums `−w_lᵀ ∂K_l/∂x_i^0` over the robots l it touches;
 //! - [`local`]: `dL_i/dθ_i = (∂L_i/∂z_i) Y_i` with `A Y = −C` over every learnable column,
 //!   plus each robot's Gauss–Newton matrix `J_iᵀ W J_i` over its own columns.
 
+use super::initial::Column;
 use super::theta::Theta;
 use crate::backward::{self, BackwardReport, BackwardSettings, BackwardWorkspace, Side};
 use crate::error::GameError;
@@ -28,10 +31,11 @@ pub(crate) struct System<'a> {
     pub ws: &'a mut BackwardWorkspace,
 }
 
-/// Adds `−w_iᵀ C_i` (with `Aᵀ w = ∂L/∂z`) to `grads` on the learnable columns.
+/// Adds `−w_lᵀ (∂K_l/∂col)` summed over the robots l whose rows the column touches (with
+/// `Aᵀ w = ∂L/∂z`) to `grads` on the columns `cols` (`(owner, Θ index, column)`).
 pub(crate) fn full(
     sys: System<'_>,
-    theta: &Theta,
+    cols: &[(usize, usize, Column)],
     dl: &[Vec<f64>],
     grads: &mut [Vec<f64>],
 ) -> Result<BackwardReport, GameError> {
@@ -44,25 +48,28 @@ pub(crate) fn full(
         sys.settings,
         sys.ws,
     )?;
-    for &(i, k) in theta.columns() {
-        let size = sys.layout.size(i);
-        let col = &sys.kkt.robots[i].c[k * size..(k + 1) * size];
-        grads[i][k] -= col.iter().zip(&w[i]).map(|(a, b)| a * b).sum::<f64>();
+    for &(i, k, col) in cols {
+        for (l, wl) in w.iter().enumerate() {
+            if let Some(rows) = col.rows(sys.kkt, sys.game, l) {
+                grads[i][k] -= rows.iter().zip(wl).map(|(a, b)| a * b).sum::<f64>();
+            }
+        }
     }
     Ok(report)
 }
 
 /// Adds `(∂L_i/∂z_i) Y_i` to `grads` and `Σ J_iᵀ W J_i` to `normal` (with `A Y = −C` over
-/// the learnable columns); `weights` are the loss weights of every ξ entry.
+/// the columns `cols`); `weights` are the loss weights of every ξ entry, `theta` gives
+/// the size of each robot's normal matrix.
 pub(crate) fn local(
     sys: System<'_>,
     theta: &Theta,
+    cols: &[(usize, usize, Column)],
     dl: &[Vec<f64>],
     weights: &[Vec<f64>],
     grads: &mut [Vec<f64>],
     normal: &mut [Vec<f64>],
 ) -> Result<BackwardReport, GameError> {
-    let cols = theta.columns();
     let c = cols.len();
     if c == 0 {
         return Ok(BackwardReport {
@@ -77,7 +84,7 @@ pub(crate) fn local(
         });
     }
     let layout = sys.layout;
-    let rhs = minus_c(sys.kkt, layout, cols);
+    let rhs = minus_c(sys.kkt, sys.game, layout, cols);
     let (y, report) = backward::solve(
         sys.game,
         sys.kkt,
@@ -87,26 +94,30 @@ pub(crate) fn local(
         sys.settings,
         sys.ws,
     )?;
-    for (col, &(i, k)) in cols.iter().enumerate() {
+    for (col, &(i, k, _)) in cols.iter().enumerate() {
         let size = layout.size(i);
         let yc = &y[i][col * size..(col + 1) * size];
         grads[i][k] += dl[i].iter().zip(yc).map(|(a, b)| a * b).sum::<f64>();
     }
-    add_normal(layout, theta, &y, weights, normal);
+    add_normal(layout, theta, cols, &y, weights, normal);
     Ok(report)
 }
 
-/// Per robot, `−C` restricted to the columns (column-major, zero where the column is
-/// another robot's parameter).
-fn minus_c(kkt: &Kkt, layout: &Layout, cols: &[(usize, usize)]) -> Vec<Vec<f64>> {
+/// Per robot, `−C` restricted to the columns (column-major, zero where the column does
+/// not touch the robot's rows).
+fn minus_c(
+    kkt: &Kkt,
+    game: &Game,
+    layout: &Layout,
+    cols: &[(usize, usize, Column)],
+) -> Vec<Vec<f64>> {
     let c = cols.len();
     (0..layout.n.len())
-        .map(|i| {
-            let size = layout.size(i);
+        .map(|l| {
+            let size = layout.size(l);
             let mut r = vec![0.0; size * c];
-            for (col, &(ri, k)) in cols.iter().enumerate() {
-                if ri == i {
-                    let ck = &kkt.robots[i].c[k * size..(k + 1) * size];
+            for (col, &(_, _, column)) in cols.iter().enumerate() {
+                if let Some(ck) = column.rows(kkt, game, l) {
                     r[col * size..(col + 1) * size]
                         .iter_mut()
                         .zip(ck)
@@ -122,16 +133,16 @@ fn minus_c(kkt: &Kkt, layout: &Layout, cols: &[(usize, usize)]) -> Vec<Vec<f64>>
 fn add_normal(
     layout: &Layout,
     theta: &Theta,
+    cols: &[(usize, usize, Column)],
     y: &[Vec<f64>],
     weights: &[Vec<f64>],
     normal: &mut [Vec<f64>],
 ) {
-    let cols = theta.columns();
-    for (ca, &(i, ka)) in cols.iter().enumerate() {
+    for (ca, &(i, ka, _)) in cols.iter().enumerate() {
         let size = layout.size(i);
         let r = theta.len(i);
         let ya = &y[i][ca * size..(ca + 1) * size];
-        for (cb, &(ib, kb)) in cols.iter().enumerate() {
+        for (cb, &(ib, kb, _)) in cols.iter().enumerate() {
             if ib != i {
                 continue;
             }

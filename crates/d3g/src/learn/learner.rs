@@ -4,6 +4,7 @@
 
 use super::driver::{self, Objective};
 use super::gradient::{self, System};
+use super::initial::InitialStates;
 use super::loss::{loss_gradient, observed_weights};
 use super::record::{Evaluation, IterationRecord, LearnResult};
 use super::theta::Theta;
@@ -34,8 +35,13 @@ pub struct DemoFailure {
 pub struct Learner {
     game: Game,
     layout: Layout,
-    /// The parameters' learnable mask and bounds (values: the game's, as given).
+    /// The parameters' learnable mask and bounds (values: the game's, as given), then the
+    /// learned initial-state components of every demonstration (values: the guesses).
     theta: Theta,
+    /// Which initial-state components are learned.
+    initial: InitialStates,
+    /// The learned initial states of the last [`Learner::run`], per demonstration and robot.
+    estimates: Vec<Vec<Vec<f64>>>,
     demos: Vec<Demo>,
     /// One game per demonstration: only their initial states differ.
     games: Vec<Game>,
@@ -54,13 +60,24 @@ pub struct Learner {
 
 impl Learner {
     /// Checks the demonstrations against the game and prepares one game per demonstration.
-    pub fn new(game: &Game, demos: Vec<Demo>, settings: LearnSettings) -> Result<Self, GameError> {
+    ///
+    /// The components `settings.unknown_x0` names are learned per demonstration: the
+    /// demonstrations' values for them are not read, the first guess comes from their
+    /// observed positions ([`InitialStates::guess`]).
+    pub fn new(
+        game: &Game,
+        mut demos: Vec<Demo>,
+        settings: LearnSettings,
+    ) -> Result<Self, GameError> {
         game.validate()?;
         if demos.is_empty() {
             return Err(GameError::Invalid(
                 "learning needs at least one demonstration".into(),
             ));
         }
+        let initial = InitialStates::resolve(game, &settings.unknown_x0, demos.len())
+            .map_err(|e| GameError::Invalid(format!("learning.unknown_x0: {e}")))?;
+        initial.guess(game, &mut demos);
         for (d, demo) in demos.iter().enumerate() {
             demo.check(game)
                 .map_err(|e| GameError::Invalid(format!("demonstration {d}: {e}")))?;
@@ -78,10 +95,13 @@ impl Learner {
         }
         let games: Vec<Game> = demos.iter().map(|d| d.game_for(game)).collect();
         let n = demos.len();
+        let theta = initial.extend(&Theta::from_game(game), &demos);
         Ok(Learner {
             game: game.clone(),
             layout: game.layout(),
-            theta: Theta::from_game(game),
+            theta,
+            initial,
+            estimates: Vec::new(),
             demos,
             games,
             warm: vec![None; n],
@@ -103,9 +123,27 @@ impl Learner {
         &self.game
     }
 
-    /// The parameters of the game as given, with their learnable mask and bounds.
+    /// The parameters of the game as given, with their learnable mask and bounds, then
+    /// the learned initial-state entries (see [`Learner::initial`]).
     pub fn theta(&self) -> &Theta {
         &self.theta
+    }
+
+    /// Which initial-state components are learned and where they sit in Θ.
+    pub fn initial(&self) -> &InitialStates {
+        &self.initial
+    }
+
+    /// The demonstrations as learned from (learned initial-state components: their first
+    /// guesses).
+    pub fn demos(&self) -> &[Demo] {
+        &self.demos
+    }
+
+    /// The initial states learned by the last [`Learner::run`] (`[d][i]`, whole states);
+    /// empty if none is learned.
+    pub fn initial_states(&self) -> &[Vec<Vec<f64>>] {
+        &self.estimates
     }
 
     /// Starts demonstration d's next forward solve at `z` (one vector of unknowns per
@@ -145,9 +183,19 @@ impl Learner {
         let theta = self.at(init);
         let mut optimizer = self.settings.optimizer.build(&theta);
         let s = self.settings.loop_settings();
-        let (result, rejected) =
-            driver::run_counted(self, theta, optimizer.as_mut(), &s, observer)?;
+        let initial = self.initial.clone();
+        // Records and results show θ; the learned initial states are kept apart.
+        let mut shown = |r: &IterationRecord| observer(&initial.without_states(r));
+        let (mut result, rejected) =
+            driver::run_counted(self, theta, optimizer.as_mut(), &s, &mut shown)?;
         self.rejected = rejected;
+        if !initial.is_empty() {
+            self.estimates = initial.estimates(&result.params, &self.demos);
+            initial.strip(&mut result.params);
+            for r in &mut result.history {
+                *r = initial.without_states(r);
+            }
+        }
         Ok(result)
     }
 
@@ -201,6 +249,7 @@ impl Learner {
             // Gauss–Newton matrix alike).
             let weights = observed_weights(&self.layout, &self.demos[d], &all_weights);
             theta.apply(&mut self.games[d]);
+            self.initial.apply(theta, d, &mut self.games[d]);
             let t0 = Instant::now();
             let mut sol = forward::solve_with(
                 &self.games[d],
@@ -297,11 +346,18 @@ impl Learner {
             settings: &self.settings.backward,
             ws: &mut self.workspaces[d],
         };
+        let cols = self.initial.columns(theta, d);
         let report = match self.settings.mode {
-            GradientMode::Full => gradient::full(sys, theta, dl, &mut eval.grads),
-            GradientMode::Local => {
-                gradient::local(sys, theta, dl, weights, &mut eval.grads, &mut eval.normal)
-            }
+            GradientMode::Full => gradient::full(sys, &cols, dl, &mut eval.grads),
+            GradientMode::Local => gradient::local(
+                sys,
+                theta,
+                &cols,
+                dl,
+                weights,
+                &mut eval.grads,
+                &mut eval.normal,
+            ),
         };
         if let Some((n, e)) = lent {
             self.forward_ws[d].lu = self.workspaces[d].global.take().map(|lu| (n, e, lu));

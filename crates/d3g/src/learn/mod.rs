@@ -16,6 +16,7 @@
 pub mod agent;
 pub mod driver;
 mod gradient;
+pub mod initial;
 mod learner;
 pub mod loss;
 pub mod optimizer;
@@ -28,6 +29,7 @@ pub(crate) use loss::loss_gradient;
 pub use loss::LossWeights;
 pub use optimizer::{Adam, GradientDescent, LevenbergMarquardt, Optimizer};
 pub use record::{Evaluation, IterationRecord, LearnResult, StopReason};
+pub use initial::InitialStates;
 pub use theta::Theta;
 
 use crate::backward::BackwardSettings;
@@ -125,6 +127,9 @@ pub struct LearnSettings {
     pub param_tol: f64,
     /// Loss weights.
     pub weights: LossWeights,
+    /// Initial-state components learned per demonstration (state names, e.g. `v`,
+    /// `heading`; each robot learns those its model has).
+    pub unknown_x0: Vec<String>,
 }
 
 impl Default for LearnSettings {
@@ -139,6 +144,7 @@ impl Default for LearnSettings {
             loss_tol: 0.0,
             param_tol: 0.0,
             weights: LossWeights::default(),
+            unknown_x0: Vec::new(),
         }
     }
 }

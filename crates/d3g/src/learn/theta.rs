@@ -51,6 +51,30 @@ impl Theta {
         }
     }
 
+    /// The same parameters with learnable, unbounded entries `extra[i]` appended to robot
+    /// i's (the learned initial states of [`super::initial`]).
+    pub fn with_extra(&self, extra: &[Vec<f64>]) -> Self {
+        let mut t = self.clone();
+        for (i, e) in extra.iter().enumerate().take(t.values.len()) {
+            t.values[i].extend_from_slice(e);
+            t.learnable[i].extend(e.iter().map(|_| true));
+            t.lower[i].extend(e.iter().map(|_| f64::NEG_INFINITY));
+            t.upper[i].extend(e.iter().map(|_| f64::INFINITY));
+        }
+        t.columns = t
+            .learnable
+            .iter()
+            .enumerate()
+            .flat_map(|(i, l)| {
+                l.iter()
+                    .enumerate()
+                    .filter(|(_, &on)| on)
+                    .map(move |(k, _)| (i, k))
+            })
+            .collect();
+        t
+    }
+
     /// The same parameters with only robot i's learnable: what robot i's own optimizer
     /// moves (the other robots' entries are never read).
     pub fn only(&self, i: usize) -> Self {
