@@ -22,6 +22,7 @@ pub mod learn;
 pub mod linalg;
 pub mod metrics;
 pub mod model;
+pub mod observe;
 pub mod pipeline;
 pub mod runtime;
 pub mod scalar;

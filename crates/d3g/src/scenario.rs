@@ -575,12 +575,26 @@ fn build_robot(
                 ps.apply(&mut robot, idx, &mut inits);
             }
         }
+        default_goal_point(&mut robot, ti);
     }
     let mut theta0 = robot.theta();
     for (k, v) in inits {
         theta0[k] = v;
     }
     Ok((robot, theta0))
+}
+
+/// A `goal_point` term's coordinates that no key set are the robot's `goal`.
+fn default_goal_point(robot: &mut Robot, ti: usize) {
+    let inst = &robot.terms[ti];
+    if inst.term.name() != "goal_point" {
+        return;
+    }
+    for (c, &idx) in inst.params.clone().iter().enumerate().take(2) {
+        if robot.params[idx].source == ParamSource::Default {
+            robot.params[idx].value = robot.goal[c];
+        }
+    }
 }
 
 // ---------------------------------------------------------------------------------------

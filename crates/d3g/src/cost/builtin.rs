@@ -27,6 +27,28 @@ impl CostTerm for Goal {
     }
 }
 
+/// `||p_i − (goal_x, goal_y)||²`: the goal term with the goal position as parameters, so
+/// that it can be learned (a scenario defaults them to the robot's `goal`).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct GoalPoint;
+impl CostTerm for GoalPoint {
+    fn name(&self) -> &str {
+        "goal_point"
+    }
+    fn position_only(&self) -> bool {
+        true
+    }
+    fn param_names(&self) -> &[&'static str] {
+        &["goal_x", "goal_y"]
+    }
+    fn default_params(&self) -> Vec<f64> {
+        vec![0.0, 0.0]
+    }
+    fn feature<D: Scalar>(&self, _: &TermContext, me: &Agent<D>, _: &[Agent<D>], p: &[D]) -> D {
+        sq_dist(me.kin.pos, [p[0], p[1]])
+    }
+}
+
 /// `||u_i − u_ref||²` (running only). `u_ref` is fixed data (e.g. hover thrust), default 0.
 #[derive(Debug, Clone, Default)]
 pub struct Control {

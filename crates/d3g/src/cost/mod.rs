@@ -7,7 +7,7 @@
 mod builtin;
 
 pub use builtin::{
-    Collision, Control, Formation, FormationDistance, Goal, Obstacle as ObstacleTerm,
+    Collision, Control, Formation, FormationDistance, Goal, GoalPoint, Obstacle as ObstacleTerm,
     PayloadBalance, PayloadHeight, Speed, VelocityConsensus, Waypoint,
 };
 

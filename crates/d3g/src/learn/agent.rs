@@ -10,6 +10,7 @@
 //! max-consensus, and the robot moves θ_i with its own optimizer. The arithmetic is the
 //! centralized [`Learner`](super::Learner)'s, robot by robot, so the two agree bit for bit.
 
+use super::initial::{Column, InitialStates};
 use super::record::{Evaluation, IterationRecord, LearnResult, StopReason};
 use super::theta::Theta;
 use super::{driver, GradientMode, LearnSettings};
@@ -52,6 +53,9 @@ pub struct RobotLearned {
     pub z: Vec<Vec<f64>>,
     /// Evaluations rejected (failed steps taken back), as the driver counts them.
     pub rejected: usize,
+    /// Its learned initial state per demonstration (`learning.unknown_x0`; the known
+    /// components as given), empty if none is learned.
+    pub initial_states: Vec<Vec<f64>>,
 }
 
 /// Robot i's evaluation at its current parameters.
@@ -88,8 +92,11 @@ struct RobotLearner<'a> {
     targets: Vec<Vec<f64>>,
     /// Per demonstration, the loss weight of every ξ_i entry (zero where not observed).
     weights: Vec<Vec<f64>>,
-    /// Every learnable column of the team (static: the scenario says what is learnable).
-    columns: Vec<(usize, usize)>,
+    /// Per demonstration, every learnable column of the team `(owner, Θ index, column)`
+    /// (static: the scenario says what is learnable).
+    columns: Vec<Vec<(usize, usize, Column)>>,
+    /// The learned initial-state components (every robot's, as the scenario says).
+    initial: InitialStates,
     warm: Vec<Option<Vec<f64>>>,
     scratch: Scratch,
     kkt: RobotKkt,
@@ -109,9 +116,17 @@ pub fn learn_agent(
     let game = task.game;
     let layout = game.layout();
     let n_demos = task.demos.len();
+    let initial = InitialStates::resolve(game, &s.unknown_x0, n_demos)
+        .map_err(|e| NetError::Transport(format!("learning.unknown_x0: {e}")))?;
+    // Robot i's own rows as observed, with its guessed initial states.
+    let mut rows = task.demos;
+    for (d, tr) in rows.iter_mut().enumerate() {
+        s.observe.mask_robot(game, d, i, tr);
+        initial.guess_robot(game, i, tr);
+    }
     // The initial states of the neighbours in each demonstration: set-up messages.
     let mut games = Vec::with_capacity(n_demos);
-    for tr in &task.demos {
+    for tr in &rows {
         let mut g = game.clone();
         g.robots[i].x0 = tr.states[0].clone();
         for (&j, x0) in ep
@@ -124,23 +139,26 @@ pub fn learn_agent(
         }
         games.push(g);
     }
-    let full_theta = Theta::from_game(game);
+    let full_theta = initial.extend_robot(&Theta::from_game(game), i, &rows);
     let mut theta = full_theta.only(i);
-    let mut values = theta.values().to_vec();
+    // The initial values of θ_i; its initial-state entries keep their guesses.
+    let mut values = vec![Vec::new(); theta.robots()];
     values[i].clone_from(&task.init);
     theta.set_values(&values);
     let mut me = RobotLearner {
         i,
         s,
         weights: {
-            let all = s.weights.entries(&layout).swap_remove(i);
-            task.demos
-                .iter()
+            let all = s.observe.weights(game, &s.weights).entries(&layout).swap_remove(i);
+            rows.iter()
                 .map(|d| super::loss::observed(&d.xi(&layout, i), &all))
                 .collect()
         },
-        targets: task.demos.iter().map(|d| d.xi(&layout, i)).collect(),
-        columns: full_theta.columns().to_vec(),
+        targets: rows.iter().map(|d| d.xi(&layout, i)).collect(),
+        columns: (0..n_demos)
+            .map(|d| initial.columns(&full_theta, d))
+            .collect(),
+        initial: initial.clone(),
         warm: task.warm,
         games,
         layout,
@@ -159,8 +177,10 @@ pub fn learn_agent(
     // times; every decision is the team's (losses and statuses are gathered or agreed).
     let (mut e, mut record) = me.evaluate_team(&theta, ep, 0)?;
     for iter in 0..=s.max_iters {
-        let keep_going = observer(&record) && !crate::interrupt::requested();
-        history.push(record.clone());
+        // Records show θ; the learned initial states are kept apart.
+        let shown = initial.without_states(&record);
+        let keep_going = observer(&shown) && !crate::interrupt::requested();
+        history.push(shown);
         let go = ep.max(if keep_going { 0.0 } else { 1.0 })? == 0.0;
         if let Some(reason) = driver::stop_after(&e, go, &ls) {
             stop = reason;
@@ -195,20 +215,33 @@ pub fn learn_agent(
         theta = trial;
         (e, record) = evaluated;
         if change <= s.param_tol {
-            history.push(record);
+            history.push(initial.without_states(&record));
             stop = StopReason::ParameterChange;
             break;
         }
     }
-    let params = history.last().map_or_else(
+    let mut params = history.last().map_or_else(
         || theta.values().to_vec(),
         |r: &IterationRecord| r.params.clone(),
     );
+    initial.strip(&mut params);
     let z = me
         .warm
         .iter()
         .map(|w| w.clone().unwrap_or_default())
         .collect();
+    let initial_states = if initial.is_empty() {
+        Vec::new()
+    } else {
+        rows.iter()
+            .enumerate()
+            .map(|(d, tr)| {
+                let mut x0 = tr.states[0].clone();
+                initial.write(&theta.values()[i], d, i, &mut x0);
+                x0
+            })
+            .collect()
+    };
     Ok(RobotLearned {
         robot: i,
         params: params[i].clone(),
@@ -219,6 +252,7 @@ pub fn learn_agent(
         },
         z,
         rejected,
+        initial_states,
     })
 }
 
@@ -312,6 +346,7 @@ impl RobotLearner<'_> {
             {
                 p.value = v;
             }
+            self.share_initial_state(d, theta, ep)?;
             let (z, broke) = self.forward(d, ep, &mut ev)?;
             let dl = self.loss(d, &z[i], &mut ev);
             if broke {
@@ -323,6 +358,27 @@ impl RobotLearner<'_> {
             self.backward(d, theta, dl, ep, &mut ev)?;
         }
         Ok(ev)
+    }
+
+    /// Writes robot i's learned initial state of demonstration d into its game and tells
+    /// the neighbours (whose terms may read it), if initial states are learned.
+    fn share_initial_state(
+        &mut self,
+        d: usize,
+        theta: &Theta,
+        ep: &mut Endpoint,
+    ) -> Result<(), NetError> {
+        if self.initial.is_empty() {
+            return Ok(());
+        }
+        let i = self.i;
+        self.initial.apply_robot(theta, d, i, &mut self.games[d]);
+        let x0 = self.games[d].robots[i].x0.clone();
+        let nbrs = ep.neighbours().to_vec();
+        for (j, x) in nbrs.into_iter().zip(ep.exchange(Kind::Setup, &x0)?) {
+            self.games[d].robots[j].x0 = x;
+        }
+        Ok(())
     }
 
     /// Demonstration d's forward solve (robot i's part) from its warm start, and once more
@@ -440,13 +496,14 @@ impl RobotLearner<'_> {
         let (i, layout) = (self.i, &self.layout);
         let size = layout.size(i);
         let t1 = Instant::now();
-        let c_own = &self.kkt.c;
-        let own_cols: Vec<(usize, usize)> = self
-            .columns
+        let game = &self.games[d];
+        let cols = &self.columns[d];
+        // (column, Θ index) of robot i's own columns.
+        let own_cols: Vec<(usize, usize)> = cols
             .iter()
             .enumerate()
-            .filter(|(_, &(j, _))| j == i)
-            .map(|(col, &(_, k))| (col, k))
+            .filter(|(_, &(j, _, _))| j == i)
+            .map(|(col, &(_, k, _))| (col, k))
             .collect();
         match self.s.mode {
             GradientMode::Full => {
@@ -460,25 +517,40 @@ impl RobotLearner<'_> {
                     &mut self.backward[d],
                     ep,
                 )?;
-                for &(_, k) in &own_cols {
-                    let col = &c_own[k * size..(k + 1) * size];
-                    ev.grad[k] -= col.iter().zip(&out.x).map(|(a, b)| a * b).sum::<f64>();
+                for &(col, k) in &own_cols {
+                    if let Some(rows) = cols[col].2.rows_of(&self.kkt, game, i) {
+                        ev.grad[k] -= rows.iter().zip(&out.x).map(|(a, b)| a * b).sum::<f64>();
+                    }
+                }
+                if !self.initial.is_empty() {
+                    // The neighbours' rows that read robot i's x^0: their share of its
+                    // gradient, by one exchange.
+                    let mine = neighbour_shares(cols, &self.kkt, game, i, &out.x);
+                    let nbrs = ep.neighbours().to_vec();
+                    for (l, theirs) in nbrs.into_iter().zip(ep.exchange(Kind::Learn, &mine)?) {
+                        for (k, v) in shares_for(cols, game, l, i).into_iter().zip(theirs) {
+                            if let Some(g) = ev.grad.get_mut(k) {
+                                *g += v;
+                            }
+                        }
+                    }
                 }
                 fold_backward(ev, out.status, out.rounds, out.residual);
             }
             GradientMode::Local => {
-                let c = self.columns.len();
+                let c = cols.len();
                 if c == 0 {
                     ev.backward_seconds += t1.elapsed().as_secs_f64();
                     return Ok(());
                 }
                 let mut rhs = vec![0.0; size * c];
-                for &(col, k) in &own_cols {
-                    let ck = &c_own[k * size..(k + 1) * size];
-                    rhs[col * size..(col + 1) * size]
-                        .iter_mut()
-                        .zip(ck)
-                        .for_each(|(a, b)| *a = -b);
+                for (col, &(_, _, column)) in cols.iter().enumerate() {
+                    if let Some(ck) = column.rows_of(&self.kkt, game, i) {
+                        rhs[col * size..(col + 1) * size]
+                            .iter_mut()
+                            .zip(ck)
+                            .for_each(|(a, b)| *a = -b);
+                    }
                 }
                 let out = crate::backward::agent(
                     &self.s.backward,
@@ -514,6 +586,34 @@ impl RobotLearner<'_> {
         ev.backward_seconds += t1.elapsed().as_secs_f64();
         Ok(())
     }
+}
+
+/// Robot i's shares `−w_iᵀ ∂K_i/∂x_j^0` of its neighbours' initial-state gradients, in
+/// the order of the columns (what [`shares_for`] reads back at the neighbour).
+fn neighbour_shares(
+    cols: &[(usize, usize, Column)],
+    kkt: &RobotKkt,
+    game: &Game,
+    i: usize,
+    w: &[f64],
+) -> Vec<f64> {
+    cols.iter()
+        .filter_map(|&(j, _, column)| match column {
+            Column::Initial(..) if j != i => column.rows_of(kkt, game, i),
+            _ => None,
+        })
+        .map(|rows| -rows.iter().zip(w).map(|(a, b)| a * b).sum::<f64>())
+        .collect()
+}
+
+/// For each entry robot l's [`neighbour_shares`] holds, the Θ index of robot i's entry it
+/// belongs to (`usize::MAX`: another robot's, which the caller skips).
+fn shares_for(cols: &[(usize, usize, Column)], game: &Game, l: usize, i: usize) -> Vec<usize> {
+    let nbrs = game.graph.neighbours(l);
+    cols.iter()
+        .filter(|&&(j, _, column)| matches!(column, Column::Initial(..)) && j != l && nbrs.contains(&j))
+        .map(|&(j, k, _)| if j == i { k } else { usize::MAX })
+        .collect()
 }
 
 fn fold_backward(ev: &mut RobotEval, status: Status, rounds: usize, residual: f64) {

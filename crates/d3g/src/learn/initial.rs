@@ -12,7 +12,8 @@ use super::record::IterationRecord;
 use super::theta::Theta;
 use crate::demo::Demo;
 use crate::game::Game;
-use crate::kkt::Kkt;
+use crate::kkt::{Kkt, RobotKkt};
+use crate::trajectory::Trajectory;
 
 /// Which initial-state components each robot learns, and how many demonstrations.
 #[derive(Debug, Clone, PartialEq, Default)]
@@ -39,7 +40,12 @@ impl Column {
     /// The column's entries in robot l's rows (`size_l` of them), `None` where they are all
     /// zero (another robot's parameter; an initial state robot l's rows do not read).
     pub fn rows<'a>(&self, kkt: &'a Kkt, game: &Game, l: usize) -> Option<&'a [f64]> {
-        let rk = &kkt.robots[l];
+        self.rows_of(&kkt.robots[l], game, l)
+    }
+
+    /// [`Column::rows`] from robot l's own blocks (what robot l holds in the distributed
+    /// learner).
+    pub fn rows_of<'a>(&self, rk: &'a RobotKkt, game: &Game, l: usize) -> Option<&'a [f64]> {
         let size = rk.residual.len();
         match *self {
             Column::Param(i, k) if i == l => Some(&rk.c[k * size..(k + 1) * size]),
@@ -109,6 +115,23 @@ impl InitialStates {
         theta.with_extra(&extra)
     }
 
+    /// [`InitialStates::extend`] as robot i builds it alone: its own entries from its rows
+    /// `own` (one trajectory per demonstration, guessed), the others' zero (never read).
+    pub fn extend_robot(&self, theta: &Theta, i: usize, own: &[Trajectory]) -> Theta {
+        let extra: Vec<Vec<f64>> = (0..self.components.len())
+            .map(|j| {
+                if j == i {
+                    own.iter()
+                        .flat_map(|tr| self.components[i].iter().map(|&k| tr.states[0][k]))
+                        .collect()
+                } else {
+                    vec![0.0; self.demos * self.components[j].len()]
+                }
+            })
+            .collect();
+        theta.with_extra(&extra)
+    }
+
     /// Robot i's entry in Θ of its component number `c` (in `components[i]`) in
     /// demonstration d.
     pub fn index(&self, i: usize, d: usize, c: usize) -> usize {
@@ -142,9 +165,22 @@ impl InitialStates {
 
     /// Writes demonstration d's learned x^0 entries of Θ into its game.
     pub fn apply(&self, theta: &Theta, d: usize, game: &mut Game) {
-        for (i, comps) in self.components.iter().enumerate() {
-            for (c, &k) in comps.iter().enumerate() {
-                game.robots[i].x0[k] = theta.values()[i][self.index(i, d, c)];
+        for i in 0..self.components.len() {
+            self.apply_robot(theta, d, i, game);
+        }
+    }
+
+    /// [`InitialStates::apply`] for robot i alone.
+    pub fn apply_robot(&self, theta: &Theta, d: usize, i: usize, game: &mut Game) {
+        self.write(&theta.values()[i], d, i, &mut game.robots[i].x0);
+    }
+
+    /// Writes robot i's learned x^0 entries of demonstration d from its Θ vector `values`
+    /// into `x0`.
+    pub fn write(&self, values: &[f64], d: usize, i: usize, x0: &mut [f64]) {
+        for (c, &k) in self.components[i].iter().enumerate() {
+            if let Some(&v) = values.get(self.index(i, d, c)) {
+                x0[k] = v;
             }
         }
     }
@@ -157,11 +193,7 @@ impl InitialStates {
                 (0..self.components.len())
                     .map(|i| {
                         let mut x0 = demos[d].robots[i].states[0].clone();
-                        for (c, &k) in self.components[i].iter().enumerate() {
-                            if let Some(&v) = params[i].get(self.index(i, d, c)) {
-                                x0[k] = v;
-                            }
-                        }
+                        self.write(&params[i], d, i, &mut x0);
                         x0
                     })
                     .collect()
@@ -197,24 +229,33 @@ impl InitialStates {
             return;
         }
         for demo in demos.iter_mut() {
-            // Shapes that do not fit the game are left to `Demo::check` to refuse.
-            for (i, (r, tr)) in game.robots.iter().zip(demo.robots.iter_mut()).enumerate() {
-                let vel = first_velocity(r, &tr.states, game.dt);
-                let names = r.model.state_names();
-                let Some(x0) = tr.states.first_mut().filter(|x| x.len() == r.n()) else {
-                    continue;
-                };
-                for &k in &self.components[i] {
-                    let from_data = vel.and_then(|v| match names[k] {
-                        "v" | "speed" => Some(v[0].hypot(v[1])),
-                        "heading" | "theta" => Some(v[1].atan2(v[0])),
-                        "vx" => Some(v[0]),
-                        "vy" => Some(v[1]),
-                        _ => None,
-                    });
-                    x0[k] = from_data.unwrap_or(r.x0[k]);
-                }
+            for (i, tr) in demo.robots.iter_mut().enumerate() {
+                self.guess_robot(game, i, tr);
             }
+        }
+    }
+
+    /// [`InitialStates::guess`] for robot i's trajectory alone (what robot i does in the
+    /// distributed learner). Shapes that do not fit the game are left to
+    /// [`Demo::check`] to refuse.
+    pub fn guess_robot(&self, game: &Game, i: usize, tr: &mut Trajectory) {
+        let (Some(r), Some(comps)) = (game.robots.get(i), self.components.get(i)) else {
+            return;
+        };
+        let vel = first_velocity(r, &tr.states, game.dt);
+        let names = r.model.state_names();
+        let Some(x0) = tr.states.first_mut().filter(|x| x.len() == r.n()) else {
+            return;
+        };
+        for &k in comps {
+            let from_data = vel.and_then(|v| match names[k] {
+                "v" | "speed" => Some(v[0].hypot(v[1])),
+                "heading" | "theta" => Some(v[1].atan2(v[0])),
+                "vx" => Some(v[0]),
+                "vy" => Some(v[1]),
+                _ => None,
+            });
+            x0[k] = from_data.unwrap_or(r.x0[k]);
         }
     }
 }

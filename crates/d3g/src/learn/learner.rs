@@ -61,6 +61,8 @@ pub struct Learner {
 impl Learner {
     /// Checks the demonstrations against the game and prepares one game per demonstration.
     ///
+    /// The demonstrations are masked with `settings.observe` first (what it does not
+    /// observe becomes NaN), and its noise gives the loss weights.
     /// The components `settings.unknown_x0` names are learned per demonstration: the
     /// demonstrations' values for them are not read, the first guess comes from their
     /// observed positions ([`InitialStates::guess`]).
@@ -77,6 +79,11 @@ impl Learner {
         }
         let initial = InitialStates::resolve(game, &settings.unknown_x0, demos.len())
             .map_err(|e| GameError::Invalid(format!("learning.unknown_x0: {e}")))?;
+        settings
+            .observe
+            .check(game)
+            .map_err(|e| GameError::Invalid(format!("learning.{e}")))?;
+        settings.observe.mask(game, &mut demos);
         initial.guess(game, &mut demos);
         for (d, demo) in demos.iter().enumerate() {
             demo.check(game)
@@ -243,7 +250,11 @@ impl Learner {
                 .map(|i| vec![0.0; theta.len(i) * theta.len(i)])
                 .collect();
         }
-        let all_weights = self.settings.weights.entries(&self.layout);
+        let all_weights = self
+            .settings
+            .observe
+            .weights(&self.game, &self.settings.weights)
+            .entries(&self.layout);
         for d in 0..self.demos.len() {
             // Entries the demonstration did not observe weigh nothing (loss and
             // Gauss–Newton matrix alike).

@@ -15,6 +15,18 @@ pub struct LossWeights {
     pub state_components: Vec<f64>,
     /// Optional per-component control weights (multiplying `control`).
     pub control_components: Vec<f64>,
+    /// Optional per-robot component weights (multiplying the above; empty: none), e.g.
+    /// `1/σ²` of an [observation model](crate::observe::Observation)'s noise.
+    pub robots: Vec<ComponentWeights>,
+}
+
+/// One robot's loss weight per state and per control component (by index in its model).
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct ComponentWeights {
+    /// Per state component.
+    pub state: Vec<f64>,
+    /// Per control component.
+    pub control: Vec<f64>,
 }
 
 impl Default for LossWeights {
@@ -24,6 +36,7 @@ impl Default for LossWeights {
             control: 1.0,
             state_components: Vec::new(),
             control_components: Vec::new(),
+            robots: Vec::new(),
         }
     }
 }
@@ -114,13 +127,13 @@ pub(crate) fn observed(target: &[f64], weights: &[f64]) -> Vec<f64> {
 fn entry_weight(layout: &Layout, i: usize, k: usize, w: &LossWeights) -> f64 {
     let (n, mu) = (layout.n[i], layout.m[i]);
     let nx = layout.horizon * n;
+    let own = w.robots.get(i);
+    let of = |v: Option<&Vec<f64>>, c: usize| v.and_then(|v| v.get(c)).copied().unwrap_or(1.0);
     if k < nx {
-        w.state * w.state_components.get(k % n).copied().unwrap_or(1.0)
+        let c = k % n;
+        w.state * of(Some(&w.state_components), c) * of(own.map(|o| &o.state), c)
     } else {
-        w.control
-            * w.control_components
-                .get((k - nx) % mu)
-                .copied()
-                .unwrap_or(1.0)
+        let c = (k - nx) % mu;
+        w.control * of(Some(&w.control_components), c) * of(own.map(|o| &o.control), c)
     }
 }

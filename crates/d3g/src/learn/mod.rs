@@ -26,7 +26,7 @@ pub mod theta;
 pub use driver::{LoopSettings, Objective};
 pub use learner::{DemoFailure, Learner};
 pub(crate) use loss::loss_gradient;
-pub use loss::LossWeights;
+pub use loss::{ComponentWeights, LossWeights};
 pub use optimizer::{Adam, GradientDescent, LevenbergMarquardt, Optimizer};
 pub use record::{Evaluation, IterationRecord, LearnResult, StopReason};
 pub use initial::InitialStates;
@@ -127,6 +127,9 @@ pub struct LearnSettings {
     pub param_tol: f64,
     /// Loss weights.
     pub weights: LossWeights,
+    /// What the demonstrations observe (masking and per-component loss weights; the
+    /// learner applies it to the demonstrations it is given).
+    pub observe: crate::observe::Observation,
     /// Initial-state components learned per demonstration (state names, e.g. `v`,
     /// `heading`; each robot learns those its model has).
     pub unknown_x0: Vec<String>,
@@ -144,6 +147,7 @@ impl Default for LearnSettings {
             loss_tol: 0.0,
             param_tol: 0.0,
             weights: LossWeights::default(),
+            observe: crate::observe::Observation::default(),
             unknown_x0: Vec::new(),
         }
     }

@@ -3,7 +3,7 @@
 
 use super::MIN_POSITIVE;
 use crate::cost::{
-    Collision, Control, DynTerm, Formation, FormationDistance, Goal, ObstacleTerm, PayloadBalance,
+    Collision, Control, DynTerm, Formation, FormationDistance, Goal, GoalPoint, ObstacleTerm, PayloadBalance,
     PayloadHeight, Speed, VelocityConsensus, Waypoint,
 };
 use std::sync::Arc;
@@ -58,6 +58,12 @@ pub(super) const TERMS: &[TermKind] = &[
         data_keys: &[],
         positive: &[],
         build: |_| Arc::new(Goal),
+    },
+    TermKind {
+        name: "goal_point",
+        data_keys: &[],
+        positive: &[],
+        build: |_| Arc::new(GoalPoint),
     },
     TermKind {
         name: "control",
