@@ -7,11 +7,13 @@
 //! the exact key path (`robots[2].x0`, `objective[1].weight`, `graph.kind`) and what was
 //! expected. Indices in key paths count from 0, like robot indices in `graph.edges`.
 
+mod observe;
 mod params;
 mod rewrite;
 mod terms;
 mod values;
 
+pub use observe::{parse_observation, parse_unknown_x0, OBSERVE_KEYS};
 pub use rewrite::rewrite;
 
 use crate::cost::Obstacle;
@@ -119,6 +121,11 @@ pub struct LearningSpec {
     pub cold_solver: SolverKind,
     /// Response order of best-response solves (`sweep = "jacobi"` or `"colored"`).
     pub sweep: Sweep,
+    /// What the demonstrations observe (`observe = { states = ["px", "py"], … }`):
+    /// applied to generated demonstrations (mask and noise) and to loaded ones (mask).
+    pub observe: crate::observe::Observation,
+    /// Initial-state components learned per demonstration (`unknown_x0 = ["v"]`).
+    pub unknown_x0: Vec<String>,
 }
 
 impl Default for LearningSpec {
@@ -139,6 +146,8 @@ impl Default for LearningSpec {
             solver: SolverKind::Newton,
             cold_solver: SolverKind::Newton,
             sweep: Sweep::Jacobi,
+            observe: crate::observe::Observation::default(),
+            unknown_x0: Vec::new(),
         }
     }
 }
@@ -386,6 +395,7 @@ fn parse_root(ctx: &Ctx, root: &Table) -> Res<Scenario> {
         obstacles,
     };
     game.validate().map_err(|e| game_error(&ctx, e))?;
+    observe::check(&ctx, &game, &learning.observe, &learning.unknown_x0)?;
     Ok(Scenario {
         name,
         description,
@@ -756,6 +766,8 @@ fn parse_learning(ctx: &Ctx, v: &Value) -> Res<LearningSpec> {
             "solver",
             "cold_solver",
             "sweep",
+            "observe",
+            "unknown_x0",
         ],
         " in [learning]",
     )?;
@@ -784,6 +796,10 @@ fn parse_learning(ctx: &Ctx, v: &Value) -> Res<LearningSpec> {
         solver,
         cold_solver: tab.opt("cold_solver", parsed)?.unwrap_or(solver),
         sweep: tab.opt("sweep", parsed)?.unwrap_or(d.sweep),
+        observe: tab
+            .opt("observe", |c, k, v| observe::parse_observe(c, k, v))?
+            .unwrap_or_default(),
+        unknown_x0: tab.opt("unknown_x0", observe::names)?.unwrap_or_default(),
     })
 }
 

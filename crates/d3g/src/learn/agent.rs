@@ -56,6 +56,9 @@ pub struct RobotLearned {
     /// Its learned initial state per demonstration (`learning.unknown_x0`; the known
     /// components as given), empty if none is learned.
     pub initial_states: Vec<Vec<f64>>,
+    /// Every robot's learned initial states `[d][i]`: filled by [`learn_in_process`]
+    /// (which sees every robot's outcome), else empty.
+    pub team_initial_states: Vec<Vec<Vec<f64>>>,
 }
 
 /// Robot i's evaluation at its current parameters.
@@ -253,6 +256,7 @@ pub fn learn_agent(
         z,
         rejected,
         initial_states,
+        team_initial_states: Vec::new(),
     })
 }
 
@@ -694,11 +698,18 @@ pub fn learn_in_process(
             "learning as robot agents failed: {e}"
         )));
     }
-    let lead = run
-        .results
+    let outcomes: Vec<RobotLearned> = run.results.into_iter().filter_map(Result::ok).collect();
+    let team: Vec<Vec<Vec<f64>>> = if outcomes.iter().any(|o| !o.initial_states.is_empty()) {
+        (0..demos.len())
+            .map(|d| outcomes.iter().map(|o| o.initial_states[d].clone()).collect())
+            .collect()
+    } else {
+        Vec::new()
+    };
+    let mut lead = outcomes
         .into_iter()
         .next()
-        .and_then(Result::ok)
         .ok_or_else(|| GameError::Invalid("a game without robots".into()))?;
+    lead.team_initial_states = team;
     Ok(lead)
 }

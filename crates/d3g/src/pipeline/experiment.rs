@@ -25,10 +25,16 @@ pub const EXPERIMENTS: &[&str] = &[
 ];
 
 /// Demonstrations as equilibria of the scenario's game at its true parameters, solved
-/// from a cold start with the scenario's `cold_solver`.
+/// from a cold start with the scenario's `cold_solver`, then seen through its
+/// `learning.observe` (what it does not observe is NaN, its noise is added).
 pub fn generate_demos(sc: &Scenario, spec: &DemoSpec) -> Result<Vec<Demo>, PipelineError> {
     crate::size::check_demos(&sc.game, spec.count).map_err(PipelineError::Setup)?;
-    generate(&sc.game, spec, &cold_settings(sc)).map_err(PipelineError::Demonstrations)
+    let mut demos =
+        generate(&sc.game, spec, &cold_settings(sc)).map_err(PipelineError::Demonstrations)?;
+    let observe = &sc.learning.observe;
+    observe.mask(&sc.game, &mut demos);
+    observe.add_noise(&sc.game, &mut demos);
+    Ok(demos)
 }
 
 /// The record of generated demonstrations (`file`: where the caller wrote them).

@@ -2,14 +2,17 @@
 //! the learn.json record.
 
 use super::report::{
-    fmt_value, param_records, stop_name, DemoFailureRecord, DemoSource, LearnRecord, LossRecord,
+    fmt_value, param_records, stop_name, DemoFailureRecord, DemoSource, InitialStateRecord,
+    LearnRecord, LossRecord,
     SettingsRecord, StatusRecord, TimingRecord,
 };
 use super::strategy::{fit_solutions, Fit};
 use super::PipelineError;
 use crate::demo::Demo;
 use crate::forward::Status;
-use crate::learn::{IterationRecord, LearnResult, LearnSettings, Learner, StopReason};
+use crate::learn::{
+    InitialStates, IterationRecord, LearnResult, LearnSettings, Learner, StopReason,
+};
 use crate::scenario::Scenario;
 use crate::trajectory::Trajectory;
 use std::time::Instant;
@@ -134,24 +137,28 @@ pub fn learn(
     observer: &mut dyn FnMut(&IterationRecord) -> bool,
 ) -> Result<Learned, PipelineError> {
     let game = &sc.game;
+    let mut demos = demos;
+    settings.observe.mask(game, &mut demos);
     let mut learner =
         Learner::new(game, demos.clone(), settings.clone()).map_err(PipelineError::Setup)?;
     let layout = game.layout();
     let warm: Vec<_> = demos.iter().map(|d| Some(d.warm_start(&layout))).collect();
     let t0 = Instant::now();
-    let (result, rejected) = if runs_as_agents(settings) {
+    let (result, rejected, initial_states) = if runs_as_agents(settings) {
         // Every robot its own learner (the same agents a robot process runs).
         crate::learn::agent::learn_in_process(game, &demos, &sc.init, &warm, settings, observer)
-            .map(|lead| (lead.result, lead.rejected))
+            .map(|lead| (lead.result, lead.rejected, lead.team_initial_states))
     } else {
         for (d, w) in warm.into_iter().enumerate() {
             learner.warm_start(d, w.expect("set above"));
         }
         learner
             .run(&sc.init, observer)
-            .map(|r| (r, learner.rejected()))
+            .map(|r| (r, learner.rejected(), learner.initial_states().to_vec()))
     }
     .map_err(PipelineError::Learning)?;
+    // The demonstrations as learned from: masked, initial states at their first guesses.
+    let demos = learner.demos().to_vec();
     let seconds = t0.elapsed().as_secs_f64();
     let failed_demos = learner
         .demo_failures()
@@ -168,6 +175,7 @@ pub fn learn(
         rejected,
         failed_demos,
         seconds,
+        initial_states,
     };
     finish(sc, origin, demos, source, settings, outcome)
 }
@@ -183,6 +191,8 @@ pub struct LoopOutcome {
     pub failed_demos: Vec<DemoFailureRecord>,
     /// Seconds of the learning loop.
     pub seconds: f64,
+    /// The learned initial states `[d][i]` (`learning.unknown_x0`; empty if none).
+    pub initial_states: Vec<Vec<Vec<f64>>>,
 }
 
 /// The rest of the learning stage after the loop: the fit equilibria at the learned
@@ -201,10 +211,21 @@ pub fn finish(
         rejected,
         failed_demos,
         seconds,
+        initial_states,
     } = outcome;
     let game = &sc.game;
     if result.history.is_empty() {
         return Err(PipelineError::NoIterations);
+    }
+    // The fit equilibria start from the learned initial states.
+    let guesses = demos.clone();
+    let mut demos = demos;
+    for (demo, x0s) in demos.iter_mut().zip(&initial_states) {
+        for (tr, x0) in demo.robots.iter_mut().zip(x0s) {
+            if let Some(first) = tr.states.first_mut() {
+                first.clone_from(x0);
+            }
+        }
     }
     let t1 = Instant::now();
     let fits = fit_solutions(game, &demos, &result.params, FIT_DEMOS, &settings.forward)
@@ -216,7 +237,7 @@ pub fn finish(
         .map(|f| f.motion)
         .unwrap_or_default();
     let fit_seconds = t1.elapsed().as_secs_f64();
-    let record = record(
+    let mut record = record(
         sc,
         origin,
         source,
@@ -227,6 +248,7 @@ pub fn finish(
         [seconds, fit_seconds],
         (rejected, failed_demos),
     );
+    record.initial_states = initial_state_records(game, settings, &guesses, &initial_states);
     Ok(Learned {
         settings: settings.clone(),
         demos,
@@ -235,6 +257,37 @@ pub fn finish(
         initial,
         record,
     })
+}
+
+/// The learn.json records of the learned initial states: per demonstration and robot,
+/// the learned components' names, first guesses and learned values.
+fn initial_state_records(
+    game: &crate::game::Game,
+    settings: &LearnSettings,
+    guesses: &[Demo],
+    learned: &[Vec<Vec<f64>>],
+) -> Vec<InitialStateRecord> {
+    let Ok(initial) = InitialStates::resolve(game, &settings.unknown_x0, guesses.len()) else {
+        return Vec::new();
+    };
+    let mut out = Vec::new();
+    for (d, (demo, x0s)) in guesses.iter().zip(learned).enumerate() {
+        for (i, (tr, x0)) in demo.robots.iter().zip(x0s).enumerate() {
+            let comps = &initial.components[i];
+            if comps.is_empty() {
+                continue;
+            }
+            let names = game.robots[i].model.state_names();
+            out.push(InitialStateRecord {
+                demo: d,
+                robot: i,
+                names: comps.iter().map(|&k| names[k].to_string()).collect(),
+                guess: comps.iter().map(|&k| tr.states[0][k]).collect(),
+                learned: comps.iter().map(|&k| x0[k]).collect(),
+            });
+        }
+    }
+    out
 }
 
 /// Whether learning runs as one learner agent per robot: when both the forward and the
@@ -311,5 +364,6 @@ fn record(
             fit: fits.iter().map(|f| f.status.name().to_string()).collect(),
         },
         files: Vec::new(),
+        initial_states: Vec::new(),
     }
 }

@@ -136,6 +136,8 @@ impl LearnOptions {
             max_iters: self.iters.unwrap_or(l.iters),
             loss_tol: self.loss_tol,
             param_tol: self.param_tol,
+            observe: l.observe.clone(),
+            unknown_x0: l.unknown_x0.clone(),
             ..Default::default()
         }
     }

@@ -234,6 +234,25 @@ pub struct LearnRecord {
     pub status: StatusRecord,
     /// Files written (filled by the caller that writes them).
     pub files: Vec<String>,
+    /// The learned initial-state components (`learning.unknown_x0`), per demonstration
+    /// and robot; absent if none is learned.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub initial_states: Vec<InitialStateRecord>,
+}
+
+/// One robot's learned initial-state components in one demonstration.
+#[derive(Debug, Clone, Serialize)]
+pub struct InitialStateRecord {
+    /// Demonstration index.
+    pub demo: usize,
+    /// Robot index.
+    pub robot: usize,
+    /// The learned components' names.
+    pub names: Vec<String>,
+    /// Their first guesses (from the observed positions, else the scenario's x0).
+    pub guess: Vec<f64>,
+    /// Their learned values.
+    pub learned: Vec<f64>,
 }
 
 /// Measures of one motion (the reproduced demonstration or the generalisation run).
