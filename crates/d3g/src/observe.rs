@@ -118,10 +118,7 @@ impl Observation {
         if !(0.0..1.0).contains(&self.missing) {
             return err(
                 "missing".into(),
-                format!(
-                    "expected a fraction in [0, 1), got {}",
-                    self.missing
-                ),
+                format!("expected a fraction in [0, 1), got {}", self.missing),
             );
         }
         let m = game.robots.len();

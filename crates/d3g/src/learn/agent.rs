@@ -152,7 +152,11 @@ pub fn learn_agent(
         i,
         s,
         weights: {
-            let all = s.observe.weights(game, &s.weights).entries(&layout).swap_remove(i);
+            let all = s
+                .observe
+                .weights(game, &s.weights)
+                .entries(&layout)
+                .swap_remove(i);
             rows.iter()
                 .map(|d| super::loss::observed(&d.xi(&layout, i), &all))
                 .collect()
@@ -615,7 +619,9 @@ fn neighbour_shares(
 fn shares_for(cols: &[(usize, usize, Column)], game: &Game, l: usize, i: usize) -> Vec<usize> {
     let nbrs = game.graph.neighbours(l);
     cols.iter()
-        .filter(|&&(j, _, column)| matches!(column, Column::Initial(..)) && j != l && nbrs.contains(&j))
+        .filter(|&&(j, _, column)| {
+            matches!(column, Column::Initial(..)) && j != l && nbrs.contains(&j)
+        })
         .map(|&(j, k, _)| if j == i { k } else { usize::MAX })
         .collect()
 }
@@ -701,7 +707,12 @@ pub fn learn_in_process(
     let outcomes: Vec<RobotLearned> = run.results.into_iter().filter_map(Result::ok).collect();
     let team: Vec<Vec<Vec<f64>>> = if outcomes.iter().any(|o| !o.initial_states.is_empty()) {
         (0..demos.len())
-            .map(|d| outcomes.iter().map(|o| o.initial_states[d].clone()).collect())
+            .map(|d| {
+                outcomes
+                    .iter()
+                    .map(|o| o.initial_states[d].clone())
+                    .collect()
+            })
             .collect()
     } else {
         Vec::new()

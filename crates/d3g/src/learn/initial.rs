@@ -221,8 +221,8 @@ impl InitialStates {
     }
 
     /// Sets the learned components of every demonstration's x^0 to an initial guess (the
-    /// demonstration's own value for them is not read): from the first observed positions
-    /// after t = 0 (finite differences: `v`/`speed` their speed, `heading`/`theta` their
+    /// demonstration's own value for them is not read): from the positions observed in
+    /// the first steps after t = 0 (a least-squares velocity through x^0's position: `v`/`speed` their speed, `heading`/`theta` their
     /// direction, `vx`/`vy` their velocity); else the scenario's x^0.
     pub fn guess(&self, game: &Game, demos: &mut [Demo]) {
         if self.is_empty() {
@@ -260,8 +260,12 @@ impl InitialStates {
     }
 }
 
-/// The velocity from x^0's position to the first observed position after it, if the
-/// model has positions and both are known.
+/// Steps after t = 0 whose observed positions the velocity guess fits.
+const GUESS_STEPS: usize = 4;
+
+/// The velocity at t = 0 fitted (least squares through the known x^0 position) to the
+/// positions observed in the first [`GUESS_STEPS`] steps, else to the first observed one;
+/// `None` if the model has no positions or nothing is observed.
 fn first_velocity(robot: &crate::game::Robot, states: &[Vec<f64>], dt: f64) -> Option<[f64; 2]> {
     let [a, b] = robot.model.position_indices()?;
     let x0 = states.first().filter(|x| x.len() == robot.n())?;
@@ -269,13 +273,21 @@ fn first_velocity(robot: &crate::game::Robot, states: &[Vec<f64>], dt: f64) -> O
     if !(p0[0].is_finite() && p0[1].is_finite()) {
         return None;
     }
-    let (t, x) = states
+    let seen: Vec<(f64, [f64; 2])> = states
         .iter()
         .enumerate()
         .skip(1)
-        .find(|(_, x)| x.len() == robot.n() && x[a].is_finite() && x[b].is_finite())?;
-    let h = t as f64 * dt;
-    Some([(x[a] - p0[0]) / h, (x[b] - p0[1]) / h])
+        .filter(|(_, x)| x.len() == robot.n() && x[a].is_finite() && x[b].is_finite())
+        .map(|(t, x)| (t as f64 * dt, [x[a] - p0[0], x[b] - p0[1]]))
+        .collect();
+    let first = seen.first()?.0;
+    let near: Vec<&(f64, [f64; 2])> = seen
+        .iter()
+        .filter(|(h, _)| *h <= first.max(GUESS_STEPS as f64 * dt) + 1e-12)
+        .collect();
+    let hh: f64 = near.iter().map(|(h, _)| h * h).sum();
+    let fit = |c: usize| near.iter().map(|(h, p)| h * p[c]).sum::<f64>() / hh;
+    Some([fit(0), fit(1)])
 }
 
 /// Every state name of the game's models, once each.

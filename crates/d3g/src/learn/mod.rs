@@ -24,12 +24,12 @@ pub mod record;
 pub mod theta;
 
 pub use driver::{LoopSettings, Objective};
+pub use initial::InitialStates;
 pub use learner::{DemoFailure, Learner};
 pub(crate) use loss::loss_gradient;
 pub use loss::{ComponentWeights, LossWeights};
 pub use optimizer::{Adam, GradientDescent, LevenbergMarquardt, Optimizer};
 pub use record::{Evaluation, IterationRecord, LearnResult, StopReason};
-pub use initial::InitialStates;
 pub use theta::Theta;
 
 use crate::backward::BackwardSettings;

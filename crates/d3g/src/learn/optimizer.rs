@@ -112,7 +112,7 @@ impl LevenbergMarquardt {
 
 impl Optimizer for LevenbergMarquardt {
     /// `Δθ_i = −(2N_i + μ_i diag(2N_i))⁻¹ g_i` over robot i's learnable parameters, scaled
-    /// so that no parameter changes by more than `lr·max(|θ|, 1e-3)`, then projected onto
+    /// so that no parameter changes by more than `lr·`[`Theta::step_scale`], then projected onto
     /// the bounds.
     fn step(&mut self, theta: &mut Theta, e: &Evaluation, lr: f64) -> f64 {
         let mut change: f64 = 0.0;
@@ -140,7 +140,7 @@ impl Optimizer for LevenbergMarquardt {
                 .iter()
                 .zip(step.iter())
                 .map(|(&k, d)| {
-                    let cap = lr * theta.values()[i][k].abs().max(1e-3);
+                    let cap = lr * theta.step_scale(i, k);
                     if d.abs() > cap {
                         cap / d.abs()
                     } else {

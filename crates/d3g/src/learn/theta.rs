@@ -16,6 +16,8 @@ pub struct Theta {
     upper: Vec<Vec<f64>>,
     /// `(robot, parameter index)` of every learnable parameter, robot by robot.
     columns: Vec<(usize, usize)>,
+    /// Per robot, where the entries of [`Theta::with_extra`] start (empty: none).
+    extra_from: Vec<usize>,
 }
 
 impl Theta {
@@ -48,6 +50,7 @@ impl Theta {
             lower: per_robot(&|p| p.lower),
             upper: per_robot(&|p| p.upper),
             columns,
+            extra_from: Vec::new(),
         }
     }
 
@@ -55,6 +58,7 @@ impl Theta {
     /// i's (the learned initial states of [`super::initial`]).
     pub fn with_extra(&self, extra: &[Vec<f64>]) -> Self {
         let mut t = self.clone();
+        t.extra_from = t.values.iter().map(Vec::len).collect();
         for (i, e) in extra.iter().enumerate().take(t.values.len()) {
             t.values[i].extend_from_slice(e);
             t.learnable[i].extend(e.iter().map(|_| true));
@@ -136,6 +140,18 @@ impl Theta {
             .enumerate()
             .filter(|(_, &on)| on)
             .map(|(k, _)| k)
+    }
+
+    /// The size a step of robot i's entry k is measured against: `max(|θ|, 1e-3)` for a
+    /// parameter (weights live on their own scale), `max(|θ|, 1)` for an entry of
+    /// [`Theta::with_extra`] (an initial state: a heading may be near zero).
+    pub fn step_scale(&self, i: usize, k: usize) -> f64 {
+        let floor = if self.extra_from.get(i).is_some_and(|&e| k >= e) {
+            1.0
+        } else {
+            1e-3
+        };
+        self.values[i][k].abs().max(floor)
     }
 
     /// Moves robot i's parameter k to `new` projected onto its bounds and returns the

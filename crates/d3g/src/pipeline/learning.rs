@@ -3,8 +3,7 @@
 
 use super::report::{
     fmt_value, param_records, stop_name, DemoFailureRecord, DemoSource, InitialStateRecord,
-    LearnRecord, LossRecord,
-    SettingsRecord, StatusRecord, TimingRecord,
+    LearnRecord, LossRecord, SettingsRecord, StatusRecord, TimingRecord,
 };
 use super::strategy::{fit_solutions, Fit};
 use super::PipelineError;

@@ -44,19 +44,29 @@ pub(super) fn parse_observe(ctx: &Ctx, path: &str, v: &Value) -> Res<Observation
 
 /// An array of component names.
 pub(super) fn names(ctx: &Ctx, key: &str, v: &Value) -> Res<Vec<String>> {
-    as_array(ctx, key, v, "an array of component names, e.g. [\"px\", \"py\"]")?
-        .iter()
-        .enumerate()
-        .map(|(i, x)| as_str(ctx, &format!("{key}[{i}]"), x).map(str::to_string))
-        .collect()
+    as_array(
+        ctx,
+        key,
+        v,
+        "an array of component names, e.g. [\"px\", \"py\"]",
+    )?
+    .iter()
+    .enumerate()
+    .map(|(i, x)| as_str(ctx, &format!("{key}[{i}]"), x).map(str::to_string))
+    .collect()
 }
 
 /// A table of numbers by component name, e.g. `{ px = 0.05, py = 0.05 }`.
 fn per_component(ctx: &Ctx, key: &str, v: &Value) -> Res<Vec<(String, f64)>> {
-    as_table(ctx, key, v, "a table of numbers by component, e.g. { px = 0.05 }")?
-        .iter()
-        .map(|(n, x)| Ok((n.clone(), as_f64(ctx, &format!("{key}.{n}"), x)?)))
-        .collect()
+    as_table(
+        ctx,
+        key,
+        v,
+        "a table of numbers by component, e.g. { px = 0.05 }",
+    )?
+    .iter()
+    .map(|(n, x)| Ok((n.clone(), as_f64(ctx, &format!("{key}.{n}"), x)?)))
+    .collect()
 }
 
 /// Checks the observation's names and values and the `unknown_x0` names against the

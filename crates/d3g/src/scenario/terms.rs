@@ -3,8 +3,8 @@
 
 use super::MIN_POSITIVE;
 use crate::cost::{
-    Collision, Control, DynTerm, Formation, FormationDistance, Goal, GoalPoint, ObstacleTerm, PayloadBalance,
-    PayloadHeight, Speed, VelocityConsensus, Waypoint,
+    Collision, Control, DynTerm, Formation, FormationDistance, Goal, GoalPoint, ObstacleTerm,
+    PayloadBalance, PayloadHeight, Speed, VelocityConsensus, Waypoint,
 };
 use std::sync::Arc;
 
