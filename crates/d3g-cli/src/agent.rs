@@ -96,6 +96,12 @@ pub struct AgentLearnOpts {
     /// Print the team's loss every 10 iterations on stderr.
     #[arg(long)]
     pub progress: bool,
+    /// What the demonstrations observe (an inline TOML table, as `d3g learn --observe`).
+    #[arg(long, value_name = "TOML")]
+    pub observe: Option<String>,
+    /// Initial-state components learned per demonstration (as `d3g learn --unknown-x0`).
+    #[arg(long, value_name = "NAMES")]
+    pub unknown_x0: Option<String>,
 }
 
 /// One parameter of the robot as `agent.json` (learn mode) records it.
@@ -140,6 +146,9 @@ pub struct LearnAgentRecord {
     /// Its traffic and times (from the end of the handshake to the end of learning).
     #[serde(flatten)]
     pub net: NetStats,
+    /// Its learned initial state per demonstration (`--unknown-x0`; absent if none).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub initial_states: Vec<Vec<f64>>,
 }
 
 impl LearnedParam {
@@ -576,10 +585,16 @@ pub struct LearnSetup {
 }
 
 fn learn_setup(args: &AgentArgs, path: &std::path::Path, i: usize) -> Result<LearnSetup> {
-    let (sc, origin) = full_scenario(&args.scenario)?;
+    let (mut sc, origin) = full_scenario(&args.scenario)?;
+    let l = &args.learning;
+    if let Some(text) = &l.observe {
+        sc.learning.observe = d3g::scenario::parse_observation(text, "--observe", &sc.game)?;
+    }
+    if let Some(text) = &l.unknown_x0 {
+        sc.learning.unknown_x0 = d3g::scenario::parse_unknown_x0(text, "--unknown-x0", &sc.game)?;
+    }
     let sc = &sc;
     d3g::pipeline::preflight(sc).map_err(|e| anyhow!("{origin}: {e}"))?;
-    let l = &args.learning;
     let options = d3g::pipeline::LearnOptions {
         grad: l.grad.map(Into::into),
         optimizer: l.optimizer.map(Into::into),
@@ -696,6 +711,7 @@ fn learn_run(
         rejected: learned.rejected,
         history: learned.result.history,
         net,
+        initial_states: learned.initial_states,
     };
     write_json(&out.path().join("agent.json"), &record)?;
     let target = out.target().to_path_buf();

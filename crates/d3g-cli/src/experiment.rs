@@ -53,6 +53,7 @@ fn run_one(
     progress: bool,
 ) -> Result<(Report, Summary)> {
     let t_total = Instant::now();
+    let loaded = &args.learn.with_overrides(loaded)?;
     let dir = OutputDir::begin(target)?;
     preflight(loaded)?;
     let out = dir.path();

@@ -183,9 +183,37 @@ pub struct LearnOpts {
     /// [default: 20000; network-flow variants 200].
     #[arg(long, value_name = "N", value_parser = at_least_one)]
     pub max_rounds: Option<usize>,
+    /// What the demonstrations observe, an inline TOML table replacing learning.observe,
+    /// e.g. '{ states = ["px", "py"], controls = false, noise = { px = 0.05, py = 0.05 },
+    /// missing = 0.2, seed = 1 }' (generated demonstrations get its mask and noise,
+    /// loaded ones its mask; the noise gives the loss weights 1/σ²).
+    #[arg(long, value_name = "TOML")]
+    pub observe: Option<String>,
+    /// Initial-state components learned per demonstration, comma-separated (replaces
+    /// learning.unknown_x0), e.g. v,heading.
+    #[arg(long, value_name = "NAMES")]
+    pub unknown_x0: Option<String>,
 }
 
 impl LearnOpts {
+    /// The scenario with `--observe` and `--unknown-x0` written into its `[learning]`
+    /// settings (checked against its models).
+    pub(crate) fn with_overrides(&self, loaded: &Loaded) -> Result<Loaded> {
+        let mut sc = loaded.scenario.clone();
+        if let Some(text) = &self.observe {
+            sc.learning.observe = d3g::scenario::parse_observation(text, "--observe", &sc.game)?;
+        }
+        if let Some(text) = &self.unknown_x0 {
+            sc.learning.unknown_x0 =
+                d3g::scenario::parse_unknown_x0(text, "--unknown-x0", &sc.game)?;
+        }
+        Ok(Loaded {
+            scenario: sc,
+            origin: loaded.origin.clone(),
+            spec: loaded.spec.clone(),
+        })
+    }
+
     /// The library's learning options for scenario `sc` (whose `learning.solver` is the
     /// default forward solver, unless the transport needs a distributed one).
     pub(crate) fn options(&self, sc: &d3g::scenario::Scenario) -> LearnOptions {
@@ -317,7 +345,7 @@ pub fn run_demo(args: &DemoArgs) -> Result<()> {
 
 /// Runs `d3g learn`.
 pub fn run_learn(args: &LearnArgs) -> Result<Verdict> {
-    let loaded = load(&args.scenario)?;
+    let loaded = args.learn.with_overrides(&load(&args.scenario)?)?;
     let out = OutputDir::begin(&out_dir(&args.out, &loaded))?;
     preflight(&loaded)?;
     let demos = demo_io::read(&args.demos, &loaded.scenario.game)?;

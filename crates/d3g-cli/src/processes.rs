@@ -495,6 +495,7 @@ pub fn learn(
         );
     }
     let outcome = team_outcome(&team.records, seconds)?;
+    let demos = d3g::pipeline::learning::as_learned(game, settings, demos);
     d3g::pipeline::learning::finish(sc, origin, demos, source, settings, outcome)
         .map_err(|e| anyhow!("{origin}: {e}"))
 }
@@ -513,7 +514,28 @@ pub(crate) fn learn_args(demo_file: &Path, s: &d3g::learn::LearnSettings) -> Vec
     put("--max-rounds", s.backward.max_rounds.to_string());
     put("--loss-tol", format!("{:e}", s.loss_tol));
     put("--param-tol", format!("{:e}", s.param_tol));
+    if !s.observe.is_complete() {
+        put("--observe", d3g::scenario::observation_toml(&s.observe));
+    }
+    if !s.unknown_x0.is_empty() {
+        put("--unknown-x0", s.unknown_x0.join(","));
+    }
     a
+}
+
+/// Every robot's learned initial states `[d][i]` from its record (empty if none learned).
+fn team_initial_states(recs: &[LearnAgentRecord]) -> Vec<Vec<Vec<f64>>> {
+    let demos = recs
+        .iter()
+        .map(|r| r.initial_states.len())
+        .max()
+        .unwrap_or(0);
+    if demos == 0 || recs.iter().any(|r| r.initial_states.len() != demos) {
+        return Vec::new();
+    }
+    (0..demos)
+        .map(|d| recs.iter().map(|r| r.initial_states[d].clone()).collect())
+        .collect()
 }
 
 /// The team's learning outcome from every robot's record: robot i's own learned values
@@ -555,5 +577,6 @@ fn team_outcome(
         rejected: first.rejected,
         failed_demos: Vec::new(),
         seconds,
+        initial_states: team_initial_states(recs),
     })
 }

@@ -13,7 +13,7 @@ mod rewrite;
 mod terms;
 mod values;
 
-pub use observe::{parse_observation, parse_unknown_x0, OBSERVE_KEYS};
+pub use observe::{observation_toml, parse_observation, parse_unknown_x0, OBSERVE_KEYS};
 pub use rewrite::rewrite;
 
 use crate::cost::Obstacle;

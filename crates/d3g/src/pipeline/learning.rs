@@ -136,8 +136,7 @@ pub fn learn(
     observer: &mut dyn FnMut(&IterationRecord) -> bool,
 ) -> Result<Learned, PipelineError> {
     let game = &sc.game;
-    let mut demos = demos;
-    settings.observe.mask(game, &mut demos);
+    let demos = as_learned(game, settings, demos);
     let mut learner =
         Learner::new(game, demos.clone(), settings.clone()).map_err(PipelineError::Setup)?;
     let layout = game.layout();
@@ -156,8 +155,7 @@ pub fn learn(
             .map(|r| (r, learner.rejected(), learner.initial_states().to_vec()))
     }
     .map_err(PipelineError::Learning)?;
-    // The demonstrations as learned from: masked, initial states at their first guesses.
-    let demos = learner.demos().to_vec();
+
     let seconds = t0.elapsed().as_secs_f64();
     let failed_demos = learner
         .demo_failures()
@@ -256,6 +254,22 @@ pub fn finish(
         initial,
         record,
     })
+}
+
+/// The demonstrations as the learner sees them: masked by `settings.observe`, the
+/// learned initial-state components at their first guesses (what the records and
+/// figures show).
+pub fn as_learned(
+    game: &crate::game::Game,
+    settings: &LearnSettings,
+    demos: Vec<Demo>,
+) -> Vec<Demo> {
+    let mut demos = demos;
+    settings.observe.mask(game, &mut demos);
+    if let Ok(initial) = InitialStates::resolve(game, &settings.unknown_x0, demos.len()) {
+        initial.guess(game, &mut demos);
+    }
+    demos
 }
 
 /// The learn.json records of the learned initial states: per demonstration and robot,

@@ -105,6 +105,37 @@ pub fn parse_observation(
     Ok(obs)
 }
 
+/// The observation as an inline TOML table that [`parse_observation`] reads back (what
+/// a robot process is given with `--observe`).
+pub fn observation_toml(o: &Observation) -> String {
+    let mut t = toml::Table::new();
+    let per = |list: &[(String, f64)]| {
+        Value::Table(
+            list.iter()
+                .map(|(n, v)| (n.clone(), Value::Float(*v)))
+                .collect(),
+        )
+    };
+    if let Some(s) = &o.states {
+        t.insert(
+            "states".into(),
+            Value::Array(s.iter().cloned().map(Value::String).collect()),
+        );
+    }
+    t.insert("controls".into(), Value::Boolean(o.controls));
+    t.insert("noise".into(), per(&o.noise));
+    t.insert("weights".into(), per(&o.weights));
+    t.insert("missing".into(), Value::Float(o.missing));
+    if !o.until.is_empty() {
+        t.insert(
+            "until".into(),
+            Value::Array(o.until.iter().map(|&u| Value::Integer(u as i64)).collect()),
+        );
+    }
+    t.insert("seed".into(), Value::Integer(o.seed as i64));
+    Value::Table(t).to_string()
+}
+
 /// Initial-state component names given as a comma-separated list (the CLI's
 /// `--unknown-x0 v,heading`), checked against `game`.
 pub fn parse_unknown_x0(
