@@ -168,6 +168,9 @@ class LearnResult:
     @property
     def record(self) -> Dict[str, Any]:
         """The learn.json record of the command-line tool."""
+    @property
+    def initial_states(self) -> List[Dict[str, Any]]:
+        """Learned initial-state components (unknown_x0): demo, robot, names, guess, learned."""
     def fit(self) -> Tuple[Arrays, Arrays]:
         """The learned game's (states, controls) from the first demonstration's start."""
 
@@ -183,6 +186,8 @@ def learn(
     callback: Optional[Callable[[Dict[str, Any]], Optional[bool]]] = None,
     loss_tol: float = 0.0,
     param_tol: float = 0.0,
+    observe: Optional[Union[str, Dict[str, Any]]] = None,
+    unknown_x0: Optional[List[str]] = None,
 ) -> LearnResult:
     """Learns the parameters from demos.
 
@@ -192,6 +197,10 @@ def learn(
     any of grad/optimizer/solver passed as None take the scenario's [learning] value, as
     `d3g learn` does without the flag. callback(record) runs on the calling thread after
     each iteration; False stops. Ctrl-C raises KeyboardInterrupt within one iteration.
+    observe (a dict or inline TOML table with the keys of [learning] observe: states,
+    controls, noise, weights, missing, until, seed) replaces the scenario's observation
+    model; unknown_x0 (state names, e.g. ["v", "heading"]) are learned per demonstration.
+    Bad names raise ScenarioError naming the key.
     """
 
 def run(
@@ -207,6 +216,8 @@ def run(
     lr: Optional[float] = None,
     backward: str = "direct",
     solver: Optional[str] = None,
+    observe: Optional[Union[str, Dict[str, Any]]] = None,
+    unknown_x0: Optional[List[str]] = None,
 ) -> Dict[str, Any]:
     """The d3g run experiment; returns report.json as a dict.
 

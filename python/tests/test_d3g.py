@@ -470,3 +470,60 @@ def test_quickstart_example_runs(tmp_path):
     )
     assert done.returncode == 0, done.stderr
     assert "learned" in done.stdout
+
+
+TWO_UNICYCLES = textwrap.dedent(
+    """
+    name = "two-unicycles"
+    horizon = 15
+    dt = 0.1
+    [[objective]]
+    term = "goal"
+    weight = 1.0
+    terminal_weight = 10.0
+    learn = true
+    init = 1.5
+    [[objective]]
+    term = "control"
+    weight = 0.2
+    [[robots]]
+    model = "unicycle"
+    x0 = [0.0, 0.0, 0.2, 1.0]
+    goal = [2.0, 0.3]
+    [[robots]]
+    model = "unicycle"
+    x0 = [2.0, 0.1, 2.9, 1.0]
+    goal = [0.0, -0.2]
+    """
+)
+
+
+def test_learn_with_an_observation_model_and_unknown_initial_speeds_and_headings():
+    sc = d3g.Scenario.from_toml(TWO_UNICYCLES)
+    demos = sc.demonstrations(count=2, seed=3)
+    observe = {"states": ["px", "py"], "controls": False, "missing": 0.2, "seed": 1}
+    res = d3g.learn(sc, demos, iters=10, lr=0.5, observe=observe, unknown_x0=["v", "heading"])
+    assert res.converged
+    states = res.initial_states
+    assert [(s["demo"], s["robot"]) for s in states] == [(0, 0), (0, 1), (1, 0), (1, 1)]
+    assert all(s["names"] == ["v", "heading"] for s in states)
+    # Noise-free positions: the first robot's speed and heading of the first
+    # demonstration (at the scenario's x0) are learned close to the truth.
+    assert states[0]["learned"] == pytest.approx([1.0, 0.2], abs=1e-2)
+    assert res.record["loss"]["final"] < 1e-3 * res.record["loss"]["initial"]
+    # The same model as inline TOML text gives the same result.
+    text = '{ states = ["px", "py"], controls = false, missing = 0.2, seed = 1 }'
+    again = d3g.learn(sc, demos, iters=10, lr=0.5, observe=text, unknown_x0=["v", "heading"])
+    assert again.initial_states == states
+
+
+def test_bad_observe_and_unknown_x0_keywords_name_the_key(lq):
+    demos = lq.demonstrations(count=1)
+    with pytest.raises(d3g.ScenarioError, match=r"observe\.states: `speed`"):
+        d3g.learn(lq, demos, observe={"states": ["speed"]})
+    with pytest.raises(d3g.ScenarioError, match=r"observe\.missing: expected a fraction"):
+        d3g.learn(lq, demos, observe={"missing": 1.5})
+    with pytest.raises(d3g.ScenarioError, match=r"unknown_x0: `hdg`"):
+        d3g.learn(lq, demos, unknown_x0=["hdg"])
+    with pytest.raises(ValueError, match=r"observe: observe\.states\[0\]"):
+        d3g.learn(lq, demos, observe={"states": [None]})

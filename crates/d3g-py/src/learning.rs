@@ -72,6 +72,69 @@ fn options(
     })
 }
 
+/// A Python value as a TOML value (what an ``observe`` dict holds: strings, booleans,
+/// numbers, lists and dicts).
+fn toml_value(v: &Bound<'_, PyAny>, key: &str) -> PyResult<toml::Value> {
+    use pyo3::types::{PyFloat, PyInt, PyString};
+    if let Ok(b) = v.cast::<PyBool>() {
+        return Ok(toml::Value::Boolean(b.is_true()));
+    }
+    if v.cast::<PyInt>().is_ok() {
+        return Ok(toml::Value::Integer(v.extract()?));
+    }
+    if v.cast::<PyFloat>().is_ok() {
+        return Ok(toml::Value::Float(v.extract()?));
+    }
+    if let Ok(s) = v.cast::<PyString>() {
+        return Ok(toml::Value::String(s.to_string()));
+    }
+    if let Ok(d) = v.cast::<PyDict>() {
+        let mut t = toml::Table::new();
+        for (k, x) in d.iter() {
+            let k: String = k
+                .extract()
+                .map_err(|_| value_error(format!("observe: {key}: keys must be strings")))?;
+            let sub = format!("{key}.{k}");
+            t.insert(k, toml_value(&x, &sub)?);
+        }
+        return Ok(toml::Value::Table(t));
+    }
+    if let Ok(l) = v.cast::<PyList>() {
+        return l
+            .iter()
+            .enumerate()
+            .map(|(i, x)| toml_value(&x, &format!("{key}[{i}]")))
+            .collect::<PyResult<Vec<_>>>()
+            .map(toml::Value::Array);
+    }
+    Err(value_error(format!(
+        "observe: {key}: expected a string, boolean, number, list or dict"
+    )))
+}
+
+/// The scenario with the ``observe`` (a dict, or an inline TOML table as text) and
+/// ``unknown_x0`` keywords written into its ``[learning]`` settings.
+fn with_imperfect(
+    mut sc: Scenario,
+    observe: Option<&Bound<'_, PyAny>>,
+    unknown_x0: Option<Vec<String>>,
+) -> PyResult<Scenario> {
+    if let Some(o) = observe {
+        let text = match o.extract::<String>() {
+            Ok(s) => s,
+            Err(_) => toml_value(o, "observe")?.to_string(),
+        };
+        sc.learning.observe = scenario::parse_observation(&text, "observe=", &sc.game)
+            .map_err(crate::errors::scenario_error)?;
+    }
+    if let Some(names) = unknown_x0 {
+        sc.learning.unknown_x0 =
+            scenario::parse_unknown_x0(&names.join(","), "unknown_x0=", &sc.game)
+                .map_err(crate::errors::scenario_error)?;
+    }
+    Ok(sc)
+}
+
 /// Learns every robot's parameters from ``demos``, starting from the scenario's ``init``
 /// values (paper Algorithm 1: forward Nash solve, differentiated KKT backward, projected
 /// update).
@@ -90,10 +153,15 @@ fn options(
 /// return ``False`` to stop. Learning runs on a worker thread with the GIL released;
 /// Ctrl-C stops it within one iteration (a ``newton`` forward solve within one Newton
 /// step) and raises ``KeyboardInterrupt``.
+///
+/// ``observe`` (a dict or an inline TOML table, the keys of ``[learning] observe``)
+/// replaces the scenario's observation model: the demonstrations are masked with it and
+/// its noise gives the loss weights. ``unknown_x0`` (state names, e.g. ``["v",
+/// "heading"]``) are learned per demonstration; ``LearnResult.initial_states`` has them.
 #[pyfunction]
 #[pyo3(signature = (scenario, demos, grad = Some("local"), optimizer = Some("gauss-newton"),
     iters = None, lr = None, backward = "direct", solver = Some("newton"), callback = None,
-    loss_tol = 0.0, param_tol = 0.0))]
+    loss_tol = 0.0, param_tol = 0.0, observe = None, unknown_x0 = None))]
 #[allow(clippy::too_many_arguments)]
 pub fn learn(
     py: Python<'_>,
@@ -108,11 +176,13 @@ pub fn learn(
     callback: Option<Py<PyAny>>,
     loss_tol: f64,
     param_tol: f64,
+    observe: Option<Bound<'_, PyAny>>,
+    unknown_x0: Option<Vec<String>>,
 ) -> PyResult<PyLearnResult> {
     let opts = options(
         grad, optimizer, iters, lr, backward, solver, loss_tol, param_tol,
     )?;
-    let sc = scenario.inner.clone();
+    let sc = with_imperfect(scenario.inner.clone(), observe.as_ref(), unknown_x0)?;
     let mut settings = opts.settings(&sc);
     if !demos.has_controls {
         settings.weights.control = 0.0;
@@ -207,6 +277,13 @@ impl PyLearnResult {
         record(py, &self.result.record)
     }
 
+    /// The learned initial-state components (``unknown_x0``): one dict per demonstration
+    /// and robot, ``demo``, ``robot``, ``names``, ``guess``, ``learned`` (empty if none).
+    #[getter]
+    fn initial_states<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        record(py, &self.result.record.initial_states)
+    }
+
     /// The learned game's equilibrium from the first demonstration's start:
     /// ``(states, controls)`` shaped as ``Solution.states``/``controls``.
     fn fit<'py>(&self, py: Python<'py>) -> PyResult<(Bound<'py, PyAny>, Bound<'py, PyAny>)> {
@@ -235,11 +312,13 @@ impl PyLearnResult {
 /// tool only). Keywords as in ``d3g.learn`` and ``Scenario.demonstrations``, except that
 /// every one left at ``None`` takes the scenario's ``[learning]`` value, as ``d3g run``
 /// does. Runs on a worker thread with the GIL released; Ctrl-C raises
-/// ``KeyboardInterrupt`` within one iteration (and writes nothing).
+/// ``KeyboardInterrupt`` within one iteration (and writes nothing). ``observe`` and
+/// ``unknown_x0`` as in ``d3g.learn`` (the generated demonstrations get the observation's
+/// mask and noise).
 #[pyfunction]
 #[pyo3(signature = (name_or_path, out = None, count = None, noise = None, seed = None,
     perturbation = None, grad = None, optimizer = None, iters = None, lr = None,
-    backward = "direct", solver = None))]
+    backward = "direct", solver = None, observe = None, unknown_x0 = None))]
 #[allow(clippy::too_many_arguments)]
 pub fn run<'py>(
     py: Python<'py>,
@@ -255,8 +334,11 @@ pub fn run<'py>(
     lr: Option<f64>,
     backward: &str,
     solver: Option<&str>,
+    observe: Option<Bound<'py, PyAny>>,
+    unknown_x0: Option<Vec<String>>,
 ) -> PyResult<Bound<'py, PyAny>> {
     let (sc, origin) = load(name_or_path)?;
+    let sc = with_imperfect(sc, observe.as_ref(), unknown_x0)?;
     let spec = DemoOptions {
         count,
         noise,
