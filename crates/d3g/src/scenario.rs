@@ -7,6 +7,7 @@
 //! the exact key path (`robots[2].x0`, `objective[1].weight`, `graph.kind`) and what was
 //! expected. Indices in key paths count from 0, like robot indices in `graph.edges`.
 
+mod observe;
 mod params;
 mod rewrite;
 mod study;
@@ -14,6 +15,7 @@ mod terms;
 mod ties;
 mod values;
 
+pub use observe::{observation_toml, parse_observation, parse_unknown_x0, OBSERVE_KEYS};
 pub use rewrite::rewrite;
 pub use study::{parse_study, Study, StudyGame};
 
@@ -124,6 +126,11 @@ pub struct LearningSpec {
     pub sweep: Sweep,
     /// Tied parameters (`tie = ["collision.weight"]`): each tie's copies are one unknown.
     pub ties: Vec<crate::learn::Tie>,
+    /// What the demonstrations observe (`observe = { states = ["px", "py"], … }`):
+    /// applied to generated demonstrations (mask and noise) and to loaded ones (mask).
+    pub observe: crate::observe::Observation,
+    /// Initial-state components learned per demonstration (`unknown_x0 = ["v"]`).
+    pub unknown_x0: Vec<String>,
 }
 
 impl Default for LearningSpec {
@@ -145,6 +152,8 @@ impl Default for LearningSpec {
             cold_solver: SolverKind::Newton,
             sweep: Sweep::Jacobi,
             ties: Vec::new(),
+            observe: crate::observe::Observation::default(),
+            unknown_x0: Vec::new(),
         }
     }
 }
@@ -395,6 +404,7 @@ fn parse_root(ctx: &Ctx, root: &Table) -> Res<Scenario> {
     if let Some(v) = root.get("learning").and_then(|l| l.get("tie")) {
         learning.ties = ties::parse_ties(&ctx, v, &game, &init)?;
     }
+    observe::check(&ctx, &game, &learning.observe, &learning.unknown_x0)?;
     Ok(Scenario {
         name,
         description,
@@ -584,12 +594,26 @@ fn build_robot(
                 ps.apply(&mut robot, idx, &mut inits);
             }
         }
+        default_goal_point(&mut robot, ti);
     }
     let mut theta0 = robot.theta();
     for (k, v) in inits {
         theta0[k] = v;
     }
     Ok((robot, theta0))
+}
+
+/// A `goal_point` term's coordinates that no key set are the robot's `goal`.
+fn default_goal_point(robot: &mut Robot, ti: usize) {
+    let inst = &robot.terms[ti];
+    if inst.term.name() != "goal_point" {
+        return;
+    }
+    for (c, &idx) in inst.params.clone().iter().enumerate().take(2) {
+        if robot.params[idx].source == ParamSource::Default {
+            robot.params[idx].value = robot.goal[c];
+        }
+    }
 }
 
 // ---------------------------------------------------------------------------------------
@@ -752,6 +776,8 @@ fn parse_learning(ctx: &Ctx, v: &Value) -> Res<LearningSpec> {
             "cold_solver",
             "sweep",
             "tie",
+            "observe",
+            "unknown_x0",
         ],
         " in [learning]",
     )?;
@@ -782,6 +808,10 @@ fn parse_learning(ctx: &Ctx, v: &Value) -> Res<LearningSpec> {
         sweep: tab.opt("sweep", parsed)?.unwrap_or(d.sweep),
         // Resolved against the game once it is built.
         ties: Vec::new(),
+        observe: tab
+            .opt("observe", |c, k, v| observe::parse_observe(c, k, v))?
+            .unwrap_or_default(),
+        unknown_x0: tab.opt("unknown_x0", observe::names)?.unwrap_or_default(),
     })
 }
 

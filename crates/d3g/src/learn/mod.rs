@@ -19,6 +19,7 @@ pub mod agent;
 pub mod driver;
 mod gradient;
 pub mod joint;
+pub mod initial;
 mod learner;
 pub mod loss;
 pub mod optimizer;
@@ -28,9 +29,10 @@ pub mod tie;
 
 pub use driver::{LoopSettings, Objective};
 pub use joint::{JointLearner, JointPart};
+pub use initial::InitialStates;
 pub use learner::{DemoFailure, Learner};
 pub(crate) use loss::loss_gradient;
-pub use loss::LossWeights;
+pub use loss::{ComponentWeights, LossWeights};
 pub use optimizer::{Adam, GradientDescent, LevenbergMarquardt, Optimizer};
 pub use record::{Evaluation, IterationRecord, LearnResult, StopReason};
 pub use theta::Theta;
@@ -134,6 +136,12 @@ pub struct LearnSettings {
     /// Tied parameters: each tie's copies are one unknown (its gradient the sum of the
     /// copies' gradients); disjoint (see [`tie::merge`]).
     pub ties: Vec<Tie>,
+    /// What the demonstrations observe (masking and per-component loss weights; the
+    /// learner applies it to the demonstrations it is given).
+    pub observe: crate::observe::Observation,
+    /// Initial-state components learned per demonstration (state names, e.g. `v`,
+    /// `heading`; each robot learns those its model has).
+    pub unknown_x0: Vec<String>,
 }
 
 impl Default for LearnSettings {
@@ -149,6 +157,8 @@ impl Default for LearnSettings {
             param_tol: 0.0,
             weights: LossWeights::default(),
             ties: Vec::new(),
+            observe: crate::observe::Observation::default(),
+            unknown_x0: Vec::new(),
         }
     }
 }

@@ -112,7 +112,7 @@ impl LevenbergMarquardt {
 
 impl Optimizer for LevenbergMarquardt {
     /// `Δθ_i = −(2N_i + μ_i diag(2N_i))⁻¹ g_i` over robot i's learnable parameters, scaled
-    /// so that no parameter changes by more than `lr·max(|θ|, 1e-3)`, then projected onto
+    /// so that no parameter changes by more than `lr·`[`Theta::step_scale`], then projected onto
     /// the bounds. Robots linked by tied parameters take one joint step over their
     /// unknowns (a tie is one unknown): the normal equations `Σ_i Pᵢᵀ(2N_i + μ_i
     /// diag(2N_i))Pᵢ Δu = −g` summed over the linked robots (`P_i` maps the unknowns to
@@ -200,7 +200,7 @@ impl LevenbergMarquardt {
             .iter()
             .zip(step.iter())
             .map(|(&(j, k), d)| {
-                let cap = lr * theta.values()[j][k].abs().max(1e-3);
+                let cap = lr * theta.step_scale(j, k);
                 if d.abs() > cap {
                     cap / d.abs()
                 } else {

@@ -26,6 +26,8 @@ pub struct Theta {
     /// The ties (disjoint), and per robot and parameter the tie it belongs to.
     ties: Vec<Tie>,
     tie_of: Vec<Vec<Option<usize>>>,
+    /// Per robot, where the entries of [`Theta::with_extra`] start (empty: none).
+    extra_from: Vec<usize>,
 }
 
 impl Theta {
@@ -65,6 +67,7 @@ impl Theta {
                 .map(|r| r.params.iter().map(|p| p.name.clone()).collect())
                 .collect(),
             ties: Vec::new(),
+            extra_from: Vec::new(),
         }
     }
 
@@ -80,6 +83,7 @@ impl Theta {
             names: Vec::new(),
             ties: Vec::new(),
             tie_of: Vec::new(),
+            extra_from: Vec::new(),
         };
         for p in parts {
             let offset = t.values.len();
@@ -89,6 +93,12 @@ impl Theta {
             t.lower.extend(p.lower.iter().cloned());
             t.upper.extend(p.upper.iter().cloned());
             t.names.extend(p.names.iter().cloned());
+            // A part without extra entries: every entry is a parameter.
+            if p.extra_from.is_empty() {
+                t.extra_from.extend(p.values.iter().map(Vec::len));
+            } else {
+                t.extra_from.extend(p.extra_from.iter().copied());
+            }
             t.columns
                 .extend(p.columns.iter().map(|&(i, k)| (i + offset, k)));
             t.ties.extend(p.ties.iter().map(|x| x.shifted(offset)));
@@ -213,6 +223,33 @@ impl Theta {
         (0..self.robots()).filter(|&j| seen[j]).collect()
     }
 
+    /// The same parameters with learnable, unbounded entries `extra[i]` appended to robot
+    /// i's (the learned initial states of [`super::initial`]).
+    pub fn with_extra(&self, extra: &[Vec<f64>]) -> Self {
+        let mut t = self.clone();
+        t.extra_from = t.values.iter().map(Vec::len).collect();
+        for (i, e) in extra.iter().enumerate().take(t.values.len()) {
+            t.values[i].extend_from_slice(e);
+            t.learnable[i].extend(e.iter().map(|_| true));
+            t.lower[i].extend(e.iter().map(|_| f64::NEG_INFINITY));
+            t.upper[i].extend(e.iter().map(|_| f64::INFINITY));
+            t.names[i].extend((0..e.len()).map(|c| format!("x0[{c}]")));
+            t.tie_of[i].extend(e.iter().map(|_| None));
+        }
+        t.columns = t
+            .learnable
+            .iter()
+            .enumerate()
+            .flat_map(|(i, l)| {
+                l.iter()
+                    .enumerate()
+                    .filter(|(_, &on)| on)
+                    .map(move |(k, _)| (i, k))
+            })
+            .collect();
+        t
+    }
+
     /// The same parameters with only robot i's learnable: what robot i's own optimizer
     /// moves (the other robots' entries are never read).
     pub fn only(&self, i: usize) -> Self {
@@ -295,6 +332,18 @@ impl Theta {
             .enumerate()
             .filter(|(_, &on)| on)
             .map(|(k, _)| k)
+    }
+
+    /// The size a step of robot i's entry k is measured against: `max(|θ|, 1e-3)` for a
+    /// parameter (weights live on their own scale), `max(|θ|, 1)` for an entry of
+    /// [`Theta::with_extra`] (an initial state: a heading may be near zero).
+    pub fn step_scale(&self, i: usize, k: usize) -> f64 {
+        let floor = if self.extra_from.get(i).is_some_and(|&e| k >= e) {
+            1.0
+        } else {
+            1e-3
+        };
+        self.values[i][k].abs().max(floor)
     }
 
     /// Moves robot i's parameter k to `new` projected onto its bounds and returns the

@@ -137,6 +137,8 @@ impl LearnOptions {
             loss_tol: self.loss_tol,
             param_tol: self.param_tol,
             ties: l.ties.clone(),
+            observe: l.observe.clone(),
+            unknown_x0: l.unknown_x0.clone(),
             ..Default::default()
         }
     }
