@@ -91,6 +91,13 @@ impl JointLearner {
                 "joint learning needs at least one game".into(),
             ));
         }
+        if !settings.unknown_x0.is_empty() {
+            return Err(GameError::Invalid(format!(
+                "joint learning does not learn initial states (unknown_x0 = {:?}): learn \
+                 each game's initial states with `d3g learn`, or give them as known",
+                settings.unknown_x0
+            )));
+        }
         let per_game = LearnSettings {
             ties: Vec::new(),
             ..settings.clone()
