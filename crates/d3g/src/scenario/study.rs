@@ -1,10 +1,12 @@
 //! Study files (TOML): several scenarios learned together, with the parameters they share.
 //!
-//!     share = ["collision.weight"]
-//!     [[game]]
-//!     scenario = "crossing-3.toml"   # a path (relative to the study file) or a built-in name
-//!     demos = "crossing-3.csv"       # optional: else generated from the scenario's [learning]
-//!     [learning]                     # optional: the scenario [learning] keys but `tie`
+//! ```toml
+//! share = ["collision.weight"]
+//! [[game]]
+//! scenario = "crossing-3.toml"   # a path (relative to the study file) or a built-in name
+//! demos = "crossing-3.csv"       # optional: else generated from the scenario's [learning]
+//! [learning]                     # optional: the scenario [learning] keys but `tie`
+//! ```
 //!
 //! The library does no file I/O: [`parse_study`] returns the paths as written; the caller
 //! reads the scenarios and demonstrations. Schema: `docs/cli.md` (`d3g learn-joint`).
