@@ -797,7 +797,7 @@ fn parse_learning(ctx: &Ctx, v: &Value) -> Res<LearningSpec> {
         cold_solver: tab.opt("cold_solver", parsed)?.unwrap_or(solver),
         sweep: tab.opt("sweep", parsed)?.unwrap_or(d.sweep),
         observe: tab
-            .opt("observe", |c, k, v| observe::parse_observe(c, k, v))?
+            .opt("observe", observe::parse_observe)?
             .unwrap_or_default(),
         unknown_x0: tab.opt("unknown_x0", observe::names)?.unwrap_or_default(),
     })
