@@ -201,6 +201,26 @@ fn two_unicycles() -> Game {
     g
 }
 
+/// Every robot's parameters, the learnable ones times `factor`.
+fn learnable_times(truth: &Game, factor: f64) -> Vec<Vec<f64>> {
+    truth
+        .robots
+        .iter()
+        .map(|r| {
+            r.params
+                .iter()
+                .map(|p| {
+                    if p.learnable {
+                        factor * p.value
+                    } else {
+                        p.value
+                    }
+                })
+                .collect()
+        })
+        .collect()
+}
+
 /// Noise σ on the observed positions.
 const SIGMA: f64 = 0.002;
 
@@ -215,16 +235,7 @@ fn recovery(unknown_x0: &[&str]) -> (f64, f64, f64) {
     let mut noisy = clean.clone();
     observe.mask(&truth, &mut noisy);
     observe.add_noise(&truth, &mut noisy);
-    let init: Vec<Vec<f64>> = truth
-        .robots
-        .iter()
-        .map(|r| {
-            r.params
-                .iter()
-                .map(|p| if p.learnable { 1.6 * p.value } else { p.value })
-                .collect()
-        })
-        .collect();
+    let init = learnable_times(&truth, 1.6);
     let s = LearnSettings {
         mode: GradientMode::Local,
         optimizer: OptimizerKind::GaussNewton,
@@ -306,16 +317,7 @@ fn leaving_the_initial_speeds_and_headings_at_their_guesses_does_not_recover_the
     .unwrap()
     .demos()
     .to_vec();
-    let init: Vec<Vec<f64>> = truth
-        .robots
-        .iter()
-        .map(|r| {
-            r.params
-                .iter()
-                .map(|p| if p.learnable { 1.6 * p.value } else { p.value })
-                .collect()
-        })
-        .collect();
+    let init = learnable_times(&truth, 1.6);
     let s = LearnSettings {
         mode: GradientMode::Local,
         optimizer: OptimizerKind::GaussNewton,

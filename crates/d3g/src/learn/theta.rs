@@ -34,16 +34,7 @@ impl Theta {
             .iter()
             .map(|r| r.params.iter().map(|p| p.learnable).collect())
             .collect();
-        let columns = learnable
-            .iter()
-            .enumerate()
-            .flat_map(|(i, l)| {
-                l.iter()
-                    .enumerate()
-                    .filter(|(_, &on)| on)
-                    .map(move |(k, _)| (i, k))
-            })
-            .collect();
+        let columns = columns_of(&learnable);
         Theta {
             values: per_robot(&|p| p.value),
             learnable,
@@ -65,17 +56,7 @@ impl Theta {
             t.lower[i].extend(e.iter().map(|_| f64::NEG_INFINITY));
             t.upper[i].extend(e.iter().map(|_| f64::INFINITY));
         }
-        t.columns = t
-            .learnable
-            .iter()
-            .enumerate()
-            .flat_map(|(i, l)| {
-                l.iter()
-                    .enumerate()
-                    .filter(|(_, &on)| on)
-                    .map(move |(k, _)| (i, k))
-            })
-            .collect();
+        t.columns = columns_of(&t.learnable);
         t
     }
 
@@ -184,4 +165,18 @@ impl Theta {
     pub fn apply(&self, game: &mut Game) {
         game.set_thetas(&self.values);
     }
+}
+
+/// `(robot, index)` of every learnable entry, robot by robot.
+fn columns_of(learnable: &[Vec<bool>]) -> Vec<(usize, usize)> {
+    learnable
+        .iter()
+        .enumerate()
+        .flat_map(|(i, l)| {
+            l.iter()
+                .enumerate()
+                .filter(|(_, &on)| on)
+                .map(move |(k, _)| (i, k))
+        })
+        .collect()
 }
