@@ -809,7 +809,7 @@ fn parse_learning(ctx: &Ctx, v: &Value) -> Res<LearningSpec> {
         // Resolved against the game once it is built.
         ties: Vec::new(),
         observe: tab
-            .opt("observe", |c, k, v| observe::parse_observe(c, k, v))?
+            .opt("observe", observe::parse_observe)?
             .unwrap_or_default(),
         unknown_x0: tab.opt("unknown_x0", observe::names)?.unwrap_or_default(),
     })

@@ -44,16 +44,7 @@ impl Theta {
             .iter()
             .map(|r| r.params.iter().map(|p| p.learnable).collect())
             .collect();
-        let columns = learnable
-            .iter()
-            .enumerate()
-            .flat_map(|(i, l)| {
-                l.iter()
-                    .enumerate()
-                    .filter(|(_, &on)| on)
-                    .map(move |(k, _)| (i, k))
-            })
-            .collect();
+        let columns = columns_of(&learnable);
         Theta {
             values: per_robot(&|p| p.value),
             tie_of: learnable.iter().map(|l| vec![None; l.len()]).collect(),
@@ -236,17 +227,7 @@ impl Theta {
             t.names[i].extend((0..e.len()).map(|c| format!("x0[{c}]")));
             t.tie_of[i].extend(e.iter().map(|_| None));
         }
-        t.columns = t
-            .learnable
-            .iter()
-            .enumerate()
-            .flat_map(|(i, l)| {
-                l.iter()
-                    .enumerate()
-                    .filter(|(_, &on)| on)
-                    .map(move |(k, _)| (i, k))
-            })
-            .collect();
+        t.columns = columns_of(&t.learnable);
         t
     }
 
@@ -376,4 +357,18 @@ impl Theta {
     pub fn apply(&self, game: &mut Game) {
         game.set_thetas(&self.values);
     }
+}
+
+/// `(robot, index)` of every learnable entry, robot by robot.
+fn columns_of(learnable: &[Vec<bool>]) -> Vec<(usize, usize)> {
+    learnable
+        .iter()
+        .enumerate()
+        .flat_map(|(i, l)| {
+            l.iter()
+                .enumerate()
+                .filter(|(_, &on)| on)
+                .map(move |(k, _)| (i, k))
+        })
+        .collect()
 }
