@@ -7,8 +7,8 @@
 //! differ only by rounding, ~1e-15 here).
 
 use d3g::cost::{
-    Collision, Control, Formation, FormationDistance, Goal, Obstacle, ObstacleTerm, PayloadBalance,
-    PayloadHeight, Speed, VelocityConsensus, Waypoint,
+    Collision, Control, Formation, FormationDistance, Goal, GoalPoint, Obstacle, ObstacleTerm,
+    PayloadBalance, PayloadHeight, Speed, VelocityConsensus, Waypoint,
 };
 use d3g::kkt::{Kkt, Order, Triplets};
 use d3g::model::{builtin, StepDerivatives, BUILTIN_MODELS};
@@ -129,6 +129,7 @@ fn all_terms_game(models: &[&str]) -> (Game, Vec<&'static str>) {
             }
         };
         add(&mut r, Arc::new(Goal), 0.7, Some(4.0));
+        add(&mut r, Arc::new(GoalPoint), 0.4, Some(2.0));
         add(
             &mut r,
             Arc::new(Control {
