@@ -662,7 +662,7 @@ fn refuses_unknown_model_term_and_graph_kind_listing_valid_names() {
     refused(
         &with("term = \"control\"", "term = \"effort\""),
         "objective[1].term",
-        "expected one of: goal, control, speed, formation, formation_distance, velocity_consensus, collision, obstacle, waypoint",
+        "expected one of: goal, goal_point, control, speed, formation, formation_distance, velocity_consensus, collision, obstacle, waypoint",
     );
     refused(
         &with("kind = \"path\"", "kind = \"grid\""),
