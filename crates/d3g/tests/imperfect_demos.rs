@@ -392,7 +392,29 @@ fn the_observation_masks_hides_and_weighs_as_declared() {
 
 #[test]
 fn learning_as_robot_agents_matches_the_centralized_learner_with_unknown_initial_states() {
+    agents_match_central(&two_unicycles(), &[], &[OptimizerKind::Adam]);
+}
+
+/// Initial states learned together with a parameter tied over both robots: the agents
+/// still equal the centralized learner (the tie sums only parameter entries; every
+/// robot's initial-state entries stay its own), with Adam and with the linked robots'
+/// joint Gauss–Newton step.
+#[test]
+fn agents_match_the_centralized_learner_with_unknown_initial_states_and_a_tie() {
     let truth = two_unicycles();
+    let tie = d3g::learn::Tie::all_learning(&truth, "goal.weight");
+    assert_eq!(tie.copies.len(), 2, "both robots learn the goal weight");
+    agents_match_central(
+        &truth,
+        &[tie],
+        &[OptimizerKind::Adam, OptimizerKind::GaussNewton],
+    );
+}
+
+/// Robots' agents against the centralized learner on positions-only demonstrations with
+/// unknown speeds and headings: θ and the learned initial states to 1e-9.
+fn agents_match_central(truth: &Game, ties: &[d3g::learn::Tie], optimizers: &[OptimizerKind]) {
+    let truth = truth.clone();
     let mut d = demos(&truth, 2, 0.2, 9);
     let observe = positions_only(SIGMA, 0.2);
     observe.add_noise(&truth, &mut d);
@@ -401,14 +423,20 @@ fn learning_as_robot_agents_matches_the_centralized_learner_with_unknown_initial
         .iter()
         .map(|t| t.iter().map(|v| 1.3 * v).collect())
         .collect();
-    for mode in [GradientMode::Local, GradientMode::Full] {
+    let runs = [GradientMode::Local, GradientMode::Full]
+        .into_iter()
+        .flat_map(|m| optimizers.iter().map(move |&o| (m, o)))
+        // Gauss–Newton reads the local sensitivities only.
+        .filter(|&(m, o)| m == GradientMode::Local || o != OptimizerKind::GaussNewton);
+    for (mode, optimizer) in runs {
         let mut s = LearnSettings {
             mode,
-            optimizer: OptimizerKind::Adam,
+            optimizer,
             lr: 0.02,
             max_iters: 3,
             observe: observe.clone(),
             unknown_x0: vec!["v".into(), "heading".into()],
+            ties: ties.to_vec(),
             ..Default::default()
         };
         s.forward = ForwardSettings::for_solver(SolverKind::BestResponse).with_tol(1e-10);

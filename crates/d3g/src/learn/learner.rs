@@ -204,8 +204,7 @@ impl Learner {
         let initial = self.initial.clone();
         // Records and results show θ; the learned initial states are kept apart.
         let mut shown = |r: &IterationRecord| observer(&initial.without_states(r));
-        let (mut result, rejected) =
-            driver::run_with_settings(self, theta, &settings, &mut shown)?;
+        let (mut result, rejected) = driver::run_with_settings(self, theta, &settings, &mut shown)?;
         self.rejected = rejected;
         if !initial.is_empty() {
             self.estimates = initial.estimates(&result.params, &self.demos);

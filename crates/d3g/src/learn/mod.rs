@@ -18,8 +18,8 @@
 pub mod agent;
 pub mod driver;
 mod gradient;
-pub mod joint;
 pub mod initial;
+pub mod joint;
 mod learner;
 pub mod loss;
 pub mod optimizer;
@@ -28,8 +28,8 @@ pub mod theta;
 pub mod tie;
 
 pub use driver::{LoopSettings, Objective};
-pub use joint::{JointLearner, JointPart};
 pub use initial::InitialStates;
+pub use joint::{JointLearner, JointPart};
 pub use learner::{DemoFailure, Learner};
 pub(crate) use loss::loss_gradient;
 pub use loss::{ComponentWeights, LossWeights};
