@@ -10,6 +10,7 @@ mod bench;
 mod demo_io;
 mod experiment;
 mod figures;
+mod gif_palette;
 mod io;
 mod learn_cmd;
 mod learn_joint;

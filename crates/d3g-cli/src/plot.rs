@@ -5,6 +5,7 @@
 //! function and rendered to PNG or SVG depending on the file extension; files are written
 //! atomically (see [`crate::io`]).
 
+use crate::gif_palette::FixedPalette;
 use crate::io::{with_atomic_path, write_atomic};
 use anyhow::{anyhow, bail, Result};
 use d3g::cost::Obstacle;
@@ -240,7 +241,8 @@ pub fn plot_grid(path: &Path, scenes: &[Scene], cols: usize, size: (u32, u32)) -
 pub const FRAME_SIZE: (u32, u32) = (720, 576);
 
 /// Writes an animated GIF, one frame per scene, `delay_ms` per frame. Frames should share
-/// fixed `bounds`, or the axes jump between frames.
+/// fixed `bounds`, or the axes jump between frames. Every frame uses one fixed palette
+/// built from the figure colours ([`FixedPalette`]), not a per-frame quantisation.
 pub fn animate(path: &Path, frames: &[Scene], delay_ms: u32) -> Result<()> {
     register_fonts()?;
     if frames.is_empty() {
@@ -249,18 +251,55 @@ pub fn animate(path: &Path, frames: &[Scene], delay_ms: u32) -> Result<()> {
             path.display()
         );
     }
+    let (w, h) = FRAME_SIZE;
+    let mut palette = FixedPalette::for_colors(&figure_colors());
+    let mut rgb = vec![0u8; 3 * (w * h) as usize];
+    let mut indices = Vec::new();
     with_atomic_path(path, |tmp| {
-        let root = BitMapBackend::gif(tmp, FRAME_SIZE, delay_ms)
-            .map_err(|e| anyhow!("cannot start the GIF: {e}"))?
-            .into_drawing_area();
+        let file = std::io::BufWriter::new(std::fs::File::create(tmp)?);
+        let mut encoder = gif::Encoder::new(file, w as u16, h as u16, &palette.bytes())
+            .map_err(|e| anyhow!("cannot start the GIF: {e}"))?;
+        encoder
+            .set_repeat(gif::Repeat::Infinite)
+            .map_err(|e| anyhow!("cannot start the GIF: {e}"))?;
         for f in frames {
-            f.draw(&root)
-                .map_err(|e| anyhow!("drawing a frame failed: {e}"))?;
-            root.present()
+            {
+                let root = BitMapBackend::with_buffer(&mut rgb, FRAME_SIZE).into_drawing_area();
+                f.draw(&root)
+                    .map_err(|e| anyhow!("drawing a frame failed: {e}"))?;
+                root.present()
+                    .map_err(|e| anyhow!("drawing a frame failed: {e}"))?;
+            }
+            palette.map_rgb(&rgb, &mut indices);
+            let frame = gif::Frame {
+                width: w as u16,
+                height: h as u16,
+                delay: delay_ms.div_ceil(10).min(u16::MAX as u32) as u16,
+                buffer: std::borrow::Cow::Borrowed(&indices),
+                ..gif::Frame::default()
+            };
+            encoder
+                .write_frame(&frame)
                 .map_err(|e| anyhow!("cannot encode a GIF frame: {e}"))?;
         }
+        let mut file = encoder
+            .into_inner()
+            .map_err(|e| anyhow!("cannot finish the GIF: {e}"))?;
+        std::io::Write::flush(&mut file)?;
         Ok(())
     })
+}
+
+/// The flat colours figures are drawn in (series, obstacles, grid, text), which the GIF
+/// palette holds exactly.
+fn figure_colors() -> Vec<[u8; 3]> {
+    let greys = [238, 244, 215, 180, 110, 90, 60, 30];
+    PALETTE
+        .iter()
+        .chain(&[OBSTACLE_FILL, OBSTACLE_EDGE])
+        .map(|c| [c.0, c.1, c.2])
+        .chain(greys.iter().map(|&v| [v, v, v]))
+        .collect()
 }
 
 /// The bounds [`Scene`] would fit to its tracks and obstacles.
