@@ -33,7 +33,8 @@ fn refined_solves_with_nearby_factors_equal_fresh_ones() {
     kkt.evaluate(&game, &layout, &sol.z, Order::Full);
     let settings = BackwardSettings::for_solver(BackwardKind::Direct);
     let mut rng = StdRng::seed_from_u64(3);
-    let c = 3;
+    // Refinement is used up to 2 right-hand sides (more are factored anew: see below).
+    let c = 2;
     let rhs: Vec<Vec<f64>> = (0..game.robots.len())
         .map(|i| {
             (0..layout.size(i) * c)
@@ -93,4 +94,54 @@ fn refined_solves_with_nearby_factors_equal_fresh_ones() {
             );
         }
     }
+}
+
+/// With more right-hand sides than refinement pays for (the `local` gradient's one per
+/// parameter), even factors of a nearby matrix are replaced by a fresh factorisation, and
+/// the solution is the same.
+#[test]
+fn many_right_hand_sides_are_solved_with_fresh_factors() {
+    let game = common::unicycle_game(12);
+    let layout = game.layout();
+    let sol = forward::solve(&game, &ForwardSettings::default(), None).unwrap();
+    let mut kkt = Kkt::default();
+    kkt.evaluate(&game, &layout, &sol.z, Order::Full);
+    let settings = BackwardSettings::for_solver(BackwardKind::Direct);
+    let mut rng = StdRng::seed_from_u64(5);
+    let c = 6;
+    let b: Vec<Vec<f64>> = (0..game.robots.len())
+        .map(|i| {
+            (0..layout.size(i) * c)
+                .map(|_| rng.gen_range(-1.0..1.0))
+                .collect()
+        })
+        .collect();
+    let mut fresh_ws = BackwardWorkspace::default();
+    let (x_ref, _) = backward::solve(
+        &game,
+        &kkt,
+        Side::Forward,
+        b.clone(),
+        c,
+        &settings,
+        &mut fresh_ws,
+    )
+    .unwrap();
+    // Factors of A itself (δ = 0): the nearest there can be.
+    let (rows, cols) = kkt.pattern(&game, &layout);
+    let mut lu = SparseLu::new(layout.total, &rows, &cols).unwrap();
+    let mut vals = Vec::new();
+    kkt.values(&mut vals);
+    lu.factor(&vals).unwrap();
+    let mut ws = BackwardWorkspace::default();
+    ws.global = Some(lu);
+    let (x, rep) = backward::solve(&game, &kkt, Side::Forward, b, c, &settings, &mut ws).unwrap();
+    assert_eq!(rep.status, Status::Converged);
+    assert_eq!(
+        ws.global.as_ref().unwrap().factorizations(),
+        2,
+        "factored anew"
+    );
+    let d = max_rel_diff(&x, &x_ref);
+    assert!(d <= TOL, "differs from the fresh solve by {d:e}");
 }

@@ -19,8 +19,11 @@ fn all_learnable(mut g: Game) -> Game {
     g
 }
 
+/// Forward solves to the rounding level (`tol` below what rounding leaves, so newton stops
+/// where its steps no longer halve ||K||): finite differences of the loss need solutions
+/// far more accurate than a learning run's 1e-9, and chord steps stop just below `tol`.
 fn tight_forward() -> ForwardSettings {
-    ForwardSettings::default().with_tol(1e-12)
+    ForwardSettings::default().with_tol(1e-15)
 }
 
 fn demos(g: &Game) -> Vec<Demo> {

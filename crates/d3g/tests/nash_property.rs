@@ -331,9 +331,10 @@ fn newton_equilibrium_is_a_nash_equilibrium() {
         "newton residual {:e} > 1e-9",
         sol.residual
     );
+    // Newton and chord steps (cheap steps with the last factors) together.
     assert!(
-        sol.iterations <= 10,
-        "newton took {} > 10 iterations",
+        sol.iterations <= 12,
+        "newton took {} > 12 iterations",
         sol.iterations
     );
     let (pair, obst) = clearances(&game, &sol);

@@ -145,7 +145,9 @@ fn meeting() -> Vec<Window> {
 #[test]
 fn shared_parameter_gradient_matches_central_finite_differences() {
     let mut s = TrackLearnSettings::default();
-    s.forward.newton.tol = 1e-13;
+    // To the rounding level (below what rounding leaves: newton stops where its steps no
+    // longer halve ||K||); chord steps would stop just below a larger tol.
+    s.forward.newton.tol = 1e-15;
     s.pedestrians.neighbour_radius = 4.0;
     let mut params = SharedParams::default();
     params.set(&[0.7, 0.9, 1.0, 0.3, 0.8]);
@@ -166,7 +168,7 @@ fn shared_parameter_gradient_matches_central_finite_differences() {
         let lm = obj.evaluate(&vm, false).unwrap().0;
         let fd = (lp - lm) / (2.0 * h);
         let rel = (grad[j] - fd).abs() / fd.abs().max(1e-3);
-        // Central differences of a loss solved to ||K||∞ ≤ 1e-13: truncation ~h², rounding
+        // Central differences of a loss solved to the rounding level (||K||∞ ≈ 1e-13): truncation ~h², rounding
         // ~1e-13/h; 1e-6 relative (or absolute below 1e-3) holds with margin.
         assert!(
             rel < 1e-6,

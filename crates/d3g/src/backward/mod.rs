@@ -580,7 +580,8 @@ fn direct(
         cols: pcols,
         vals,
     };
-    let refined = lu.is_factored() && refine(lu, &pattern, side, b, stacked, r, c);
+    let refined =
+        c <= MAX_REFINE_COLUMNS && lu.is_factored() && refine(lu, &pattern, side, b, stacked, r, c);
     if !refined {
         stacked.clone_from(b);
         if lu.factor(vals).is_err() {
@@ -613,6 +614,11 @@ struct Pattern<'a> {
     cols: &'a [usize],
     vals: &'a [f64],
 }
+
+/// Most right-hand sides solved by refinement: each refinement step costs a solve of every
+/// column, so with many columns (the `local` gradient's one per parameter) a fresh
+/// factorisation and one solve per column is cheaper.
+const MAX_REFINE_COLUMNS: usize = 2;
 
 /// Most refinement steps with factors of another matrix.
 const MAX_REFINE: usize = 8;

@@ -58,8 +58,10 @@ impl LocalNewton {
         inf_norm(&self.kkt.residual)
     }
 
-    /// One damped Newton step on robot i's rows, neighbours fixed. Updates `z[i]` in place.
-    /// Returns `Err(status)` on a singular block or a failed line search.
+    /// One damped Newton step on robot i's rows, neighbours fixed — or a chord step with
+    /// the factors of the last one where that shrinks the rows' residual as much (see
+    /// [`LocalNewton::chord_step`]). Updates `z[i]` in place. Returns `Err(status)` on a
+    /// singular block or a failed line search.
     pub(crate) fn step(
         &mut self,
         game: &Game,
@@ -67,6 +69,9 @@ impl LocalNewton {
         i: usize,
         z: &mut [Vec<f64>],
     ) -> Result<(), Status> {
+        if self.chord_step(game, layout, i, z) {
+            return Ok(());
+        }
         evaluate_robot(
             game,
             layout,
@@ -115,6 +120,46 @@ impl LocalNewton {
             Ok(())
         } else {
             Err(Status::Stalled)
+        }
+    }
+}
+
+/// A chord step must leave at most this fraction of the own rows' residual: the response
+/// has to be nearly exact, or the Jacobi rounds around it converge more slowly (with 0.3,
+/// as newton uses, a quadrotor game's rounds stalled).
+const RESPONSE_CHORD_CONTRACTION: f64 = 0.01;
+
+impl LocalNewton {
+    /// `Δz_i = −A₀⁻¹ K_i(z)` with the factors `A₀` of this robot's last Newton step (no
+    /// Jacobian, no factorisation), kept if it shrinks `||K_i||₂` by
+    /// [`RESPONSE_CHORD_CONTRACTION`];
+    /// otherwise `z[i]` is restored and `false` returned. Between Jacobi rounds near the
+    /// equilibrium the neighbours move little, so the old factors are nearly exact.
+    fn chord_step(&mut self, game: &Game, layout: &Layout, i: usize, z: &mut [Vec<f64>]) -> bool {
+        let Some(lu) = self.lu.as_ref().filter(|lu| lu.is_factored()) else {
+            return false;
+        };
+        let (scratch, kkt, trial) = (&mut self.scratch, &mut self.kkt, &mut self.trial);
+        evaluate_robot(game, layout, i, z, Order::Residual, scratch, kkt);
+        let merit0: f64 = kkt.residual.iter().map(|k| k * k).sum();
+        if !merit0.is_finite() || merit0 == 0.0 {
+            return false;
+        }
+        let mut dz: Vec<f64> = kkt.residual.iter().map(|k| -k).collect();
+        if lu.solve_in_place(&mut dz).is_err() {
+            return false;
+        }
+        let base = z[i].clone();
+        for (v, d) in z[i].iter_mut().zip(&dz) {
+            *v += d;
+        }
+        evaluate_robot(game, layout, i, z, Order::Residual, scratch, trial);
+        let merit: f64 = trial.residual.iter().map(|k| k * k).sum();
+        if merit.is_finite() && merit <= RESPONSE_CHORD_CONTRACTION.powi(2) * merit0 {
+            true
+        } else {
+            z[i].copy_from_slice(&base);
+            false
         }
     }
 }

@@ -21,6 +21,10 @@ pub(crate) const MAX_BACKTRACKS: usize = 30;
 /// `||K||²` the continuation is getting out of, and more halvings only spend iterations.
 const FINISH_MIN_ALPHA: f64 = 1.0 / 16.0;
 
+/// A step that shrinks `||K||₂` at least this much (full Newton step or chord step) lets
+/// the next step reuse its factors (a chord step), which must shrink it as much again.
+const CHORD_CONTRACTION: f64 = 0.3;
+
 /// `newton`'s settings.
 #[derive(Debug, Clone, PartialEq)]
 pub struct NewtonSettings {
@@ -187,6 +191,17 @@ impl Work {
         self.lu.as_mut()
     }
 
+    /// Factors a chord step can use: this solve's LU once it has one, else the previous
+    /// solve's if it is factored and of this size (a different pattern of the same size
+    /// only gives a poor step, which the chord test rejects).
+    fn reusable_factors(&self, layout: &Layout) -> Option<&SparseLu> {
+        match (&self.lu, &self.cached) {
+            (Some(lu), _) => lu.is_factored().then_some(lu),
+            (None, Some((n, _, lu))) => (*n == layout.total && lu.is_factored()).then_some(lu),
+            (None, None) => None,
+        }
+    }
+
     /// What the next solve of the same game reuses.
     fn take_cache(&mut self, layout: &Layout) -> LuCache {
         match self.lu.take() {
@@ -252,8 +267,10 @@ impl Work {
 
     /// Newton on `K(z) + ρP(z − z̄) = 0` (`prox = Some((z̄, ρ))`) or `K(z) = 0`, line search on
     /// the norm of that residual. Leaves `self.kkt` evaluated at the returned point (its
-    /// residual; `A` only if a step was attempted there): the Jacobian is evaluated only
-    /// where a step is taken, never at the final point.
+    /// residual; `A` only if a step was attempted there or it is the start): the Jacobian is
+    /// evaluated only where a step is taken (and at the start), never at a final point
+    /// reached by a step. After a full step that shrank `||K||` by [`CHORD_CONTRACTION`]
+    /// the next steps try the same factors first ([`Work::chord_step`]).
     #[allow(clippy::too_many_arguments)]
     fn newton(
         &mut self,
@@ -265,7 +282,22 @@ impl Work {
         max_iters: usize,
         divergence: f64,
     ) -> (Vec<Vec<f64>>, Status) {
-        self.kkt.evaluate(game, layout, &z, Order::Residual);
+        // Whether the next step tries the factors at hand first (a chord step, see
+        // [`Work::chord_step`]): those of this call's last Jacobian after a step that
+        // contracted fast, or at the start of a plain solve the previous solve's (a
+        // learner's warm start at nearby parameters; lent to its backward, which may have
+        // refreshed them at the last equilibrium).
+        let mut chord = prox.is_none() && self.reusable_factors(layout).is_some();
+        // Without factors to try, the start is evaluated with its Jacobian: a solve that has
+        // to iterate steps from there, and one evaluation is cheaper than a residual and then
+        // the Jacobian.
+        let order = if chord {
+            Order::Residual
+        } else {
+            Order::Jacobian
+        };
+        self.kkt.evaluate(game, layout, &z, order);
+        let mut jacobian_at_z = !chord;
         let mut k = 0;
         let (mut scale, mut prev) = (1.0f64, f64::INFINITY);
         // ‖A‖_max of the last Jacobian evaluated (that of the step to `z`): the trial points
@@ -313,7 +345,17 @@ impl Work {
             }
             k += 1;
             self.iters += 1;
-            self.kkt.evaluate(game, layout, &z, Order::Jacobian);
+            if chord {
+                if let Some(next) = self.chord_step(game, layout, &z, &res, prox) {
+                    z = next;
+                    continue;
+                }
+                chord = false;
+            }
+            if !jacobian_at_z {
+                self.kkt.evaluate(game, layout, &z, Order::Jacobian);
+            }
+            jacobian_at_z = false;
             a_max = jacobian_max(&self.kkt);
             let res = prox_residual(&self.kkt, layout, &z, prox);
             regularised_values(
@@ -335,7 +377,14 @@ impl Work {
             let merit0: f64 = res.iter().map(|v| v * v).sum();
             let mut alpha = 1.0;
             let mut accepted = false;
-            for _ in 0..MAX_BACKTRACKS {
+            // At the rounding floor a full step that does not decrease ||K|| meets rounding
+            // noise, which shorter steps do not get below: one trial, then stop converged.
+            let backtracks = if r <= rounding_floor(a_max, &z) {
+                1
+            } else {
+                MAX_BACKTRACKS
+            };
+            for _ in 0..backtracks {
                 if alpha < self.min_alpha {
                     break;
                 }
@@ -349,6 +398,7 @@ impl Work {
                     z = trial;
                     std::mem::swap(&mut self.kkt, &mut self.trial);
                     accepted = true;
+                    chord = alpha == 1.0 && merit <= CHORD_CONTRACTION.powi(2) * merit0;
                     break;
                 }
                 alpha *= 0.5;
@@ -357,6 +407,40 @@ impl Work {
                 let st = give_up(a_max, &z, Status::Stalled);
                 return (z, st);
             }
+        }
+    }
+}
+
+impl Work {
+    /// A chord step: `Δz = −A₀⁻¹ K(z)` with the factors of this call's last Jacobian `A₀`
+    /// (no Jacobian evaluation, no factorisation), taken only if it shrinks the residual's
+    /// norm by [`CHORD_CONTRACTION`]; `None` otherwise (then `z` gets a Newton step). Near a
+    /// root after a full Newton step the chord iteration contracts by about `‖z − z₀‖`
+    /// per step: a warm-started solve needs one factorisation instead of two or more.
+    fn chord_step(
+        &mut self,
+        game: &Game,
+        layout: &Layout,
+        z: &[Vec<f64>],
+        res: &[f64],
+        prox: Option<(&[Vec<f64>], f64)>,
+    ) -> Option<Vec<Vec<f64>>> {
+        let mut dz: Vec<f64> = res.iter().map(|v| -v).collect();
+        self.reusable_factors(layout)?
+            .solve_in_place(&mut dz)
+            .ok()?;
+        let trial = step(layout, z, &dz, 1.0);
+        self.trial.evaluate(game, layout, &trial, Order::Residual);
+        let merit0: f64 = res.iter().map(|v| v * v).sum();
+        let merit: f64 = prox_residual(&self.trial, layout, &trial, prox)
+            .iter()
+            .map(|v| v * v)
+            .sum();
+        if merit.is_finite() && merit <= CHORD_CONTRACTION.powi(2) * merit0 {
+            std::mem::swap(&mut self.kkt, &mut self.trial);
+            Some(trial)
+        } else {
+            None
         }
     }
 }
