@@ -647,7 +647,7 @@ fn refine(
     let n = lu.dim();
     let mut scale = vec![0.0; n * c];
     let mut prev = f64::INFINITY;
-    for _ in 0..MAX_REFINE {
+    for step in 0..MAX_REFINE {
         r.clear();
         r.extend_from_slice(b);
         scale.iter_mut().zip(b).for_each(|(s, v)| *s = v.abs());
@@ -681,6 +681,12 @@ fn refine(
             return true;
         }
         if worst > 0.5 * prev {
+            return false;
+        }
+        // At this step's rate the steps left cannot reach the rounding level: factor anew
+        // now rather than after spending them (old factors converge slowly).
+        let left = (MAX_REFINE - step - 1) as i32;
+        if prev.is_finite() && worst * (worst / prev).powi(left) > 64.0 * f64::EPSILON {
             return false;
         }
         prev = worst;
