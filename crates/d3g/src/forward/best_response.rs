@@ -122,19 +122,12 @@ impl LocalNewton {
             Err(Status::Stalled)
         }
     }
-}
 
-/// A chord step must leave at most this fraction of the own rows' residual: the response
-/// has to be nearly exact, or the Jacobi rounds around it converge more slowly (with 0.3,
-/// as newton uses, a quadrotor game's rounds stalled).
-const RESPONSE_CHORD_CONTRACTION: f64 = 0.01;
-
-impl LocalNewton {
     /// `Δz_i = −A₀⁻¹ K_i(z)` with the factors `A₀` of this robot's last Newton step (no
     /// Jacobian, no factorisation), kept if it shrinks `||K_i||₂` by
-    /// [`RESPONSE_CHORD_CONTRACTION`];
-    /// otherwise `z[i]` is restored and `false` returned. Between Jacobi rounds near the
-    /// equilibrium the neighbours move little, so the old factors are nearly exact.
+    /// [`RESPONSE_CHORD_CONTRACTION`]; otherwise `z[i]` is restored and `false` returned.
+    /// Between Jacobi rounds near the equilibrium the neighbours move little, so the old
+    /// factors are nearly exact.
     fn chord_step(&mut self, game: &Game, layout: &Layout, i: usize, z: &mut [Vec<f64>]) -> bool {
         let Some(lu) = self.lu.as_ref().filter(|lu| lu.is_factored()) else {
             return false;
@@ -163,6 +156,11 @@ impl LocalNewton {
         }
     }
 }
+
+/// A chord step must leave at most this fraction of the own rows' residual: the response
+/// has to be nearly exact, or the Jacobi rounds around it converge more slowly (with 0.3,
+/// as newton uses, a quadrotor game's rounds stalled).
+const RESPONSE_CHORD_CONTRACTION: f64 = 0.01;
 
 pub(crate) fn inf_norm(v: &[f64]) -> f64 {
     v.iter()

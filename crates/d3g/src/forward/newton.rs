@@ -374,7 +374,7 @@ impl Work {
             if !solved {
                 return (z, Status::Singular);
             }
-            let merit0: f64 = res.iter().map(|v| v * v).sum();
+            let merit0 = squared_norm(&res);
             let mut alpha = 1.0;
             let mut accepted = false;
             // At the rounding floor a full step that does not decrease ||K|| meets rounding
@@ -390,10 +390,7 @@ impl Work {
                 }
                 let trial = step(layout, &z, &dz, alpha);
                 self.trial.evaluate(game, layout, &trial, Order::Residual);
-                let merit: f64 = prox_residual(&self.trial, layout, &trial, prox)
-                    .iter()
-                    .map(|v| v * v)
-                    .sum();
+                let merit = squared_norm(&prox_residual(&self.trial, layout, &trial, prox));
                 if merit.is_finite() && merit <= (1.0 - 1e-4 * alpha) * merit0 {
                     z = trial;
                     std::mem::swap(&mut self.kkt, &mut self.trial);
@@ -409,14 +406,13 @@ impl Work {
             }
         }
     }
-}
 
-impl Work {
-    /// A chord step: `Δz = −A₀⁻¹ K(z)` with the factors of this call's last Jacobian `A₀`
-    /// (no Jacobian evaluation, no factorisation), taken only if it shrinks the residual's
-    /// norm by [`CHORD_CONTRACTION`]; `None` otherwise (then `z` gets a Newton step). Near a
-    /// root after a full Newton step the chord iteration contracts by about `‖z − z₀‖`
-    /// per step: a warm-started solve needs one factorisation instead of two or more.
+    /// A chord step: `Δz = −A₀⁻¹ K(z)` with the factors `A₀` at hand ([`Work::reusable_factors`]:
+    /// this call's last Jacobian, or the previous solve's), no Jacobian evaluation and no
+    /// factorisation; taken only if it shrinks the residual's norm by [`CHORD_CONTRACTION`];
+    /// `None` otherwise (then `z` gets a Newton step). Near a root after a full Newton step
+    /// the chord iteration contracts by about `‖z − z₀‖` per step: a warm-started solve
+    /// needs one factorisation instead of two or more.
     fn chord_step(
         &mut self,
         game: &Game,
@@ -431,11 +427,8 @@ impl Work {
             .ok()?;
         let trial = step(layout, z, &dz, 1.0);
         self.trial.evaluate(game, layout, &trial, Order::Residual);
-        let merit0: f64 = res.iter().map(|v| v * v).sum();
-        let merit: f64 = prox_residual(&self.trial, layout, &trial, prox)
-            .iter()
-            .map(|v| v * v)
-            .sum();
+        let merit0 = squared_norm(res);
+        let merit = squared_norm(&prox_residual(&self.trial, layout, &trial, prox));
         if merit.is_finite() && merit <= CHORD_CONTRACTION.powi(2) * merit0 {
             std::mem::swap(&mut self.kkt, &mut self.trial);
             Some(trial)
@@ -464,6 +457,11 @@ fn jacobian_max(kkt: &Kkt) -> f64 {
                 .chain(r.a_nbr.iter().flat_map(|t| &t.vals))
         })
         .fold(0.0f64, |m, v| m.max(v.abs()))
+}
+
+/// `Σ v²`, the line-search merit `||K||₂²` of a stacked residual.
+fn squared_norm(v: &[f64]) -> f64 {
+    v.iter().map(|x| x * x).sum()
 }
 
 /// `K(z) + ρP(z − z̄)` stacked.
