@@ -5,6 +5,8 @@
 //! symmetric, `A_ij` (j a neighbour) holds `∂²c_i/∂(x_i,u_i)∂x_j` at equal time steps, and
 //! `C_i = ∂K_i/∂θ_i`. Robot i evaluates its blocks from its own and its neighbours' data only.
 
+use std::cell::Cell;
+
 use crate::cost::{Agent, Coupling, DynTerm, TermContext};
 use crate::game::{Game, Layout, Robot, TermInstance};
 use crate::model::{DynModel, Kinematics, StepDerivatives};
@@ -224,7 +226,13 @@ struct Slot<'a> {
 }
 
 impl<'a> Slot<'a> {
-    fn new(model: &'a dyn DynModel, base: &'a [f64], reduce: Option<Reduced>) -> Self {
+    /// `kin0` gives the kinematics at `base` (asked for only by a reduced slot).
+    fn new(
+        model: &'a dyn DynModel,
+        base: &'a [f64],
+        reduce: Option<Reduced>,
+        kin0: impl FnOnce() -> Kinematics<f64>,
+    ) -> Self {
         let pos = match reduce {
             Some(Reduced::Position) => model.position_indices().map(|ab| (ab, Reduced::Position)),
             Some(Reduced::Velocity) => model.velocity_indices().map(|ab| (ab, Reduced::Velocity)),
@@ -234,7 +242,7 @@ impl<'a> Slot<'a> {
             model,
             base,
             pos,
-            kin0: pos.map(|_| model.kin_f64(base)),
+            kin0: pos.map(|_| kin0()),
         }
     }
 
@@ -414,7 +422,16 @@ pub fn state<'a>(game: &'a Game, layout: &Layout, j: usize, zj: &'a [f64], t: us
     }
 }
 
-fn context<'a>(game: &'a Game, robot: &Robot, t: usize, other: Option<&Robot>) -> TermContext<'a> {
+/// A term's context at step t; `radius` is robot i's footprint radius and `other` the
+/// partner with its radius (radii are passed in: computing a footprint costs a `hypot`,
+/// and an evaluation builds a context per term and step).
+fn context<'a>(
+    game: &'a Game,
+    robot: &Robot,
+    radius: f64,
+    t: usize,
+    other: Option<(&Robot, f64)>,
+) -> TermContext<'a> {
     TermContext {
         t,
         horizon: game.horizon,
@@ -422,9 +439,9 @@ fn context<'a>(game: &'a Game, robot: &Robot, t: usize, other: Option<&Robot>) -
         dt: game.dt,
         goal: robot.goal,
         slot: robot.slot,
-        other_slot: other.map_or([0.0; 2], |o| o.slot),
-        radius: robot.radius(),
-        other_radius: other.map_or(0.0, Robot::radius),
+        other_slot: other.map_or([0.0; 2], |(o, _)| o.slot),
+        radius,
+        other_radius: other.map_or(0.0, |(_, r)| r),
         obstacles: &game.obstacles,
     }
 }
@@ -471,7 +488,14 @@ fn evaluate_robot_with(
     let robot = &game.robots[i];
     let nbrs = game.graph.neighbours(i);
     let theta = robot.theta();
+    let radii: Vec<f64> = std::iter::once(i)
+        .chain(nbrs.iter().copied())
+        .map(|j| game.robots[j].radius())
+        .collect();
+    let kin_cache = vec![Cell::new(None); radii.len()];
     let ev = Eval {
+        radii: &radii,
+        kin_cache: &kin_cache,
         game,
         layout,
         i,
@@ -552,6 +576,11 @@ struct Eval<'a> {
     size: usize,
     /// Derivatives by AD only (the reference path), never by the models' closed forms.
     ad_only: bool,
+    /// Footprint radii of robot i (first) and of its neighbours in graph order.
+    radii: &'a [f64],
+    /// The last kinematics computed for robot i (first) and each neighbour, with their
+    /// step: the terms of a step share them (a unicycle's costs a `tanh` and a `sin_cos`).
+    kin_cache: &'a [Cell<Option<(usize, Kinematics<f64>)>>],
 }
 
 impl Eval<'_> {
@@ -584,6 +613,40 @@ impl Eval<'_> {
                 out.a_own.push(k, k, 0.0);
             }
         }
+    }
+
+    /// The kinematics of `agent` (0 = robot i, s + 1 = neighbour slot s) at step t, whose
+    /// state is `base`: computed once per step and agent.
+    fn kinematics(
+        &self,
+        agent: usize,
+        t: usize,
+        model: &dyn DynModel,
+        base: &[f64],
+    ) -> Kinematics<f64> {
+        let cell = &self.kin_cache[agent];
+        match cell.get() {
+            Some((step, k)) if step == t => k,
+            _ => {
+                let k = model.kin_f64(base);
+                cell.set(Some((t, k)));
+                k
+            }
+        }
+    }
+
+    /// The slot of `agent` (as in [`Eval::kinematics`]) at step t.
+    fn slot<'b>(
+        &'b self,
+        agent: usize,
+        t: usize,
+        model: &'b dyn DynModel,
+        base: &'b [f64],
+        reduce: Option<Reduced>,
+    ) -> Slot<'b> {
+        Slot::new(model, base, reduce, || {
+            self.kinematics(agent, t, model, base)
+        })
     }
 
     /// Robot i's state at step t (x^0 is fixed).
@@ -624,7 +687,7 @@ impl Eval<'_> {
             if terminal && !tr.has_terminal() {
                 continue;
             }
-            let ctx0 = context(self.game, self.robot, t, None);
+            let ctx0 = context(self.game, self.robot, self.radii[0], t, None);
             if !tr.active(&ctx0) {
                 continue;
             }
@@ -678,21 +741,24 @@ impl Eval<'_> {
                     .all(|&(_, j)| declares(game.robots[j].model.as_ref(), r))
         })
         .map(|(_, r)| r);
-        let slot = |model, base| Slot::new(model, base, reduce);
-        let me = slot(mi, self.xi(t));
+        let me = self.slot(0, t, mi, self.xi(t), reduce);
         let partners: Vec<Slot> = group
             .iter()
-            .map(|&(_, j)| {
-                slot(
-                    game.robots[j].model.as_ref(),
-                    state(game, layout, j, &self.z[j], t),
-                )
+            .map(|&(s, j)| {
+                let base = state(game, layout, j, &self.z[j], t);
+                self.slot(s + 1, t, game.robots[j].model.as_ref(), base, reduce)
             })
             .collect();
         let call = TermCall {
             tr,
             ctx: match group {
-                [(_, j)] => context(game, self.robot, t, Some(&game.robots[*j])),
+                [(s, j)] => context(
+                    game,
+                    self.robot,
+                    self.radii[0],
+                    t,
+                    Some((&game.robots[*j], self.radii[s + 1])),
+                ),
                 _ => *ctx0,
             },
             me,

@@ -147,6 +147,54 @@ impl SparseLu {
         self.solve_impl(rhs, true)
     }
 
+    /// The values `vals` (in the order of the pattern given to [`SparseLu::new`]) of another
+    /// matrix of this pattern, duplicates summed, in this solver's column order: what
+    /// [`SparseLu::residual`] multiplies with.
+    pub fn compress(&self, vals: &[f64], out: &mut Vec<f64>) {
+        out.clear();
+        for &(k, dup) in &self.order {
+            match out.last_mut() {
+                Some(last) if dup => *last += vals[k],
+                _ => out.push(vals[k]),
+            }
+        }
+    }
+
+    /// `r ← r − M x` (or `r − Mᵀ x`) for the matrix `M` of this pattern with compressed
+    /// values `m` ([`SparseLu::compress`]), and `scale ← scale + |M||x|` (the rounding
+    /// scale of the product); one column of `n`.
+    pub fn residual(
+        &self,
+        m: &[f64],
+        x: &[f64],
+        r: &mut [f64],
+        scale: &mut [f64],
+        transpose: bool,
+    ) {
+        let (ptr, idx) = (self.symbolic.col_ptr(), self.symbolic.row_idx());
+        for j in 0..self.n {
+            let (start, end) = (ptr[j], ptr[j + 1]);
+            let (rows, vals) = (&idx[start..end], &m[start..end]);
+            if transpose {
+                let (mut acc, mut abs) = (0.0, 0.0);
+                for (&i, &v) in rows.iter().zip(vals) {
+                    let p = v * x[i];
+                    acc += p;
+                    abs += p.abs();
+                }
+                r[j] -= acc;
+                scale[j] += abs;
+            } else {
+                let xj = x[j];
+                for (&i, &v) in rows.iter().zip(vals) {
+                    let p = v * xj;
+                    r[i] -= p;
+                    scale[i] += p.abs();
+                }
+            }
+        }
+    }
+
     fn solve_impl(&self, rhs: &mut [f64], transpose: bool) -> Result<(), FactorError> {
         if !self.factored {
             return Err(FactorError::Singular);

@@ -194,9 +194,9 @@ pub struct BackwardWorkspace {
     pub global: Option<SparseLu>,
     /// `direct`'s buffers (values of `A`, stacked right-hand sides), kept across solves.
     direct_buf: (Vec<f64>, Vec<f64>),
-    /// `direct`'s refinement: the pattern of `A` (rows, cols; rebuilt when its size
-    /// changes), the stacked right-hand sides and the residuals.
-    refine_buf: (Vec<usize>, Vec<usize>, Vec<f64>, Vec<f64>),
+    /// `direct`'s refinement: `A`'s values compressed to the LU's pattern, the stacked
+    /// right-hand sides and the residuals.
+    refine_buf: (Vec<f64>, Vec<f64>, Vec<f64>),
 }
 
 /// What one robot ends a distributed backward solve with: its block of the solution and
@@ -570,18 +570,12 @@ fn direct(
     // Factors of a nearby matrix (newton's last step, lent by the learner) solve this one
     // by iterative refinement to the rounding level when they are close enough; else
     // (or when refinement does not converge) `A` is factored anew.
-    let (prows, pcols, b, r) = &mut ws.refine_buf;
-    if prows.len() != vals.len() {
-        (*prows, *pcols) = kkt.pattern(game, layout);
-    }
+    let (compressed, b, r) = &mut ws.refine_buf;
     b.clone_from(stacked);
-    let pattern = Pattern {
-        rows: prows,
-        cols: pcols,
-        vals,
+    let refined = c <= MAX_REFINE_COLUMNS && lu.is_factored() && {
+        lu.compress(vals, compressed);
+        refine(lu, compressed, side, b, stacked, r, c)
     };
-    let refined =
-        c <= MAX_REFINE_COLUMNS && lu.is_factored() && refine(lu, &pattern, side, b, stacked, r, c);
     if !refined {
         stacked.clone_from(b);
         if lu.factor(vals).is_err() {
@@ -608,13 +602,6 @@ fn direct(
     Ok(x)
 }
 
-/// The global `A` as entries (duplicates summed by the products).
-struct Pattern<'a> {
-    rows: &'a [usize],
-    cols: &'a [usize],
-    vals: &'a [f64],
-}
-
 /// Most right-hand sides solved by refinement: each refinement step costs a solve of every
 /// column, so with many columns (the `local` gradient's one per parameter) a fresh
 /// factorisation and one solve per column is cheaper.
@@ -630,7 +617,7 @@ const MAX_REFINE: usize = 8;
 /// does not get there (factors too far from `A`), `x` then undefined.
 fn refine(
     lu: &SparseLu,
-    a: &Pattern,
+    a: &[f64],
     side: Side,
     b: &[f64],
     x: &mut [f64],
@@ -651,16 +638,11 @@ fn refine(
         r.clear();
         r.extend_from_slice(b);
         scale.iter_mut().zip(b).for_each(|(s, v)| *s = v.abs());
-        for ((&i, &j), &v) in a.rows.iter().zip(a.cols).zip(a.vals) {
-            let (i, j) = match side {
-                Side::Forward => (i, j),
-                Side::Transposed => (j, i),
-            };
-            for col in 0..c {
-                let xj = x[col * n + j];
-                r[col * n + i] -= v * xj;
-                scale[col * n + i] += (v * xj).abs();
-            }
+        for col in 0..c {
+            let span = col * n..(col + 1) * n;
+            let transpose = side == Side::Transposed;
+            let (rc, sc) = (&mut r[span.clone()], &mut scale[span.clone()]);
+            lu.residual(a, &x[span], rc, sc, transpose);
         }
         // The worst column's residual relative to its rounding scale.
         let mut worst = 0.0f64;
