@@ -396,6 +396,9 @@ fn lagrange_dynamics<D: Ad>(
         .fold(D::from(0.0), |acc, (&f, &l)| acc + f * l)
 }
 
+/// One agent's kinematics at a step: `(t, kinematics)`, or nothing yet.
+type KinCache = Cell<Option<(usize, Kinematics<f64>)>>;
+
 /// Reusable buffers for one robot's evaluation.
 #[derive(Default)]
 pub struct Scratch {
@@ -492,7 +495,7 @@ fn evaluate_robot_with(
         .chain(nbrs.iter().copied())
         .map(|j| game.robots[j].radius())
         .collect();
-    let kin_cache = vec![Cell::new(None); radii.len()];
+    let kin_cache: Vec<KinCache> = vec![Cell::new(None); radii.len()];
     let ev = Eval {
         radii: &radii,
         kin_cache: &kin_cache,
@@ -580,7 +583,7 @@ struct Eval<'a> {
     radii: &'a [f64],
     /// The last kinematics computed for robot i (first) and each neighbour, with their
     /// step: the terms of a step share them (a unicycle's costs a `tanh` and a `sin_cos`).
-    kin_cache: &'a [Cell<Option<(usize, Kinematics<f64>)>>],
+    kin_cache: &'a [KinCache],
 }
 
 impl Eval<'_> {
