@@ -248,12 +248,7 @@ pub fn solve(
     let (x, mut report) = if settings.solver.is_distributed() {
         in_process(game, kkt, side, rhs, c, settings, ws, &layout)
     } else {
-        let system = RowSystem::new(kkt, &game.graph, &layout, side, rhs, c);
-        let (x, status) = match direct(game, kkt, &layout, side, &system, c, ws) {
-            Ok(x) => (x, Status::Converged),
-            Err(status) => (zeros(&system), status),
-        };
-        let residual = system.relative_residual(&x);
+        let (x, status, residual) = direct(game, kkt, &layout, side, &rhs, c, ws);
         let report = BackwardReport {
             solver: settings.solver.name(),
             status: final_status(status, residual),
@@ -533,73 +528,97 @@ pub(crate) fn final_status(status: Status, residual: f64) -> Status {
     }
 }
 
-fn zeros(sys: &RowSystem) -> Vec<Vec<f64>> {
-    sys.rows.iter().map(|r| vec![0.0; r.rhs.len()]).collect()
-}
-
-/// `direct`: one sparse LU of the whole `A` (centralized).
+/// `direct`: one sparse LU of the whole `A` (centralized). Returns every robot's block of
+/// the solution (zero when the factorisation fails), the status and the relative residual
+/// `‖A X − R‖∞ / max(1, ‖R‖∞)` (as [`RowSystem::relative_residual`], with `A` compressed).
 fn direct(
     game: &Game,
     kkt: &Kkt,
     layout: &Layout,
     side: Side,
-    sys: &RowSystem,
+    rhs: &[Vec<f64>],
     c: usize,
     ws: &mut BackwardWorkspace,
-) -> Result<Vec<Vec<f64>>, Status> {
-    if ws.global.as_ref().is_none_or(|lu| lu.dim() != layout.total) {
+) -> (Vec<Vec<f64>>, Status, f64) {
+    let n = layout.total;
+    let (vals, stacked) = &mut ws.direct_buf;
+    let (compressed, b, r) = &mut ws.refine_buf;
+    // Stack the right-hand sides: total × c, column-major.
+    b.clear();
+    b.resize(n * c, 0.0);
+    for (i, ri) in rhs.iter().enumerate() {
+        let (o, s) = (layout.offset[i], layout.size(i));
+        for col in 0..c {
+            b[col * n + o..col * n + o + s].copy_from_slice(&ri[col * s..(col + 1) * s]);
+        }
+    }
+    let unstack = |x: &[f64]| -> Vec<Vec<f64>> {
+        (0..rhs.len())
+            .map(|i| {
+                let (o, s) = (layout.offset[i], layout.size(i));
+                let mut xi = vec![0.0; s * c];
+                for col in 0..c {
+                    xi[col * s..(col + 1) * s].copy_from_slice(&x[col * n + o..col * n + o + s]);
+                }
+                xi
+            })
+            .collect()
+    };
+    let rhs_scale = blocks::inf_norm_or_nan(b).max(1.0);
+    let zero = |b: &[f64]| -> (Vec<Vec<f64>>, Status, f64) {
+        let x = vec![0.0; b.len()];
+        (
+            unstack(&x),
+            Status::Singular,
+            blocks::inf_norm_or_nan(b) / rhs_scale,
+        )
+    };
+    if ws.global.as_ref().is_none_or(|lu| lu.dim() != n) {
         let (rows, cols) = kkt.pattern(game, layout);
-        match SparseLu::new(layout.total, &rows, &cols) {
+        match SparseLu::new(n, &rows, &cols) {
             Ok(lu) => ws.global = Some(lu),
-            Err(_) => return Err(Status::Singular),
+            Err(_) => return zero(b),
         }
     }
     let lu = ws.global.as_mut().expect("set above");
-    let (vals, stacked) = &mut ws.direct_buf;
     kkt.values(vals);
-    // Stack the right-hand sides: total × c, column-major.
-    let n = layout.total;
-    stacked.clear();
-    stacked.resize(n * c, 0.0);
-    for (i, rows) in sys.rows.iter().enumerate() {
-        let (o, s, r) = (layout.offset[i], layout.size(i), &rows.rhs);
-        for col in 0..c {
-            stacked[col * n + o..col * n + o + s].copy_from_slice(&r[col * s..(col + 1) * s]);
-        }
-    }
+    lu.compress(vals, compressed);
+    stacked.clone_from(b);
     // Factors of a nearby matrix (newton's last step, lent by the learner) solve this one
     // by iterative refinement to the rounding level when they are close enough; else
     // (or when refinement does not converge) `A` is factored anew.
-    let (compressed, b, r) = &mut ws.refine_buf;
-    b.clone_from(stacked);
-    let refined = c <= MAX_REFINE_COLUMNS && lu.is_factored() && {
-        lu.compress(vals, compressed);
-        refine(lu, compressed, side, b, stacked, r, c)
-    };
+    let refined = c <= MAX_REFINE_COLUMNS
+        && lu.is_factored()
+        && refine(lu, compressed, side, b, stacked, r, c);
     if !refined {
         stacked.clone_from(b);
         if lu.factor(vals).is_err() {
-            return Err(Status::Singular);
+            return zero(b);
         }
         let ok = match side {
             Side::Forward => lu.solve_in_place(stacked),
             Side::Transposed => lu.solve_transpose_in_place(stacked),
         };
         if ok.is_err() {
-            return Err(Status::Singular);
+            return zero(b);
         }
     }
-    let x = (0..sys.rows.len())
-        .map(|i| {
-            let (o, s) = (layout.offset[i], layout.size(i));
-            let mut xi = vec![0.0; s * c];
-            for col in 0..c {
-                xi[col * s..(col + 1) * s].copy_from_slice(&stacked[col * n + o..col * n + o + s]);
-            }
-            xi
-        })
-        .collect();
-    Ok(x)
+    // The relative residual of the solution, every column.
+    r.clone_from(b);
+    let mut scale = vec![0.0; n];
+    for col in 0..c {
+        let span = col * n..(col + 1) * n;
+        scale.iter_mut().for_each(|v| *v = 0.0);
+        lu.residual(
+            compressed,
+            &stacked[span.clone()],
+            &mut r[span],
+            &mut scale,
+            side == Side::Transposed,
+        );
+    }
+    let residual = blocks::inf_norm_or_nan(r) / rhs_scale;
+    (unstack(stacked), Status::Converged, residual)
 }
 
 /// Most right-hand sides solved by refinement: each refinement step costs a solve of every
