@@ -25,6 +25,11 @@ pub(crate) struct LocalNewton {
     trial: RobotKkt,
     scratch: Scratch,
     vals: Vec<f64>,
+    /// The unknowns `kkt.residual` was evaluated at (robot i's, then its neighbours' copies
+    /// in graph order; empty: none). A round's response starts where the residual after
+    /// the last share was evaluated, and a robot whose inputs did not change (its
+    /// neighbours sent the same states) has the same residual: both are looked up.
+    at: Vec<f64>,
 }
 
 impl LocalNewton {
@@ -35,6 +40,7 @@ impl LocalNewton {
             trial: RobotKkt::default(),
             scratch: Scratch::default(),
             vals: Vec::new(),
+            at: Vec::new(),
         }
     }
 
@@ -46,16 +52,54 @@ impl LocalNewton {
         i: usize,
         z: &[Vec<f64>],
     ) -> f64 {
-        evaluate_robot(
-            game,
-            layout,
-            i,
-            z,
-            Order::Residual,
-            &mut self.scratch,
-            &mut self.kkt,
-        );
+        self.evaluate_residual(game, layout, i, z);
         inf_norm(&self.kkt.residual)
+    }
+
+    /// Robot i's rows at `z` into `kkt.residual`, unless they are there already.
+    fn evaluate_residual(&mut self, game: &Game, layout: &Layout, i: usize, z: &[Vec<f64>]) {
+        if !self.holds(game, i, z) {
+            evaluate_robot(
+                game,
+                layout,
+                i,
+                z,
+                Order::Residual,
+                &mut self.scratch,
+                &mut self.kkt,
+            );
+            self.remember(game, i, z);
+        }
+    }
+
+    /// Whether `kkt` was evaluated at exactly these unknowns (bit for bit).
+    fn holds(&self, game: &Game, i: usize, z: &[Vec<f64>]) -> bool {
+        let mut k = 0;
+        for j in std::iter::once(i).chain(game.graph.neighbours(i).iter().copied()) {
+            let v = &z[j];
+            let Some(seen) = self.at.get(k..k + v.len()) else {
+                return false;
+            };
+            if !seen.iter().zip(v).all(|(a, b)| a.to_bits() == b.to_bits()) {
+                return false;
+            }
+            k += v.len();
+        }
+        k == self.at.len() && k > 0
+    }
+
+    /// Records that `kkt` holds the rows at `z`.
+    fn remember(&mut self, game: &Game, i: usize, z: &[Vec<f64>]) {
+        self.at.clear();
+        for j in std::iter::once(i).chain(game.graph.neighbours(i).iter().copied()) {
+            self.at.extend_from_slice(&z[j]);
+        }
+    }
+
+    /// The trial evaluation was accepted at `z`: it becomes the current one.
+    fn accept_trial(&mut self, game: &Game, i: usize, z: &[Vec<f64>]) {
+        std::mem::swap(&mut self.kkt, &mut self.trial);
+        self.remember(game, i, z);
     }
 
     /// One damped Newton step on robot i's rows, neighbours fixed — or a chord step with
@@ -81,6 +125,7 @@ impl LocalNewton {
             &mut self.scratch,
             &mut self.kkt,
         );
+        self.remember(game, i, z);
         let size = layout.size(i);
         if self.lu.is_none() {
             let rows: Vec<usize> = self.kkt.a_own.rows.iter().map(|&r| r as usize).collect();
@@ -111,6 +156,7 @@ impl LocalNewton {
             );
             let merit: f64 = self.trial.residual.iter().map(|k| k * k).sum();
             if merit.is_finite() && merit <= (1.0 - 1e-4 * alpha) * merit0 {
+                self.accept_trial(game, i, z);
                 return Ok(());
             }
             alpha *= 0.5;
@@ -129,16 +175,16 @@ impl LocalNewton {
     /// Between Jacobi rounds near the equilibrium the neighbours move little, so the old
     /// factors are nearly exact.
     fn chord_step(&mut self, game: &Game, layout: &Layout, i: usize, z: &mut [Vec<f64>]) -> bool {
-        let Some(lu) = self.lu.as_ref().filter(|lu| lu.is_factored()) else {
+        if !self.lu.as_ref().is_some_and(|lu| lu.is_factored()) {
             return false;
-        };
-        let (scratch, kkt, trial) = (&mut self.scratch, &mut self.kkt, &mut self.trial);
-        evaluate_robot(game, layout, i, z, Order::Residual, scratch, kkt);
-        let merit0: f64 = kkt.residual.iter().map(|k| k * k).sum();
+        }
+        self.evaluate_residual(game, layout, i, z);
+        let merit0: f64 = self.kkt.residual.iter().map(|k| k * k).sum();
         if !merit0.is_finite() || merit0 == 0.0 {
             return false;
         }
-        let mut dz: Vec<f64> = kkt.residual.iter().map(|k| -k).collect();
+        let mut dz: Vec<f64> = self.kkt.residual.iter().map(|k| -k).collect();
+        let lu = self.lu.as_ref().expect("factored above");
         if lu.solve_in_place(&mut dz).is_err() {
             return false;
         }
@@ -146,9 +192,11 @@ impl LocalNewton {
         for (v, d) in z[i].iter_mut().zip(&dz) {
             *v += d;
         }
+        let (scratch, trial) = (&mut self.scratch, &mut self.trial);
         evaluate_robot(game, layout, i, z, Order::Residual, scratch, trial);
         let merit: f64 = trial.residual.iter().map(|k| k * k).sum();
         if merit.is_finite() && merit <= RESPONSE_CHORD_CONTRACTION.powi(2) * merit0 {
+            self.accept_trial(game, i, z);
             true
         } else {
             z[i].copy_from_slice(&base);
@@ -579,7 +627,13 @@ impl Agent<'_> {
 
     /// This robot's response: `inner_iters` steps, iLQR far from the solution (or when
     /// Newton fails), Newton near it; a non-finite result is undone. Returns the failure.
+    /// A robot whose own rows already meet the tolerance keeps its trajectory: a step there
+    /// only moves it at the rounding level (and, below what a chord step can contract,
+    /// costs a factorisation), while the team waits for the robots that are not there yet.
     fn respond(&mut self) -> Option<Status> {
+        if self.residual <= self.s.tol {
+            return None;
+        }
         let (game, layout, i) = (self.game, self.layout, self.i);
         let failure = (0..self.s.inner_iters).find_map(|_| {
             if self.residual > NEWTON_ZONE && self.ilqr.step(game, layout, i, &mut self.z) {
