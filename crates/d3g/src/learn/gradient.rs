@@ -60,7 +60,8 @@ pub(crate) fn full(
 
 /// Adds `(∂L_i/∂z_i) Y_i` to `grads` and `Σ J_iᵀ W J_i` to `normal` (with `A Y = −C` over
 /// the columns `cols`); `weights` are the loss weights of every ξ entry, `theta` gives
-/// the size of each robot's normal matrix.
+/// the size of each robot's normal matrix. Returns the report and `Y = dz/dθ` (per robot,
+/// `size_i × c`, column-major).
 pub(crate) fn local(
     sys: System<'_>,
     theta: &Theta,
@@ -69,10 +70,10 @@ pub(crate) fn local(
     weights: &[Vec<f64>],
     grads: &mut [Vec<f64>],
     normal: &mut [Vec<f64>],
-) -> Result<BackwardReport, GameError> {
+) -> Result<(BackwardReport, Vec<Vec<f64>>), GameError> {
     let c = cols.len();
     if c == 0 {
-        return Ok(BackwardReport {
+        let report = BackwardReport {
             solver: sys.settings.solver.name(),
             status: Status::Converged,
             rounds: 0,
@@ -81,7 +82,8 @@ pub(crate) fn local(
             delta: None,
             traffic: Traffic::default(),
             seconds: 0.0,
-        });
+        };
+        return Ok((report, vec![Vec::new(); sys.layout.n.len()]));
     }
     let layout = sys.layout;
     let rhs = minus_c(sys.kkt, sys.game, layout, cols);
@@ -100,7 +102,7 @@ pub(crate) fn local(
         grads[i][k] += dl[i].iter().zip(yc).map(|(a, b)| a * b).sum::<f64>();
     }
     add_normal(layout, theta, cols, &y, weights, normal);
-    Ok(report)
+    Ok((report, y))
 }
 
 /// Per robot, `−C` restricted to the columns (column-major, zero where the column does

@@ -46,6 +46,9 @@ pub struct Learner {
     /// One game per demonstration: only their initial states differ.
     games: Vec<Game>,
     warm: Vec<Option<Vec<Vec<f64>>>>,
+    /// Per demonstration, the sensitivities `dz/dθ` at its warm start (the `local`
+    /// gradient's solve), for a first-order prediction of the next equilibrium.
+    sensitivity: Vec<Option<Sensitivity>>,
     workspaces: Vec<BackwardWorkspace>,
     forward_ws: Vec<forward::ForwardWorkspace>,
     kkt: Kkt,
@@ -115,6 +118,7 @@ impl Learner {
             demos,
             games,
             warm: vec![None; n],
+            sensitivity: (0..n).map(|_| None).collect(),
             workspaces: (0..n).map(|_| BackwardWorkspace::default()).collect(),
             forward_ws: (0..n)
                 .map(|_| forward::ForwardWorkspace::default())
@@ -167,6 +171,7 @@ impl Learner {
                 .all(|(i, zi)| zi.len() == layout.size(i));
         if fits && d < self.warm.len() {
             self.warm[d] = Some(z);
+            self.sensitivity[d] = None;
         }
     }
 
@@ -283,10 +288,11 @@ impl Learner {
             theta.apply(&mut self.games[d]);
             self.initial.apply(theta, d, &mut self.games[d]);
             let t0 = Instant::now();
+            let predicted = self.predicted_start(d, theta);
             let mut sol = forward::solve_with(
                 &self.games[d],
                 &self.settings.forward,
-                self.warm[d].as_deref(),
+                predicted.as_deref().or(self.warm[d].as_deref()),
                 &mut self.forward_ws[d],
             )?;
             let broke = |s: Status| matches!(s, Status::Diverged | Status::Singular);
@@ -336,6 +342,8 @@ impl Learner {
                     ),
                 );
             }
+            // The sensitivities belong to the point they were computed at.
+            self.sensitivity[d] = None;
             if with_gradient {
                 self.backward(d, theta, &sol.z, &dl, &weights, &mut eval)?;
             }
@@ -389,7 +397,21 @@ impl Learner {
                 weights,
                 &mut eval.grads,
                 &mut eval.normal,
-            ),
+            )
+            .map(|(report, y)| {
+                let finite =
+                    report.status == Status::Converged && y.iter().flatten().all(|v| v.is_finite());
+                if finite {
+                    self.sensitivity[d] = Some(Sensitivity {
+                        at: cols
+                            .iter()
+                            .map(|&(i, k, _)| (i, k, theta.values()[i][k]))
+                            .collect(),
+                        y,
+                    });
+                }
+                report
+            }),
         };
         if let Some((n, e)) = lent {
             self.forward_ws[d].lu = self.workspaces[d].global.take().map(|lu| (n, e, lu));
@@ -399,6 +421,47 @@ impl Learner {
         eval.traffic.add(&report.traffic);
         eval.add_backward(report.status, report.rounds, report.residual);
         Ok(())
+    }
+}
+
+/// `dz/dθ` at an equilibrium: the columns `y` (per robot, `size_i × c` column-major) of
+/// the parameters `at` (robot, index in Θ, value there).
+struct Sensitivity {
+    at: Vec<(usize, usize, f64)>,
+    y: Vec<Vec<f64>>,
+}
+
+impl Learner {
+    /// Demonstration d's equilibrium at `theta` predicted to first order from its warm
+    /// start, `z + (dz/dθ) Δθ`: the solve then starts with a residual of order `|Δθ|²`
+    /// instead of `|Δθ|`. `None` without sensitivities at the warm start, when Θ did not
+    /// move, or when the prediction is not finite; and with a distributed forward solver,
+    /// whose robots each know only their own Δθ (the robots' agents start from the last
+    /// equilibrium, and this learner must do what they do).
+    fn predicted_start(&self, d: usize, theta: &Theta) -> Option<Vec<Vec<f64>>> {
+        if self.settings.forward.solver != forward::SolverKind::Newton {
+            return None;
+        }
+        let (s, z) = (self.sensitivity[d].as_ref()?, self.warm[d].as_ref()?);
+        let delta: Vec<f64> =
+            s.at.iter()
+                .map(|&(i, k, v)| theta.values().get(i)?.get(k).map(|now| now - v))
+                .collect::<Option<_>>()?;
+        if delta.iter().all(|&dv| dv == 0.0) {
+            return None;
+        }
+        let mut out = z.clone();
+        for (l, (zl, yl)) in out.iter_mut().zip(&s.y).enumerate() {
+            let size = self.layout.size(l);
+            if zl.len() != size || yl.len() != size * delta.len() {
+                return None;
+            }
+            for (col, &dv) in delta.iter().enumerate().filter(|(_, dv)| **dv != 0.0) {
+                let yc = &yl[col * size..(col + 1) * size];
+                zl.iter_mut().zip(yc).for_each(|(a, b)| *a += dv * b);
+            }
+        }
+        out.iter().flatten().all(|v| v.is_finite()).then_some(out)
     }
 }
 
@@ -425,5 +488,124 @@ fn lend_lu(
 impl Objective for Learner {
     fn evaluate_at(&mut self, theta: &Theta) -> Result<Evaluation, GameError> {
         self.evaluate_theta(theta, true)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::cost::{Control, Formation, Goal};
+    use crate::demo::{generate, DemoSpec};
+    use crate::forward::ForwardSettings;
+    use crate::game::Robot;
+    use crate::graph::{Graph, GraphKind};
+    use crate::model::builtin;
+    use std::sync::Arc;
+
+    /// Three double integrators in a path, goal and formation weights learnable.
+    fn game() -> Game {
+        let robots: Vec<Robot> = (0..3)
+            .map(|i| {
+                let x0 = vec![i as f64, 0.1 * i as f64, 0.0, 0.0];
+                let mut r = Robot::new(
+                    builtin("double_integrator").unwrap(),
+                    x0,
+                    [0.8 * i as f64, 3.0],
+                );
+                r.slot = [0.8 * i as f64, 0.0];
+                r.add_term(Arc::new(Goal), 1.0 + 0.1 * i as f64, Some(5.0));
+                r.add_term(Arc::new(Control::default()), 0.1, None);
+                r.add_term(Arc::new(Formation), 0.5, None);
+                for name in ["goal.weight", "formation.weight"] {
+                    let k = r.param_index(name).unwrap();
+                    r.params[k].learnable = true;
+                }
+                r
+            })
+            .collect();
+        let pos: Vec<[f64; 2]> = robots.iter().map(|r| [r.x0[0], r.x0[1]]).collect();
+        Game {
+            horizon: 12,
+            dt: 0.1,
+            graph: Graph::build(&GraphKind::Path, 3, &pos).unwrap(),
+            robots,
+            obstacles: vec![],
+        }
+    }
+
+    fn max_diff(a: &[Vec<f64>], b: &[Vec<f64>]) -> f64 {
+        a.iter()
+            .flatten()
+            .zip(b.iter().flatten())
+            .fold(0.0f64, |m, (x, y)| m.max((x - y).abs()))
+    }
+
+    /// `z + (dz/dθ)Δθ` after a `local` gradient evaluation is second-order accurate: its
+    /// error against the equilibrium at θ + Δθ (solved to 1e-13) is far below the old
+    /// equilibrium's and falls about 4× when Δθ halves.
+    #[test]
+    fn the_predicted_start_is_second_order_accurate() {
+        let g = game();
+        let tight = ForwardSettings::default().with_tol(1e-13);
+        let spec = DemoSpec {
+            count: 1,
+            perturbation: 0.0,
+            noise: 0.0,
+            seed: 1,
+        };
+        let demos = generate(&g, &spec, &tight).unwrap();
+        let settings = LearnSettings {
+            forward: tight.clone(),
+            mode: GradientMode::Local,
+            ..Default::default()
+        };
+        let mut learner = Learner::new(&g, demos, settings).unwrap();
+        let theta0: Vec<Vec<f64>> = learner.theta().values().to_vec();
+        let start: Vec<Vec<f64>> = theta0
+            .iter()
+            .enumerate()
+            .map(|(i, r)| {
+                let scale = |k| {
+                    if learner.theta().is_learnable(i, k) {
+                        1.5
+                    } else {
+                        1.0
+                    }
+                };
+                r.iter().enumerate().map(|(k, v)| v * scale(k)).collect()
+            })
+            .collect();
+        learner.evaluate(&start).unwrap();
+        let z0 = learner.warm[0].clone().unwrap();
+        let mut errors = Vec::new();
+        for h in [2e-2, 1e-2] {
+            // Only the learnable parameters move (the others have no sensitivities).
+            let all = learner.theta();
+            let moved: Vec<Vec<f64>> = start
+                .iter()
+                .enumerate()
+                .map(|(i, r)| {
+                    let scale = |k| if all.is_learnable(i, k) { 1.0 + h } else { 1.0 };
+                    r.iter().enumerate().map(|(k, v)| v * scale(k)).collect()
+                })
+                .collect();
+            let theta = learner.at(&moved);
+            let predicted = learner.predicted_start(0, &theta).expect("a prediction");
+            let mut g1 = learner.games[0].clone();
+            theta.apply(&mut g1);
+            let exact = forward::solve(&g1, &tight, Some(&z0)).unwrap();
+            assert_eq!(exact.status, Status::Converged);
+            let (old, new) = (max_diff(&z0, &exact.z), max_diff(&predicted, &exact.z));
+            assert!(
+                new < 0.05 * old,
+                "h = {h}: predicted {new:.3e}, old {old:.3e}"
+            );
+            errors.push(new);
+        }
+        let ratio = errors[1] / errors[0];
+        assert!(
+            ratio > 0.15 && ratio < 0.35,
+            "error ratio {ratio:.3} when Δθ halves"
+        );
     }
 }
