@@ -437,13 +437,15 @@ pub struct DiagonalFactor {
 }
 
 impl DiagonalFactor {
-    /// Factors `A_ii` (`size × size`, the robot's `a_own`) at its current values.
+    /// Factors `A_ii` (`size × size`, the robot's `a_own`) at its current values. Simplicial:
+    /// one robot's banded block has small supernodes, and block-Jacobi solves with it every
+    /// round (measured at 32 robots: its solves take half the instructions of supernodal ones).
     pub fn factor(&mut self, a_own: &Triplets, size: usize) -> Result<(), FactorError> {
         if self.lu.as_ref().is_none_or(|lu| lu.dim() != size) {
             self.lu = None;
             let rows: Vec<usize> = a_own.rows.iter().map(|&r| r as usize).collect();
             let cols: Vec<usize> = a_own.cols.iter().map(|&c| c as usize).collect();
-            self.lu = Some(SparseLu::new(size, &rows, &cols)?);
+            self.lu = Some(SparseLu::with_variant(size, &rows, &cols, false)?);
         }
         self.lu.as_mut().expect("set above").factor(&a_own.vals)
     }
