@@ -46,7 +46,14 @@ fn run_writes_every_file_and_recovers_the_parameters() {
 
     let j = json(&res.join("learn.json"));
     assert_eq!(j["scenario"], "lq-formation");
-    assert_eq!(j["stop"], "max_iterations");
+    // A normal end either way: the iteration limit, or (since newton's warm starts are
+    // predicted from the sensitivities, the loss reaches 3e-19 instead of 1e-17) the
+    // parameters no longer changing after 79 of the 200 iterations.
+    let stop = j["stop"].as_str().unwrap();
+    assert!(
+        stop == "max_iterations" || stop == "parameter_change",
+        "stopped: {stop}"
+    );
     let drop = j["loss"]["drop"].as_f64().unwrap();
     assert!(drop >= 1e6, "loss dropped only {drop:.3e}x");
     let initial = j["loss"]["initial"].as_f64().unwrap();
