@@ -541,7 +541,27 @@ struct TermCall<'a> {
     ctx: TermContext<'a>,
     me: Slot<'a>,
     mu: usize,
-    partners: Vec<Slot<'a>>,
+    partners: Partners<'a>,
+}
+
+/// A term call's partners' slots: none, one (a pairwise term: no allocation per call) or
+/// a group.
+enum Partners<'a> {
+    None,
+    One([Slot<'a>; 1]),
+    Group(Vec<Slot<'a>>),
+}
+
+impl<'a> std::ops::Deref for Partners<'a> {
+    type Target = [Slot<'a>];
+
+    fn deref(&self) -> &[Slot<'a>] {
+        match self {
+            Partners::None => &[],
+            Partners::One(one) => one,
+            Partners::Group(all) => all,
+        }
+    }
 }
 
 impl TermCall<'_> {
@@ -745,13 +765,15 @@ impl Eval<'_> {
         })
         .map(|(_, r)| r);
         let me = self.slot(0, t, mi, self.xi(t), reduce);
-        let partners: Vec<Slot> = group
-            .iter()
-            .map(|&(s, j)| {
-                let base = state(game, layout, j, &self.z[j], t);
-                self.slot(s + 1, t, game.robots[j].model.as_ref(), base, reduce)
-            })
-            .collect();
+        let partner = |&(s, j): &(usize, usize)| {
+            let base = state(game, layout, j, &self.z[j], t);
+            self.slot(s + 1, t, game.robots[j].model.as_ref(), base, reduce)
+        };
+        let partners = match group {
+            [] => Partners::None,
+            [p] => Partners::One([partner(p)]),
+            _ => Partners::Group(group.iter().map(partner).collect()),
+        };
         let call = TermCall {
             tr,
             ctx: match group {
@@ -792,7 +814,7 @@ impl Eval<'_> {
         scratch
             .targets
             .extend((0..mu).map(|k| Target::Own(layout.u(i, t) + k)));
-        for (&(s, j), p) in group.iter().zip(&call.partners) {
+        for (&(s, j), p) in group.iter().zip(call.partners.iter()) {
             p.push(&mut scratch.at, &mut scratch.targets, |k| {
                 if t == 0 {
                     Target::Initial(s + 1, k)
