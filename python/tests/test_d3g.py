@@ -74,7 +74,10 @@ def test_learn_recovers_parameters_from_noise_free_demonstrations(lq):
     res = d3g.learn(lq, demos, callback=lambda rec: seen.append(rec["total"]))
     assert res.status in ("max_iterations", "loss_tolerance", "parameter_change")
     assert res.converged
-    assert len(seen) == len(res.history) and seen[0] > 1e3 * seen[-1]
+    # A parameter_change stop appends one record at the returned parameters that the
+    # callback does not see (as in the Rust learner's observer).
+    extra = 1 if res.status == "parameter_change" else 0
+    assert len(seen) + extra == len(res.history) and seen[0] > 1e3 * seen[-1]
     for p in res.parameters:
         if p["learnable"]:
             assert p["value"] == pytest.approx(p["true"], rel=1e-3), p
