@@ -115,13 +115,7 @@ impl SparseLu {
         if vals.len() != self.order.len() {
             return Err(FactorError::Pattern("wrong number of values".into()));
         }
-        self.values.clear();
-        for &(k, dup) in &self.order {
-            match self.values.last_mut() {
-                Some(last) if dup => *last += vals[k],
-                _ => self.values.push(vals[k]),
-            }
-        }
+        sum_in_order(&self.order, vals, &mut self.values);
         let mat = SparseColMatRef::new(self.symbolic.as_ref(), &self.values);
         self.lu_symbolic
             .factorize_numeric_lu::<f64>(
@@ -151,13 +145,7 @@ impl SparseLu {
     /// matrix of this pattern, duplicates summed, in this solver's column order: what
     /// [`SparseLu::residual`] multiplies with.
     pub fn compress(&self, vals: &[f64], out: &mut Vec<f64>) {
-        out.clear();
-        for &(k, dup) in &self.order {
-            match out.last_mut() {
-                Some(last) if dup => *last += vals[k],
-                _ => out.push(vals[k]),
-            }
-        }
+        sum_in_order(&self.order, vals, out);
     }
 
     /// `r ← r − M x` (or `r − Mᵀ x`) for the matrix `M` of this pattern with compressed
@@ -218,6 +206,18 @@ impl SparseLu {
             Ok(())
         } else {
             Err(FactorError::Singular)
+        }
+    }
+}
+
+/// `vals` (input order) into `out` in the stored order `order` ([`value_order`]), each
+/// duplicate summed into the entry before it.
+fn sum_in_order(order: &[(usize, bool)], vals: &[f64], out: &mut Vec<f64>) {
+    out.clear();
+    for &(k, dup) in order {
+        match out.last_mut() {
+            Some(last) if dup => *last += vals[k],
+            _ => out.push(vals[k]),
         }
     }
 }
