@@ -101,9 +101,15 @@ pub fn learning_iteration_within(
     let mut learner = warm_learner(&truth, backward, mode, max_rounds);
     let mut theta: Vec<Vec<f64>> = truth.thetas();
     let runs = repeat_within(repeats, budget, |k| {
-        // Move the parameters a little, as a learning step would.
-        for th in theta.iter_mut() {
-            th[0] *= 1.0 + 1e-3 * (1 + k % 3) as f64;
+        // Move the learnable parameters a little, as a learning step would (until
+        // 2026-12-21 this moved each robot's first parameter, a model parameter that is
+        // not learned).
+        for (th, robot) in theta.iter_mut().zip(&truth.robots) {
+            for (v, p) in th.iter_mut().zip(&robot.params) {
+                if p.learnable {
+                    *v *= 1.0 + 1e-3 * (1 + k % 3) as f64;
+                }
+            }
         }
         let t = Instant::now();
         let e = learner.evaluate(&theta).expect("iteration");
