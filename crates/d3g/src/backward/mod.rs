@@ -197,6 +197,10 @@ pub struct BackwardWorkspace {
     /// `direct`'s refinement: `A`'s values compressed to the LU's pattern, the stacked
     /// right-hand sides and the residuals.
     refine_buf: (Vec<f64>, Vec<f64>, Vec<f64>),
+    /// `direct`'s last refined solution (its side and column count): the start of the
+    /// next refinement of the same system at nearby parameters (a learner's next iteration),
+    /// whose residual is then of the order of the parameters' change.
+    last: Option<(Side, usize, Vec<f64>)>,
 }
 
 /// What one robot ends a distributed backward solve with: its block of the solution and
@@ -587,9 +591,19 @@ fn direct(
     // Factors of a nearby matrix (newton's last step, lent by the learner) solve this one
     // by iterative refinement to the rounding level when they are close enough; else
     // (or when refinement does not converge) `A` is factored anew.
+    let warm = match ws.last.take() {
+        Some((s, cc, x)) if s == side && cc == c && x.len() == b.len() => {
+            *stacked = x;
+            true
+        }
+        _ => false,
+    };
     let refined = c <= MAX_REFINE_COLUMNS
         && lu.is_factored()
-        && refine(lu, compressed, side, b, stacked, r, c);
+        && refine(lu, compressed, side, b, stacked, r, c, warm);
+    if refined {
+        ws.last = Some((side, c, stacked.clone()));
+    }
     if !refined {
         stacked.clone_from(b);
         if lu.factor(vals).is_err() {
@@ -633,7 +647,9 @@ const MAX_REFINE: usize = 8;
 /// factors `lu` of a matrix near `A`: `x ← x + LU⁻¹(b − A x)` until every column's residual
 /// is at the rounding level, `‖b − A x‖∞ ≤ 4ε ‖|A||x| + |b|‖∞`, or stops halving once it is
 /// below `64ε ‖|A||x| + |b|‖∞` (what a fresh factorisation's solve leaves). `false` if it
-/// does not get there (factors too far from `A`), `x` then undefined.
+/// does not get there (factors too far from `A`), `x` then undefined. `x` holds `b` on
+/// entry, or with `warm` a start (the solution of a nearby system).
+#[allow(clippy::too_many_arguments)]
 fn refine(
     lu: &SparseLu,
     a: &[f64],
@@ -642,12 +658,13 @@ fn refine(
     x: &mut [f64],
     r: &mut Vec<f64>,
     c: usize,
+    warm: bool,
 ) -> bool {
     let solve = |v: &mut [f64]| match side {
         Side::Forward => lu.solve_in_place(v),
         Side::Transposed => lu.solve_transpose_in_place(v),
     };
-    if solve(x).is_err() {
+    if !warm && solve(x).is_err() {
         return false;
     }
     let n = lu.dim();

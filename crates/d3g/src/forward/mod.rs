@@ -469,6 +469,13 @@ pub struct ForwardWorkspace {
     /// newton's KKT buffers (current point, line-search trial), kept across solves.
     pub(crate) kkt: [Kkt; 2],
     convexity_checked: bool,
+    /// Asked by a learner whose gradient follows the solve: newton evaluates a trial point
+    /// it expects to be the last with `Order::Full` (the backward's system), not just its
+    /// residual, so the equilibrium is assembled once.
+    pub(crate) full_at_end: bool,
+    /// Set by the last newton solve: `kkt[0]` holds the `Order::Full` evaluation at the
+    /// returned point (taken by the learner; cleared when it is).
+    pub(crate) final_full: bool,
 }
 
 /// [`solve`] reusing a workspace across solves of the same game (parameters may change;

@@ -25,6 +25,12 @@ const FINISH_MIN_ALPHA: f64 = 1.0 / 16.0;
 /// the next step reuse its factors (a chord step), which must shrink it as much again.
 const CHORD_CONTRACTION: f64 = 0.3;
 
+/// A trial point is evaluated in full (see [`Work::full_at_end`]) when this step's
+/// contraction again would take `‖K‖∞` below this fraction of `tol`. Measured (callgrind,
+/// grid and quad6 iterations) over 0.1, 0.3, 1, 3 and 10: a wrong guess costs the full
+/// evaluation's extra (about 1.3× a residual evaluation), a right one saves the backward's.
+const FULL_AT_END_MARGIN: f64 = 0.3;
+
 /// `newton`'s settings.
 #[derive(Debug, Clone, PartialEq)]
 pub struct NewtonSettings {
@@ -97,6 +103,7 @@ fn solve(
 ) -> Solution {
     let start = z.clone();
     let mut w = Work::new(ws.lu.take(), std::mem::take(&mut ws.kkt));
+    w.full_at_end = ws.full_at_end;
     // Phase 1: plain Newton with a line search on ||K||.
     let (mut z, mut status) = w.newton(game, layout, z, None, s.tol, s.max_iters, s.divergence);
     // Whether `w.kkt` holds the evaluation at `z` (then the solution's residual and costs
@@ -128,6 +135,7 @@ fn solve(
     }
     let iters = w.iters;
     ws.lu = w.take_cache(layout);
+    ws.final_full = kkt_at_z && w.kkt_full && status == Status::Converged;
     let sol = if kkt_at_z {
         finish_evaluated(&w.kkt, SolverKind::Newton, status, iters, traffic, z)
     } else {
@@ -152,6 +160,11 @@ struct Work {
     iters: usize,
     /// Smallest step length the line search tries (0: all `MAX_BACKTRACKS` halvings).
     min_alpha: f64,
+    /// Evaluate a trial expected to end the solve with `Order::Full` (see
+    /// [`super::ForwardWorkspace::full_at_end`]).
+    full_at_end: bool,
+    /// Whether `kkt` holds an `Order::Full` evaluation (at the current point).
+    kkt_full: bool,
 }
 
 impl Work {
@@ -166,6 +179,8 @@ impl Work {
             vals: Vec::new(),
             iters: 0,
             min_alpha: 0.0,
+            full_at_end: false,
+            kkt_full: false,
         }
     }
 
@@ -297,6 +312,7 @@ impl Work {
             Order::Jacobian
         };
         self.kkt.evaluate(game, layout, &z, order);
+        self.kkt_full = false;
         let mut jacobian_at_z = !chord;
         let mut k = 0;
         let (mut scale, mut prev) = (1.0f64, f64::INFINITY);
@@ -331,6 +347,18 @@ impl Work {
             if interrupt::requested() {
                 return (z, Status::Interrupted);
             }
+            // A trial expected to meet `tol` (this step's contraction again, with a
+            // margin) is evaluated in full when a gradient follows: a right guess saves the
+            // backward's evaluation, a wrong one costs the difference once.
+            let order = if self.full_at_end
+                && prox.is_none()
+                && prev.is_finite()
+                && r * (r / prev) <= FULL_AT_END_MARGIN * tol
+            {
+                Order::Full
+            } else {
+                Order::Residual
+            };
             prev = r;
             let give_up = |a_max: f64, z: &[Vec<f64>], st| {
                 if r <= tol * scale || r <= rounding_floor(a_max, z) {
@@ -346,14 +374,16 @@ impl Work {
             k += 1;
             self.iters += 1;
             if chord {
-                if let Some(next) = self.chord_step(game, layout, &z, &res, prox) {
+                if let Some(next) = self.chord_step(game, layout, &z, &res, prox, order) {
                     z = next;
                     continue;
                 }
                 chord = false;
             }
-            if !jacobian_at_z {
+            // (A full evaluation holds the Jacobian too.)
+            if !jacobian_at_z && !self.kkt_full {
                 self.kkt.evaluate(game, layout, &z, Order::Jacobian);
+                self.kkt_full = false;
             }
             jacobian_at_z = false;
             a_max = jacobian_max(&self.kkt);
@@ -389,11 +419,13 @@ impl Work {
                     break;
                 }
                 let trial = step(layout, &z, &dz, alpha);
-                self.trial.evaluate(game, layout, &trial, Order::Residual);
+                let order = if alpha == 1.0 { order } else { Order::Residual };
+                self.trial.evaluate(game, layout, &trial, order);
                 let merit = squared_norm(&prox_residual(&self.trial, layout, &trial, prox));
                 if merit.is_finite() && merit <= (1.0 - 1e-4 * alpha) * merit0 {
                     z = trial;
                     std::mem::swap(&mut self.kkt, &mut self.trial);
+                    self.kkt_full = order == Order::Full;
                     accepted = true;
                     chord = alpha == 1.0 && merit <= CHORD_CONTRACTION.powi(2) * merit0;
                     break;
@@ -420,17 +452,19 @@ impl Work {
         z: &[Vec<f64>],
         res: &[f64],
         prox: Option<(&[Vec<f64>], f64)>,
+        order: Order,
     ) -> Option<Vec<Vec<f64>>> {
         let mut dz: Vec<f64> = res.iter().map(|v| -v).collect();
         self.reusable_factors(layout)?
             .solve_in_place(&mut dz)
             .ok()?;
         let trial = step(layout, z, &dz, 1.0);
-        self.trial.evaluate(game, layout, &trial, Order::Residual);
+        self.trial.evaluate(game, layout, &trial, order);
         let merit0 = squared_norm(res);
         let merit = squared_norm(&prox_residual(&self.trial, layout, &trial, prox));
         if merit.is_finite() && merit <= CHORD_CONTRACTION.powi(2) * merit0 {
             std::mem::swap(&mut self.kkt, &mut self.trial);
+            self.kkt_full = order == Order::Full;
             Some(trial)
         } else {
             None

@@ -107,7 +107,7 @@ pub(crate) fn local(
 
 /// Per robot, `−C` restricted to the columns (column-major, zero where the column does
 /// not touch the robot's rows).
-fn minus_c(
+pub(crate) fn minus_c(
     kkt: &Kkt,
     game: &Game,
     layout: &Layout,

@@ -289,6 +289,7 @@ impl Learner {
             self.initial.apply(theta, d, &mut self.games[d]);
             let t0 = Instant::now();
             let predicted = self.predicted_start(d, theta);
+            self.forward_ws[d].full_at_end = with_gradient;
             let mut sol = forward::solve_with(
                 &self.games[d],
                 &self.settings.forward,
@@ -372,8 +373,13 @@ impl Learner {
         let t1 = Instant::now();
         let game = &self.games[d];
         // The one assembly at the equilibrium, shared by the backward system and the
-        // gradient (the forward status came from the solver's own last evaluation).
-        self.kkt.evaluate(game, &self.layout, z, Order::Full);
+        // gradient (the forward status came from the solver's own last evaluation): newton's
+        // last evaluation when it was the full one (`ForwardWorkspace::full_at_end`).
+        if std::mem::take(&mut self.forward_ws[d].final_full) {
+            std::mem::swap(&mut self.kkt, &mut self.forward_ws[d].kkt[0]);
+        } else {
+            self.kkt.evaluate(game, &self.layout, z, Order::Full);
+        }
         let lent = lend_lu(
             &mut self.forward_ws[d],
             &mut self.workspaces[d],
@@ -387,8 +393,25 @@ impl Learner {
             ws: &mut self.workspaces[d],
         };
         let cols = self.initial.columns(theta, d);
+        let at: Vec<(usize, usize, f64)> = cols
+            .iter()
+            .map(|&(i, k, _)| (i, k, theta.values()[i][k]))
+            .collect();
         let report = match self.settings.mode {
-            GradientMode::Full => gradient::full(sys, &cols, dl, &mut eval.grads),
+            GradientMode::Full => {
+                // The adjoint gives no dz/dθ; −∂K/∂θ predicts the next start with one solve.
+                let newton = self.settings.forward.solver == forward::SolverKind::Newton;
+                let minus_c = newton.then(|| gradient::minus_c(sys.kkt, game, sys.layout, &cols));
+                gradient::full(sys, &cols, dl, &mut eval.grads).inspect(|report| {
+                    if let Some(y) = minus_c.filter(|_| report.status == Status::Converged) {
+                        self.sensitivity[d] = Some(Sensitivity {
+                            at,
+                            y,
+                            solved: false,
+                        });
+                    }
+                })
+            }
             GradientMode::Local => gradient::local(
                 sys,
                 theta,
@@ -403,11 +426,9 @@ impl Learner {
                     report.status == Status::Converged && y.iter().flatten().all(|v| v.is_finite());
                 if finite {
                     self.sensitivity[d] = Some(Sensitivity {
-                        at: cols
-                            .iter()
-                            .map(|&(i, k, _)| (i, k, theta.values()[i][k]))
-                            .collect(),
+                        at,
                         y,
+                        solved: true,
                     });
                 }
                 report
@@ -424,11 +445,14 @@ impl Learner {
     }
 }
 
-/// `dz/dθ` at an equilibrium: the columns `y` (per robot, `size_i × c` column-major) of
-/// the parameters `at` (robot, index in Θ, value there).
+/// How the equilibrium moves with the parameters `at` (robot, index in Θ, value there):
+/// per robot, `size_i × c` column-major columns `y`, which are `dz/dθ` when `solved` (the
+/// `local` gradient's solve), else `−∂K/∂θ` (the `full` gradient's: `dz = A⁻¹ (−∂K/∂θ) Δθ`
+/// is then one solve with newton's factors).
 struct Sensitivity {
     at: Vec<(usize, usize, f64)>,
     y: Vec<Vec<f64>>,
+    solved: bool,
 }
 
 impl Learner {
@@ -450,17 +474,40 @@ impl Learner {
         if delta.iter().all(|&dv| dv == 0.0) {
             return None;
         }
-        let mut out = z.clone();
-        for (l, (zl, yl)) in out.iter_mut().zip(&s.y).enumerate() {
-            let size = self.layout.size(l);
+        // dz (or, unsolved, −∂K/∂θ Δθ) stacked in the layout's order.
+        let layout = &self.layout;
+        let mut dz = vec![0.0; layout.total];
+        for (l, (zl, yl)) in z.iter().zip(&s.y).enumerate() {
+            let (offset, size) = (layout.offset[l], layout.size(l));
             if zl.len() != size || yl.len() != size * delta.len() {
                 return None;
             }
+            let dl = &mut dz[offset..offset + size];
             for (col, &dv) in delta.iter().enumerate().filter(|(_, dv)| **dv != 0.0) {
                 let yc = &yl[col * size..(col + 1) * size];
-                zl.iter_mut().zip(yc).for_each(|(a, b)| *a += dv * b);
+                dl.iter_mut().zip(yc).for_each(|(a, b)| *a += dv * b);
             }
         }
+        if !s.solved {
+            // Newton's factors at hand (of a nearby A; its first chord step would use them
+            // too): the prediction is as good as that step, without the residual there.
+            let (n, _, lu) = self.forward_ws[d].lu.as_ref()?;
+            if *n != layout.total || !lu.is_factored() {
+                return None;
+            }
+            lu.solve_in_place(&mut dz).ok()?;
+        }
+        let out: Vec<Vec<f64>> = z
+            .iter()
+            .enumerate()
+            .map(|(l, zl)| {
+                let o = layout.offset[l];
+                zl.iter()
+                    .zip(&dz[o..o + zl.len()])
+                    .map(|(a, b)| a + b)
+                    .collect()
+            })
+            .collect();
         out.iter().flatten().all(|v| v.is_finite()).then_some(out)
     }
 }
@@ -545,6 +592,18 @@ mod tests {
     /// equilibrium's and falls about 4× when Δθ halves.
     #[test]
     fn the_predicted_start_is_second_order_accurate() {
+        predicted_start_is_second_order_accurate(GradientMode::Local);
+    }
+
+    /// The same after a `full` gradient evaluation, whose prediction solves
+    /// `A dz = −(∂K/∂θ)Δθ` with newton's factors (those of this linear-quadratic game's `A`
+    /// at the old parameters: exact to first order).
+    #[test]
+    fn the_full_gradients_predicted_start_is_second_order_accurate() {
+        predicted_start_is_second_order_accurate(GradientMode::Full);
+    }
+
+    fn predicted_start_is_second_order_accurate(mode: GradientMode) {
         let g = game();
         let tight = ForwardSettings::default().with_tol(1e-13);
         let spec = DemoSpec {
@@ -556,7 +615,7 @@ mod tests {
         let demos = generate(&g, &spec, &tight).unwrap();
         let settings = LearnSettings {
             forward: tight.clone(),
-            mode: GradientMode::Local,
+            mode,
             ..Default::default()
         };
         let mut learner = Learner::new(&g, demos, settings).unwrap();
