@@ -5,9 +5,18 @@ use faer::dyn_stack::{MemBuffer, MemStack};
 use faer::sparse::linalg::lu::{
     factorize_symbolic_lu, LuRef, LuSymbolicParams, NumericLu, SymbolicLu,
 };
-use faer::sparse::linalg::SupernodalThreshold;
+use faer::sparse::linalg::{SupernodalThreshold, SymbolicSupernodalParams};
 use faer::sparse::{Pair, SparseColMatRef, SymbolicSparseColMat};
 use faer::{Conj, MatMut, Par};
+
+/// faer's supernode amalgamation thresholds `(columns, fraction of zeros)` for joint KKT
+/// matrices (see `SymbolicSupernodalParams::relax`), merging somewhat larger supernodes than faer's default
+/// `[(4, 1.0), (16, 0.8), (48, 0.1), (∞, 0.05)]`: the KKT matrices' supernodes are small, and
+/// dense kernels on merged ones cost less than the bookkeeping of many. Measured (callgrind,
+/// 2026-12-21) over nine settings: quad6 learning iteration −6.2 % instructions (−10 to
+/// −25 % time), grid +0.6 %, swap +0.7 % (then also in the robots' blocks, where it changed
+/// the rounding of `quadrotor-line`'s cold best-response demonstrations).
+const JOINT_SUPERNODE_RELAX: &[(usize, f64)] = &[(8, 1.0), (24, 0.8), (64, 0.2), (usize::MAX, 0.1)];
 
 /// Why a factorisation failed.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -46,12 +55,30 @@ impl SparseLu {
         Self::with_variant(n, rows, cols, true)
     }
 
+    /// As [`SparseLu::new`] for the joint KKT matrix of a whole team (newton, `direct`),
+    /// with larger supernodes ([`JOINT_SUPERNODE_RELAX`]). The robots' own blocks keep
+    /// faer's default: best-response's cold solves are sensitive to their rounding.
+    pub fn joint(n: usize, rows: &[usize], cols: &[usize]) -> Result<Self, FactorError> {
+        Self::build(n, rows, cols, true, Some(JOINT_SUPERNODE_RELAX))
+    }
+
     /// As [`SparseLu::new`], choosing the supernodal (`true`) or simplicial variant.
     pub fn with_variant(
         n: usize,
         rows: &[usize],
         cols: &[usize],
         supernodal: bool,
+    ) -> Result<Self, FactorError> {
+        Self::build(n, rows, cols, supernodal, None)
+    }
+
+    /// The analysis; `relax`: supernode amalgamation thresholds (faer's default if `None`).
+    fn build(
+        n: usize,
+        rows: &[usize],
+        cols: &[usize],
+        supernodal: bool,
+        relax: Option<&'static [(usize, f64)]>,
     ) -> Result<Self, FactorError> {
         let idx: Vec<Pair<usize, usize>> = rows
             .iter()
@@ -67,6 +94,7 @@ impl SparseLu {
             } else {
                 SupernodalThreshold::FORCE_SIMPLICIAL
             },
+            supernodal_params: SymbolicSupernodalParams { relax },
             ..Default::default()
         };
         let lu_symbolic = factorize_symbolic_lu(symbolic.as_ref(), params)

@@ -579,7 +579,7 @@ fn direct(
     };
     if ws.global.as_ref().is_none_or(|lu| lu.dim() != n) {
         let (rows, cols) = kkt.pattern(game, layout);
-        match SparseLu::new(n, &rows, &cols) {
+        match SparseLu::joint(n, &rows, &cols) {
             Ok(lu) => ws.global = Some(lu),
             Err(_) => return zero(b),
         }

@@ -199,7 +199,7 @@ impl Work {
                 Some((n, e, lu)) if n == layout.total && e == self.nnz => Some(lu),
                 _ => {
                     let (rows, cols) = self.kkt.pattern(game, layout);
-                    Some(SparseLu::new(layout.total, &rows, &cols).ok()?)
+                    Some(SparseLu::joint(layout.total, &rows, &cols).ok()?)
                 }
             };
         }
