@@ -211,6 +211,58 @@ impl SparseLu {
         }
     }
 
+    /// `R ← R − M X` (or `R − Mᵀ X`) for `c` columns of `n` (column-major), as
+    /// [`SparseLu::residual`] column by column (the same sums in the same order) but in
+    /// one pass over `M`, with `X` and `R` held row-major in `work` (each entry of `M`
+    /// then updates `c` adjacent numbers); no rounding scale.
+    pub fn residual_columns(
+        &self,
+        m: &[f64],
+        x: &[f64],
+        r: &mut [f64],
+        c: usize,
+        transpose: bool,
+        work: &mut (Vec<f64>, Vec<f64>),
+    ) {
+        let n = self.n;
+        let (xt, rt) = work;
+        for (buf, src) in [(&mut *xt, x), (&mut *rt, &*r)] {
+            buf.clear();
+            buf.resize(n * c, 0.0);
+            for col in 0..c {
+                for (k, &v) in src[col * n..(col + 1) * n].iter().enumerate() {
+                    buf[k * c + col] = v;
+                }
+            }
+        }
+        let (ptr, idx) = (self.symbolic.col_ptr(), self.symbolic.row_idx());
+        let mut acc = vec![0.0; c];
+        for j in 0..n {
+            let (start, end) = (ptr[j], ptr[j + 1]);
+            let (rows, vals) = (&idx[start..end], &m[start..end]);
+            if transpose {
+                acc.iter_mut().for_each(|a| *a = 0.0);
+                for (&i, &v) in rows.iter().zip(vals) {
+                    let xi = &xt[i * c..(i + 1) * c];
+                    acc.iter_mut().zip(xi).for_each(|(a, &xv)| *a += v * xv);
+                }
+                let rj = &mut rt[j * c..(j + 1) * c];
+                rj.iter_mut().zip(&acc).for_each(|(rv, a)| *rv -= a);
+            } else {
+                let xj = &xt[j * c..(j + 1) * c];
+                for (&i, &v) in rows.iter().zip(vals) {
+                    let ri = &mut rt[i * c..(i + 1) * c];
+                    ri.iter_mut().zip(xj).for_each(|(rv, &xv)| *rv -= v * xv);
+                }
+            }
+        }
+        for col in 0..c {
+            for (k, v) in r[col * n..(col + 1) * n].iter_mut().enumerate() {
+                *v = rt[k * c + col];
+            }
+        }
+    }
+
     fn solve_impl(&self, rhs: &mut [f64], transpose: bool) -> Result<(), FactorError> {
         if !self.factored {
             return Err(FactorError::Singular);
@@ -308,6 +360,36 @@ mod tests {
         let mut lu = SparseLu::new(n, &rows, &cols).unwrap();
         let _ = lu.factor(&vals);
         assert_eq!(lu.values, faer_mat.val());
+    }
+
+    #[test]
+    fn residual_columns_equal_the_column_by_column_residuals_bit_for_bit() {
+        let n = 9;
+        let (mut rows, mut cols, mut vals) = (Vec::new(), Vec::new(), Vec::new());
+        for k in 0..60usize {
+            rows.push((k * 5 + k / 7) % n);
+            cols.push((k * 4 + k / 3) % n);
+            vals.push((k as f64 * 0.37).sin() + if k % 4 == 0 { 2.0 } else { 0.0 });
+        }
+        let lu = SparseLu::new(n, &rows, &cols).unwrap();
+        let mut m = Vec::new();
+        lu.compress(&vals, &mut m);
+        let c = 4;
+        let x: Vec<f64> = (0..n * c).map(|k| (k as f64 * 0.91).cos()).collect();
+        let b: Vec<f64> = (0..n * c).map(|k| (k as f64 * 0.53).sin()).collect();
+        for transpose in [false, true] {
+            let mut one = b.clone();
+            let mut scale = vec![0.0; n];
+            for col in 0..c {
+                let span = col * n..(col + 1) * n;
+                lu.residual(&m, &x[span.clone()], &mut one[span], &mut scale, transpose);
+            }
+            let mut all = b.clone();
+            let mut work = (Vec::new(), Vec::new());
+            lu.residual_columns(&m, &x, &mut all, c, transpose, &mut work);
+            assert_eq!(one, all, "transpose = {transpose}");
+            assert!(one.iter().zip(&b).any(|(r, b)| r != b));
+        }
     }
 
     #[test]

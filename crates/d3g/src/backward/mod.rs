@@ -201,6 +201,8 @@ pub struct BackwardWorkspace {
     /// next refinement of the same system at nearby parameters (a learner's next iteration),
     /// whose residual is then of the order of the parameters' change.
     last: Option<(Side, usize, Vec<f64>)>,
+    /// [`SparseLu::residual_columns`]'s row-major copies of the solution and residuals.
+    residual_buf: (Vec<f64>, Vec<f64>),
 }
 
 /// What one robot ends a distributed backward solve with: its block of the solution and
@@ -617,19 +619,12 @@ fn direct(
             return zero(b);
         }
     }
-    // The relative residual of the solution, every column.
-    r.clone_from(b);
-    let mut scale = vec![0.0; n];
-    for col in 0..c {
-        let span = col * n..(col + 1) * n;
-        scale.iter_mut().for_each(|v| *v = 0.0);
-        lu.residual(
-            compressed,
-            &stacked[span.clone()],
-            &mut r[span],
-            &mut scale,
-            side == Side::Transposed,
-        );
+    // The relative residual of the solution, every column (refinement's last check left
+    // it in `r`).
+    if !refined {
+        r.clone_from(b);
+        let transpose = side == Side::Transposed;
+        lu.residual_columns(compressed, stacked, r, c, transpose, &mut ws.residual_buf);
     }
     let residual = blocks::inf_norm_or_nan(r) / rhs_scale;
     (unstack(stacked), Status::Converged, residual)
