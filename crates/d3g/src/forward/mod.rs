@@ -15,6 +15,7 @@ pub(crate) use best_response::inf_norm;
 pub use best_response::BestResponseSettings;
 pub use cold::{cold_start, model_cold_start, robot_cold_start, robot_model_start};
 pub use gradient_play::{estimate_kappa, GradientPlaySettings};
+pub(crate) use newton::step;
 pub use newton::NewtonSettings;
 
 use crate::error::GameError;

@@ -497,17 +497,7 @@ impl Learner {
             }
             lu.solve_in_place(&mut dz).ok()?;
         }
-        let out: Vec<Vec<f64>> = z
-            .iter()
-            .enumerate()
-            .map(|(l, zl)| {
-                let o = layout.offset[l];
-                zl.iter()
-                    .zip(&dz[o..o + zl.len()])
-                    .map(|(a, b)| a + b)
-                    .collect()
-            })
-            .collect();
+        let out = forward::step(layout, z, &dz, 1.0);
         out.iter().flatten().all(|v| v.is_finite()).then_some(out)
     }
 }
