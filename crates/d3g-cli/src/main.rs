@@ -3,7 +3,8 @@
 //! Commands and output files are documented in `docs/cli.md`. Exit codes: 0 success,
 //! 1 error (bad usage, bad scenario, I/O), 2 the solver did not converge (files still
 //! written), 3 a robot was lost or unreachable (`d3g agent`, `--transport zenoh`; no result
-//! files), 130 Ctrl-C ended learning (the results reached are written).
+//! files), 130 Ctrl-C ended learning (the results reached are written), 141 stdout was
+//! closed by its reader (`d3g scenarios | head`).
 
 mod agent;
 mod bench;
@@ -176,7 +177,33 @@ fn list_scenarios() {
     }
 }
 
+/// Exit code of a command whose stdout was closed by its reader: 128 + SIGPIPE, what a
+/// shell reports for a program the signal ended.
+const CLOSED_STDOUT: i32 = 141;
+
+/// Ends the process quietly with [`CLOSED_STDOUT`] when printing to a closed stdout fails
+/// (`d3g scenarios | head`), instead of a panic and a backtrace. Rust ignores SIGPIPE, so
+/// the write returns an error and `println!` panics; the signal's default action is not
+/// restored, because a `d3g agent` must see a closed TCP connection as an error, not die.
+/// Result files are written atomically, so stopping here leaves none half-written.
+fn exit_quietly_on_closed_stdout() {
+    let report = std::panic::take_hook();
+    std::panic::set_hook(Box::new(move |info| {
+        let payload = info.payload();
+        let message = payload
+            .downcast_ref::<String>()
+            .map(String::as_str)
+            .or_else(|| payload.downcast_ref::<&str>().copied())
+            .unwrap_or("");
+        if message.starts_with("failed printing to stdout") && message.contains("Broken pipe") {
+            std::process::exit(CLOSED_STDOUT);
+        }
+        report(info)
+    }));
+}
+
 fn main() -> ExitCode {
+    exit_quietly_on_closed_stdout();
     let cli = match Cli::try_parse() {
         Ok(cli) => cli,
         Err(e) => {

@@ -22,6 +22,21 @@ fn scenarios_lists_the_default_builtin() {
 }
 
 #[test]
+fn a_closed_stdout_ends_the_command_quietly() {
+    // The reader is gone before d3g writes (as in `d3g scenarios | head -0`).
+    let (reader, writer) = std::io::pipe().unwrap();
+    drop(reader);
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_d3g"))
+        .arg("scenarios")
+        .stdout(writer)
+        .stderr(std::process::Stdio::piped())
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(141), "{}", text(&out.stderr));
+    assert!(out.stderr.is_empty(), "{}", text(&out.stderr));
+}
+
+#[test]
 fn solve_writes_trajectory_solution_and_plots() {
     let dir = scratch("cli-solve");
     let out_dir = dir.join("result");
