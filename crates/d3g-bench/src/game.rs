@@ -95,6 +95,19 @@ pub fn graph_name(kind: &GraphKind) -> String {
     }
 }
 
+/// Moves every learnable parameter of `theta` (`game`'s parameter vectors) by
+/// 0.1, 0.2 or 0.3 % (`k` mod 3), as a learning step would; model parameters that are not
+/// learned stay.
+pub fn nudge_learnable(theta: &mut [Vec<f64>], game: &Game, k: usize) {
+    for (th, robot) in theta.iter_mut().zip(&game.robots) {
+        for (v, p) in th.iter_mut().zip(&robot.params) {
+            if p.learnable {
+                *v *= 1.0 + 1e-3 * (1 + k % 3) as f64;
+            }
+        }
+    }
+}
+
 /// Learnable parameters of all robots of `game`.
 pub fn learnable(game: &Game) -> usize {
     game.robots

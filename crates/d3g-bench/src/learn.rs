@@ -2,7 +2,7 @@
 //! a warm-started `newton` forward solve, then the backward solve, split.
 
 use crate::csv::{num, opt_num};
-use crate::game::{grid_game, learnable};
+use crate::game::{grid_game, learnable, nudge_learnable};
 use crate::timing::{repeat_within, Timing};
 use d3g::backward::{BackwardKind, BackwardSettings};
 use d3g::demo::{generate, DemoSpec};
@@ -101,16 +101,9 @@ pub fn learning_iteration_within(
     let mut learner = warm_learner(&truth, backward, mode, max_rounds);
     let mut theta: Vec<Vec<f64>> = truth.thetas();
     let runs = repeat_within(repeats, budget, |k| {
-        // Move the learnable parameters a little, as a learning step would (until
-        // 2026-12-21 this moved each robot's first parameter, a model parameter that is
-        // not learned).
-        for (th, robot) in theta.iter_mut().zip(&truth.robots) {
-            for (v, p) in th.iter_mut().zip(&robot.params) {
-                if p.learnable {
-                    *v *= 1.0 + 1e-3 * (1 + k % 3) as f64;
-                }
-            }
-        }
+        // (Until 2026-12-21 this moved each robot's first parameter, a model parameter
+        // that is not learned.)
+        nudge_learnable(&mut theta, &truth, k);
         let t = Instant::now();
         let e = learner.evaluate(&theta).expect("iteration");
         let seconds = t.elapsed().as_secs_f64();

@@ -1,6 +1,7 @@
 //! Measuring one method on one case: its timed iterations ([`Sample`]s) and their row.
 
 use super::{Case, Method, ScaleRow, ScaleSettings};
+use crate::game::nudge_learnable;
 use crate::timing::{repeat_within, Timing};
 use d3g::backward::{BackwardKind, BackwardSettings};
 use d3g::baselines::{ikkt, CentralForward, CentralGradientSettings, GtIrl, GtIrlSettings};
@@ -9,13 +10,6 @@ use d3g::forward::{ForwardSettings, SolverKind, Status};
 use d3g::learn::{GradientMode, LearnSettings, Learner};
 use d3g::runtime::{agent_clock, Traffic};
 use std::time::Instant;
-
-/// Moves every learnable parameter's first value slightly, as a learning step would.
-fn nudge(theta: &mut [Vec<f64>], k: usize) {
-    for th in theta.iter_mut() {
-        th[0] *= 1.0 + 1e-3 * (1 + k % 3) as f64;
-    }
-}
 
 /// One timed iteration. NaN: not measured for this method.
 struct Sample {
@@ -130,13 +124,13 @@ fn d3g_samples(method: Method, case: &Case, s: &ScaleSettings) -> Result<Vec<Sam
     if s.warm_up && method != Method::D3gPaper {
         // Untimed first iteration: symbolic analyses, workspaces, convexity check.
         // (network-flow's cost is all in its rounds, the same every iteration.)
-        nudge(&mut theta, 2);
+        nudge_learnable(&mut theta, &case.game, 2);
         let _ = learner.evaluate(&theta)?;
     }
     let distributed = method.is_distributed();
     let clocked = |v: f64| if distributed { v } else { f64::NAN };
     repeat_within(s.repeats, s.budget, |k| {
-        nudge(&mut theta, k);
+        nudge_learnable(&mut theta, &case.game, k);
         agent_clock::start();
         let t = Instant::now();
         let e = learner.evaluate(&theta);
@@ -176,11 +170,11 @@ fn gt_irl_samples(dense: bool, case: &Case, s: &ScaleSettings) -> Result<Vec<Sam
     g.warm_start(0, case.equilibrium.clone());
     let mut theta = case.game.thetas();
     if s.warm_up && !dense {
-        nudge(&mut theta, 2);
+        nudge_learnable(&mut theta, &case.game, 2);
         let _ = g.evaluate(&theta)?;
     }
     repeat_within(s.repeats, s.budget, |k| {
-        nudge(&mut theta, k);
+        nudge_learnable(&mut theta, &case.game, k);
         let t = Instant::now();
         let e = g.evaluate(&theta)?;
         let total = t.elapsed().as_secs_f64();
