@@ -5,7 +5,10 @@
 //! - [`full`]: `dL/dθ_i = −w_iᵀ C_i` with `Aᵀ w = ∂L/∂z` (one right-hand side);
 //!   an initial-state column sums `−w_lᵀ ∂K_l/∂x_i^0` over the robots l it touches;
 //! - [`local`]: `dL_i/dθ_i = (∂L_i/∂z_i) Y_i` with `A Y = −C` over every learnable column,
-//!   plus each robot's Gauss–Newton matrix `J_iᵀ W J_i` over its own columns.
+//!   plus each robot's Gauss–Newton matrix `J_iᵀ W J_i` over its own columns;
+//! - [`local_by_adjoints`]: the same gradient as `−w_iᵀ C_i` with `Aᵀ w_i = ∂L_i/∂z_i`
+//!   (robot i's rows only): one right-hand side per robot instead of one per column, and no
+//!   `Y` (so no Gauss–Newton matrices).
 
 use super::initial::Column;
 use super::theta::Theta;
@@ -58,6 +61,71 @@ pub(crate) fn full(
     Ok(report)
 }
 
+/// Adds the `local` gradient `dL_i/dθ_i = −w_iᵀ C_i`, `Aᵀ w_i = ∂L_i/∂z_i` on robot i's
+/// rows and zero elsewhere, to `grads` on the columns `cols`: one transposed solve per
+/// robot that owns a column (quad6: 6 instead of 18 right-hand sides), where [`local`]
+/// solves one per column. Equal to `local`'s gradient up to rounding
+/// (`(∂L_i/∂z_i) Y_i = −(A⁻ᵀ ∂L_i/∂z_i)ᵀ C_i`).
+pub(crate) fn local_by_adjoints(
+    sys: System<'_>,
+    cols: &[(usize, usize, Column)],
+    dl: &[Vec<f64>],
+    grads: &mut [Vec<f64>],
+) -> Result<BackwardReport, GameError> {
+    if cols.is_empty() {
+        return Ok(no_columns(sys.settings));
+    }
+    let mut owners: Vec<usize> = cols.iter().map(|&(i, _, _)| i).collect();
+    owners.sort_unstable();
+    owners.dedup();
+    let q = owners.len();
+    let layout = sys.layout;
+    let rhs: Vec<Vec<f64>> = (0..layout.n.len())
+        .map(|l| {
+            let size = layout.size(l);
+            let mut r = vec![0.0; size * q];
+            if let Ok(c) = owners.binary_search(&l) {
+                r[c * size..(c + 1) * size].copy_from_slice(&dl[l]);
+            }
+            r
+        })
+        .collect();
+    let (w, report) = backward::solve(
+        sys.game,
+        sys.kkt,
+        Side::Transposed,
+        rhs,
+        q,
+        sys.settings,
+        sys.ws,
+    )?;
+    for &(i, k, col) in cols {
+        let c = owners.binary_search(&i).expect("an owner of a column");
+        for (l, wl) in w.iter().enumerate() {
+            if let Some(rows) = col.rows(sys.kkt, sys.game, l) {
+                let size = layout.size(l);
+                let wc = &wl[c * size..(c + 1) * size];
+                grads[i][k] -= rows.iter().zip(wc).map(|(a, b)| a * b).sum::<f64>();
+            }
+        }
+    }
+    Ok(report)
+}
+
+/// The report of a backward solve with no columns to solve for.
+fn no_columns(settings: &BackwardSettings) -> BackwardReport {
+    BackwardReport {
+        solver: settings.solver.name(),
+        status: Status::Converged,
+        rounds: 0,
+        residual: 0.0,
+        contraction: None,
+        delta: None,
+        traffic: Traffic::default(),
+        seconds: 0.0,
+    }
+}
+
 /// Adds `(∂L_i/∂z_i) Y_i` to `grads` and `Σ J_iᵀ W J_i` to `normal` (with `A Y = −C` over
 /// the columns `cols`); `weights` are the loss weights of every ξ entry, `theta` gives
 /// the size of each robot's normal matrix. Returns the report and `Y = dz/dθ` (per robot,
@@ -73,17 +141,10 @@ pub(crate) fn local(
 ) -> Result<(BackwardReport, Vec<Vec<f64>>), GameError> {
     let c = cols.len();
     if c == 0 {
-        let report = BackwardReport {
-            solver: sys.settings.solver.name(),
-            status: Status::Converged,
-            rounds: 0,
-            residual: 0.0,
-            contraction: None,
-            delta: None,
-            traffic: Traffic::default(),
-            seconds: 0.0,
-        };
-        return Ok((report, vec![Vec::new(); sys.layout.n.len()]));
+        return Ok((
+            no_columns(sys.settings),
+            vec![Vec::new(); sys.layout.n.len()],
+        ));
     }
     let layout = sys.layout;
     let rhs = minus_c(sys.kkt, sys.game, layout, cols);

@@ -9,7 +9,7 @@ use super::loss::{loss_gradient, observed_weights};
 use super::record::{Evaluation, IterationRecord, LearnResult};
 use super::theta::Theta;
 use super::{GradientMode, LearnSettings, OptimizerKind};
-use crate::backward::{BackwardKind, BackwardWorkspace};
+use crate::backward::{BackwardKind, BackwardReport, BackwardWorkspace};
 use crate::demo::Demo;
 use crate::error::GameError;
 use crate::forward::{self, Status};
@@ -270,7 +270,8 @@ impl Learner {
         with_gradient: bool,
     ) -> Result<Evaluation, GameError> {
         let mut eval = Evaluation::zero(theta);
-        let local = with_gradient && self.settings.mode == GradientMode::Local;
+        let local =
+            with_gradient && self.settings.mode == GradientMode::Local && !self.local_by_adjoints();
         if local {
             eval.normal = (0..theta.robots())
                 .map(|i| vec![0.0; theta.len(i) * theta.len(i)])
@@ -371,6 +372,7 @@ impl Learner {
         eval: &mut Evaluation,
     ) -> Result<(), GameError> {
         let t1 = Instant::now();
+        let by_adjoints = self.local_by_adjoints();
         let game = &self.games[d];
         // The one assembly at the equilibrium, shared by the backward system and the
         // gradient (the forward status came from the solver's own last evaluation): newton's
@@ -397,20 +399,28 @@ impl Learner {
             .iter()
             .map(|&(i, k, _)| (i, k, theta.values()[i][k]))
             .collect();
+        // The adjoints give no dz/dθ; −∂K/∂θ predicts the next start with one solve.
+        let newton = self.settings.forward.solver == forward::SolverKind::Newton;
+        let minus_c =
+            |sys: &System<'_>| newton.then(|| gradient::minus_c(sys.kkt, game, sys.layout, &cols));
+        let mut unsolved = |report: &BackwardReport, minus_c: Option<Vec<Vec<f64>>>| {
+            if let Some(y) = minus_c.filter(|_| report.status == Status::Converged) {
+                self.sensitivity[d] = Some(Sensitivity {
+                    at: at.clone(),
+                    y,
+                    solved: false,
+                });
+            }
+        };
         let report = match self.settings.mode {
             GradientMode::Full => {
-                // The adjoint gives no dz/dθ; −∂K/∂θ predicts the next start with one solve.
-                let newton = self.settings.forward.solver == forward::SolverKind::Newton;
-                let minus_c = newton.then(|| gradient::minus_c(sys.kkt, game, sys.layout, &cols));
-                gradient::full(sys, &cols, dl, &mut eval.grads).inspect(|report| {
-                    if let Some(y) = minus_c.filter(|_| report.status == Status::Converged) {
-                        self.sensitivity[d] = Some(Sensitivity {
-                            at,
-                            y,
-                            solved: false,
-                        });
-                    }
-                })
+                let c = minus_c(&sys);
+                gradient::full(sys, &cols, dl, &mut eval.grads).inspect(|r| unsolved(r, c))
+            }
+            GradientMode::Local if by_adjoints => {
+                let c = minus_c(&sys);
+                gradient::local_by_adjoints(sys, &cols, dl, &mut eval.grads)
+                    .inspect(|r| unsolved(r, c))
             }
             GradientMode::Local => gradient::local(
                 sys,
@@ -456,6 +466,16 @@ struct Sensitivity {
 }
 
 impl Learner {
+    /// Whether the `local` gradient is computed by one adjoint per robot
+    /// ([`gradient::local_by_adjoints`]) rather than by `Y = dz/dθ`: when nothing needs `Y`
+    /// itself (no Gauss–Newton matrices) and the backward is the centralised `direct` (the
+    /// distributed solvers keep the paper's per-parameter columns, which their robots solve).
+    fn local_by_adjoints(&self) -> bool {
+        self.settings.mode == GradientMode::Local
+            && self.settings.optimizer != OptimizerKind::GaussNewton
+            && self.settings.backward.solver == BackwardKind::Direct
+    }
+
     /// Demonstration d's equilibrium at `theta` predicted to first order from its warm
     /// start, `z + (dz/dθ) Δθ`: the solve then starts with a residual of order `|Δθ|²`
     /// instead of `|Δθ|`. `None` without sensitivities at the warm start, when Θ did not
@@ -580,9 +600,69 @@ mod tests {
     /// `z + (dz/dθ)Δθ` after a `local` gradient evaluation is second-order accurate: its
     /// error against the equilibrium at θ + Δθ (solved to 1e-13) is far below the old
     /// equilibrium's and falls about 4× when Δθ halves.
+    /// (Gauss–Newton: the `local` gradient through `Y`, whose prediction is `Y Δθ`.)
     #[test]
     fn the_predicted_start_is_second_order_accurate() {
-        predicted_start_is_second_order_accurate(GradientMode::Local);
+        predicted_start_is_second_order_accurate(GradientMode::Local, OptimizerKind::GaussNewton);
+    }
+
+    /// The same after a `local` gradient by adjoints (Adam), whose prediction solves as the
+    /// `full` gradient's does.
+    #[test]
+    fn the_local_adjoints_predicted_start_is_second_order_accurate() {
+        predicted_start_is_second_order_accurate(GradientMode::Local, OptimizerKind::Adam);
+    }
+
+    /// The `local` gradient by one adjoint per robot (Adam, `direct`) equals the one by the
+    /// sensitivities `Y = dz/dθ` (Gauss–Newton) to 1e-10 relative, on a nonlinear game
+    /// (unicycles with collision avoidance) and the double integrators, at parameters away
+    /// from the truth.
+    #[test]
+    fn the_local_gradient_by_adjoints_equals_the_one_by_sensitivities() {
+        for g in [
+            game(),
+            crate::scenario::builtin("unicycle-crossing")
+                .unwrap()
+                .unwrap()
+                .game,
+        ] {
+            let tight = ForwardSettings::default().with_tol(1e-12);
+            let spec = DemoSpec {
+                count: 1,
+                perturbation: 0.0,
+                noise: 0.01,
+                seed: 3,
+            };
+            let demos = generate(&g, &spec, &tight).unwrap();
+            let grads = |optimizer| {
+                let settings = LearnSettings {
+                    forward: tight.clone(),
+                    mode: GradientMode::Local,
+                    optimizer,
+                    ..Default::default()
+                };
+                let mut learner = Learner::new(&g, demos.clone(), settings).unwrap();
+                assert_eq!(
+                    learner.local_by_adjoints(),
+                    optimizer == OptimizerKind::Adam
+                );
+                let theta: Vec<Vec<f64>> = learner
+                    .theta()
+                    .values()
+                    .iter()
+                    .map(|r| r.iter().map(|v| v * 1.2).collect())
+                    .collect();
+                learner.evaluate(&theta).unwrap().grads
+            };
+            let (by_adjoints, by_y) = (
+                grads(OptimizerKind::Adam),
+                grads(OptimizerKind::GaussNewton),
+            );
+            let scale = by_y.iter().flatten().fold(0.0f64, |m, v| m.max(v.abs()));
+            assert!(scale > 0.0);
+            let diff = max_diff(&by_adjoints, &by_y);
+            assert!(diff <= 1e-10 * scale, "{diff:.3e} (largest {scale:.3e})");
+        }
     }
 
     /// The same after a `full` gradient evaluation, whose prediction solves
@@ -590,10 +670,10 @@ mod tests {
     /// at the old parameters: exact to first order).
     #[test]
     fn the_full_gradients_predicted_start_is_second_order_accurate() {
-        predicted_start_is_second_order_accurate(GradientMode::Full);
+        predicted_start_is_second_order_accurate(GradientMode::Full, OptimizerKind::Adam);
     }
 
-    fn predicted_start_is_second_order_accurate(mode: GradientMode) {
+    fn predicted_start_is_second_order_accurate(mode: GradientMode, optimizer: OptimizerKind) {
         let g = game();
         let tight = ForwardSettings::default().with_tol(1e-13);
         let spec = DemoSpec {
@@ -606,6 +686,7 @@ mod tests {
         let settings = LearnSettings {
             forward: tight.clone(),
             mode,
+            optimizer,
             ..Default::default()
         };
         let mut learner = Learner::new(&g, demos, settings).unwrap();
