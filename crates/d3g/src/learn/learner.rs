@@ -298,17 +298,28 @@ impl Learner {
                 &mut self.forward_ws[d],
             )?;
             let broke = |s: Status| matches!(s, Status::Diverged | Status::Singular);
-            if broke(sol.status) && self.warm[d].is_some() {
-                // The warm start (the last equilibrium, or the demonstration itself) may be
-                // what failed: try once from a cold start.
-                let cold = forward::solve_with(
+            // The start may be what failed. A prediction that overshot is retried from the
+            // plain warm start (the last equilibrium, or the demonstration itself: the
+            // nearest known point), a warm start from a cold one; each once, in that order.
+            let mut retries: Vec<Option<&[Vec<f64>]>> = Vec::new();
+            if predicted.is_some() {
+                retries.push(self.warm[d].as_deref());
+            }
+            if self.warm[d].is_some() {
+                retries.push(None);
+            }
+            for start in retries {
+                if !broke(sol.status) {
+                    break;
+                }
+                let retry = forward::solve_with(
                     &self.games[d],
                     &self.settings.forward,
-                    None,
+                    start,
                     &mut self.forward_ws[d],
                 )?;
-                if !broke(cold.status) {
-                    sol = cold;
+                if !broke(retry.status) {
+                    sol = retry;
                 }
             }
             eval.forward_seconds += t0.elapsed().as_secs_f64();
@@ -663,6 +674,72 @@ mod tests {
             let diff = max_diff(&by_adjoints, &by_y);
             assert!(diff <= 1e-10 * scale, "{diff:.3e} (largest {scale:.3e})");
         }
+    }
+
+    /// A predicted start that breaks the solve (here: sensitivities scaled by 1e300, so the
+    /// start's residual overflows and newton stops `singular` or `diverged`) is retried from the plain warm start, the
+    /// last equilibrium, not from a cold start: on unicycles with collision avoidance the
+    /// retry converges in fewer newton iterations than a cold solve of the same game needs,
+    /// to the equilibrium next to the old one.
+    #[test]
+    fn a_broken_predicted_start_is_retried_from_the_warm_start() {
+        let g = crate::scenario::builtin("unicycle-crossing")
+            .unwrap()
+            .unwrap()
+            .game;
+        let forward = ForwardSettings::default().with_tol(1e-10);
+        let spec = DemoSpec {
+            count: 1,
+            perturbation: 0.0,
+            noise: 0.0,
+            seed: 2,
+        };
+        let demos = generate(&g, &spec, &forward).unwrap();
+        let settings = LearnSettings {
+            forward: forward.clone(),
+            mode: GradientMode::Local,
+            optimizer: OptimizerKind::GaussNewton,
+            ..Default::default()
+        };
+        let mut learner = Learner::new(&g, demos, settings).unwrap();
+        let theta0 = learner.theta().values().to_vec();
+        learner.evaluate(&theta0).unwrap();
+        let sens = learner.sensitivity[0]
+            .as_mut()
+            .expect("sensitivities after a local gradient");
+        sens.y.iter_mut().flatten().for_each(|v| *v *= 1e300);
+        let learnable = |i: usize, k: usize| learner.theta().is_learnable(i, k);
+        let theta1: Vec<Vec<f64>> = (0..theta0.len())
+            .map(|i| {
+                let r = &theta0[i];
+                (0..r.len())
+                    .map(|k| if learnable(i, k) { r[k] * 1.01 } else { r[k] })
+                    .collect()
+            })
+            .collect();
+        let theta = learner.at(&theta1);
+        let predicted = learner
+            .predicted_start(0, &theta)
+            .expect("a finite prediction");
+        let mut g1 = g.clone();
+        theta.apply(&mut g1);
+        let from_it = forward::solve_with(&g1, &forward, Some(&predicted), &mut Default::default());
+        let broken = from_it.unwrap().status;
+        assert!(
+            matches!(broken, Status::Diverged | Status::Singular),
+            "{broken:?}"
+        );
+        let eval = learner.evaluate(&theta1).unwrap();
+        assert_eq!(eval.forward_status, Status::Converged);
+        // The same game at θ1 from a cold start.
+        let cold = forward::solve_with(&g1, &forward, None, &mut Default::default()).unwrap();
+        assert_eq!(cold.status, Status::Converged);
+        assert!(
+            eval.forward_iterations < cold.iterations,
+            "retry {} iterations, cold {}",
+            eval.forward_iterations,
+            cold.iterations
+        );
     }
 
     /// The same after a `full` gradient evaluation, whose prediction solves
