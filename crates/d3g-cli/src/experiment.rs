@@ -118,6 +118,7 @@ fn run_one(
         plots: plot_seconds,
         total: t_total.elapsed().as_secs_f64(),
     };
+    let experiment_generalized = generalized.is_some();
     let experiment = Experiment {
         learned,
         reproduced,
@@ -129,9 +130,15 @@ fn run_one(
     dir.commit()?;
     let log = &mut summary.log;
     let t = &report.times;
+    // Only what this run wrote: no generalisation files after Ctrl-C or without a scene.
+    let also = if experiment_generalized {
+        "generalize.png, motion.gif, report.json"
+    } else {
+        "report.json"
+    };
     logln!(
         log,
-        "  total {:.2} s (demos {:.2} s, learning {:.2} s, generalisation {:.2} s, plots {:.2} s); also wrote: generalize.png, motion.gif, report.json",
+        "  total {:.2} s (demos {:.2} s, learning {:.2} s, generalisation {:.2} s, plots {:.2} s); also wrote: {also}",
         t.total,
         t.demos,
         t.learning,

@@ -43,6 +43,17 @@ fn run_writes_every_file_and_recovers_the_parameters() {
     for png in ["learn.png", "loss.png"] {
         assert_eq!(&std::fs::read(res.join(png)).unwrap()[..4], b"\x89PNG");
     }
+    // The summary names only files it wrote (lq-formation has no generalisation scene).
+    let also = stdout
+        .lines()
+        .find_map(|l| l.split_once("also wrote: ").map(|(_, f)| f))
+        .unwrap_or_else(|| panic!("no 'also wrote' line: {stdout}"));
+    for file in also.split(", ") {
+        assert!(
+            names.iter().any(|n| n == file),
+            "{file} named but not written: {also}"
+        );
+    }
 
     let j = json(&res.join("learn.json"));
     assert_eq!(j["scenario"], "lq-formation");
