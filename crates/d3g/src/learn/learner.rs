@@ -608,6 +608,39 @@ mod tests {
             .fold(0.0f64, |m, (x, y)| m.max((x - y).abs()))
     }
 
+    /// A learner on one demonstration of `g` (its equilibrium plus `noise`, seed `seed`),
+    /// every solve to `tol`.
+    fn learner_on(
+        g: &Game,
+        (noise, seed): (f64, u64),
+        tol: f64,
+        mode: GradientMode,
+        optimizer: OptimizerKind,
+    ) -> Learner {
+        let forward = ForwardSettings::default().with_tol(tol);
+        let spec = DemoSpec {
+            count: 1,
+            perturbation: 0.0,
+            noise,
+            seed,
+        };
+        let demos = generate(g, &spec, &forward).unwrap();
+        let settings = LearnSettings {
+            forward,
+            mode,
+            optimizer,
+            ..Default::default()
+        };
+        Learner::new(g, demos, settings).unwrap()
+    }
+
+    fn unicycle_crossing() -> Game {
+        crate::scenario::builtin("unicycle-crossing")
+            .unwrap()
+            .unwrap()
+            .game
+    }
+
     /// `z + (dz/dθ)Δθ` after a `local` gradient evaluation is second-order accurate: its
     /// error against the equilibrium at θ + Δθ (solved to 1e-13) is far below the old
     /// equilibrium's and falls about 4× when Δθ halves.
@@ -630,29 +663,9 @@ mod tests {
     /// from the truth.
     #[test]
     fn the_local_gradient_by_adjoints_equals_the_one_by_sensitivities() {
-        for g in [
-            game(),
-            crate::scenario::builtin("unicycle-crossing")
-                .unwrap()
-                .unwrap()
-                .game,
-        ] {
-            let tight = ForwardSettings::default().with_tol(1e-12);
-            let spec = DemoSpec {
-                count: 1,
-                perturbation: 0.0,
-                noise: 0.01,
-                seed: 3,
-            };
-            let demos = generate(&g, &spec, &tight).unwrap();
+        for g in [game(), unicycle_crossing()] {
             let grads = |optimizer| {
-                let settings = LearnSettings {
-                    forward: tight.clone(),
-                    mode: GradientMode::Local,
-                    optimizer,
-                    ..Default::default()
-                };
-                let mut learner = Learner::new(&g, demos.clone(), settings).unwrap();
+                let mut learner = learner_on(&g, (0.01, 3), 1e-12, GradientMode::Local, optimizer);
                 assert_eq!(
                     learner.local_by_adjoints(),
                     optimizer == OptimizerKind::Adam
@@ -677,31 +690,16 @@ mod tests {
     }
 
     /// A predicted start that breaks the solve (here: sensitivities scaled by 1e300, so the
-    /// start's residual overflows and newton stops `singular` or `diverged`) is retried from the plain warm start, the
-    /// last equilibrium, not from a cold start: on unicycles with collision avoidance the
+    /// start's residual overflows and newton stops `singular` or `diverged`) is retried
+    /// from the plain warm start, the last equilibrium, not from a cold start: on unicycles with collision avoidance the
     /// retry converges in fewer newton iterations than a cold solve of the same game needs,
     /// to the equilibrium next to the old one.
     #[test]
     fn a_broken_predicted_start_is_retried_from_the_warm_start() {
-        let g = crate::scenario::builtin("unicycle-crossing")
-            .unwrap()
-            .unwrap()
-            .game;
+        let g = unicycle_crossing();
         let forward = ForwardSettings::default().with_tol(1e-10);
-        let spec = DemoSpec {
-            count: 1,
-            perturbation: 0.0,
-            noise: 0.0,
-            seed: 2,
-        };
-        let demos = generate(&g, &spec, &forward).unwrap();
-        let settings = LearnSettings {
-            forward: forward.clone(),
-            mode: GradientMode::Local,
-            optimizer: OptimizerKind::GaussNewton,
-            ..Default::default()
-        };
-        let mut learner = Learner::new(&g, demos, settings).unwrap();
+        let (local, gn) = (GradientMode::Local, OptimizerKind::GaussNewton);
+        let mut learner = learner_on(&g, (0.0, 2), 1e-10, local, gn);
         let theta0 = learner.theta().values().to_vec();
         learner.evaluate(&theta0).unwrap();
         let sens = learner.sensitivity[0]
@@ -753,20 +751,7 @@ mod tests {
     fn predicted_start_is_second_order_accurate(mode: GradientMode, optimizer: OptimizerKind) {
         let g = game();
         let tight = ForwardSettings::default().with_tol(1e-13);
-        let spec = DemoSpec {
-            count: 1,
-            perturbation: 0.0,
-            noise: 0.0,
-            seed: 1,
-        };
-        let demos = generate(&g, &spec, &tight).unwrap();
-        let settings = LearnSettings {
-            forward: tight.clone(),
-            mode,
-            optimizer,
-            ..Default::default()
-        };
-        let mut learner = Learner::new(&g, demos, settings).unwrap();
+        let mut learner = learner_on(&g, (0.0, 1), 1e-13, mode, optimizer);
         let theta0: Vec<Vec<f64>> = learner.theta().values().to_vec();
         let start: Vec<Vec<f64>> = theta0
             .iter()
