@@ -30,19 +30,33 @@ pub(crate) fn csv_bytes(game: &Game, demos: &[Demo]) -> Result<Vec<u8>, String> 
     w.into_inner().map_err(|e| e.error().to_string())
 }
 
+/// A cell as an error message shows it: its first line, at most 40 characters (`…` when
+/// cut). A stray quote makes the CSV reader take the rest of the file as one cell.
+fn clipped(cell: &str) -> String {
+    let first = cell.lines().next().unwrap_or("");
+    let mut out: String = first.chars().take(40).collect();
+    if out.len() < cell.len() {
+        out.push('…');
+    }
+    out
+}
+
 /// One CSV cell read as a number: `Ok(None)` for an empty cell.
 pub(crate) fn csv_number(line: u64, col: &str, cell: &str) -> Result<Option<f64>, String> {
     if cell.is_empty() {
         return Ok(None);
     }
-    cell.parse::<f64>()
-        .map(Some)
-        .map_err(|_| format!("line {line}, column `{col}`: `{cell}` is not a number"))
+    cell.parse::<f64>().map(Some).map_err(|_| {
+        let cell = clipped(cell);
+        format!("line {line}, column `{col}`: `{cell}` is not a number")
+    })
 }
 
 pub(crate) fn csv_index(line: u64, col: &str, cell: &str) -> Result<usize, String> {
-    cell.parse::<usize>()
-        .map_err(|_| format!("line {line}, column `{col}`: `{cell}` is not a non-negative integer"))
+    cell.parse::<usize>().map_err(|_| {
+        let cell = clipped(cell);
+        format!("line {line}, column `{col}`: `{cell}` is not a non-negative integer")
+    })
 }
 
 /// A CSV row: its line, state and control.
@@ -254,6 +268,7 @@ pub(crate) fn csv_values(
                 } else {
                     format!("robot {i}'s model `{}` has no quantity `{c}`", model.name())
                 };
+                let cell = clipped(cell);
                 return Err(format!(
                     "line {line}, column `{c}`: `{cell}`; expected an empty cell: {why}"
                 ));
@@ -325,4 +340,24 @@ pub(crate) fn assemble_csv(
         demos.push(demo);
     }
     Ok(demos)
+}
+
+#[cfg(test)]
+mod clip_tests {
+    use super::*;
+
+    /// A cell that swallowed the rest of the file (a stray quote) is shown by its start.
+    #[test]
+    fn a_huge_multi_line_cell_is_shown_clipped() {
+        let cell = format!(".0\n{}", "0,0,1,0.0\n".repeat(500));
+        let e = csv_number(34, "ay", &cell).unwrap_err();
+        assert_eq!(e, "line 34, column `ay`: `.0…` is not a number");
+        let long = "x".repeat(100);
+        let e = csv_index(2, "t", &long).unwrap_err();
+        assert!(e.len() < 100 && e.contains('…'), "{e}");
+        assert_eq!(
+            csv_number(5, "py", "abc").unwrap_err(),
+            "line 5, column `py`: `abc` is not a number"
+        );
+    }
 }
