@@ -300,7 +300,7 @@ impl Learner {
             let broke = |s: Status| matches!(s, Status::Diverged | Status::Singular);
             // The start may be what failed. A prediction that overshot is retried from the
             // plain warm start (the last equilibrium, or the demonstration itself: the
-            // nearest known point), a warm start from a cold one; each once, in that order.
+            // nearest known point), a plain warm start from a cold start; each once.
             let mut retries: Vec<Option<&[Vec<f64>]>> = Vec::new();
             if predicted.is_some() {
                 retries.push(self.warm[d].as_deref());
