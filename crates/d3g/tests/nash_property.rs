@@ -8,7 +8,7 @@
 //! controls.
 
 use d3g::cost::{Agent, Collision, Control, Coupling, Goal, Obstacle, ObstacleTerm, TermContext};
-use d3g::forward::{solve, ForwardSettings, Solution, SolverKind, Status};
+use d3g::forward::{solve, ForwardSettings, Solution, SolverKind, Status, Sweep};
 use d3g::model::builtin;
 use d3g::{Game, Graph, GraphKind, Robot};
 use rand::rngs::StdRng;
@@ -407,14 +407,25 @@ fn newton_equilibrium_is_a_nash_equilibrium() {
 
 #[test]
 fn best_response_solver_agrees_with_newton() {
+    best_response_agrees_with_newton(Sweep::Jacobi);
+}
+
+/// The colored sweep (robots respond one colour class after the other, each evaluating its
+/// rows only before its response and after the round) reaches the same equilibrium.
+#[test]
+fn colored_best_response_agrees_with_newton() {
+    best_response_agrees_with_newton(Sweep::Colored);
+}
+
+fn best_response_agrees_with_newton(sweep: Sweep) {
     let game = lanes_game();
     let newton = newton_solution(&game);
     assert_eq!(newton.status, Status::Converged);
-    let mut s = ForwardSettings::for_solver(SolverKind::BestResponse);
+    let mut s = ForwardSettings::for_solver(SolverKind::BestResponse).with_sweep(sweep);
     s.best_response.tol = 1e-10;
     let br = solve(&game, &s, None).unwrap();
     println!(
-        "best-response: status {}, {} rounds, residual {:.2e}",
+        "best-response ({sweep:?}): status {}, {} rounds, residual {:.2e}",
         br.status, br.iterations, br.residual
     );
     assert_eq!(

@@ -569,23 +569,29 @@ impl Agent<'_> {
             .residual(self.game, self.layout, self.i, &self.z);
     }
 
-    /// One round: phase by phase, the phase's robots respond and everyone shares states.
-    /// Returns the team's largest own-row residual after it; `Err` stops with that status.
+    /// One round: phase by phase, the phase's robots respond to their neighbours' latest
+    /// states and everyone shares states; then one max-consensus on the failure flags and
+    /// the residuals after the whole round (damping, if responses collided, takes every
+    /// robot halfway back to where the round started). A robot evaluates its own rows only
+    /// before its response and after the round: on a complete graph every phase changes
+    /// every robot's rows, and evaluating them after each of the colored sweep's phases was
+    /// half of a 16-robot round's time (docs/performance.md). Returns the team's largest
+    /// own-row residual after it; `Err` stops with that status.
     fn round(&mut self, ep: &mut Endpoint, my_phase: usize, phases: usize) -> Result<f64, Status> {
-        let mut worst = f64::NAN;
+        self.previous.clone_from(&self.z[self.i]);
+        let mut failure = None;
         for phase in 0..phases {
             // Robots of this phase respond to their neighbours' latest states; the others
             // keep theirs (Jacobi: one phase with every robot).
-            self.previous.clone_from(&self.z[self.i]);
-            let failure = if phase == my_phase {
-                self.respond()
-            } else {
-                None
-            };
-            let singular = failure == Some(Status::Singular);
-            worst = self.share_damped(ep, singular)?;
+            if phase == my_phase {
+                self.update_residual();
+                failure = self.respond();
+            }
+            if phase + 1 < phases {
+                share_states(ep, self.layout, &mut self.z).map_err(|_| Status::Diverged)?;
+            }
         }
-        Ok(worst)
+        self.share_damped(ep, failure == Some(Status::Singular))
     }
 
     /// Shares the new states. Simultaneous responses can collide (a barrier becomes

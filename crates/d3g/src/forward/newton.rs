@@ -2,8 +2,8 @@
 //! factorisation reused, backtracking line search on ||K||₂. Stops with
 //! [`Status::Interrupted`] at the next iteration once [`interrupt::request`] is called.
 
-use super::BestResponseSettings;
 use super::{finish, finish_evaluated, require_at_least_one, require_positive};
+use super::{BestResponseSettings, Sweep};
 use super::{ForwardSolver, ForwardWorkspace, Solution, SolverKind, Status};
 use crate::error::GameError;
 use crate::game::{Game, Layout};
@@ -31,6 +31,14 @@ const CHORD_CONTRACTION: f64 = 0.3;
 /// evaluation's extra (about 1.3× a residual evaluation), a right one saves the backward's.
 const FULL_AT_END_MARGIN: f64 = 0.3;
 
+/// Newton iterations that polish a converged best-response warm-up: from its point
+/// (`‖K‖∞ ≤ 1e-6`) Newton converges in a few steps or not at all, and a polish that fails
+/// must leave the proximal continuation its budget.
+const POLISH_ITERS: usize = 30;
+
+/// Rounds of the warm-up's second try, with the other sweep (see [`warm_up`]).
+const FALLBACK_ROUNDS: usize = 300;
+
 /// `newton`'s settings.
 #[derive(Debug, Clone, PartialEq)]
 pub struct NewtonSettings {
@@ -51,9 +59,12 @@ impl Default for NewtonSettings {
             tol: 1e-9,
             max_iters: 300,
             divergence: 1e12,
+            // Coloured (Gauss–Seidel) rounds: where plain Newton stalls, robots usually
+            // jam, and Jacobi responses to a jam oscillate (docs/performance.md).
             warm_up: BestResponseSettings {
                 tol: 1e-6,
-                max_iters: 300,
+                max_iters: 600,
+                sweep: Sweep::Colored,
                 ..Default::default()
             },
         }
@@ -114,10 +125,10 @@ fn solve(
     // own cost by iLQR, or Newton on its own rows near the solution), then Newton to polish.
     // Skipped once a stop is requested (phase 3 then returns `Interrupted` at once).
     if status == Status::Stalled && !interrupt::requested() {
-        let br = super::best_response::solve(game, layout, &s.warm_up, start);
-        traffic.add(&br.traffic);
+        let br = warm_up(game, layout, &s.warm_up, start, &mut traffic);
         if br.status == Status::Converged {
-            let (next, st) = w.newton(game, layout, br.z, None, s.tol, s.max_iters, s.divergence);
+            let budget = POLISH_ITERS.min(s.max_iters.saturating_sub(w.iters)).max(1);
+            let (next, st) = w.newton(game, layout, br.z, None, s.tol, budget, s.divergence);
             kkt_at_z = st == Status::Converged;
             if st == Status::Converged {
                 z = next;
@@ -143,6 +154,37 @@ fn solve(
     };
     ws.kkt = [w.kkt, w.trial];
     sol
+}
+
+/// Newton's best-response warm-up: rounds with the settings' sweep and, where they do not
+/// converge, with the other sweep ([`FALLBACK_ROUNDS`] rounds). Coloured rounds get robots
+/// out of a jam where Jacobi rounds oscillate (the diametral swap), but on other games
+/// they diverge where Jacobi rounds converge (unicycle-crossing at some parameters):
+/// neither sweep is enough alone. The traffic of both is added to `traffic`.
+fn warm_up(
+    game: &Game,
+    layout: &Layout,
+    settings: &BestResponseSettings,
+    start: Vec<Vec<f64>>,
+    traffic: &mut Traffic,
+) -> Solution {
+    let fallback = start.clone();
+    let first = super::best_response::solve(game, layout, settings, start);
+    traffic.add(&first.traffic);
+    if first.status == Status::Converged || interrupt::requested() {
+        return first;
+    }
+    let other = BestResponseSettings {
+        sweep: match settings.sweep {
+            Sweep::Jacobi => Sweep::Colored,
+            Sweep::Colored => Sweep::Jacobi,
+        },
+        max_iters: FALLBACK_ROUNDS.min(settings.max_iters),
+        ..settings.clone()
+    };
+    let second = super::best_response::solve(game, layout, &other, fallback);
+    traffic.add(&second.traffic);
+    second
 }
 
 struct Work {
