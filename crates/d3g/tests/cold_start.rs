@@ -2,7 +2,8 @@
 //! agent that cannot see the other robots' parameters gets the same start, bit for bit),
 //! the models' own starts do what they say (a quadrotor at rest hovers in place; a
 //! unicycle drives a straight line that reaches its goal at the end of the horizon) and a
-//! straight line through an obstacle falls back to zero controls.
+//! straight line through an obstacle falls back to zero controls; newton from the cold start
+//! does not creep.
 
 use d3g::forward::{cold_start, model_cold_start, robot_cold_start, robot_model_start};
 use d3g::game::Game;
@@ -124,4 +125,18 @@ fn a_straight_line_through_an_obstacle_falls_back_to_zero_controls() {
         bits(&robot_cold_start(&free, &layout, 0)),
         "without the obstacle the robot drives"
     );
+}
+
+/// Newton's plain phase stops when `‖K‖` creeps (less than 1 % over 5 iterations) instead
+/// of taking ever shorter steps until its line search fails: on the 6-Burger swap from the
+/// cold start it crept for 120 iterations at `‖K‖₂ ≈ 24.3` before the best-response
+/// warm-up and polish (152 iterations in all); the same warm-up now follows after 15.
+#[test]
+fn newton_does_not_creep_on_the_cold_swap() {
+    use d3g::forward::{solve, ForwardSettings, SolverKind, Status};
+    let game = scenario::builtin("swap").unwrap().unwrap().game;
+    let s = ForwardSettings::for_solver(SolverKind::Newton);
+    let sol = solve(&game, &s, None).unwrap();
+    assert_eq!(sol.status, Status::Converged);
+    assert!(sol.iterations <= 30, "{} newton iterations", sol.iterations);
 }

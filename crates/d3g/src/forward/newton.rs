@@ -36,6 +36,14 @@ const FULL_AT_END_MARGIN: f64 = 0.3;
 /// must leave the proximal continuation its budget.
 const POLISH_ITERS: usize = 30;
 
+/// Plain Newton from a cold start is stalled when `‖K‖₂` fell by less than
+/// [`CREEP_DECREASE`] over the last [`CREEP_WINDOW`] iterations: at a stationary point of
+/// `‖K‖²` that is not a root the line search accepts ever shorter steps for tens of
+/// iterations before it fails (the 6-Burger swap: 120 iterations at `‖K‖₂ ≈ 24.3`), and
+/// the warm-up that follows a stall starts from phase 1's start, not from where it stopped.
+const CREEP_WINDOW: usize = 5;
+const CREEP_DECREASE: f64 = 0.01;
+
 /// Rounds of the warm-up's second try, with the other sweep (see [`warm_up`]).
 const FALLBACK_ROUNDS: usize = 300;
 
@@ -115,8 +123,10 @@ fn solve(
     let start = z.clone();
     let mut w = Work::new(ws.lu.take(), std::mem::take(&mut ws.kkt));
     w.full_at_end = ws.full_at_end;
-    // Phase 1: plain Newton with a line search on ||K||.
+    // Phase 1: plain Newton with a line search on ||K||, stalled when ||K|| creeps.
+    w.stall_on_creep = true;
     let (mut z, mut status) = w.newton(game, layout, z, None, s.tol, s.max_iters, s.divergence);
+    w.stall_on_creep = false;
     // Whether `w.kkt` holds the evaluation at `z` (then the solution's residual and costs
     // are read from it rather than evaluated again).
     let mut kkt_at_z = true;
@@ -156,11 +166,13 @@ fn solve(
     sol
 }
 
-/// Newton's best-response warm-up: rounds with the settings' sweep and, where they do not
-/// converge, with the other sweep ([`FALLBACK_ROUNDS`] rounds). Coloured rounds get robots
-/// out of a jam where Jacobi rounds oscillate (the diametral swap), but on other games
-/// they diverge where Jacobi rounds converge (unicycle-crossing at some parameters):
-/// neither sweep is enough alone. The traffic of both is added to `traffic`.
+/// Newton's best-response warm-up: rounds with the settings' sweep and, where they break
+/// (diverged, singular), with the other sweep ([`FALLBACK_ROUNDS`] rounds). Coloured
+/// rounds get robots out of a jam where Jacobi rounds oscillate (the diametral swap), but
+/// on other games they diverge where Jacobi rounds converge (unicycle-crossing at some
+/// parameters): neither sweep is enough alone. Rounds that only ran out of their budget
+/// were still converging, more slowly than the other sweep would (Gauss–Seidel against
+/// Jacobi), so they get no second try. The traffic of both is added to `traffic`.
 fn warm_up(
     game: &Game,
     layout: &Layout,
@@ -171,7 +183,8 @@ fn warm_up(
     let fallback = start.clone();
     let first = super::best_response::solve(game, layout, settings, start);
     traffic.add(&first.traffic);
-    if first.status == Status::Converged || interrupt::requested() {
+    let broke = matches!(first.status, Status::Diverged | Status::Singular);
+    if !broke || interrupt::requested() {
         return first;
     }
     let other = BestResponseSettings {
@@ -202,6 +215,8 @@ struct Work {
     iters: usize,
     /// Smallest step length the line search tries (0: all `MAX_BACKTRACKS` halvings).
     min_alpha: f64,
+    /// Stop as stalled when `‖K‖₂` creeps (see [`CREEP_WINDOW`]): phase 1 only.
+    stall_on_creep: bool,
     /// Evaluate a trial expected to end the solve with `Order::Full` (see
     /// [`super::ForwardWorkspace::full_at_end`]).
     full_at_end: bool,
@@ -221,6 +236,7 @@ impl Work {
             vals: Vec::new(),
             iters: 0,
             min_alpha: 0.0,
+            stall_on_creep: false,
             full_at_end: false,
             kkt_full: false,
         }
@@ -361,6 +377,8 @@ impl Work {
         // ‖A‖_max of the last Jacobian evaluated (that of the step to `z`): the trial points
         // are evaluated for their residual only, so `self.kkt` holds no A at the checks.
         let mut a_max = 0.0f64;
+        // ‖K‖₂ at each iterate (for the creep test).
+        let mut norms = Vec::new();
         loop {
             let res = prox_residual(&self.kkt, layout, &z, prox);
             let r = res.iter().fold(0.0f64, |m, v| {
@@ -409,6 +427,16 @@ impl Work {
                     st
                 }
             };
+            if self.stall_on_creep {
+                norms.push(squared_norm(&res).sqrt());
+                let n = norms.len();
+                if n > CREEP_WINDOW
+                    && norms[n - 1] > (1.0 - CREEP_DECREASE) * norms[n - 1 - CREEP_WINDOW]
+                {
+                    let st = give_up(a_max, &z, Status::Stalled);
+                    return (z, st);
+                }
+            }
             if k == max_iters {
                 let st = give_up(a_max, &z, Status::MaxIterations);
                 return (z, st);
