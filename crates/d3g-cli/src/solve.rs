@@ -61,7 +61,8 @@ pub struct SolverOptions {
     #[arg(long, value_name = "X", value_parser = positive_finite)]
     pub tol: Option<f64>,
     /// best-response: `jacobi` (everyone responds at once) or `colored` (colour class by
-    /// colour class of the graph, Gauss–Seidel) [default: jacobi].
+    /// colour class of the graph, Gauss–Seidel) [default: jacobi; newton's warm-up:
+    /// colored, then jacobi if those rounds diverge].
     #[arg(long, value_name = "SWEEP", value_parser = parse_sweep)]
     pub sweep: Option<d3g::forward::Sweep>,
 }
