@@ -36,7 +36,7 @@ const FULL_AT_END_MARGIN: f64 = 0.3;
 /// must leave the proximal continuation its budget.
 const POLISH_ITERS: usize = 30;
 
-/// Plain Newton from a cold start is stalled when `‖K‖₂` fell by less than
+/// Plain Newton (phase 1, from a cold or a warm start) is stalled when `‖K‖₂` fell by less than
 /// [`CREEP_DECREASE`] over the last [`CREEP_WINDOW`] iterations: at a stationary point of
 /// `‖K‖²` that is not a root the line search accepts ever shorter steps for tens of
 /// iterations before it fails (the 6-Burger swap: 120 iterations at `‖K‖₂ ≈ 24.3`), and
