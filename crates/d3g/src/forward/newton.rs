@@ -135,7 +135,7 @@ fn solve(
     // own cost by iLQR, or Newton on its own rows near the solution), then Newton to polish.
     // Skipped once a stop is requested (phase 3 then returns `Interrupted` at once).
     if status == Status::Stalled && !interrupt::requested() {
-        let br = warm_up(game, layout, &s.warm_up, start, &mut traffic);
+        let br = warm_up(game, layout, &s.warm_up, &start, &mut traffic);
         if br.status == Status::Converged {
             let budget = POLISH_ITERS.min(s.max_iters.saturating_sub(w.iters)).max(1);
             let (next, st) = w.newton(game, layout, br.z, None, s.tol, budget, s.divergence);
@@ -177,11 +177,10 @@ fn warm_up(
     game: &Game,
     layout: &Layout,
     settings: &BestResponseSettings,
-    start: Vec<Vec<f64>>,
+    start: &[Vec<f64>],
     traffic: &mut Traffic,
 ) -> Solution {
-    let fallback = start.clone();
-    let first = super::best_response::solve(game, layout, settings, start);
+    let first = super::best_response::solve(game, layout, settings, start.to_vec());
     traffic.add(&first.traffic);
     let broke = matches!(first.status, Status::Diverged | Status::Singular);
     if !broke || interrupt::requested() {
@@ -195,7 +194,7 @@ fn warm_up(
         max_iters: FALLBACK_ROUNDS.min(settings.max_iters),
         ..settings.clone()
     };
-    let second = super::best_response::solve(game, layout, &other, fallback);
+    let second = super::best_response::solve(game, layout, &other, start.to_vec());
     traffic.add(&second.traffic);
     second
 }

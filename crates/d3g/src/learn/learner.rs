@@ -691,9 +691,9 @@ mod tests {
 
     /// A predicted start that breaks the solve (here: sensitivities scaled by 1e300, so the
     /// start's residual overflows and newton stops `singular` or `diverged`) is retried
-    /// from the plain warm start, the last equilibrium, not from a cold start: on unicycles with collision avoidance the
-    /// retry converges in fewer newton iterations than a cold solve of the same game needs,
-    /// to the equilibrium next to the old one.
+    /// from the plain warm start, the last equilibrium, not from a cold start: on unicycles
+    /// with collision avoidance the retry converges in fewer newton iterations than a cold
+    /// solve of the same game needs, to the equilibrium next to the old one.
     #[test]
     fn a_broken_predicted_start_is_retried_from_the_warm_start() {
         let g = unicycle_crossing();
