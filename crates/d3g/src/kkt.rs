@@ -721,7 +721,11 @@ impl Eval<'_> {
     }
 
     /// One term's evaluation at step t with one group of neighbours: its variables, then
-    /// its value and derivatives scattered into the rows and blocks.
+    /// its value and derivatives scattered into the rows and blocks. (Inlined into its one
+    /// caller, the hottest loop of an evaluation: left to itself, the compiler's choice
+    /// flipped with unrelated changes elsewhere and cost 15–20 % of a distributed learning
+    /// iteration.)
+    #[inline(always)]
     fn term_group(
         &self,
         t: usize,

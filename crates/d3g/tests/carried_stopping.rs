@@ -66,3 +66,47 @@ fn carried_stopping_rule_at_the_round_limit() {
         assert_eq!(carried.status, every.status, "{name}");
     }
 }
+
+#[test]
+fn the_team_solution_is_assembled_from_the_robots_own_rows_bit_for_bit() {
+    // The robots report their own rows' ‖K_i‖∞ and cost at the returned point (their
+    // decided round's evaluation); the team's residual and costs must be what evaluating
+    // every robot's rows there gives — Jacobi carried, with a consensus after every round,
+    // colored, at a round limit, and where collided responses get damped (unicycles).
+    use d3g::forward::Sweep;
+    use d3g::kkt::{Kkt, Order};
+    let games = [
+        ("lq path", common::lq_game(4, 10)),
+        ("unicycles", common::unicycle_game(20)),
+        ("formation-gap", builtin("formation-gap")),
+        ("swap", builtin("swap")),
+    ];
+    for (name, game) in &games {
+        let layout = game.layout();
+        for (sweep, consensus) in [
+            (Sweep::Jacobi, false),
+            (Sweep::Jacobi, true),
+            (Sweep::Colored, true),
+        ] {
+            for max_iters in [3, 2000] {
+                let mut s =
+                    ForwardSettings::for_solver(SolverKind::BestResponse).with_max_iters(max_iters);
+                s.best_response.sweep = sweep;
+                s.best_response.consensus_every_round = consensus;
+                let sol = solve(game, &s, None).expect("solve");
+                let what = format!("{name}, {sweep:?}, consensus {consensus}, {max_iters}");
+                let mut kkt = Kkt::default();
+                kkt.evaluate(game, &layout, &sol.z, Order::Residual);
+                assert_eq!(
+                    sol.residual.to_bits(),
+                    kkt.residual_inf().to_bits(),
+                    "{what}: residual {} vs {}",
+                    sol.residual,
+                    kkt.residual_inf()
+                );
+                let bits = |c: &[f64]| c.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+                assert_eq!(bits(&sol.costs), bits(&kkt.costs()), "{what}: costs");
+            }
+        }
+    }
+}

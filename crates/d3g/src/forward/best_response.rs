@@ -56,6 +56,11 @@ impl LocalNewton {
         inf_norm(&self.kkt.residual)
     }
 
+    /// `J_i` of the last evaluation (at the point of the last [`LocalNewton::residual`]).
+    pub(crate) fn cost(&self) -> f64 {
+        self.kkt.cost
+    }
+
     /// Robot i's rows at `z` into `kkt.residual`, unless they are there already.
     fn evaluate_residual(&mut self, game: &Game, layout: &Layout, i: usize, z: &[Vec<f64>]) {
         if !self.holds(game, i, z) {
@@ -311,6 +316,9 @@ struct Agent<'a> {
     ilqr: LocalIlqr,
     residual: f64,
     previous: Vec<f64>,
+    /// `(‖K_i‖∞, J_i)` at the point the run ends at, once known (see
+    /// [`RobotSolution::own_rows`]).
+    rows: Option<(f64, f64)>,
 }
 
 /// Below this own-row residual a robot takes Newton steps on its KKT rows (quadratic
@@ -367,6 +375,7 @@ pub(super) fn agent(
         ilqr: LocalIlqr::new(),
         residual: f64::INFINITY,
         previous: Vec::new(),
+        rows: None,
     };
     let (status, rounds) = match s.sweep {
         Sweep::Jacobi if !s.consensus_every_round => a.run_carried(ep)?,
@@ -383,6 +392,7 @@ pub(super) fn agent(
         z: std::mem::take(&mut a.z[i]),
         status,
         iterations: rounds,
+        own_rows: a.rows,
     })
 }
 
@@ -392,6 +402,8 @@ struct Snapshot {
     z: Vec<f64>,
     before: Vec<f64>,
     mu: f64,
+    /// The own rows' `(‖K_i‖∞, J_i)` after the round.
+    rows: (f64, f64),
 }
 
 /// What a decided round means for the loop.
@@ -437,12 +449,11 @@ impl Agent<'_> {
             rounds += 1;
             match self.round(ep, my_phase, phases) {
                 Ok(w) => worst = w,
-                Err(st) => {
-                    status = st;
-                    break;
-                }
+                // (Stopped inside the round: its own rows are left to the team's evaluation.)
+                Err(st) => return Ok((st, rounds)),
             }
         }
+        self.rows = Some(self.current_rows());
         Ok((status, rounds))
     }
 
@@ -491,6 +502,7 @@ impl Agent<'_> {
                 z: self.z[i].clone(),
                 before,
                 mu: self.ilqr.regularisation(),
+                rows: self.current_rows(),
             };
             waves.push(rounds, vec![flag, self.residual], snapshot);
         }
@@ -501,14 +513,23 @@ impl Agent<'_> {
             before: z.clone(),
             z,
             mu: self.ilqr.regularisation(),
+            rows: self.current_rows(),
         }
     }
 
-    /// Goes back to a decided round's unknowns (and the regularisation after it).
+    /// The own rows' `(‖K_i‖∞, J_i)` at the current point (evaluated by the last
+    /// [`Agent::update_residual`]).
+    fn current_rows(&self) -> (f64, f64) {
+        (self.residual, self.newton.cost())
+    }
+
+    /// Goes back to a decided round's unknowns (and the regularisation after it, and its
+    /// own rows' values).
     fn go_back(&mut self, w: &Wave<Snapshot>) {
         self.z[self.i].clone_from(&w.snapshot.z);
         self.previous.clone_from(&w.snapshot.before);
         self.ilqr.set_regularisation(w.snapshot.mu);
+        self.rows = Some(w.snapshot.rows);
     }
 
     /// What round `w`'s team maxima decide, exactly as the consensus after that round
@@ -541,6 +562,7 @@ impl Agent<'_> {
             }
             worst = team[1];
             damped = true;
+            self.rows = Some(self.current_rows());
         }
         let stop = if !worst.is_finite() || worst > s.divergence {
             Some(Status::Diverged)

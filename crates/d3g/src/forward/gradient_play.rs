@@ -332,6 +332,7 @@ pub(super) fn agent(
         z: std::mem::take(&mut z[i]),
         status,
         iterations: iters,
+        own_rows: None,
     })
 }
 

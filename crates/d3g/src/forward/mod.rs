@@ -400,33 +400,9 @@ pub(crate) fn rollout(game: &Game, layout: &Layout, i: usize, z: &mut [f64]) {
 /// at every step, evaluated at `z`.
 pub fn check_control_convexity(game: &Game, z: &[Vec<f64>]) -> Result<(), GameError> {
     let layout = game.layout();
-    let mut kkt = Kkt::default();
-    // A_ii's u-u block minus the dynamics curvature equals the cost's control Hessian; use
-    // a game copy without λ (zero co-states) so that only costs contribute.
-    let z0: Vec<Vec<f64>> = z
-        .iter()
-        .enumerate()
-        .map(|(i, zi)| {
-            let mut v = zi.clone();
-            let l0 = layout.lambda(i, 1);
-            v[l0..].iter_mut().for_each(|x| *x = 0.0);
-            v
-        })
-        .collect();
-    kkt.evaluate(game, &layout, &z0, Order::Jacobian);
-    for (i, rk) in kkt.robots.iter().enumerate() {
+    let blocks = control_hessians(&controls_only(game), &layout, z);
+    for (i, block) in blocks.iter().enumerate() {
         let m = layout.m[i];
-        let mut block = vec![0.0; game.horizon * m * m];
-        let u0 = layout.u(i, 0);
-        for k in 0..rk.a_own.len() {
-            let (r, c) = (rk.a_own.rows[k] as usize, rk.a_own.cols[k] as usize);
-            if r >= u0 && r < u0 + game.horizon * m && c >= u0 && c < u0 + game.horizon * m {
-                let (tr, tc) = ((r - u0) / m, (c - u0) / m);
-                if tr == tc {
-                    block[tr * m * m + ((r - u0) % m) * m + (c - u0) % m] += rk.a_own.vals[k];
-                }
-            }
-        }
         for t in 0..game.horizon {
             let h = &block[t * m * m..(t + 1) * m * m];
             let curvature = min_eigen_sym(h, m);
@@ -440,6 +416,54 @@ pub fn check_control_convexity(game: &Game, z: &[Vec<f64>]) -> Result<(), GameEr
         }
     }
     Ok(())
+}
+
+/// `game` with only the cost terms that read the controls: the others add nothing to a
+/// control Hessian, and they are often the costly pairwise ones (on the 64-robot grid game
+/// evaluating all of them cost as much as the learning iteration's assembly at the
+/// equilibrium).
+fn controls_only(game: &Game) -> Game {
+    let mut g = game.clone();
+    for r in &mut g.robots {
+        r.terms.retain(|t| t.term.uses_control());
+    }
+    g
+}
+
+/// Each robot's cost Hessians in its controls at `z`, step by step (`horizon` row-major
+/// `m × m` blocks): `A_ii`'s u-u blocks at zero co-states, so that only costs contribute.
+fn control_hessians(game: &Game, layout: &Layout, z: &[Vec<f64>]) -> Vec<Vec<f64>> {
+    let z0: Vec<Vec<f64>> = z
+        .iter()
+        .enumerate()
+        .map(|(i, zi)| {
+            let mut v = zi.clone();
+            let l0 = layout.lambda(i, 1);
+            v[l0..].iter_mut().for_each(|x| *x = 0.0);
+            v
+        })
+        .collect();
+    let mut kkt = Kkt::default();
+    kkt.evaluate(game, layout, &z0, Order::Jacobian);
+    kkt.robots
+        .iter()
+        .enumerate()
+        .map(|(i, rk)| {
+            let m = layout.m[i];
+            let mut block = vec![0.0; game.horizon * m * m];
+            let (u0, u1) = (layout.u(i, 0), layout.u(i, 0) + game.horizon * m);
+            for k in 0..rk.a_own.len() {
+                let (r, c) = (rk.a_own.rows[k] as usize, rk.a_own.cols[k] as usize);
+                if (u0..u1).contains(&r) && (u0..u1).contains(&c) {
+                    let (tr, tc) = ((r - u0) / m, (c - u0) / m);
+                    if tr == tc {
+                        block[tr * m * m + ((r - u0) % m) * m + (c - u0) % m] += rk.a_own.vals[k];
+                    }
+                }
+            }
+            block
+        })
+        .collect()
 }
 
 /// Smallest eigenvalue of a small symmetric matrix (row-major), by nalgebra.
@@ -604,6 +628,11 @@ pub struct RobotSolution {
     pub status: Status,
     /// Rounds of the solver's main loop.
     pub iterations: usize,
+    /// `(‖K_i‖∞, J_i)`: robot i's own rows at the team's returned point, where the agent
+    /// evaluated them there (its decided round's evaluation). When every robot has them
+    /// the team's solution is assembled from them, without evaluating every robot's rows
+    /// once more (15 % of a 64-robot learning iteration); `None`: evaluated afterwards.
+    pub own_rows: Option<(f64, f64)>,
 }
 
 /// Robot i's copy of the unknowns at the start of a distributed solve: its own `z_i`,
@@ -647,8 +676,41 @@ pub(crate) fn solve_in_process(
         }
     }
     let (status, iterations) = (results[0].status, results[0].iterations);
+    let rows: Option<Vec<(f64, f64)>> = results.iter().map(|r| r.own_rows).collect();
     let z = results.into_iter().map(|r| r.z).collect();
-    finish(game, layout, kind, status, iterations, traffic, z)
+    match rows {
+        Some(rows) => from_own_rows(&rows, kind, status, iterations, traffic, z),
+        None => finish(game, layout, kind, status, iterations, traffic, z),
+    }
+}
+
+/// [`finish_evaluated`] from each robot's `(‖K_i‖∞, J_i)` at `z`: the same residual (the
+/// largest, NaN if any is not finite) and costs.
+fn from_own_rows(
+    rows: &[(f64, f64)],
+    solver: SolverKind,
+    mut status: Status,
+    iterations: usize,
+    traffic: Traffic,
+    z: Vec<Vec<f64>>,
+) -> Solution {
+    let residual = rows
+        .iter()
+        .try_fold(0.0f64, |m, &(r, _)| r.is_finite().then(|| m.max(r)));
+    let residual = residual.unwrap_or(f64::NAN);
+    if !residual.is_finite() {
+        status = Status::Diverged;
+    }
+    Solution {
+        solver,
+        status,
+        iterations,
+        residual,
+        costs: rows.iter().map(|&(_, c)| c).collect(),
+        seconds: 0.0,
+        traffic,
+        z,
+    }
 }
 
 #[cfg(test)]
@@ -657,6 +719,35 @@ mod tests {
 
     fn refused(s: &dyn ForwardSolver) -> bool {
         matches!(s.validate(), Err(GameError::Invalid(_)))
+    }
+
+    #[test]
+    fn the_convexity_check_sees_the_control_hessians_of_every_term() {
+        // Leaving out the terms that do not read the controls changes no control Hessian
+        // (built-in scenarios, at the cold start and at a point with non-zero co-states and
+        // moved controls, where pairwise terms are active).
+        for (name, text) in crate::scenario::builtins() {
+            let game = crate::scenario::parse(text, name).unwrap().game;
+            let layout = game.layout();
+            let mut moved = cold_start(&game);
+            for (i, zi) in moved.iter_mut().enumerate() {
+                for (k, v) in zi.iter_mut().enumerate() {
+                    *v += 0.05 * ((k * 7 + i * 3) % 11) as f64 - 0.25;
+                }
+            }
+            for z in [cold_start(&game), moved] {
+                let all = control_hessians(&game, &layout, &z);
+                let some = control_hessians(&controls_only(&game), &layout, &z);
+                for (i, (a, b)) in all.iter().zip(&some).enumerate() {
+                    for (x, y) in a.iter().zip(b) {
+                        assert!(
+                            (x - y).abs() <= 1e-12 * x.abs().max(1.0),
+                            "{name}: robot {i}: {x} vs {y}"
+                        );
+                    }
+                }
+            }
+        }
     }
 
     #[test]
