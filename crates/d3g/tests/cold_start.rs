@@ -140,3 +140,37 @@ fn newton_does_not_creep_on_the_cold_swap() {
     assert_eq!(sol.status, Status::Converged);
     assert!(sol.iterations <= 30, "{} newton iterations", sol.iterations);
 }
+
+#[test]
+fn newton_follows_the_path_out_of_quad6s_common_mode_stall() {
+    // bench/quad6.toml without its `inertia` line (the default 0.1): plain Newton stalls at
+    // ‖K‖∞ ≈ 4.5e-2 where the whole team's sideways mode is nearly singular, the best-
+    // response warm-up does not converge, and the arclength continuation reaches the
+    // equilibrium (97 iterations through the proximal phase before it). The proximal
+    // phase found the same equilibrium: its costs are the reference.
+    use d3g::forward::{solve, ForwardSettings, SolverKind, Status};
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../bench/quad6.toml");
+    let text: String = std::fs::read_to_string(path)
+        .unwrap()
+        .lines()
+        .filter(|l| !l.starts_with("inertia"))
+        .map(|l| format!("{l}\n"))
+        .collect();
+    let game = scenario::parse(&text, "quad6 without inertia")
+        .unwrap()
+        .game;
+    let sol = solve(
+        &game,
+        &ForwardSettings::for_solver(SolverKind::Newton),
+        None,
+    )
+    .unwrap();
+    assert_eq!(sol.status, Status::Converged);
+    assert!(sol.iterations <= 45, "{} newton iterations", sol.iterations);
+    let reference = [
+        33.504452, 34.840577, 34.555078, 36.192373, 33.855459, 35.348004,
+    ];
+    for (i, (c, r)) in sol.costs.iter().zip(reference).enumerate() {
+        assert!((c - r).abs() < 1e-5, "robot {i}: cost {c} vs {r}");
+    }
+}

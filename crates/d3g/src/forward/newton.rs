@@ -47,6 +47,15 @@ const CREEP_DECREASE: f64 = 0.01;
 /// Rounds of the warm-up's second try, with the other sweep (see [`warm_up`]).
 const FALLBACK_ROUNDS: usize = 300;
 
+/// The arclength continuation ([`Work::continuation`]): Newton iterations each direction of
+/// the path may spend, the corrections per predicted point, and how far `s` may fall
+/// (`‖K‖` grow to `(1 − s)·‖K(z₀)‖`) before a direction is given up as leading away.
+const ARC_BUDGET: usize = 25;
+const ARC_CORRECTIONS: usize = 4;
+const ARC_LOWEST_S: f64 = -3.0;
+/// A corrected point is on the path when `‖H‖∞` is below this fraction of `‖K(z₀)‖∞`.
+const ARC_ON_PATH: f64 = 1e-3;
+
 /// `newton`'s settings.
 #[derive(Debug, Clone, PartialEq)]
 pub struct NewtonSettings {
@@ -146,7 +155,16 @@ fn solve(
             }
         }
     }
-    // Phase 3 (if still stalled): proximal-point continuation.
+    // Phase 3 (if still stalled): arclength continuation from where plain Newton stalled.
+    if status == Status::Stalled && !interrupt::requested() {
+        let (next, st) = w.continuation(game, layout, s, &z);
+        if st == Status::Converged {
+            z = next;
+            status = st;
+            kkt_at_z = true;
+        }
+    }
+    // Phase 4 (if still stalled): proximal-point continuation.
     if status == Status::Stalled {
         (z, status) = w.proximal(game, layout, s, z);
         kkt_at_z = false;
@@ -280,6 +298,194 @@ impl Work {
             Some(lu) => Some((layout.total, self.nnz, lu)),
             None => self.cached.take(),
         }
+    }
+
+    /// Arclength continuation on the Newton homotopy `H(z, s) = K(z) − (1 − s)·K(z₀)` from
+    /// `(z₀, s = 0)` to `s ≥ 1`, then plain Newton. Where plain Newton stalls, `z₀` is
+    /// (nearly) a minimum of `‖K‖²` that is no root: `A` is nearly singular along some
+    /// direction and the path through `z₀` turns there (both ways `‖K‖` grows first). The
+    /// path is followed through such turns by predictor steps along its tangent and
+    /// Newton corrections on the plane orthogonal to it, with `s` free, so `‖K‖` may grow
+    /// on the way (quad6 without `inertia`: the team's common sideways mode, docs/
+    /// performance.md). Neither direction is known to lead to a root: the one against
+    /// the Newton step (which phase 1 tried) first, then the other; a direction is given up
+    /// when `s` falls below [`ARC_LOWEST_S`], its steps shrink to nothing or it spends
+    /// [`ARC_BUDGET`] iterations. Returns `Stalled` when neither reaches `s = 1`.
+    fn continuation(
+        &mut self,
+        game: &Game,
+        layout: &Layout,
+        st: &NewtonSettings,
+        z0: &[Vec<f64>],
+    ) -> (Vec<Vec<f64>>, Status) {
+        for direction in [-1.0, 1.0] {
+            let budget = (self.iters + ARC_BUDGET).min(st.max_iters);
+            match self.follow_path(game, layout, z0, direction, budget) {
+                Some(z) if !interrupt::requested() => {
+                    let budget = st.max_iters.saturating_sub(self.iters).clamp(1, 20);
+                    let (z, status) =
+                        self.newton(game, layout, z, None, st.tol, budget, st.divergence);
+                    if status == Status::Converged {
+                        return (z, status);
+                    }
+                }
+                _ => {}
+            }
+            if interrupt::requested() {
+                break;
+            }
+        }
+        (z0.to_vec(), Status::Stalled)
+    }
+
+    /// Follows the homotopy path of [`Work::continuation`] from `z₀`, first along
+    /// `direction` times the Newton step; the point where it reaches `s = 1`, or `None`.
+    fn follow_path(
+        &mut self,
+        game: &Game,
+        layout: &Layout,
+        z0: &[Vec<f64>],
+        direction: f64,
+        budget: usize,
+    ) -> Option<Vec<Vec<f64>>> {
+        self.kkt.evaluate(game, layout, z0, Order::Jacobian);
+        let k0 = self.kkt.residual();
+        let on_path = ARC_ON_PATH * inf(&k0);
+        let (mut z, mut s) = (z0.to_vec(), 0.0f64);
+        // Step length along the path (in the unknowns' own units), doubled after a step
+        // that needed at most one correction, halved after one that failed.
+        let mut h = 1.0f64;
+        let mut previous: Option<(Vec<f64>, f64)> = None;
+        while self.iters < budget && s < 1.0 {
+            if interrupt::requested() {
+                return None;
+            }
+            // The tangent (−A⁻¹K₀, 1), normalised and oriented (along `direction` at
+            // first, then along the previous tangent).
+            self.iters += 1;
+            let mut cols = vec![k0.clone()];
+            if !self.factor_solve(game, layout, &mut cols) {
+                return None;
+            }
+            let w = &cols[0];
+            let norm = (dot(w, w) + 1.0).sqrt();
+            let sign = match &previous {
+                None => direction,
+                Some((tz, ts)) => {
+                    let along = -dot(w, tz) / norm + ts / norm;
+                    if along < 0.0 {
+                        -1.0
+                    } else {
+                        1.0
+                    }
+                }
+            };
+            let tz: Vec<f64> = w.iter().map(|v| -sign * v / norm).collect();
+            let ts = sign / norm;
+            let mut moved = None;
+            while moved.is_none() && self.iters < budget && h > 1e-6 {
+                // A step that would pass s = 1 is cut to land there: that point has
+                // K ≈ 0, where plain Newton finishes in a few steps.
+                let lands = ts > 0.0 && s + h * ts >= 1.0;
+                let length = if lands { (1.0 - s) / ts } else { h };
+                match self.correct(game, layout, &z, s, (&tz, ts), length, &k0, on_path, budget) {
+                    Some((zc, sc, corrections)) => {
+                        moved = Some((zc, sc, lands));
+                        if corrections <= 1 {
+                            h *= 2.0;
+                        }
+                    }
+                    None => h *= 0.5,
+                }
+            }
+            let (zc, sc, landed) = moved?;
+            // `self.kkt` holds the Jacobian at the new point (see `correct`).
+            if landed {
+                return Some(zc);
+            }
+            (z, s) = (zc, sc);
+            if s < ARC_LOWEST_S {
+                return None;
+            }
+            previous = Some((tz, ts));
+        }
+        (s >= 1.0).then_some(z)
+    }
+
+    /// A predictor step of length `h` along the tangent `(tz, ts)` from `(z, s)`, then up to
+    /// [`ARC_CORRECTIONS`] Newton corrections of `H = 0` on the plane through the predicted
+    /// point orthogonal to the tangent. The corrected point, its `s` and the corrections
+    /// it took, with `self.kkt` evaluated there with its Jacobian; `None` if it did not
+    /// reach the path.
+    #[allow(clippy::too_many_arguments)]
+    fn correct(
+        &mut self,
+        game: &Game,
+        layout: &Layout,
+        z: &[Vec<f64>],
+        s: f64,
+        (tz, ts): (&[f64], f64),
+        h: f64,
+        k0: &[f64],
+        on_path: f64,
+        budget: usize,
+    ) -> Option<(Vec<Vec<f64>>, f64, usize)> {
+        let zp = step(layout, z, tz, h);
+        let sp = s + h * ts;
+        let (mut zc, mut sc) = (zp.clone(), sp);
+        for corrections in 0..=ARC_CORRECTIONS {
+            self.trial.evaluate(game, layout, &zc, Order::Jacobian);
+            let res: Vec<f64> = self
+                .trial
+                .residual()
+                .iter()
+                .zip(k0)
+                .map(|(k, q)| k - (1.0 - sc) * q)
+                .collect();
+            let r = inf(&res);
+            if !r.is_finite() {
+                return None;
+            }
+            if r <= on_path {
+                std::mem::swap(&mut self.kkt, &mut self.trial);
+                return Some((zc, sc, corrections));
+            }
+            if corrections == ARC_CORRECTIONS || self.iters >= budget {
+                return None;
+            }
+            // A Δz + K₀ Δs = −H and tᵀ(Δz, Δs) = −tᵀ(z − z_p, s − s_p), by two solves
+            // with A's factors.
+            std::mem::swap(&mut self.kkt, &mut self.trial);
+            self.iters += 1;
+            let mut cols = vec![res.iter().map(|v| -v).collect(), k0.to_vec()];
+            if !self.factor_solve(game, layout, &mut cols) {
+                return None;
+            }
+            let (a, b) = (&cols[0], &cols[1]);
+            let off = flatten(&zc)
+                .iter()
+                .zip(flatten(&zp))
+                .map(|(c, p)| c - p)
+                .collect::<Vec<f64>>();
+            let g = dot(tz, &off) + ts * (sc - sp);
+            let ds = (-g - dot(tz, a)) / (ts - dot(tz, b));
+            let dz: Vec<f64> = a.iter().zip(b).map(|(x, y)| x - y * ds).collect();
+            zc = step(layout, &zc, &dz, 1.0);
+            sc += ds;
+        }
+        None
+    }
+
+    /// Factors `A` (evaluated with its Jacobian in `self.kkt`) and solves it for each
+    /// column in place; `false` if singular.
+    fn factor_solve(&mut self, game: &Game, layout: &Layout, cols: &mut [Vec<f64>]) -> bool {
+        regularised_values(&self.kkt, layout, 0.0, false, &mut self.vals);
+        let vals = std::mem::take(&mut self.vals);
+        let ok = self.lu(game, layout).is_some_and(|lu| {
+            lu.factor(&vals).is_ok() && cols.iter_mut().all(|c| lu.solve_in_place(c).is_ok())
+        });
+        self.vals = vals;
+        ok
     }
 
     /// Proximal-point continuation from a stalled `z`. Each outer step solves
@@ -560,6 +766,23 @@ fn jacobian_max(kkt: &Kkt) -> f64 {
                 .chain(r.a_nbr.iter().flat_map(|t| &t.vals))
         })
         .fold(0.0f64, |m, v| m.max(v.abs()))
+}
+
+/// `Σ aᵢbᵢ`.
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| x * y).sum()
+}
+
+/// `‖v‖∞`, NaN if any entry is not finite.
+fn inf(v: &[f64]) -> f64 {
+    v.iter()
+        .try_fold(0.0f64, |m, x| x.is_finite().then(|| m.max(x.abs())))
+        .unwrap_or(f64::NAN)
+}
+
+/// The unknowns stacked robot after robot.
+fn flatten(z: &[Vec<f64>]) -> Vec<f64> {
+    z.iter().flatten().copied().collect()
 }
 
 /// `Σ v²`, the line-search merit `||K||₂²` of a stacked residual.
