@@ -140,7 +140,7 @@ struct Report<'a> {
 }
 
 const PROTOCOL: &str = "cold forward solves with the solver's default options (newton: 300 \
-    iterations with its best-response warm-up and proximal continuation; best-response: \
+    iterations with its best-response warm-up, arclength and proximal continuations; best-response: \
     2000 Jacobi rounds), tolerance ||K||inf <= 1e-9; start `zero` = zero controls rolled out \
     from x0 (forward::cold_start), `model` = every robot's model cold_control (hover thrust, \
     a straight line towards the goal; forward::model_cold_start); median (min, max) of the \
