@@ -562,12 +562,26 @@ pub(crate) fn finish(
 pub(crate) fn finish_evaluated(
     kkt: &Kkt,
     solver: SolverKind,
+    status: Status,
+    iterations: usize,
+    traffic: Traffic,
+    z: Vec<Vec<f64>>,
+) -> Solution {
+    let (residual, costs) = (kkt.residual_inf(), kkt.costs());
+    solution(residual, costs, solver, status, iterations, traffic, z)
+}
+
+/// A solve's outcome with its residual `‖K‖∞` and costs at `z`: `Diverged` where the
+/// residual is not finite.
+fn solution(
+    residual: f64,
+    costs: Vec<f64>,
+    solver: SolverKind,
     mut status: Status,
     iterations: usize,
     traffic: Traffic,
     z: Vec<Vec<f64>>,
 ) -> Solution {
-    let residual = kkt.residual_inf();
     if !residual.is_finite() {
         status = Status::Diverged;
     }
@@ -576,7 +590,7 @@ pub(crate) fn finish_evaluated(
         status,
         iterations,
         residual,
-        costs: kkt.costs(),
+        costs,
         seconds: 0.0,
         traffic,
         z,
@@ -689,28 +703,17 @@ pub(crate) fn solve_in_process(
 fn from_own_rows(
     rows: &[(f64, f64)],
     solver: SolverKind,
-    mut status: Status,
+    status: Status,
     iterations: usize,
     traffic: Traffic,
     z: Vec<Vec<f64>>,
 ) -> Solution {
     let residual = rows
         .iter()
-        .try_fold(0.0f64, |m, &(r, _)| r.is_finite().then(|| m.max(r)));
-    let residual = residual.unwrap_or(f64::NAN);
-    if !residual.is_finite() {
-        status = Status::Diverged;
-    }
-    Solution {
-        solver,
-        status,
-        iterations,
-        residual,
-        costs: rows.iter().map(|&(_, c)| c).collect(),
-        seconds: 0.0,
-        traffic,
-        z,
-    }
+        .try_fold(0.0f64, |m, &(r, _)| r.is_finite().then(|| m.max(r)))
+        .unwrap_or(f64::NAN);
+    let costs = rows.iter().map(|&(_, c)| c).collect();
+    solution(residual, costs, solver, status, iterations, traffic, z)
 }
 
 #[cfg(test)]
