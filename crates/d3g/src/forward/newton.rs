@@ -2,6 +2,7 @@
 //! factorisation reused, backtracking line search on ||K||₂. Stops with
 //! [`Status::Interrupted`] at the next iteration once [`interrupt::request`] is called.
 
+use super::best_response::inf_norm;
 use super::{finish, finish_evaluated, require_at_least_one, require_positive};
 use super::{BestResponseSettings, Sweep};
 use super::{ForwardSolver, ForwardWorkspace, Solution, SolverKind, Status};
@@ -350,7 +351,7 @@ impl Work {
     ) -> Option<Vec<Vec<f64>>> {
         self.kkt.evaluate(game, layout, z0, Order::Jacobian);
         let k0 = self.kkt.residual();
-        let on_path = ARC_ON_PATH * inf(&k0);
+        let on_path = ARC_ON_PATH * inf_norm(&k0);
         let (mut z, mut s) = (z0.to_vec(), 0.0f64);
         // Step length along the path (in the unknowns' own units), doubled after a step
         // that needed at most one correction, halved after one that failed.
@@ -432,7 +433,8 @@ impl Work {
     ) -> Option<(Vec<Vec<f64>>, f64, usize)> {
         let zp = step(layout, z, tz, h);
         let sp = s + h * ts;
-        let (mut zc, mut sc) = (zp.clone(), sp);
+        let zp_flat = flatten(&zp);
+        let (mut zc, mut sc) = (zp, sp);
         for corrections in 0..=ARC_CORRECTIONS {
             self.trial.evaluate(game, layout, &zc, Order::Jacobian);
             let res: Vec<f64> = self
@@ -442,7 +444,7 @@ impl Work {
                 .zip(k0)
                 .map(|(k, q)| k - (1.0 - sc) * q)
                 .collect();
-            let r = inf(&res);
+            let r = inf_norm(&res);
             if !r.is_finite() {
                 return None;
             }
@@ -462,12 +464,14 @@ impl Work {
                 return None;
             }
             let (a, b) = (&cols[0], &cols[1]);
-            let off = flatten(&zc)
+            // tᵀ(z − z_p, s − s_p): how far the iterate is off the plane.
+            let g = flatten(&zc)
                 .iter()
-                .zip(flatten(&zp))
-                .map(|(c, p)| c - p)
-                .collect::<Vec<f64>>();
-            let g = dot(tz, &off) + ts * (sc - sp);
+                .zip(&zp_flat)
+                .zip(tz)
+                .map(|((c, p), t)| t * (c - p))
+                .sum::<f64>()
+                + ts * (sc - sp);
             let ds = (-g - dot(tz, a)) / (ts - dot(tz, b));
             let dz: Vec<f64> = a.iter().zip(b).map(|(x, y)| x - y * ds).collect();
             zc = step(layout, &zc, &dz, 1.0);
@@ -771,13 +775,6 @@ fn jacobian_max(kkt: &Kkt) -> f64 {
 /// `Σ aᵢbᵢ`.
 fn dot(a: &[f64], b: &[f64]) -> f64 {
     a.iter().zip(b).map(|(x, y)| x * y).sum()
-}
-
-/// `‖v‖∞`, NaN if any entry is not finite.
-fn inf(v: &[f64]) -> f64 {
-    v.iter()
-        .try_fold(0.0f64, |m, x| x.is_finite().then(|| m.max(x.abs())))
-        .unwrap_or(f64::NAN)
 }
 
 /// The unknowns stacked robot after robot.
