@@ -146,8 +146,11 @@ fn newton_follows_the_path_out_of_quad6s_common_mode_stall() {
     // bench/quad6.toml without its `inertia` line (the default 0.1): plain Newton stalls at
     // ‖K‖∞ ≈ 4.5e-2 where the whole team's sideways mode is nearly singular, the best-
     // response warm-up does not converge, and the arclength continuation reaches the
-    // equilibrium (97 iterations through the proximal phase before it). The proximal
-    // phase found the same equilibrium: its costs are the reference.
+    // equilibrium (97 iterations through the proximal phase before it; 33 with a tangent
+    // factorised at every step and plain Newton stopped by the creep rule alone; 19 with
+    // secant predictors, the flat-residual stop and the path oriented against phase 1's
+    // last step). The proximal phase found the same equilibrium: its costs are the
+    // reference.
     use d3g::forward::{solve, ForwardSettings, SolverKind, Status};
     let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../bench/quad6.toml");
     let text: String = std::fs::read_to_string(path)
@@ -166,7 +169,7 @@ fn newton_follows_the_path_out_of_quad6s_common_mode_stall() {
     )
     .unwrap();
     assert_eq!(sol.status, Status::Converged);
-    assert!(sol.iterations <= 45, "{} newton iterations", sol.iterations);
+    assert!(sol.iterations <= 20, "{} newton iterations", sol.iterations);
     let reference = [
         33.504452, 34.840577, 34.555078, 36.192373, 33.855459, 35.348004,
     ];

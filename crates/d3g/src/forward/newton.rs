@@ -44,6 +44,11 @@ const POLISH_ITERS: usize = 30;
 /// the warm-up that follows a stall starts from phase 1's start, not from where it stopped.
 const CREEP_WINDOW: usize = 5;
 const CREEP_DECREASE: f64 = 0.01;
+/// Phase 1 is also stalled when each of the last two iterations shrank `‖K‖₂` by less than
+/// this: it has stopped (quad6 without `inertia`: three iterations at 6.6377e-2 after
+/// falling 1 % per iteration), and three more would not get it anywhere the creep rule
+/// lets it go.
+const FLAT_DECREASE: f64 = 1e-3;
 
 /// Rounds of the warm-up's second try, with the other sweep (see [`warm_up`]).
 const FALLBACK_ROUNDS: usize = 300;
@@ -51,11 +56,13 @@ const FALLBACK_ROUNDS: usize = 300;
 /// The arclength continuation ([`Work::continuation`]): Newton iterations each direction of
 /// the path may spend, the corrections per predicted point, and how far `s` may fall
 /// (`‖K‖` grow to `(1 − s)·‖K(z₀)‖`) before a direction is given up as leading away.
-const ARC_BUDGET: usize = 25;
+const ARC_BUDGET: usize = 10;
 const ARC_CORRECTIONS: usize = 4;
-const ARC_LOWEST_S: f64 = -3.0;
+const ARC_LOWEST_S: f64 = -1.5;
 /// A corrected point is on the path when `‖H‖∞` is below this fraction of `‖K(z₀)‖∞`.
-const ARC_ON_PATH: f64 = 1e-3;
+const ARC_ON_PATH: f64 = 1e-2;
+/// The first predictor step's length along the path.
+const ARC_FIRST_STEP: f64 = 8.0;
 
 /// `newton`'s settings.
 #[derive(Debug, Clone, PartialEq)]
@@ -240,6 +247,9 @@ struct Work {
     full_at_end: bool,
     /// Whether `kkt` holds an `Order::Full` evaluation (at the current point).
     kkt_full: bool,
+    /// The last step phase 1 took (`α Δz`, flattened): where it was heading when it
+    /// stalled, which orients the continuation ([`Work::follow_path`]).
+    last_step: Vec<f64>,
 }
 
 impl Work {
@@ -257,6 +267,7 @@ impl Work {
             stall_on_creep: false,
             full_at_end: false,
             kkt_full: false,
+            last_step: Vec::new(),
         }
     }
 
@@ -308,10 +319,14 @@ impl Work {
     /// path is followed through such turns by predictor steps along its tangent and
     /// Newton corrections on the plane orthogonal to it, with `s` free, so `‖K‖` may grow
     /// on the way (quad6 without `inertia`: the team's common sideways mode, docs/
-    /// performance.md). Neither direction is known to lead to a root: the one against
-    /// the Newton step (which phase 1 tried) first, then the other; a direction is given up
-    /// when `s` falls below [`ARC_LOWEST_S`], its steps shrink to nothing or it spends
-    /// [`ARC_BUDGET`] iterations. Returns `Stalled` when neither reaches `s = 1`.
+    /// performance.md). Neither direction is known to lead to a root; at `z₀` both start
+    /// with `s` falling. First the one that heads back against phase 1's last step
+    /// (measured on quad6: the one that reaches `s = 1` from both stall points tried, while
+    /// the sign of the Newton step there flips between them; without such a step, the one
+    /// against the Newton step), then the other; a direction is given up when `s` falls
+    /// below [`ARC_LOWEST_S`], its steps
+    /// shrink to nothing or it spends [`ARC_BUDGET`] iterations. Returns `Stalled` when
+    /// neither reaches `s = 1`.
     fn continuation(
         &mut self,
         game: &Game,
@@ -319,9 +334,9 @@ impl Work {
         st: &NewtonSettings,
         z0: &[Vec<f64>],
     ) -> (Vec<Vec<f64>>, Status) {
-        for direction in [-1.0, 1.0] {
+        for forward in [true, false] {
             let budget = (self.iters + ARC_BUDGET).min(st.max_iters);
-            match self.follow_path(game, layout, z0, direction, budget) {
+            match self.follow_path(game, layout, z0, forward, budget) {
                 Some(z) if !interrupt::requested() => {
                     let budget = st.max_iters.saturating_sub(self.iters).clamp(1, 20);
                     let (z, status) =
@@ -339,57 +354,65 @@ impl Work {
         (z0.to_vec(), Status::Stalled)
     }
 
-    /// Follows the homotopy path of [`Work::continuation`] from `z₀`, first along
-    /// `direction` times the Newton step; the point where it reaches `s = 1`, or `None`.
+    /// Follows the homotopy path of [`Work::continuation`] from `z₀` in the first direction
+    /// (`forward`) or the other; the point where it reaches `s = 1`, or `None`.
+    /// The first predictor follows the exact tangent `(−A⁻¹K₀, 1)` at `z₀`, each later one
+    /// the secant through the last two points on the path (no factorisation: the
+    /// corrections that follow put the point back on the path either way).
     fn follow_path(
         &mut self,
         game: &Game,
         layout: &Layout,
         z0: &[Vec<f64>],
-        direction: f64,
+        forward: bool,
         budget: usize,
     ) -> Option<Vec<Vec<f64>>> {
         self.kkt.evaluate(game, layout, z0, Order::Jacobian);
         let k0 = self.kkt.residual();
         let on_path = ARC_ON_PATH * inf_norm(&k0);
+        self.iters += 1;
+        let mut cols = vec![k0.clone()];
+        if !self.factor_solve(game, layout, &mut cols) {
+            return None;
+        }
+        // The tangent ±(−A⁻¹K₀, 1), normalised: first the sign that heads back against
+        // phase 1's last step (or, without one, against the Newton step −A⁻¹K₀).
+        let w = &cols[0];
+        let norm = (dot(w, w) + 1.0).sqrt();
+        let along = dot(w, &self.last_step);
+        let first = if self.last_step.len() == w.len() && along != 0.0 {
+            along.signum()
+        } else {
+            -1.0
+        };
+        let sign = if forward { first } else { -first };
+        let mut tz: Vec<f64> = w.iter().map(|v| -sign * v / norm).collect();
+        let mut ts = sign / norm;
         let (mut z, mut s) = (z0.to_vec(), 0.0f64);
         // Step length along the path (in the unknowns' own units), doubled after a step
         // that needed at most one correction, halved after one that failed.
-        let mut h = 1.0f64;
-        let mut previous: Option<(Vec<f64>, f64)> = None;
+        let mut h = ARC_FIRST_STEP;
         while self.iters < budget && s < 1.0 {
             if interrupt::requested() {
                 return None;
             }
-            // The tangent (−A⁻¹K₀, 1), normalised and oriented (along `direction` at
-            // first, then along the previous tangent).
-            self.iters += 1;
-            let mut cols = vec![k0.clone()];
-            if !self.factor_solve(game, layout, &mut cols) {
-                return None;
-            }
-            let w = &cols[0];
-            let norm = (dot(w, w) + 1.0).sqrt();
-            let sign = match &previous {
-                None => direction,
-                Some((tz, ts)) => {
-                    let along = -dot(w, tz) / norm + ts / norm;
-                    if along < 0.0 {
-                        -1.0
-                    } else {
-                        1.0
-                    }
-                }
-            };
-            let tz: Vec<f64> = w.iter().map(|v| -sign * v / norm).collect();
-            let ts = sign / norm;
             let mut moved = None;
             while moved.is_none() && self.iters < budget && h > 1e-6 {
-                // A step that would pass s = 1 is cut to land there: that point has
-                // K ≈ 0, where plain Newton finishes in a few steps.
+                // A step that would pass s = 1 is cut to land there, and corrected with s
+                // held at 1: plain Newton on K, which finishes from there.
                 let lands = ts > 0.0 && s + h * ts >= 1.0;
                 let length = if lands { (1.0 - s) / ts } else { h };
-                match self.correct(game, layout, &z, s, (&tz, ts), length, &k0, on_path, budget) {
+                let predicted = (step(layout, &z, &tz, length), s + length * ts);
+                match self.correct(
+                    game,
+                    layout,
+                    predicted,
+                    (&tz, ts),
+                    lands,
+                    &k0,
+                    on_path,
+                    budget,
+                ) {
                     Some((zc, sc, corrections)) => {
                         moved = Some((zc, sc, lands));
                         if corrections <= 1 {
@@ -400,39 +423,67 @@ impl Work {
                 }
             }
             let (zc, sc, landed) = moved?;
-            // `self.kkt` holds the Jacobian at the new point (see `correct`).
             if landed {
+                return Some(zc);
+            }
+            // The secant from the last point to this one: the next predictor.
+            let dz: Vec<f64> = flatten(&zc)
+                .iter()
+                .zip(flatten(&z))
+                .map(|(a, b)| a - b)
+                .collect();
+            let ds = sc - s;
+            let norm = (dot(&dz, &dz) + ds * ds).sqrt();
+            if !norm.is_finite() || norm == 0.0 {
+                return None;
+            }
+            tz = dz.iter().map(|v| v / norm).collect();
+            ts = ds / norm;
+            if sc >= 1.0 {
+                // The corrections carried s past 1 (the path turned within the step): the
+                // secant's point at s = 1, corrected with s held there.
+                let f = (1.0 - s) / (sc - s);
+                let back: Vec<f64> = dz.iter().map(|v| f * v).collect();
+                let at_one = step(layout, &z, &back, 1.0);
+                if let Some((zl, _, _)) = self.correct(
+                    game,
+                    layout,
+                    (at_one, 1.0),
+                    (&tz, ts),
+                    true,
+                    &k0,
+                    on_path,
+                    budget,
+                ) {
+                    return Some(zl);
+                }
                 return Some(zc);
             }
             (z, s) = (zc, sc);
             if s < ARC_LOWEST_S {
                 return None;
             }
-            previous = Some((tz, ts));
         }
-        (s >= 1.0).then_some(z)
+        None
     }
 
-    /// A predictor step of length `h` along the tangent `(tz, ts)` from `(z, s)`, then up to
-    /// [`ARC_CORRECTIONS`] Newton corrections of `H = 0` on the plane through the predicted
-    /// point orthogonal to the tangent. The corrected point, its `s` and the corrections
-    /// it took, with `self.kkt` evaluated there with its Jacobian; `None` if it did not
-    /// reach the path.
+    /// Up to [`ARC_CORRECTIONS`] Newton corrections of `H = 0` from the predicted point
+    /// `(z_p, s_p)`: on the plane through it orthogonal to the predictor `(tz, ts)`, with
+    /// `s` free, or with `s` held (`pinned`: the step that lands at `s = 1`). The corrected
+    /// point, its `s` and the corrections it took, with `self.kkt` evaluated there with its
+    /// Jacobian; `None` if it did not reach the path.
     #[allow(clippy::too_many_arguments)]
     fn correct(
         &mut self,
         game: &Game,
         layout: &Layout,
-        z: &[Vec<f64>],
-        s: f64,
+        (zp, sp): (Vec<Vec<f64>>, f64),
         (tz, ts): (&[f64], f64),
-        h: f64,
+        pinned: bool,
         k0: &[f64],
         on_path: f64,
         budget: usize,
     ) -> Option<(Vec<Vec<f64>>, f64, usize)> {
-        let zp = step(layout, z, tz, h);
-        let sp = s + h * ts;
         let zp_flat = flatten(&zp);
         let (mut zc, mut sc) = (zp, sp);
         for corrections in 0..=ARC_CORRECTIONS {
@@ -455,8 +506,8 @@ impl Work {
             if corrections == ARC_CORRECTIONS || self.iters >= budget {
                 return None;
             }
-            // A Δz + K₀ Δs = −H and tᵀ(Δz, Δs) = −tᵀ(z − z_p, s − s_p), by two solves
-            // with A's factors.
+            // A Δz + K₀ Δs = −H and tᵀ(Δz, Δs) = −tᵀ(z − z_p, s − s_p) (or Δs = 0), by
+            // two solves with A's factors.
             std::mem::swap(&mut self.kkt, &mut self.trial);
             self.iters += 1;
             let mut cols = vec![res.iter().map(|v| -v).collect(), k0.to_vec()];
@@ -464,15 +515,19 @@ impl Work {
                 return None;
             }
             let (a, b) = (&cols[0], &cols[1]);
-            // tᵀ(z − z_p, s − s_p): how far the iterate is off the plane.
-            let g = flatten(&zc)
-                .iter()
-                .zip(&zp_flat)
-                .zip(tz)
-                .map(|((c, p), t)| t * (c - p))
-                .sum::<f64>()
-                + ts * (sc - sp);
-            let ds = (-g - dot(tz, a)) / (ts - dot(tz, b));
+            let ds = if pinned {
+                0.0
+            } else {
+                // tᵀ(z − z_p, s − s_p): how far the iterate is off the plane.
+                let g = flatten(&zc)
+                    .iter()
+                    .zip(&zp_flat)
+                    .zip(tz)
+                    .map(|((c, p), t)| t * (c - p))
+                    .sum::<f64>()
+                    + ts * (sc - sp);
+                (-g - dot(tz, a)) / (ts - dot(tz, b))
+            };
             let dz: Vec<f64> = a.iter().zip(b).map(|(x, y)| x - y * ds).collect();
             zc = step(layout, &zc, &dz, 1.0);
             sc += ds;
@@ -639,8 +694,12 @@ impl Work {
             if self.stall_on_creep {
                 norms.push(squared_norm(&res).sqrt());
                 let n = norms.len();
-                if n > CREEP_WINDOW
-                    && norms[n - 1] > (1.0 - CREEP_DECREASE) * norms[n - 1 - CREEP_WINDOW]
+                let flat = n > 2
+                    && norms[n - 1] > (1.0 - FLAT_DECREASE) * norms[n - 2]
+                    && norms[n - 2] > (1.0 - FLAT_DECREASE) * norms[n - 3];
+                if flat
+                    || (n > CREEP_WINDOW
+                        && norms[n - 1] > (1.0 - CREEP_DECREASE) * norms[n - 1 - CREEP_WINDOW])
                 {
                     let st = give_up(a_max, &z, Status::Stalled);
                     return (z, st);
@@ -703,6 +762,10 @@ impl Work {
                 let merit = squared_norm(&prox_residual(&self.trial, layout, &trial, prox));
                 if merit.is_finite() && merit <= (1.0 - 1e-4 * alpha) * merit0 {
                     z = trial;
+                    if self.stall_on_creep {
+                        self.last_step.clear();
+                        self.last_step.extend(dz.iter().map(|d| alpha * d));
+                    }
                     std::mem::swap(&mut self.kkt, &mut self.trial);
                     self.kkt_full = order == Order::Full;
                     accepted = true;
