@@ -316,17 +316,17 @@ impl Work {
     /// `(z₀, s = 0)` to `s ≥ 1`, then plain Newton. Where plain Newton stalls, `z₀` is
     /// (nearly) a minimum of `‖K‖²` that is no root: `A` is nearly singular along some
     /// direction and the path through `z₀` turns there (both ways `‖K‖` grows first). The
-    /// path is followed through such turns by predictor steps along its tangent and
-    /// Newton corrections on the plane orthogonal to it, with `s` free, so `‖K‖` may grow
+    /// path is followed through such turns by predictor steps (along the tangent at `z₀`,
+    /// then along secants) and Newton corrections on the plane orthogonal to each, with `s`
+    /// free, so `‖K‖` may grow
     /// on the way (quad6 without `inertia`: the team's common sideways mode, docs/
     /// performance.md). Neither direction is known to lead to a root; at `z₀` both start
     /// with `s` falling. First the one that heads back against phase 1's last step
     /// (measured on quad6: the one that reaches `s = 1` from both stall points tried, while
     /// the sign of the Newton step there flips between them; without such a step, the one
     /// against the Newton step), then the other; a direction is given up when `s` falls
-    /// below [`ARC_LOWEST_S`], its steps
-    /// shrink to nothing or it spends [`ARC_BUDGET`] iterations. Returns `Stalled` when
-    /// neither reaches `s = 1`.
+    /// below [`ARC_LOWEST_S`], its steps shrink to nothing or it spends [`ARC_BUDGET`]
+    /// iterations. Returns `Stalled` when neither reaches `s = 1`.
     fn continuation(
         &mut self,
         game: &Game,
@@ -392,7 +392,8 @@ impl Work {
         // Step length along the path (in the unknowns' own units), doubled after a step
         // that needed at most one correction, halved after one that failed.
         let mut h = ARC_FIRST_STEP;
-        while self.iters < budget && s < 1.0 {
+        // (`s < 1` at every pass: a step that reaches 1 returns.)
+        while self.iters < budget {
             if interrupt::requested() {
                 return None;
             }
@@ -484,7 +485,7 @@ impl Work {
         on_path: f64,
         budget: usize,
     ) -> Option<(Vec<Vec<f64>>, f64, usize)> {
-        let zp_flat = flatten(&zp);
+        let zp_flat = if pinned { Vec::new() } else { flatten(&zp) };
         let (mut zc, mut sc) = (zp, sp);
         for corrections in 0..=ARC_CORRECTIONS {
             self.trial.evaluate(game, layout, &zc, Order::Jacobian);
@@ -510,24 +511,27 @@ impl Work {
             // two solves with A's factors.
             std::mem::swap(&mut self.kkt, &mut self.trial);
             self.iters += 1;
-            let mut cols = vec![res.iter().map(|v| -v).collect(), k0.to_vec()];
+            let mut cols = vec![res.iter().map(|v| -v).collect()];
+            if !pinned {
+                cols.push(k0.to_vec());
+            }
             if !self.factor_solve(game, layout, &mut cols) {
                 return None;
             }
+            if pinned {
+                zc = step(layout, &zc, &cols[0], 1.0);
+                continue;
+            }
             let (a, b) = (&cols[0], &cols[1]);
-            let ds = if pinned {
-                0.0
-            } else {
-                // tᵀ(z − z_p, s − s_p): how far the iterate is off the plane.
-                let g = flatten(&zc)
-                    .iter()
-                    .zip(&zp_flat)
-                    .zip(tz)
-                    .map(|((c, p), t)| t * (c - p))
-                    .sum::<f64>()
-                    + ts * (sc - sp);
-                (-g - dot(tz, a)) / (ts - dot(tz, b))
-            };
+            // tᵀ(z − z_p, s − s_p): how far the iterate is off the plane.
+            let g = flatten(&zc)
+                .iter()
+                .zip(&zp_flat)
+                .zip(tz)
+                .map(|((c, p), t)| t * (c - p))
+                .sum::<f64>()
+                + ts * (sc - sp);
+            let ds = (-g - dot(tz, a)) / (ts - dot(tz, b));
             let dz: Vec<f64> = a.iter().zip(b).map(|(x, y)| x - y * ds).collect();
             zc = step(layout, &zc, &dz, 1.0);
             sc += ds;
