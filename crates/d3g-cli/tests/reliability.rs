@@ -148,11 +148,16 @@ fn demos(dir: &Path, ext: &str) -> String {
 fn a_step_that_breaks_the_solver_is_rejected_and_the_last_good_parameters_kept() {
     let dir = scratch("rel-reject");
     let demos = demos(&dir, "csv");
+    // Weights near 1e302 after the first step: the robots' own factorisations in
+    // best-response overflow (‖K‖ NaN). newton's joint LU, eliminating stage by stage,
+    // solves this linear-quadratic game even there.
     let out = d3g(
         &[
             "learn",
             "--demos",
             &demos,
+            "--solver",
+            "best-response",
             "--optimizer",
             "gd",
             "--grad",

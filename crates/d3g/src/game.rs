@@ -375,8 +375,86 @@ impl Layout {
         self.horizon * (self.n[i] + self.m[i]) + (t - 1) * self.n[i]
     }
 
+    /// The unknowns of the stacked `z` stage by stage, for the joint LU's column ordering
+    /// (position k → unknown): stage t = 0..T−1 holds every robot's `u^t`, then every
+    /// robot's `x^{t+1}`, then every robot's `λ^{t+1}`. The KKT rows of a stage touch only
+    /// the stages next to it, so the elimination runs forward in time like a Riccati
+    /// recursion, in a few large dense blocks; faer's COLAMD ordering of these matrices
+    /// leaves many small supernodes and factorises 15–60 % slower (docs/performance.md,
+    /// tenth pass).
+    pub fn stage_order(&self) -> Vec<usize> {
+        let robots = self.n.len();
+        let mut order = Vec::with_capacity(self.total);
+        for t in 0..self.horizon {
+            for i in 0..robots {
+                let at = self.offset[i] + self.u(i, t);
+                order.extend(at..at + self.m[i]);
+            }
+            for i in 0..robots {
+                let at = self.offset[i] + self.x(i, t + 1);
+                order.extend(at..at + self.n[i]);
+            }
+            for i in 0..robots {
+                let at = self.offset[i] + self.lambda(i, t + 1);
+                order.extend(at..at + self.n[i]);
+            }
+        }
+        order
+    }
+
     /// Number of state-and-control entries (ξ_i) of robot i: states x^{1..T} then u^{0..T-1}.
     pub fn xi_size(&self, i: usize) -> usize {
         self.horizon * (self.n[i] + self.m[i])
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::graph::{Graph, GraphKind};
+    use crate::model::builtin;
+
+    #[test]
+    fn the_stage_order_is_a_permutation_that_goes_stage_by_stage() {
+        // Two robots of different sizes (4 and 5 states, 2 controls).
+        let robots: Vec<Robot> = ["double_integrator", "unicycle"]
+            .iter()
+            .enumerate()
+            .map(|(i, m)| {
+                let model = builtin(m).unwrap();
+                let x0 = vec![i as f64; model.state_names().len()];
+                Robot::new(model, x0, [0.0, 1.0])
+            })
+            .collect();
+        let game = Game {
+            horizon: 4,
+            dt: 0.1,
+            graph: Graph::build(&GraphKind::Complete, 2, &[[0.0, 0.0], [1.0, 0.0]]).unwrap(),
+            robots,
+            obstacles: Vec::new(),
+        };
+        let layout = game.layout();
+        let order = layout.stage_order();
+        let mut seen = vec![false; layout.total];
+        order.iter().for_each(|&j| seen[j] = true);
+        assert_eq!(order.len(), layout.total);
+        assert!(seen.iter().all(|&s| s));
+        // (stage, kind: 0 = u, 1 = x, 2 = λ) of every unknown, in the order's sequence.
+        let key = |j: usize| {
+            let i = usize::from(j >= layout.offset[1]);
+            let k = j - layout.offset[i];
+            let (n, m, t) = (layout.n[i], layout.m[i], layout.horizon);
+            if k < t * n {
+                (k / n, 1)
+            } else if k < t * (n + m) {
+                ((k - t * n) / m, 0)
+            } else {
+                ((k - t * (n + m)) / n, 2)
+            }
+        };
+        let keys: Vec<(usize, usize)> = order.iter().map(|&j| key(j)).collect();
+        assert!(keys.windows(2).all(|w| w[0] <= w[1]), "{keys:?}");
+        assert_eq!(keys[0], (0, 0));
+        assert_eq!(*keys.last().unwrap(), (layout.horizon - 1, 2));
     }
 }

@@ -1327,25 +1327,30 @@ pub struct Kkt {
     /// One entry per robot.
     pub robots: Vec<RobotKkt>,
     scratch: Vec<Scratch>,
+    /// Threads [`Kkt::evaluate`] splits the robots over (0 or 1: sequential).
+    threads: usize,
 }
 
 impl Kkt {
+    /// Lets [`Kkt::evaluate`] split the robots over `threads` threads: each robot's rows
+    /// are computed by the same code on its own buffers, so the values are the same.
+    pub fn set_threads(&mut self, threads: usize) {
+        self.threads = threads;
+    }
+
     /// Evaluates every robot at `z`.
     pub fn evaluate(&mut self, game: &Game, layout: &Layout, z: &[Vec<f64>], order: Order) {
         let m = game.robots.len();
         self.robots.resize_with(m, RobotKkt::default);
         self.scratch.resize_with(m, Scratch::default);
-        for i in 0..m {
-            evaluate_robot(
-                game,
-                layout,
-                i,
-                z,
-                order,
-                &mut self.scratch[i],
-                &mut self.robots[i],
-            );
-        }
+        let mut parts: Vec<(&mut Scratch, &mut RobotKkt)> = self
+            .scratch
+            .iter_mut()
+            .zip(self.robots.iter_mut())
+            .collect();
+        crate::parallel::map_mut(&mut parts, self.threads, |i, (scratch, out)| {
+            evaluate_robot(game, layout, i, z, order, scratch, out)
+        });
     }
 
     /// As [`Kkt::evaluate`], every derivative by AD ([`evaluate_robot_ad`]): the

@@ -23,6 +23,7 @@ pub mod linalg;
 pub mod metrics;
 pub mod model;
 pub mod observe;
+pub mod parallel;
 pub mod pipeline;
 pub mod runtime;
 pub mod scalar;

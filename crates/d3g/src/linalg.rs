@@ -1,10 +1,13 @@
 //! Sparse LU of KKT matrices with faer, reusing the symbolic factorisation: the pattern of a
 //! game's KKT matrix never changes, so ordering and symbolic analysis happen once.
 
-use faer::dyn_stack::{MemBuffer, MemStack};
+use faer::dyn_stack::{MemBuffer, MemStack, StackReq};
+use faer::perm::PermRef;
+use faer::sparse::linalg::lu::supernodal::{self, SupernodalLu, SymbolicSupernodalLu};
 use faer::sparse::linalg::lu::{
     factorize_symbolic_lu, LuRef, LuSymbolicParams, NumericLu, SymbolicLu,
 };
+use faer::sparse::linalg::qr;
 use faer::sparse::linalg::{SupernodalThreshold, SymbolicSupernodalParams};
 use faer::sparse::{Pair, SparseColMatRef, SymbolicSparseColMat};
 use faer::{Conj, MatMut, Par};
@@ -27,7 +30,7 @@ pub enum FactorError {
     Pattern(String),
 }
 
-/// A sparse LU solver for matrices of one fixed pattern. The symbolic analysis (COLAMD
+/// A sparse LU solver for matrices of one fixed pattern. The symbolic analysis (column
 /// ordering and, for the supernodal variant, the elimination structure) and the scratch
 /// factorisation memory are computed once in [`SparseLu::new`]; [`SparseLu::factor`] only does numbers.
 pub struct SparseLu {
@@ -38,8 +41,7 @@ pub struct SparseLu {
     order: Vec<(usize, bool)>,
     /// The matrix's values in the pattern's column order (filled by each factorisation).
     values: Vec<f64>,
-    lu_symbolic: SymbolicLu<usize>,
-    numeric: NumericLu<usize, f64>,
+    engine: Engine,
     factored: bool,
     /// Numeric factorisations done so far.
     factorizations: usize,
@@ -52,14 +54,37 @@ impl SparseLu {
     /// structure between numeric factorisations (measured 2–4× faster than simplicial on
     /// KKT matrices of a few thousand unknowns).
     pub fn new(n: usize, rows: &[usize], cols: &[usize]) -> Result<Self, FactorError> {
-        Self::with_variant(n, rows, cols, true)
+        Self::build(n, rows, cols, true)
     }
 
-    /// As [`SparseLu::new`] for the joint KKT matrix of a whole team (newton, `direct`),
-    /// with larger supernodes ([`JOINT_SUPERNODE_RELAX`]). The robots' own blocks keep
-    /// faer's default: best-response's cold solves are sensitive to their rounding.
-    pub fn joint(n: usize, rows: &[usize], cols: &[usize]) -> Result<Self, FactorError> {
-        Self::build(n, rows, cols, true, Some(JOINT_SUPERNODE_RELAX))
+    /// As [`SparseLu::new`] for the joint KKT matrix of a whole team (newton, `direct`):
+    /// supernodal, with the columns eliminated in the order `column_order` (position k →
+    /// column; e.g. [`Layout::stage_order`](crate::game::Layout::stage_order)) instead of
+    /// COLAMD's, and larger supernodes ([`JOINT_SUPERNODE_RELAX`]). The robots' own blocks
+    /// keep COLAMD and faer's default supernodes: best-response's cold solves are sensitive
+    /// to their rounding. `Pattern` if `column_order` is not a permutation of `0..n`.
+    pub fn joint(
+        n: usize,
+        rows: &[usize],
+        cols: &[usize],
+        column_order: &[usize],
+    ) -> Result<Self, FactorError> {
+        let (symbolic, order) = pattern(n, rows, cols)?;
+        let ordered = Ordered::analyse(&symbolic, column_order, JOINT_SUPERNODE_RELAX)?;
+        let factor_scratch = scratch(supernodal::factorize_supernodal_numeric_lu_scratch::<
+            usize,
+            f64,
+        >(&ordered.symbolic, Default::default()))?;
+        Ok(SparseLu {
+            n,
+            values: Vec::with_capacity(symbolic.row_idx().len()),
+            symbolic,
+            order,
+            engine: Engine::Ordered(Box::new(ordered)),
+            factored: false,
+            factorizations: 0,
+            factor_scratch,
+        })
     }
 
     /// As [`SparseLu::new`], choosing the supernodal (`true`) or simplicial variant.
@@ -69,47 +94,35 @@ impl SparseLu {
         cols: &[usize],
         supernodal: bool,
     ) -> Result<Self, FactorError> {
-        Self::build(n, rows, cols, supernodal, None)
+        Self::build(n, rows, cols, supernodal)
     }
 
-    /// The analysis; `relax`: supernode amalgamation thresholds (faer's default if `None`).
+    /// faer's own analysis (COLAMD), supernodal with faer's default supernodes or simplicial.
     fn build(
         n: usize,
         rows: &[usize],
         cols: &[usize],
         supernodal: bool,
-        relax: Option<&'static [(usize, f64)]>,
     ) -> Result<Self, FactorError> {
-        let idx: Vec<Pair<usize, usize>> = rows
-            .iter()
-            .zip(cols)
-            .map(|(&r, &c)| Pair { row: r, col: c })
-            .collect();
-        let (symbolic, _) = SymbolicSparseColMat::try_new_from_indices(n, n, &idx)
-            .map_err(|e| FactorError::Pattern(format!("{e:?}")))?;
-        let order = value_order(n, rows, cols);
+        let (symbolic, order) = pattern(n, rows, cols)?;
         let params = LuSymbolicParams {
             supernodal_flop_ratio_threshold: if supernodal {
                 SupernodalThreshold::FORCE_SUPERNODAL
             } else {
                 SupernodalThreshold::FORCE_SIMPLICIAL
             },
-            supernodal_params: SymbolicSupernodalParams { relax },
             ..Default::default()
         };
-        let lu_symbolic = factorize_symbolic_lu(symbolic.as_ref(), params)
-            .map_err(|e| FactorError::Pattern(format!("{e:?}")))?;
-        let factor_scratch = MemBuffer::try_new(
-            lu_symbolic.factorize_numeric_lu_scratch::<f64>(Par::Seq, Default::default()),
-        )
-        .map_err(|e| FactorError::Pattern(format!("{e:?}")))?;
+        let lu_symbolic =
+            factorize_symbolic_lu(symbolic.as_ref(), params).map_err(pattern_error)?;
+        let factor_scratch =
+            scratch(lu_symbolic.factorize_numeric_lu_scratch::<f64>(Par::Seq, Default::default()))?;
         Ok(SparseLu {
             n,
             values: Vec::with_capacity(symbolic.row_idx().len()),
             symbolic,
             order,
-            lu_symbolic,
-            numeric: NumericLu::new(),
+            engine: Engine::Colamd(Box::new((lu_symbolic, NumericLu::new()))),
             factored: false,
             factorizations: 0,
             factor_scratch,
@@ -145,15 +158,19 @@ impl SparseLu {
         }
         sum_in_order(&self.order, vals, &mut self.values);
         let mat = SparseColMatRef::new(self.symbolic.as_ref(), &self.values);
-        self.lu_symbolic
-            .factorize_numeric_lu::<f64>(
-                &mut self.numeric,
-                mat,
-                Par::Seq,
-                MemStack::new(&mut self.factor_scratch),
-                Default::default(),
-            )
-            .map_err(|_| FactorError::Singular)?;
+        let stack = MemStack::new(&mut self.factor_scratch);
+        let ok = match &mut self.engine {
+            Engine::Colamd(faer_lu) => {
+                let (symbolic, numeric) = &mut **faer_lu;
+                symbolic
+                    .factorize_numeric_lu::<f64>(numeric, mat, Par::Seq, stack, Default::default())
+                    .is_ok()
+            }
+            Engine::Ordered(o) => o.factor(mat, stack),
+        };
+        if !ok {
+            return Err(FactorError::Singular);
+        }
         self.factored = true;
         Ok(())
     }
@@ -270,17 +287,42 @@ impl SparseLu {
         if self.n == 0 {
             return Ok(());
         }
-        let k = rhs.len() / self.n;
-        let mut scratch =
-            MemBuffer::try_new(self.lu_symbolic.solve_in_place_scratch::<f64>(k, Par::Seq))
-                .map_err(|e| FactorError::Pattern(format!("{e:?}")))?;
-        let mat = MatMut::from_column_major_slice_mut(rhs, self.n, k);
-        let lu = LuRef::new_unchecked(&self.lu_symbolic, &self.numeric);
-        let stack = MemStack::new(&mut scratch);
-        if transpose {
-            lu.solve_transpose_in_place_with_conj(Conj::No, mat, Par::Seq, stack);
-        } else {
-            lu.solve_in_place_with_conj(Conj::No, mat, Par::Seq, stack);
+        let (n, k) = (self.n, rhs.len() / self.n);
+        let mat = MatMut::from_column_major_slice_mut(rhs, n, k);
+        match &self.engine {
+            Engine::Colamd(faer_lu) => {
+                let (symbolic, numeric) = &**faer_lu;
+                let mut buf = scratch(symbolic.solve_in_place_scratch::<f64>(k, Par::Seq))?;
+                let stack = MemStack::new(&mut buf);
+                let lu = LuRef::new_unchecked(symbolic, numeric);
+                if transpose {
+                    lu.solve_transpose_in_place_with_conj(Conj::No, mat, Par::Seq, stack);
+                } else {
+                    lu.solve_in_place_with_conj(Conj::No, mat, Par::Seq, stack);
+                }
+            }
+            Engine::Ordered(o) => {
+                let mut buf = scratch(supernodal::solve_in_place_scratch::<usize, f64>(
+                    n,
+                    k,
+                    Par::Seq,
+                ))?;
+                let stack = MemStack::new(&mut buf);
+                let (row, col) = (o.row_perm(), o.col_perm());
+                if transpose {
+                    o.numeric.solve_transpose_in_place_with_conj(
+                        row,
+                        col,
+                        Conj::No,
+                        mat,
+                        Par::Seq,
+                        stack,
+                    );
+                } else {
+                    o.numeric
+                        .solve_in_place_with_conj(row, col, Conj::No, mat, Par::Seq, stack);
+                }
+            }
         }
         if rhs.iter().all(|v| v.is_finite()) {
             Ok(())
@@ -288,6 +330,193 @@ impl SparseLu {
             Err(FactorError::Singular)
         }
     }
+}
+
+/// How the factors are computed and held.
+enum Engine {
+    /// faer's own analysis: COLAMD column ordering.
+    Colamd(Box<(SymbolicLu<usize>, NumericLu<usize, f64>)>),
+    /// faer's supernodal LU with the caller's column ordering.
+    Ordered(Box<Ordered>),
+}
+
+/// A supernodal LU with a given column ordering: faer's `SymbolicLu` always orders by
+/// COLAMD, so this holds the pieces it would (the permutations, the supernodal structure
+/// of `AᵀA`'s Cholesky factor, and `Aᵀ`, which the numeric factorisation reads).
+struct Ordered {
+    col_fwd: Vec<usize>,
+    col_inv: Vec<usize>,
+    symbolic: SymbolicSupernodalLu<usize>,
+    numeric: SupernodalLu<usize, f64>,
+    row_fwd: Vec<usize>,
+    row_inv: Vec<usize>,
+    /// The pattern of `Aᵀ`; per stored entry of it, the position of that entry in `A`'s
+    /// values; and its values (refilled by each factorisation).
+    transposed: SymbolicSparseColMat<usize>,
+    from_a: Vec<usize>,
+    transposed_values: Vec<f64>,
+}
+
+impl Ordered {
+    /// The symbolic analysis of the pattern `a` with columns eliminated in the order
+    /// `column_order` (position k → column), as faer's `factorize_symbolic_lu` does it
+    /// after COLAMD.
+    fn analyse(
+        a: &SymbolicSparseColMat<usize>,
+        column_order: &[usize],
+        relax: &'static [(usize, f64)],
+    ) -> Result<Self, FactorError> {
+        let n = a.ncols();
+        let col_fwd = column_order.to_vec();
+        let mut col_inv = vec![usize::MAX; n];
+        if col_fwd.len() != n {
+            return Err(FactorError::Pattern(format!(
+                "a column order of {} entries for {n} columns",
+                col_fwd.len()
+            )));
+        }
+        for (k, &j) in col_fwd.iter().enumerate() {
+            if j >= n || col_inv[j] != usize::MAX {
+                return Err(FactorError::Pattern(
+                    "the column order is not a permutation".into(),
+                ));
+            }
+            col_inv[j] = k;
+        }
+        let (transposed, from_a) = transpose_pattern(a)?;
+        let nnz = a.row_idx().len();
+        let mut buf = scratch(StackReq::any_of(&[
+            qr::col_etree_scratch::<usize>(n, n),
+            qr::postorder_scratch::<usize>(n),
+            qr::column_counts_aat_scratch::<usize>(n, n),
+            supernodal::factorize_supernodal_symbolic_lu_scratch::<usize>(n, n),
+        ]))?;
+        let stack = MemStack::new(&mut buf);
+        let col = PermRef::new_checked(&col_fwd, &col_inv, n);
+        let (mut etree, mut post) = (vec![0usize; n], vec![0usize; n]);
+        let (mut counts, mut min_col) = (vec![0usize; n], vec![0usize; n]);
+        let etree = qr::col_etree(a.as_ref(), Some(col), &mut etree, stack);
+        qr::postorder(&mut post, etree, stack);
+        qr::column_counts_ata(
+            &mut counts,
+            &mut min_col,
+            transposed.as_ref(),
+            Some(col),
+            etree,
+            &post,
+            stack,
+        );
+        let symbolic = supernodal::factorize_supernodal_symbolic_lu(
+            a.as_ref(),
+            Some(col),
+            &min_col,
+            etree,
+            &counts,
+            stack,
+            SymbolicSupernodalParams { relax: Some(relax) },
+        )
+        .map_err(pattern_error)?;
+        Ok(Ordered {
+            col_fwd,
+            col_inv,
+            symbolic,
+            numeric: SupernodalLu::new(),
+            row_fwd: vec![0; n],
+            row_inv: vec![0; n],
+            transposed,
+            from_a,
+            transposed_values: vec![0.0; nnz],
+        })
+    }
+
+    /// Numeric factorisation of `a` (this pattern); `false` if it failed (singular).
+    fn factor(&mut self, a: SparseColMatRef<'_, usize, f64>, stack: &mut MemStack) -> bool {
+        let vals = a.val();
+        for (t, &p) in self.transposed_values.iter_mut().zip(&self.from_a) {
+            *t = vals[p];
+        }
+        let at = SparseColMatRef::new(self.transposed.as_ref(), &self.transposed_values);
+        let n = self.col_fwd.len();
+        let col = PermRef::new_checked(&self.col_fwd, &self.col_inv, n);
+        supernodal::factorize_supernodal_numeric_lu(
+            &mut self.row_fwd,
+            &mut self.row_inv,
+            &mut self.numeric,
+            a,
+            at,
+            col,
+            &self.symbolic,
+            Par::Seq,
+            stack,
+            Default::default(),
+        )
+        .is_ok()
+    }
+
+    fn row_perm(&self) -> PermRef<'_, usize> {
+        PermRef::new_checked(&self.row_fwd, &self.row_inv, self.row_fwd.len())
+    }
+
+    fn col_perm(&self) -> PermRef<'_, usize> {
+        PermRef::new_checked(&self.col_fwd, &self.col_inv, self.col_fwd.len())
+    }
+}
+
+/// The pattern of `Aᵀ` (rows sorted in each column) and, per stored entry of it, the
+/// position of the same entry in `A`'s stored values.
+fn transpose_pattern(
+    a: &SymbolicSparseColMat<usize>,
+) -> Result<(SymbolicSparseColMat<usize>, Vec<usize>), FactorError> {
+    let (m, n) = (a.nrows(), a.ncols());
+    let (ptr, idx) = (a.col_ptr(), a.row_idx());
+    let mut t_ptr = vec![0usize; m + 1];
+    for &i in idx {
+        t_ptr[i + 1] += 1;
+    }
+    for i in 0..m {
+        t_ptr[i + 1] += t_ptr[i];
+    }
+    let mut next = t_ptr.clone();
+    let (mut t_idx, mut from_a) = (vec![0usize; idx.len()], vec![0usize; idx.len()]);
+    for j in 0..n {
+        for p in ptr[j]..ptr[j + 1] {
+            let q = next[idx[p]];
+            next[idx[p]] += 1;
+            t_idx[q] = j;
+            from_a[q] = p;
+        }
+    }
+    let t = SymbolicSparseColMat::new_checked(n, m, t_ptr, None, t_idx);
+    Ok((t, from_a))
+}
+
+/// Per stored entry in column order: the input entry and whether it is summed into the
+/// previous one (see [`value_order`]).
+type ValueOrder = Vec<(usize, bool)>;
+
+/// The compressed pattern of the entries (duplicates summed) and the order in which the
+/// input values are summed into it.
+fn pattern(
+    n: usize,
+    rows: &[usize],
+    cols: &[usize],
+) -> Result<(SymbolicSparseColMat<usize>, ValueOrder), FactorError> {
+    let idx: Vec<Pair<usize, usize>> = rows
+        .iter()
+        .zip(cols)
+        .map(|(&r, &c)| Pair { row: r, col: c })
+        .collect();
+    let (symbolic, _) =
+        SymbolicSparseColMat::try_new_from_indices(n, n, &idx).map_err(pattern_error)?;
+    Ok((symbolic, value_order(n, rows, cols)))
+}
+
+fn scratch(req: StackReq) -> Result<MemBuffer, FactorError> {
+    MemBuffer::try_new(req).map_err(pattern_error)
+}
+
+fn pattern_error(e: impl std::fmt::Debug) -> FactorError {
+    FactorError::Pattern(format!("{e:?}"))
 }
 
 /// `vals` (input order) into `out` in the stored order `order` ([`value_order`]), each
@@ -390,6 +619,99 @@ mod tests {
             assert_eq!(one, all, "transpose = {transpose}");
             assert!(one.iter().zip(&b).any(|(r, b)| r != b));
         }
+    }
+
+    /// A nonsymmetric n × n test matrix with duplicates: a band plus scattered entries,
+    /// diagonally dominant so that every ordering factorises it.
+    fn scattered(n: usize) -> (Vec<usize>, Vec<usize>, Vec<f64>) {
+        let (mut rows, mut cols, mut vals) = (Vec::new(), Vec::new(), Vec::new());
+        for i in 0..n {
+            for (j, v) in [(i, 8.0), ((i + 1) % n, -1.5), ((i * 7 + 3) % n, 0.7)] {
+                rows.push(i);
+                cols.push(j);
+                vals.push(v + 0.01 * (i as f64 * 0.3 + j as f64).sin());
+            }
+            rows.push((i * 5 + 1) % n);
+            cols.push(i);
+            vals.push(-0.9);
+        }
+        (rows, cols, vals)
+    }
+
+    #[test]
+    fn a_given_column_order_solves_as_colamd_does() {
+        let n = 41;
+        let (rows, cols, vals) = scattered(n);
+        let mut colamd = SparseLu::new(n, &rows, &cols).unwrap();
+        colamd.factor(&vals).unwrap();
+        let natural: Vec<usize> = (0..n).collect();
+        let reversed: Vec<usize> = (0..n).rev().collect();
+        let strided: Vec<usize> = (0..n).map(|k| (k * 17) % n).collect();
+        let b: Vec<f64> = (0..3 * n).map(|k| (k as f64 * 0.71).cos()).collect();
+        for order in [natural, reversed, strided] {
+            let mut lu = SparseLu::joint(n, &rows, &cols, &order).unwrap();
+            // Twice: the second factorisation reuses the analysis and the buffers.
+            for scale in [1.0, -2.0] {
+                let v: Vec<f64> = vals.iter().map(|v| scale * v).collect();
+                colamd.factor(&v).unwrap();
+                lu.factor(&v).unwrap();
+                for transpose in [false, true] {
+                    let (mut x, mut y) = (b.clone(), b.clone());
+                    if transpose {
+                        colamd.solve_transpose_in_place(&mut x).unwrap();
+                        lu.solve_transpose_in_place(&mut y).unwrap();
+                    } else {
+                        colamd.solve_in_place(&mut x).unwrap();
+                        lu.solve_in_place(&mut y).unwrap();
+                    }
+                    let diff = x
+                        .iter()
+                        .zip(&y)
+                        .map(|(a, b)| (a - b).abs())
+                        .fold(0.0, f64::max);
+                    assert!(
+                        diff < 1e-13,
+                        "order {order:?}, transpose {transpose}: {diff:e}"
+                    );
+                    // And the residual of the ordered solve itself, through `residual`.
+                    let mut m = Vec::new();
+                    lu.compress(&v, &mut m);
+                    for col in 0..3 {
+                        let span = col * n..(col + 1) * n;
+                        let mut r = b[span.clone()].to_vec();
+                        let mut sc = vec![0.0; n];
+                        lu.residual(&m, &y[span], &mut r, &mut sc, transpose);
+                        assert!(r.iter().all(|r| r.abs() < 1e-13));
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn a_column_order_that_is_not_a_permutation_is_refused() {
+        let n = 5;
+        let (rows, cols, _) = scattered(n);
+        for order in [vec![0, 1, 2, 3], vec![0, 1, 2, 3, 3], vec![0, 1, 2, 3, 5]] {
+            assert!(matches!(
+                SparseLu::joint(n, &rows, &cols, &order),
+                Err(FactorError::Pattern(_))
+            ));
+        }
+    }
+
+    #[test]
+    fn an_ordered_singular_matrix_is_reported_singular() {
+        // Column 2 is empty of values (zeros in the pattern).
+        let rows = [0, 1, 2, 0, 1];
+        let cols = [0, 1, 2, 2, 0];
+        let vals = [1.0, 2.0, 0.0, 0.0, 1.0];
+        let mut lu = SparseLu::joint(3, &rows, &cols, &[2, 0, 1]).unwrap();
+        let failed = match lu.factor(&vals) {
+            Err(e) => e == FactorError::Singular,
+            Ok(()) => lu.solve_in_place(&mut [1.0, 1.0, 1.0]) == Err(FactorError::Singular),
+        };
+        assert!(failed);
     }
 
     #[test]

@@ -64,7 +64,8 @@ fn refined_solves_with_nearby_factors_equal_fresh_ones() {
             let mut other = Kkt::default();
             other.evaluate(&game, &layout, &z, Order::Jacobian);
             let (rows, cols_p) = other.pattern(&game, &layout);
-            let mut lu = SparseLu::new(layout.total, &rows, &cols_p).unwrap();
+            let mut lu =
+                SparseLu::joint(layout.total, &rows, &cols_p, &layout.stage_order()).unwrap();
             let mut vals = Vec::new();
             other.values(&mut vals);
             lu.factor(&vals).unwrap();
@@ -129,7 +130,7 @@ fn many_right_hand_sides_are_solved_with_fresh_factors() {
     .unwrap();
     // Factors of A itself (δ = 0): the nearest there can be.
     let (rows, cols) = kkt.pattern(&game, &layout);
-    let mut lu = SparseLu::new(layout.total, &rows, &cols).unwrap();
+    let mut lu = SparseLu::joint(layout.total, &rows, &cols, &layout.stage_order()).unwrap();
     let mut vals = Vec::new();
     kkt.values(&mut vals);
     lu.factor(&vals).unwrap();

@@ -77,7 +77,11 @@ fn check_entries(game: &Game, demos: &[Demo], base: LearnSettings, entries: &[(u
     let mut fd_full = Vec::new();
     let mut fd_local = Vec::new();
     for &(i, k) in entries {
-        let h = 1e-5 * theta[i][k].abs().max(1.0);
+        // h = 1e-4: the central difference's truncation error (∝ h²) stays near 1e-7,
+        // while with 1e-5 the solves' rounding (∝ 1/h) alone reached 1e-6 on goal's
+        // terminal weight (it moved 1.5e-7 → 1.1e-6 when the joint LU's column order changed,
+        // the analytic gradient the same to 11 digits).
+        let h = 1e-4 * theta[i][k].abs().max(1.0);
         let (mut tp, mut tm) = (theta.clone(), theta.clone());
         tp[i][k] += h;
         tm[i][k] -= h;

@@ -140,6 +140,9 @@ fn solve(
     let start = z.clone();
     let mut w = Work::new(ws.lu.take(), std::mem::take(&mut ws.kkt));
     w.full_at_end = ws.full_at_end;
+    let threads = s.warm_up.execution.threads();
+    w.kkt.set_threads(threads);
+    w.trial.set_threads(threads);
     // Phase 1: plain Newton with a line search on ||K||, stalled when ||K|| creeps.
     w.stall_on_creep = true;
     let (mut z, mut status) = w.newton(game, layout, z, None, s.tol, s.max_iters, s.divergence);
@@ -286,7 +289,7 @@ impl Work {
                 Some((n, e, lu)) if n == layout.total && e == self.nnz => Some(lu),
                 _ => {
                     let (rows, cols) = self.kkt.pattern(game, layout);
-                    Some(SparseLu::joint(layout.total, &rows, &cols).ok()?)
+                    Some(SparseLu::joint(layout.total, &rows, &cols, &layout.stage_order()).ok()?)
                 }
             };
         }

@@ -391,6 +391,8 @@ impl Learner {
         if std::mem::take(&mut self.forward_ws[d].final_full) {
             std::mem::swap(&mut self.kkt, &mut self.forward_ws[d].kkt[0]);
         } else {
+            self.kkt
+                .set_threads(self.settings.forward.execution().threads());
             self.kkt.evaluate(game, &self.layout, z, Order::Full);
         }
         let lent = lend_lu(

@@ -70,6 +70,16 @@ pub enum Execution {
     Threads(usize),
 }
 
+impl Execution {
+    /// Threads the work may use (1 for `Sequential`).
+    pub fn threads(self) -> usize {
+        match self {
+            Execution::Sequential => 1,
+            Execution::Threads(n) => n.max(1),
+        }
+    }
+}
+
 /// Per-robot compute clock: while started (on the calling thread), [`run_in_process`]
 /// adds every robot's compute time (its time between rounds, excluding the waits for its
 /// neighbours) to that robot's total, so that a benchmark can report what one robot's
