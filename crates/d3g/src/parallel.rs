@@ -1,6 +1,5 @@
-//! Data-parallel loops for the centralised parts (newton's KKT evaluations, `direct`'s
-//! right-hand sides): independent pieces of work split into contiguous chunks over scoped
-//! threads. Each piece runs the same code as it would sequentially, on its own data, so
+//! Data-parallel loops for the centralised parts (newton's KKT evaluations, robot by
+//! robot): independent pieces of work split into contiguous chunks over scoped threads. Each piece runs the same code as it would sequentially, on its own data, so
 //! the results do not depend on the number of threads.
 
 /// `f(k, &mut items[k])` for every item, in order, the items split into at most `threads`

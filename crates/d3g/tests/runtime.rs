@@ -87,9 +87,7 @@ fn block_jacobi_on_threads_equals_sequential() {
 }
 
 #[test]
-fn newton_and_direct_on_threads_equal_sequential_bit_for_bit() {
-    use d3g::backward::{self, BackwardKind, BackwardSettings, BackwardWorkspace, Side};
-    use d3g::kkt::{Kkt, Order};
+fn newton_on_threads_equals_sequential_bit_for_bit() {
     // newton's KKT evaluations split the robots over the threads.
     let game = common::unicycle_game(15);
     let seq = solve(&game, &ForwardSettings::default(), None).unwrap();
@@ -102,36 +100,6 @@ fn newton_and_direct_on_threads_equal_sequential_bit_for_bit() {
             (seq.iterations, seq.residual, &seq.costs),
             (par.iterations, par.residual, &par.costs)
         );
-    }
-    // direct's fresh factorisation solves its columns in chunks over the threads.
-    let layout = game.layout();
-    let mut kkt = Kkt::default();
-    kkt.evaluate(&game, &layout, &seq.z, Order::Full);
-    let c = 7;
-    let rhs: Vec<Vec<f64>> = (0..game.robots.len())
-        .map(|i| {
-            (0..layout.size(i) * c)
-                .map(|k| ((k * 31 + i) as f64 * 0.37).sin())
-                .collect()
-        })
-        .collect();
-    for side in [Side::Forward, Side::Transposed] {
-        let run = |execution| {
-            let s = BackwardSettings {
-                execution,
-                ..BackwardSettings::for_solver(BackwardKind::Direct)
-            };
-            let mut ws = BackwardWorkspace::default();
-            backward::solve(&game, &kkt, side, rhs.clone(), c, &s, &mut ws).unwrap()
-        };
-        let (xs, rs) = run(Execution::Sequential);
-        assert_eq!(rs.status, Status::Converged);
-        assert!(rs.residual < 1e-12, "{side:?}: {:e}", rs.residual);
-        for threads in [2, 3, 8] {
-            let (xp, rp) = run(Execution::Threads(threads));
-            assert_eq!(xs, xp, "{side:?}, {threads} threads");
-            assert_eq!(rs.residual, rp.residual);
-        }
     }
 }
 

@@ -32,6 +32,10 @@ pub struct IterationArgs {
     /// reported).
     #[arg(long, value_parser = at_least_one, default_value_t = 3)]
     pub repeats: usize,
+    /// Threads for the robots' work (newton's KKT evaluations, the distributed solvers'
+    /// agents) [default: the machine's cores; 1: sequential].
+    #[arg(long, value_parser = at_least_one)]
+    pub threads: Option<usize>,
     /// Output directory.
     #[arg(long, value_name = "DIR", default_value = "bench")]
     pub out: PathBuf,
@@ -153,6 +157,7 @@ fn one(sc: &Scenario, args: &IterationArgs) -> Result<IterationRow> {
     let settings = LearnOptions {
         backward: args.backward,
         iters: args.iters,
+        threads: args.threads,
         ..Default::default()
     }
     .settings(sc);
@@ -187,8 +192,12 @@ fn one(sc: &Scenario, args: &IterationArgs) -> Result<IterationRow> {
         horizon: sc.game.horizon,
         demonstrations: demos.len(),
         settings: format!(
-            "{} {} {} {}",
-            settings.forward.solver, settings.mode, settings.optimizer, settings.backward.solver
+            "{} {} {} {}, {} thread(s)",
+            settings.forward.solver,
+            settings.mode,
+            settings.optimizer,
+            settings.backward.solver,
+            settings.forward.execution().threads()
         ),
         median_s: t.median,
         min_s: t.min,

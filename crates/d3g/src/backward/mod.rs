@@ -201,9 +201,8 @@ pub struct BackwardWorkspace {
     /// next refinement of the same system at nearby parameters (a learner's next iteration),
     /// whose residual is then of the order of the parameters' change.
     last: Option<(Side, usize, Vec<f64>)>,
-    /// [`SparseLu::residual_columns`]'s row-major copies of the solution and residuals,
-    /// one pair per chunk of columns.
-    residual_buf: Vec<(Vec<f64>, Vec<f64>)>,
+    /// [`SparseLu::residual_columns`]'s row-major copies of the solution and residuals.
+    residual_buf: (Vec<f64>, Vec<f64>),
 }
 
 /// What one robot ends a distributed backward solve with: its block of the solution and
@@ -255,8 +254,7 @@ pub fn solve(
     let (x, mut report) = if settings.solver.is_distributed() {
         in_process(game, kkt, side, rhs, c, settings, ws, &layout)
     } else {
-        let threads = settings.execution.threads();
-        let (x, status, residual) = direct(game, kkt, &layout, side, &rhs, c, threads, ws);
+        let (x, status, residual) = direct(game, kkt, &layout, side, &rhs, c, ws);
         let report = BackwardReport {
             solver: settings.solver.name(),
             status: final_status(status, residual),
@@ -539,8 +537,6 @@ pub(crate) fn final_status(status: Status, residual: f64) -> Status {
 /// `direct`: one sparse LU of the whole `A` (centralized). Returns every robot's block of
 /// the solution (zero when the factorisation fails), the status and the relative residual
 /// `‖A X − R‖∞ / max(1, ‖R‖∞)` (as [`RowSystem::relative_residual`], with `A` compressed).
-/// The columns of a fresh factorisation's solve and residual are split over `threads`.
-#[allow(clippy::too_many_arguments)]
 fn direct(
     game: &Game,
     kkt: &Kkt,
@@ -548,7 +544,6 @@ fn direct(
     side: Side,
     rhs: &[Vec<f64>],
     c: usize,
-    threads: usize,
     ws: &mut BackwardWorkspace,
 ) -> (Vec<Vec<f64>>, Status, f64) {
     let n = layout.total;
@@ -616,7 +611,11 @@ fn direct(
         if lu.factor(vals).is_err() {
             return zero(b);
         }
-        if solve_columns(lu, side, stacked, threads).is_err() {
+        let ok = match side {
+            Side::Forward => lu.solve_in_place(stacked),
+            Side::Transposed => lu.solve_transpose_in_place(stacked),
+        };
+        if ok.is_err() {
             return zero(b);
         }
     }
@@ -625,57 +624,10 @@ fn direct(
     if !refined {
         r.clone_from(b);
         let transpose = side == Side::Transposed;
-        let parts = column_chunks(n, c, threads);
-        let len = (n * c.div_ceil(parts)).max(1);
-        ws.residual_buf.resize_with(parts, Default::default);
-        let mut chunks: Vec<_> = stacked
-            .chunks(len)
-            .zip(r.chunks_mut(len))
-            .zip(ws.residual_buf.iter_mut())
-            .collect();
-        crate::parallel::map_mut(&mut chunks, threads, |_, ((x, r), work)| {
-            lu.residual_columns(compressed, x, r, x.len() / n, transpose, work)
-        });
+        lu.residual_columns(compressed, stacked, r, c, transpose, &mut ws.residual_buf);
     }
     let residual = blocks::inf_norm_or_nan(r) / rhs_scale;
     (unstack(stacked), Status::Converged, residual)
-}
-
-/// Columns from which `direct` solves in two halves ([`solve_columns`]). On quad6's KKT
-/// matrix (2026-12-24) 18 columns take 0.83 ms in one solve and 0.99 ms in two of 9
-/// (0.50 ms on two threads); fewer columns per solve cost more per column (0.11 ms in
-/// solves of 2, 0.19 ms alone).
-const SPLIT_COLUMNS: usize = 4;
-
-/// How many chunks of columns `c` columns of `n` are split into for `threads` threads.
-fn column_chunks(n: usize, c: usize, threads: usize) -> usize {
-    if n == 0 {
-        1
-    } else {
-        threads.clamp(1, c.max(1))
-    }
-}
-
-/// Solves `A X = B` (or `Aᵀ X = B`) in place for the columns of `x` (column-major, `n`
-/// rows). From [`SPLIT_COLUMNS`] columns on, in two halves, run on two threads when
-/// `threads` allows: the halves are the same for any thread count, because faer's
-/// multi-column solve rounds differently for other column counts.
-fn solve_columns(
-    lu: &SparseLu,
-    side: Side,
-    x: &mut [f64],
-    threads: usize,
-) -> Result<(), crate::linalg::FactorError> {
-    let n = lu.dim();
-    let c = x.len().checked_div(n).unwrap_or(0);
-    let parts = if c >= SPLIT_COLUMNS { 2 } else { 1 };
-    let mut chunks: Vec<&mut [f64]> = x.chunks_mut((n * c.div_ceil(parts)).max(1)).collect();
-    crate::parallel::map_mut(&mut chunks, threads, |_, chunk| match side {
-        Side::Forward => lu.solve_in_place(chunk),
-        Side::Transposed => lu.solve_transpose_in_place(chunk),
-    })
-    .into_iter()
-    .collect()
 }
 
 /// Most right-hand sides solved by refinement: each refinement step costs a solve of every
