@@ -469,13 +469,7 @@ fn transpose_pattern(
 ) -> Result<(SymbolicSparseColMat<usize>, Vec<usize>), FactorError> {
     let (m, n) = (a.nrows(), a.ncols());
     let (ptr, idx) = (a.col_ptr(), a.row_idx());
-    let mut t_ptr = vec![0usize; m + 1];
-    for &i in idx {
-        t_ptr[i + 1] += 1;
-    }
-    for i in 0..m {
-        t_ptr[i + 1] += t_ptr[i];
-    }
+    let t_ptr = bucket_starts(idx, m);
     let mut next = t_ptr.clone();
     let (mut t_idx, mut from_a) = (vec![0usize; idx.len()], vec![0usize; idx.len()]);
     for j in 0..n {
@@ -493,6 +487,19 @@ fn transpose_pattern(
 /// Per stored entry in column order: the input entry and whether it is summed into the
 /// previous one (see [`value_order`]).
 type ValueOrder = Vec<(usize, bool)>;
+
+/// Where each of the buckets `0..n` starts when `keys` are sorted into them (a counting
+/// sort's prefix sums; `n + 1` entries, the last one `keys.len()`).
+fn bucket_starts(keys: &[usize], n: usize) -> Vec<usize> {
+    let mut start = vec![0usize; n + 1];
+    for &k in keys {
+        start[k + 1] += 1;
+    }
+    for k in 0..n {
+        start[k + 1] += start[k];
+    }
+    start
+}
 
 /// The compressed pattern of the entries (duplicates summed) and the order in which the
 /// input values are summed into it.
@@ -536,13 +543,7 @@ fn sum_in_order(order: &[(usize, bool)], vals: &[f64], out: &mut Vec<f64>) {
 /// duplicates are summed in the same order as by `SparseColMat::new_from_argsort` (and the
 /// values are bit-identical) without copying the pattern for every factorisation.
 fn value_order(n: usize, rows: &[usize], cols: &[usize]) -> Vec<(usize, bool)> {
-    let mut start = vec![0usize; n + 1];
-    for &c in cols {
-        start[c + 1] += 1;
-    }
-    for c in 0..n {
-        start[c + 1] += start[c];
-    }
+    let start = bucket_starts(cols, n);
     let mut next = start.clone();
     let mut sorted = vec![0usize; cols.len()];
     for (k, &c) in cols.iter().enumerate() {
