@@ -699,6 +699,10 @@ mod tests {
                 Err(FactorError::Pattern(_))
             ));
         }
+        // An empty matrix: nothing to factor, nothing to solve, no panic.
+        let mut empty = SparseLu::joint(0, &[], &[], &[]).unwrap();
+        empty.factor(&[]).unwrap();
+        empty.solve_in_place(&mut []).unwrap();
     }
 
     #[test]
