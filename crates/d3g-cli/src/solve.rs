@@ -133,8 +133,9 @@ pub struct SolveArgs {
     /// process per robot on this machine, loopback TCP; distributed solvers only).
     #[arg(long, value_enum, default_value_t = TransportArg::InProcess)]
     pub transport: TransportArg,
-    /// Robots' agents computing at once (distributed solvers, in-process; the result does
-    /// not depend on it) [default: the machine's cores].
+    /// Robots computing at once: the distributed solvers' agents (in-process), and
+    /// newton's KKT evaluations split by robot (the result does not depend on it)
+    /// [default: the machine's cores].
     #[arg(long, value_name = "N", value_parser = at_least_one)]
     pub threads: Option<usize>,
     /// With `--transport zenoh`: seconds a robot waits for a neighbour's message (and for
