@@ -383,7 +383,7 @@ impl Ordered {
             }
             col_inv[j] = k;
         }
-        let (transposed, from_a) = transpose_pattern(a)?;
+        let (transposed, from_a) = transpose_pattern(a);
         let nnz = a.row_idx().len();
         let mut buf = scratch(StackReq::any_of(&[
             qr::col_etree_scratch::<usize>(n, n),
@@ -464,9 +464,7 @@ impl Ordered {
 
 /// The pattern of `Aᵀ` (rows sorted in each column) and, per stored entry of it, the
 /// position of the same entry in `A`'s stored values.
-fn transpose_pattern(
-    a: &SymbolicSparseColMat<usize>,
-) -> Result<(SymbolicSparseColMat<usize>, Vec<usize>), FactorError> {
+fn transpose_pattern(a: &SymbolicSparseColMat<usize>) -> (SymbolicSparseColMat<usize>, Vec<usize>) {
     let (m, n) = (a.nrows(), a.ncols());
     let (ptr, idx) = (a.col_ptr(), a.row_idx());
     let t_ptr = bucket_starts(idx, m);
@@ -480,8 +478,10 @@ fn transpose_pattern(
             from_a[q] = p;
         }
     }
-    let t = SymbolicSparseColMat::new_checked(n, m, t_ptr, None, t_idx);
-    Ok((t, from_a))
+    (
+        SymbolicSparseColMat::new_checked(n, m, t_ptr, None, t_idx),
+        from_a,
+    )
 }
 
 /// Per stored entry in column order: the input entry and whether it is summed into the
