@@ -15,6 +15,8 @@ use crate::error::GameError;
 use crate::forward::{self, Status};
 use crate::game::{Game, Layout};
 use crate::kkt::{Kkt, Order};
+use crate::parallel;
+use crate::runtime::Execution;
 use std::time::Instant;
 
 /// A demonstration whose forward solve failed (diverged, singular) or whose loss was not
@@ -43,15 +45,8 @@ pub struct Learner {
     /// The learned initial states of the last [`Learner::run`], per demonstration and robot.
     estimates: Vec<Vec<Vec<f64>>>,
     demos: Vec<Demo>,
-    /// One game per demonstration: only their initial states differ.
-    games: Vec<Game>,
-    warm: Vec<Option<Vec<Vec<f64>>>>,
-    /// Per demonstration, the sensitivities `dz/dθ` at its warm start (the `local`
-    /// gradient's solve), for a first-order prediction of the next equilibrium.
-    sensitivity: Vec<Option<Sensitivity>>,
-    workspaces: Vec<BackwardWorkspace>,
-    forward_ws: Vec<forward::ForwardWorkspace>,
-    kkt: Kkt,
+    /// Per demonstration, its game, warm start and workspaces.
+    work: Vec<DemoWork>,
     /// Rejected evaluations of the last [`Learner::run`] (failed steps taken back).
     rejected: usize,
     /// Evaluations so far, and the demonstrations that failed in them.
@@ -107,7 +102,6 @@ impl Learner {
             .tied(&settings.ties)
             .map_err(GameError::Invalid)?;
         let games: Vec<Game> = demos.iter().map(|d| d.game_for(game)).collect();
-        let n = demos.len();
         let theta = initial.extend(&tied, &demos);
         Ok(Learner {
             game: game.clone(),
@@ -116,14 +110,11 @@ impl Learner {
             initial,
             estimates: Vec::new(),
             demos,
-            games,
-            warm: vec![None; n],
-            sensitivity: (0..n).map(|_| None).collect(),
-            workspaces: (0..n).map(|_| BackwardWorkspace::default()).collect(),
-            forward_ws: (0..n)
-                .map(|_| forward::ForwardWorkspace::default())
+            work: games
+                .into_iter()
+                .enumerate()
+                .map(|(d, g)| DemoWork::new(d, g))
                 .collect(),
-            kkt: Kkt::default(),
             rejected: 0,
             evaluations: 0,
             failures: Vec::new(),
@@ -169,9 +160,9 @@ impl Learner {
             && z.iter()
                 .enumerate()
                 .all(|(i, zi)| zi.len() == layout.size(i));
-        if fits && d < self.warm.len() {
-            self.warm[d] = Some(z);
-            self.sensitivity[d] = None;
+        if let Some(w) = self.work.get_mut(d).filter(|_| fits) {
+            w.warm = Some(z);
+            w.sensitivity = None;
         }
     }
 
@@ -269,168 +260,352 @@ impl Learner {
         theta: &Theta,
         with_gradient: bool,
     ) -> Result<Evaluation, GameError> {
-        let mut eval = Evaluation::zero(theta);
         let local =
             with_gradient && self.settings.mode == GradientMode::Local && !self.local_by_adjoints();
-        if local {
-            eval.normal = (0..theta.robots())
-                .map(|i| vec![0.0; theta.len(i) * theta.len(i)])
-                .collect();
-        }
         let all_weights = self
             .settings
             .observe
             .weights(&self.game, &self.settings.weights)
             .entries(&self.layout);
-        for d in 0..self.demos.len() {
-            // Entries the demonstration did not observe weigh nothing (loss and
-            // Gauss–Newton matrix alike).
-            let weights = observed_weights(&self.layout, &self.demos[d], &all_weights);
-            theta.apply(&mut self.games[d]);
-            self.initial.apply(theta, d, &mut self.games[d]);
-            let t0 = Instant::now();
-            let predicted = self.predicted_start(d, theta);
-            self.forward_ws[d].full_at_end = with_gradient;
-            let mut sol = forward::solve_with(
-                &self.games[d],
-                &self.settings.forward,
-                predicted.as_deref().or(self.warm[d].as_deref()),
-                &mut self.forward_ws[d],
-            )?;
-            let broke = |s: Status| matches!(s, Status::Diverged | Status::Singular);
-            // The start may be what failed. A prediction that overshot is retried from the
-            // plain warm start (the last equilibrium, or the demonstration itself: the
-            // nearest known point), a plain warm start from a cold start; each once.
-            let mut retries: Vec<Option<&[Vec<f64>]>> = Vec::new();
-            if predicted.is_some() {
-                retries.push(self.warm[d].as_deref());
-            }
-            if self.warm[d].is_some() {
-                retries.push(None);
-            }
-            for start in retries {
-                if !broke(sol.status) {
-                    break;
-                }
-                let retry = forward::solve_with(
-                    &self.games[d],
-                    &self.settings.forward,
-                    start,
-                    &mut self.forward_ws[d],
-                )?;
-                if !broke(retry.status) {
-                    sol = retry;
+        let (workers, forward) = self.demo_threads();
+        let shared = Shared {
+            layout: &self.layout,
+            settings: &self.settings,
+            forward: &forward,
+            initial: &self.initial,
+            theta,
+            all_weights: &all_weights,
+            local,
+            by_adjoints: self.local_by_adjoints(),
+            with_gradient,
+        };
+        let demos = &self.demos;
+        // Two phases, each over the demonstrations at once (they are independent): the
+        // forward solves, then the backward solves. Each phase's time is its wall time.
+        let t0 = Instant::now();
+        let mut parts: Vec<(&mut DemoWork, Option<Result<DemoPart, GameError>>)> =
+            self.work.iter_mut().map(|w| (w, None)).collect();
+        parallel::map_mut(&mut parts, workers, |d, (w, part)| {
+            *part = Some(w.forward(&shared, &demos[d]));
+        });
+        let forward_seconds = t0.elapsed().as_secs_f64();
+        let t1 = Instant::now();
+        let backward_workers = if with_gradient { workers } else { 1 };
+        parallel::map_mut(&mut parts, backward_workers, |_, (w, part)| {
+            if let Some(Ok(p)) = part {
+                if let Err(e) = w.finish(&shared, p) {
+                    *part = Some(Err(e));
                 }
             }
-            eval.forward_seconds += t0.elapsed().as_secs_f64();
-            eval.traffic.add(&sol.traffic);
-            eval.add_forward(sol.status, sol.iterations, sol.residual);
-            let before: Vec<bool> = eval.losses.iter().map(|l| l.is_finite()).collect();
-            let dl = loss_gradient(
-                &self.layout,
-                &self.demos[d],
-                &sol.z,
-                &weights,
-                &mut eval.losses,
-            );
-            if broke(sol.status) {
-                // Not silently dropped: a failed solve's point is no equilibrium, so this
-                // demonstration's loss is unknown (NaN), and the evaluation fails.
-                eval.losses.iter_mut().for_each(|l| *l = f64::NAN);
-                self.note_failure(
-                    d,
-                    format!(
-                        "the forward solve ended {} (||K||∞ = {:.3e}) from its initial state",
-                        sol.status, sol.residual
-                    ),
-                );
-            } else if let Some(i) =
-                (0..before.len()).find(|&i| before[i] && !eval.losses[i].is_finite())
-            {
-                self.note_failure(
-                    d,
-                    format!(
-                        "its loss is {} for robot {i} (a value in the demonstration too large?)",
-                        eval.losses[i]
-                    ),
-                );
+        });
+        let backward_seconds = if with_gradient {
+            t1.elapsed().as_secs_f64()
+        } else {
+            0.0
+        };
+        // Merged in demonstration order, so the sums do not depend on the threads.
+        let mut eval = Evaluation::zero(theta);
+        if local {
+            eval.normal = normal_zeros(theta);
+        }
+        let mut failures = Vec::new();
+        for (d, (_, part)) in parts.into_iter().enumerate() {
+            let part = part.expect("every demonstration's forward phase ran")?;
+            eval.absorb(&part.eval);
+            if let Some(reason) = part.failure {
+                failures.push((d, reason));
             }
-            // The sensitivities belong to the point they were computed at.
-            self.sensitivity[d] = None;
-            if with_gradient {
-                self.backward(d, theta, &sol.z, &dl, &weights, &mut eval)?;
-            }
-            // A failed solve's point is no start for the next one (the step is taken back).
-            self.warm[d] = if sol.residual.is_finite() && !broke(sol.status) {
-                Some(sol.z)
-            } else {
-                None
-            };
+        }
+        eval.forward_seconds = forward_seconds;
+        eval.backward_seconds = backward_seconds;
+        for (d, reason) in failures {
+            self.note_failure(d, reason);
         }
         self.evaluations += 1;
         Ok(eval)
     }
 
-    /// Adds demonstration d's gradient at its equilibrium `z` (loss gradient `dl`) to
-    /// `eval`, with the time and the backward outcome.
+    /// How many demonstrations are solved at once, and the forward settings of each solve.
+    /// The threads go to the demonstrations first (each solve then gets the rest, at least
+    /// one) when the solves are centralised (newton and `direct`): a distributed solver's
+    /// robots already run on the threads.
+    fn demo_threads(&self) -> (usize, forward::ForwardSettings) {
+        let threads = self.settings.forward.execution().threads();
+        let centralised = self.settings.forward.solver == forward::SolverKind::Newton
+            && self.settings.backward.solver == BackwardKind::Direct;
+        let workers = if centralised {
+            threads.min(self.work.len()).max(1)
+        } else {
+            1
+        };
+        let mut forward = self.settings.forward.clone();
+        if workers > 1 {
+            forward = forward.with_execution(execution(threads / workers));
+        }
+        (workers, forward)
+    }
+}
+
+/// `Sequential` for one thread, else that many threads.
+fn execution(threads: usize) -> Execution {
+    if threads <= 1 {
+        Execution::Sequential
+    } else {
+        Execution::Threads(threads)
+    }
+}
+
+/// Zero Gauss–Newton matrices, one `r_i × r_i` per robot.
+fn normal_zeros(theta: &Theta) -> Vec<Vec<f64>> {
+    (0..theta.robots())
+        .map(|i| vec![0.0; theta.len(i) * theta.len(i)])
+        .collect()
+}
+
+/// What every demonstration's solves read in an evaluation.
+struct Shared<'a> {
+    layout: &'a Layout,
+    settings: &'a LearnSettings,
+    /// The forward settings of these solves (their threads: see `demo_threads`).
+    forward: &'a forward::ForwardSettings,
+    initial: &'a InitialStates,
+    theta: &'a Theta,
+    /// The loss weights of every ξ entry, before a demonstration's mask.
+    all_weights: &'a [Vec<f64>],
+    /// Whether the gradient is `local` through `Y = dz/dθ` (Gauss–Newton matrices).
+    local: bool,
+    /// Whether the `local` gradient is by adjoints ([`Learner::local_by_adjoints`]).
+    by_adjoints: bool,
+    /// Whether a gradient follows the forward solves.
+    with_gradient: bool,
+}
+
+/// One demonstration's contribution to an evaluation, between and after its two phases.
+struct DemoPart {
+    /// Its losses, gradient, statuses and traffic (times: the evaluation's).
+    eval: Evaluation,
+    /// Why it failed, if it did (noted in [`Learner::demo_failures`]).
+    failure: Option<String>,
+    /// The forward solution and the loss gradient and weights there (for the backward).
+    solved: Option<(forward::Solution, Vec<Vec<f64>>, Vec<Vec<f64>>)>,
+}
+
+/// One demonstration's game (its initial state), warm start and workspaces: everything
+/// its solves change, so that demonstrations can be solved at once.
+struct DemoWork {
+    /// Which demonstration (its index in the learner's).
+    index: usize,
+    game: Game,
+    warm: Option<Vec<Vec<f64>>>,
+    /// The sensitivities `dz/dθ` at the warm start (the `local` gradient's solve), for a
+    /// first-order prediction of the next equilibrium.
+    sensitivity: Option<Sensitivity>,
+    backward_ws: BackwardWorkspace,
+    forward_ws: forward::ForwardWorkspace,
+    /// The KKT system at the equilibrium (the backward's).
+    kkt: Kkt,
+}
+
+impl DemoWork {
+    fn new(index: usize, game: Game) -> Self {
+        DemoWork {
+            index,
+            game,
+            warm: None,
+            sensitivity: None,
+            backward_ws: BackwardWorkspace::default(),
+            forward_ws: forward::ForwardWorkspace::default(),
+            kkt: Kkt::default(),
+        }
+    }
+
+    /// This demonstration's equilibrium at `theta` predicted to first order from its warm
+    /// start, `z + (dz/dθ) Δθ`: the solve then starts with a residual of order `|Δθ|²`
+    /// instead of `|Δθ|`. `None` without sensitivities at the warm start, when Θ did not
+    /// move, or when the prediction is not finite; and with a distributed forward solver,
+    /// whose robots each know only their own Δθ (the robots' agents start from the last
+    /// equilibrium, and this learner must do what they do).
+    fn predicted_start(
+        &self,
+        layout: &Layout,
+        settings: &LearnSettings,
+        theta: &Theta,
+    ) -> Option<Vec<Vec<f64>>> {
+        if settings.forward.solver != forward::SolverKind::Newton {
+            return None;
+        }
+        let (s, z) = (self.sensitivity.as_ref()?, self.warm.as_ref()?);
+        let delta: Vec<f64> =
+            s.at.iter()
+                .map(|&(i, k, v)| theta.values().get(i)?.get(k).map(|now| now - v))
+                .collect::<Option<_>>()?;
+        if delta.iter().all(|&dv| dv == 0.0) {
+            return None;
+        }
+        // dz (or, unsolved, −∂K/∂θ Δθ) stacked in the layout's order.
+        let mut dz = vec![0.0; layout.total];
+        for (l, (zl, yl)) in z.iter().zip(&s.y).enumerate() {
+            let (offset, size) = (layout.offset[l], layout.size(l));
+            if zl.len() != size || yl.len() != size * delta.len() {
+                return None;
+            }
+            let dl = &mut dz[offset..offset + size];
+            for (col, &dv) in delta.iter().enumerate().filter(|(_, dv)| **dv != 0.0) {
+                let yc = &yl[col * size..(col + 1) * size];
+                dl.iter_mut().zip(yc).for_each(|(a, b)| *a += dv * b);
+            }
+        }
+        if !s.solved {
+            // Newton's factors at hand (of a nearby A; its first chord step would use them
+            // too): the prediction is as good as that step, without the residual there.
+            let (n, _, lu) = self.forward_ws.lu.as_ref()?;
+            if *n != layout.total || !lu.is_factored() {
+                return None;
+            }
+            lu.solve_in_place(&mut dz).ok()?;
+        }
+        let out = forward::step(layout, z, &dz, 1.0);
+        out.iter().flatten().all(|v| v.is_finite()).then_some(out)
+    }
+
+    /// The forward solve at `s.theta` and the loss against `demo` there.
+    fn forward(&mut self, s: &Shared<'_>, demo: &Demo) -> Result<DemoPart, GameError> {
+        let d = self.index;
+        let mut part = DemoPart {
+            eval: Evaluation::zero(s.theta),
+            failure: None,
+            solved: None,
+        };
+        if s.local {
+            part.eval.normal = normal_zeros(s.theta);
+        }
+        // Entries the demonstration did not observe weigh nothing (loss and Gauss–Newton
+        // matrix alike).
+        let weights = observed_weights(s.layout, demo, s.all_weights);
+        s.theta.apply(&mut self.game);
+        s.initial.apply(s.theta, d, &mut self.game);
+        let predicted = self.predicted_start(s.layout, s.settings, s.theta);
+        self.forward_ws.full_at_end = s.with_gradient;
+        let mut sol = forward::solve_with(
+            &self.game,
+            s.forward,
+            predicted.as_deref().or(self.warm.as_deref()),
+            &mut self.forward_ws,
+        )?;
+        let broke = |st: Status| matches!(st, Status::Diverged | Status::Singular);
+        // The start may be what failed. A prediction that overshot is retried from the
+        // plain warm start (the last equilibrium, or the demonstration itself: the nearest
+        // known point), a plain warm start from a cold start; each once.
+        let mut retries: Vec<Option<&[Vec<f64>]>> = Vec::new();
+        if predicted.is_some() {
+            retries.push(self.warm.as_deref());
+        }
+        if self.warm.is_some() {
+            retries.push(None);
+        }
+        for start in retries {
+            if !broke(sol.status) {
+                break;
+            }
+            let retry = forward::solve_with(&self.game, s.forward, start, &mut self.forward_ws)?;
+            if !broke(retry.status) {
+                sol = retry;
+            }
+        }
+        let eval = &mut part.eval;
+        eval.traffic.add(&sol.traffic);
+        eval.add_forward(sol.status, sol.iterations, sol.residual);
+        let dl = loss_gradient(s.layout, demo, &sol.z, &weights, &mut eval.losses);
+        if broke(sol.status) {
+            // Not silently dropped: a failed solve's point is no equilibrium, so this
+            // demonstration's loss is unknown (NaN), and the evaluation fails.
+            eval.losses.iter_mut().for_each(|l| *l = f64::NAN);
+            part.failure = Some(format!(
+                "the forward solve ended {} (||K||∞ = {:.3e}) from its initial state",
+                sol.status, sol.residual
+            ));
+        } else if let Some(i) = eval.losses.iter().position(|l| !l.is_finite()) {
+            part.failure = Some(format!(
+                "its loss is {} for robot {i} (a value in the demonstration too large?)",
+                eval.losses[i]
+            ));
+        }
+        // The sensitivities belong to the point they were computed at.
+        self.sensitivity = None;
+        part.solved = Some((sol, dl, weights));
+        Ok(part)
+    }
+
+    /// After the forward solve: the gradient (`with_gradient`), then the solution becomes
+    /// the next warm start.
+    fn finish(&mut self, s: &Shared<'_>, part: &mut DemoPart) -> Result<(), GameError> {
+        let Some((sol, dl, weights)) = part.solved.take() else {
+            return Ok(());
+        };
+        if s.with_gradient {
+            self.backward(s, &sol.z, &dl, &weights, &mut part.eval)?;
+        }
+        // A failed solve's point is no start for the next one (the step is taken back).
+        let broke = matches!(sol.status, Status::Diverged | Status::Singular);
+        self.warm = (sol.residual.is_finite() && !broke).then_some(sol.z);
+        Ok(())
+    }
+
+    /// Adds this demonstration's gradient at its equilibrium `z` (loss gradient `dl`) and
+    /// the backward outcome to `eval`.
     fn backward(
         &mut self,
-        d: usize,
-        theta: &Theta,
+        s: &Shared<'_>,
         z: &[Vec<f64>],
         dl: &[Vec<f64>],
         weights: &[Vec<f64>],
         eval: &mut Evaluation,
     ) -> Result<(), GameError> {
-        let t1 = Instant::now();
-        let by_adjoints = self.local_by_adjoints();
-        let game = &self.games[d];
+        let game = &self.game;
+        let layout = s.layout;
         // The one assembly at the equilibrium, shared by the backward system and the
         // gradient (the forward status came from the solver's own last evaluation): newton's
         // last evaluation when it was the full one (`ForwardWorkspace::full_at_end`).
-        if std::mem::take(&mut self.forward_ws[d].final_full) {
-            std::mem::swap(&mut self.kkt, &mut self.forward_ws[d].kkt[0]);
+        if std::mem::take(&mut self.forward_ws.final_full) {
+            std::mem::swap(&mut self.kkt, &mut self.forward_ws.kkt[0]);
         } else {
-            self.kkt
-                .set_threads(self.settings.forward.execution().threads());
-            self.kkt.evaluate(game, &self.layout, z, Order::Full);
+            self.kkt.set_threads(s.forward.execution().threads());
+            self.kkt.evaluate(game, layout, z, Order::Full);
         }
-        let lent = lend_lu(
-            &mut self.forward_ws[d],
-            &mut self.workspaces[d],
-            &self.settings,
-        );
+        let lent = lend_lu(&mut self.forward_ws, &mut self.backward_ws, s.settings);
         let sys = System {
             game,
-            layout: &self.layout,
+            layout,
             kkt: &self.kkt,
-            settings: &self.settings.backward,
-            ws: &mut self.workspaces[d],
+            settings: &s.settings.backward,
+            ws: &mut self.backward_ws,
         };
-        let cols = self.initial.columns(theta, d);
+        let cols = s.initial.columns(s.theta, self.index);
+        let theta = s.theta;
         let at: Vec<(usize, usize, f64)> = cols
             .iter()
             .map(|&(i, k, _)| (i, k, theta.values()[i][k]))
             .collect();
         // The adjoints give no dz/dθ; −∂K/∂θ predicts the next start with one solve.
-        let newton = self.settings.forward.solver == forward::SolverKind::Newton;
+        let newton = s.settings.forward.solver == forward::SolverKind::Newton;
         let minus_c =
             |sys: &System<'_>| newton.then(|| gradient::minus_c(sys.kkt, game, sys.layout, &cols));
+        let sensitivity = &mut self.sensitivity;
         let mut unsolved = |report: &BackwardReport, minus_c: Option<Vec<Vec<f64>>>| {
             if let Some(y) = minus_c.filter(|_| report.status == Status::Converged) {
-                self.sensitivity[d] = Some(Sensitivity {
+                *sensitivity = Some(Sensitivity {
                     at: at.clone(),
                     y,
                     solved: false,
                 });
             }
         };
-        let report = match self.settings.mode {
+        let report = match s.settings.mode {
             GradientMode::Full => {
                 let c = minus_c(&sys);
                 gradient::full(sys, &cols, dl, &mut eval.grads).inspect(|r| unsolved(r, c))
             }
-            GradientMode::Local if by_adjoints => {
+            GradientMode::Local if s.by_adjoints => {
                 let c = minus_c(&sys);
                 gradient::local_by_adjoints(sys, &cols, dl, &mut eval.grads)
                     .inspect(|r| unsolved(r, c))
@@ -448,7 +623,7 @@ impl Learner {
                 let finite =
                     report.status == Status::Converged && y.iter().flatten().all(|v| v.is_finite());
                 if finite {
-                    self.sensitivity[d] = Some(Sensitivity {
+                    self.sensitivity = Some(Sensitivity {
                         at,
                         y,
                         solved: true,
@@ -458,10 +633,9 @@ impl Learner {
             }),
         };
         if let Some((n, e)) = lent {
-            self.forward_ws[d].lu = self.workspaces[d].global.take().map(|lu| (n, e, lu));
+            self.forward_ws.lu = self.backward_ws.global.take().map(|lu| (n, e, lu));
         }
         let report = report?;
-        eval.backward_seconds += t1.elapsed().as_secs_f64();
         eval.traffic.add(&report.traffic);
         eval.add_backward(report.status, report.rounds, report.residual);
         Ok(())
@@ -487,51 +661,6 @@ impl Learner {
         self.settings.mode == GradientMode::Local
             && self.settings.optimizer != OptimizerKind::GaussNewton
             && self.settings.backward.solver == BackwardKind::Direct
-    }
-
-    /// Demonstration d's equilibrium at `theta` predicted to first order from its warm
-    /// start, `z + (dz/dθ) Δθ`: the solve then starts with a residual of order `|Δθ|²`
-    /// instead of `|Δθ|`. `None` without sensitivities at the warm start, when Θ did not
-    /// move, or when the prediction is not finite; and with a distributed forward solver,
-    /// whose robots each know only their own Δθ (the robots' agents start from the last
-    /// equilibrium, and this learner must do what they do).
-    fn predicted_start(&self, d: usize, theta: &Theta) -> Option<Vec<Vec<f64>>> {
-        if self.settings.forward.solver != forward::SolverKind::Newton {
-            return None;
-        }
-        let (s, z) = (self.sensitivity[d].as_ref()?, self.warm[d].as_ref()?);
-        let delta: Vec<f64> =
-            s.at.iter()
-                .map(|&(i, k, v)| theta.values().get(i)?.get(k).map(|now| now - v))
-                .collect::<Option<_>>()?;
-        if delta.iter().all(|&dv| dv == 0.0) {
-            return None;
-        }
-        // dz (or, unsolved, −∂K/∂θ Δθ) stacked in the layout's order.
-        let layout = &self.layout;
-        let mut dz = vec![0.0; layout.total];
-        for (l, (zl, yl)) in z.iter().zip(&s.y).enumerate() {
-            let (offset, size) = (layout.offset[l], layout.size(l));
-            if zl.len() != size || yl.len() != size * delta.len() {
-                return None;
-            }
-            let dl = &mut dz[offset..offset + size];
-            for (col, &dv) in delta.iter().enumerate().filter(|(_, dv)| **dv != 0.0) {
-                let yc = &yl[col * size..(col + 1) * size];
-                dl.iter_mut().zip(yc).for_each(|(a, b)| *a += dv * b);
-            }
-        }
-        if !s.solved {
-            // Newton's factors at hand (of a nearby A; its first chord step would use them
-            // too): the prediction is as good as that step, without the residual there.
-            let (n, _, lu) = self.forward_ws[d].lu.as_ref()?;
-            if *n != layout.total || !lu.is_factored() {
-                return None;
-            }
-            lu.solve_in_place(&mut dz).ok()?;
-        }
-        let out = forward::step(layout, z, &dz, 1.0);
-        out.iter().flatten().all(|v| v.is_finite()).then_some(out)
     }
 }
 
@@ -691,6 +820,71 @@ mod tests {
         }
     }
 
+    /// Demonstrations solved at once on threads give the same evaluations, bit for bit, as
+    /// one after another: losses, gradients, Gauss–Newton matrices, statuses and
+    /// iterations, over three evaluations whose warm starts and predictions carry over
+    /// (unicycles with collision avoidance, three demonstrations; `local` Gauss–Newton and
+    /// `full` Adam).
+    #[test]
+    fn demonstrations_on_threads_evaluate_as_one_after_another_bit_for_bit() {
+        let g = unicycle_crossing();
+        let spec = DemoSpec {
+            count: 3,
+            perturbation: 0.05,
+            noise: 0.01,
+            seed: 5,
+        };
+        let tol = ForwardSettings::default().with_tol(1e-10);
+        let demos = generate(&g, &spec, &tol).unwrap();
+        let modes = [
+            (GradientMode::Local, OptimizerKind::GaussNewton),
+            (GradientMode::Full, OptimizerKind::Adam),
+        ];
+        for (mode, optimizer) in modes {
+            let run = |threads: usize| {
+                let forward = tol.clone().with_execution(execution(threads));
+                let settings = LearnSettings {
+                    forward,
+                    mode,
+                    optimizer,
+                    ..Default::default()
+                };
+                let mut learner = Learner::new(&g, demos.clone(), settings).unwrap();
+                assert_eq!(learner.demo_threads().0, threads.min(3));
+                let theta0 = learner.theta().values().to_vec();
+                [1.05, 1.1, 1.12]
+                    .iter()
+                    .map(|&f| {
+                        let theta: Vec<Vec<f64>> = (0..theta0.len())
+                            .map(|i| {
+                                let t = learner.theta();
+                                (0..theta0[i].len())
+                                    .map(|k| {
+                                        theta0[i][k] * if t.is_learnable(i, k) { f } else { 1.0 }
+                                    })
+                                    .collect()
+                            })
+                            .collect();
+                        let e = learner.evaluate(&theta).unwrap();
+                        assert_eq!(e.forward_status, Status::Converged);
+                        (
+                            e.losses,
+                            e.grads,
+                            e.normal,
+                            e.forward_iterations,
+                            e.forward_residual,
+                            e.backward_residual,
+                        )
+                    })
+                    .collect::<Vec<_>>()
+            };
+            let sequential = run(1);
+            for threads in [2, 3, 6] {
+                assert_eq!(run(threads), sequential, "{mode:?}, {threads} threads");
+            }
+        }
+    }
+
     /// A predicted start that breaks the solve (here: sensitivities scaled by 1e300, so the
     /// start's residual overflows and newton stops `singular` or `diverged`) is retried
     /// from the plain warm start, the last equilibrium, not from a cold start: on unicycles
@@ -704,7 +898,8 @@ mod tests {
         let mut learner = learner_on(&g, (0.0, 2), 1e-10, local, gn);
         let theta0 = learner.theta().values().to_vec();
         learner.evaluate(&theta0).unwrap();
-        let sens = learner.sensitivity[0]
+        let sens = learner.work[0]
+            .sensitivity
             .as_mut()
             .expect("sensitivities after a local gradient");
         sens.y.iter_mut().flatten().for_each(|v| *v *= 1e300);
@@ -718,8 +913,8 @@ mod tests {
             })
             .collect();
         let theta = learner.at(&theta1);
-        let predicted = learner
-            .predicted_start(0, &theta)
+        let predicted = learner.work[0]
+            .predicted_start(&learner.layout, &learner.settings, &theta)
             .expect("a finite prediction");
         let mut g1 = g.clone();
         theta.apply(&mut g1);
@@ -770,7 +965,7 @@ mod tests {
             })
             .collect();
         learner.evaluate(&start).unwrap();
-        let z0 = learner.warm[0].clone().unwrap();
+        let z0 = learner.work[0].warm.clone().unwrap();
         let mut errors = Vec::new();
         for h in [2e-2, 1e-2] {
             // Only the learnable parameters move (the others have no sensitivities).
@@ -784,8 +979,10 @@ mod tests {
                 })
                 .collect();
             let theta = learner.at(&moved);
-            let predicted = learner.predicted_start(0, &theta).expect("a prediction");
-            let mut g1 = learner.games[0].clone();
+            let predicted = learner.work[0]
+                .predicted_start(&learner.layout, &learner.settings, &theta)
+                .expect("a prediction");
+            let mut g1 = learner.work[0].game.clone();
             theta.apply(&mut g1);
             let exact = forward::solve(&g1, &tight, Some(&z0)).unwrap();
             assert_eq!(exact.status, Status::Converged);

@@ -72,6 +72,32 @@ impl Evaluation {
         }
     }
 
+    /// Adds one demonstration's evaluation (from [`Evaluation::zero`]; its times are not
+    /// added: the caller times the demonstrations' solves as a whole).
+    pub(crate) fn absorb(&mut self, part: &Evaluation) {
+        let add = |acc: &mut [f64], v: &[f64]| acc.iter_mut().zip(v).for_each(|(a, b)| *a += b);
+        add(&mut self.losses, &part.losses);
+        self.grads
+            .iter_mut()
+            .zip(&part.grads)
+            .for_each(|(a, b)| add(a, b));
+        self.normal
+            .iter_mut()
+            .zip(&part.normal)
+            .for_each(|(a, b)| add(a, b));
+        self.add_forward(
+            part.forward_status,
+            part.forward_iterations,
+            part.forward_residual,
+        );
+        self.add_backward(
+            part.backward_status,
+            part.backward_rounds,
+            part.backward_residual,
+        );
+        self.traffic.add(&part.traffic);
+    }
+
     /// Folds one demonstration's backward outcome in (status, rounds, relative residual).
     pub(crate) fn add_backward(&mut self, status: Status, rounds: usize, residual: f64) {
         self.backward_rounds += rounds;
