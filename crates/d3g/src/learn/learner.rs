@@ -386,8 +386,16 @@ struct DemoPart {
     eval: Evaluation,
     /// Why it failed, if it did (noted in [`Learner::demo_failures`]).
     failure: Option<String>,
-    /// The forward solution and the loss gradient and weights there (for the backward).
-    solved: Option<(forward::Solution, Vec<Vec<f64>>, Vec<Vec<f64>>)>,
+    /// The forward solution and what the backward needs there.
+    solved: Option<Solved>,
+}
+
+/// A demonstration's forward solution with the loss gradient `∂L/∂z` there and the loss
+/// weights of its observed entries.
+struct Solved {
+    sol: forward::Solution,
+    dl: Vec<Vec<f64>>,
+    weights: Vec<Vec<f64>>,
 }
 
 /// One demonstration's game (its initial state), warm start and workspaces: everything
@@ -532,14 +540,14 @@ impl DemoWork {
         }
         // The sensitivities belong to the point they were computed at.
         self.sensitivity = None;
-        part.solved = Some((sol, dl, weights));
+        part.solved = Some(Solved { sol, dl, weights });
         Ok(part)
     }
 
     /// After the forward solve: the gradient (`with_gradient`), then the solution becomes
     /// the next warm start.
     fn finish(&mut self, s: &Shared<'_>, part: &mut DemoPart) -> Result<(), GameError> {
-        let Some((sol, dl, weights)) = part.solved.take() else {
+        let Some(Solved { sol, dl, weights }) = part.solved.take() else {
             return Ok(());
         };
         if s.with_gradient {
