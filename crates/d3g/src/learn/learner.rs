@@ -289,6 +289,17 @@ impl Learner {
             *part = Some(w.forward(&shared, &demos[d]));
         });
         let forward_seconds = t0.elapsed().as_secs_f64();
+        // The losses one demonstration after another, summed in the order of the robots'
+        // own learners (bit for bit the same sums).
+        let mut eval = Evaluation::zero(theta);
+        if local {
+            eval.normal = normal_zeros(theta);
+        }
+        for (d, (_, part)) in parts.iter_mut().enumerate() {
+            if let Some(Ok(p)) = part {
+                add_loss(&self.layout, &demos[d], p, &mut eval.losses);
+            }
+        }
         let t1 = Instant::now();
         let backward_workers = if with_gradient { workers } else { 1 };
         parallel::map_mut(&mut parts, backward_workers, |_, (w, part)| {
@@ -304,10 +315,6 @@ impl Learner {
             0.0
         };
         // Merged in demonstration order, so the sums do not depend on the threads.
-        let mut eval = Evaluation::zero(theta);
-        if local {
-            eval.normal = normal_zeros(theta);
-        }
         let mut failures = Vec::new();
         for (d, (_, part)) in parts.into_iter().enumerate() {
             let part = part.expect("every demonstration's forward phase ran")?;
@@ -360,6 +367,32 @@ fn normal_zeros(theta: &Theta) -> Vec<Vec<f64>> {
     (0..theta.robots())
         .map(|i| vec![0.0; theta.len(i) * theta.len(i)])
         .collect()
+}
+
+/// Adds the loss of a demonstration's forward solution to `losses` (the evaluation's sums
+/// so far) and keeps its gradient `∂L/∂z` for the backward; notes a failure: a solve that
+/// broke (its loss is then NaN) or a loss that became non-finite here.
+fn add_loss(layout: &Layout, demo: &Demo, part: &mut DemoPart, losses: &mut [f64]) {
+    let Some(solved) = part.solved.as_mut() else {
+        return;
+    };
+    let sol = &solved.sol;
+    let before: Vec<bool> = losses.iter().map(|l| l.is_finite()).collect();
+    solved.dl = loss_gradient(layout, demo, &sol.z, &solved.weights, losses);
+    if matches!(sol.status, Status::Diverged | Status::Singular) {
+        // Not silently dropped: a failed solve's point is no equilibrium, so this
+        // demonstration's loss is unknown (NaN), and the evaluation fails.
+        losses.iter_mut().for_each(|l| *l = f64::NAN);
+        part.failure = Some(format!(
+            "the forward solve ended {} (||K||∞ = {:.3e}) from its initial state",
+            sol.status, sol.residual
+        ));
+    } else if let Some(i) = (0..before.len()).find(|&i| before[i] && !losses[i].is_finite()) {
+        part.failure = Some(format!(
+            "its loss is {} for robot {i} (a value in the demonstration too large?)",
+            losses[i]
+        ));
+    }
 }
 
 /// What every demonstration's solves read in an evaluation.
@@ -476,7 +509,7 @@ impl DemoWork {
         out.iter().flatten().all(|v| v.is_finite()).then_some(out)
     }
 
-    /// The forward solve at `s.theta` and the loss against `demo` there.
+    /// The forward solve at `s.theta` (the loss follows in [`add_loss`]).
     fn forward(&mut self, s: &Shared<'_>, demo: &Demo) -> Result<DemoPart, GameError> {
         let d = self.index;
         let mut part = DemoPart {
@@ -523,24 +556,13 @@ impl DemoWork {
         let eval = &mut part.eval;
         eval.traffic.add(&sol.traffic);
         eval.add_forward(sol.status, sol.iterations, sol.residual);
-        let dl = loss_gradient(s.layout, demo, &sol.z, &weights, &mut eval.losses);
-        if broke(sol.status) {
-            // Not silently dropped: a failed solve's point is no equilibrium, so this
-            // demonstration's loss is unknown (NaN), and the evaluation fails.
-            eval.losses.iter_mut().for_each(|l| *l = f64::NAN);
-            part.failure = Some(format!(
-                "the forward solve ended {} (||K||∞ = {:.3e}) from its initial state",
-                sol.status, sol.residual
-            ));
-        } else if let Some(i) = eval.losses.iter().position(|l| !l.is_finite()) {
-            part.failure = Some(format!(
-                "its loss is {} for robot {i} (a value in the demonstration too large?)",
-                eval.losses[i]
-            ));
-        }
         // The sensitivities belong to the point they were computed at.
         self.sensitivity = None;
-        part.solved = Some(Solved { sol, dl, weights });
+        part.solved = Some(Solved {
+            sol,
+            dl: Vec::new(),
+            weights,
+        });
         Ok(part)
     }
 
