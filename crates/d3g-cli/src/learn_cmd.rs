@@ -171,9 +171,9 @@ pub struct LearnOpts {
     /// Stop when no parameter moves by more than this (relative to max(1, |θ|)).
     #[arg(long, value_name = "X", value_parser = nonnegative, default_value_t = 0.0, allow_negative_numbers = true)]
     pub param_tol: f64,
-    /// Robots computing at once: the distributed solvers' agents, and newton's KKT
-    /// evaluations split by robot (the results do not depend on it) [default: the
-    /// machine's cores].
+    /// Robots computing at once: the distributed solvers' agents, newton's KKT evaluations
+    /// split by robot, and (newton with `direct`) the demonstrations solved at once (the
+    /// results do not depend on it) [default: the machine's cores].
     #[arg(long, value_name = "N", value_parser = at_least_one)]
     pub threads: Option<usize>,
     /// Iteration (newton) or round limit of each forward solve within learning

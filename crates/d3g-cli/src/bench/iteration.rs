@@ -33,7 +33,8 @@ pub struct IterationArgs {
     #[arg(long, value_parser = at_least_one, default_value_t = 3)]
     pub repeats: usize,
     /// Threads for the robots' work (newton's KKT evaluations, the distributed solvers'
-    /// agents) [default: the machine's cores; 1: sequential].
+    /// agents) and the demonstrations solved at once (newton with `direct`) [default: the
+    /// machine's cores; 1: sequential].
     #[arg(long, value_parser = at_least_one)]
     pub threads: Option<usize>,
     /// Output directory.
