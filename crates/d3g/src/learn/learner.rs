@@ -347,18 +347,9 @@ impl Learner {
         };
         let mut forward = self.settings.forward.clone();
         if workers > 1 {
-            forward = forward.with_execution(execution(threads / workers));
+            forward = forward.with_execution(Execution::with_threads(threads / workers));
         }
         (workers, forward)
-    }
-}
-
-/// `Sequential` for one thread, else that many threads.
-fn execution(threads: usize) -> Execution {
-    if threads <= 1 {
-        Execution::Sequential
-    } else {
-        Execution::Threads(threads)
     }
 }
 
@@ -415,7 +406,9 @@ struct Shared<'a> {
 
 /// One demonstration's contribution to an evaluation, between and after its two phases.
 struct DemoPart {
-    /// Its losses, gradient, statuses and traffic (times: the evaluation's).
+    /// Its gradient, Gauss–Newton matrices, statuses and traffic. Its losses stay zero:
+    /// [`add_loss`] adds them to the evaluation's own sums; the times are the
+    /// evaluation's.
     eval: Evaluation,
     /// Why it failed, if it did (noted in [`Learner::demo_failures`]).
     failure: Option<String>,
@@ -872,7 +865,7 @@ mod tests {
         ];
         for (mode, optimizer) in modes {
             let run = |threads: usize| {
-                let forward = tol.clone().with_execution(execution(threads));
+                let forward = tol.clone().with_execution(Execution::with_threads(threads));
                 let settings = LearnSettings {
                     forward,
                     mode,

@@ -146,14 +146,9 @@ impl LearnOptions {
 
 /// Agents on `threads` threads (`None`: the machine's cores; 1: one after the other).
 pub fn execution(threads: Option<usize>) -> Execution {
-    let n = threads.unwrap_or_else(|| {
+    Execution::with_threads(threads.unwrap_or_else(|| {
         std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get)
-    });
-    if n <= 1 {
-        Execution::Sequential
-    } else {
-        Execution::Threads(n)
-    }
+    }))
 }
 
 /// Forward settings of the scenario's cold solves (demonstrations, generalisation).

@@ -71,6 +71,15 @@ pub enum Execution {
 }
 
 impl Execution {
+    /// `Sequential` for at most one thread, else that many threads.
+    pub fn with_threads(threads: usize) -> Self {
+        if threads <= 1 {
+            Execution::Sequential
+        } else {
+            Execution::Threads(threads)
+        }
+    }
+
     /// Threads the work may use (1 for `Sequential`).
     pub fn threads(self) -> usize {
         match self {

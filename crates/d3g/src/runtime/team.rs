@@ -98,11 +98,7 @@ pub fn run_in_process_led<R: Send>(
     agent: impl Fn(usize, &mut Endpoint) -> Result<R, NetError> + Sync,
 ) -> TeamRun<Result<R, NetError>> {
     let m = graph.len();
-    let permits = match exec {
-        Execution::Sequential => 1,
-        Execution::Threads(n) => n.max(1),
-    };
-    let gate = Gate::new(permits);
+    let gate = Gate::new(exec.threads());
     let (senders, receivers): (Vec<_>, Vec<_>) = (0..m).map(|_| channel::<Message>()).unzip();
     let mut links: Vec<(Place, ChannelLink)> = receivers
         .into_iter()
