@@ -479,7 +479,7 @@ pub fn run(args: &AgentArgs) -> Result<()> {
         handshake * 1e3,
         settings.solver
     );
-    let mut ep = Endpoint::new(place.clone(), Box::new(link), timeout, None);
+    let mut ep = Endpoint::new(place.clone(), Box::new(link), timeout);
     if let Some(l) = learning {
         return learn_run(l, &sc, game, place, ep, closer, out, handshake, timeout);
     }

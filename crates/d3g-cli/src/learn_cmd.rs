@@ -157,8 +157,9 @@ pub struct LearnOpts {
     /// a distributed one: learning.solver if it is, else best-response].
     #[arg(long, value_enum)]
     pub solver: Option<SolverArg>,
-    /// `in-process` (robots' agents on threads of this process) or `zenoh` (one `d3g agent`
-    /// process per robot on this machine, loopback TCP; distributed solvers only).
+    /// `in-process` (robots' agents in this process: fibers with `--threads 1`, else
+    /// threads) or `zenoh` (one `d3g agent` process per robot on this machine, loopback
+    /// TCP; distributed solvers only).
     #[arg(long, value_enum, default_value_t = TransportArg::InProcess)]
     pub transport: TransportArg,
     /// With `--transport zenoh`: seconds a robot waits for a neighbour's message (and for

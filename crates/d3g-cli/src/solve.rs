@@ -129,8 +129,9 @@ pub struct SolveArgs {
     /// Output directory [default: out/<scenario name>].
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
-    /// `in-process` (robots on threads of this process) or `zenoh` (one `d3g agent`
-    /// process per robot on this machine, loopback TCP; distributed solvers only).
+    /// `in-process` (robots in this process: fibers with `--threads 1`, else threads) or
+    /// `zenoh` (one `d3g agent` process per robot on this machine, loopback TCP;
+    /// distributed solvers only).
     #[arg(long, value_enum, default_value_t = TransportArg::InProcess)]
     pub transport: TransportArg,
     /// Robots computing at once: the distributed solvers' agents (in-process), and

@@ -76,7 +76,7 @@ fn rounds_over_zenoh_ignore_duplicates_and_stale_copies() {
                         },
                     };
                     let (link, closer) = ZenohLink::open(&cfg).expect("handshake");
-                    let mut e = Endpoint::new(place, Box::new(link), Duration::from_secs(10), None);
+                    let mut e = Endpoint::new(place, Box::new(link), Duration::from_secs(10));
                     let r = program(&mut e).expect("rounds");
                     let dropped = e.dropped().clone();
                     drop(e);
@@ -142,7 +142,7 @@ fn a_message_from_a_non_neighbour_is_refused_and_counted() {
         };
         let zero = s.spawn(move || {
             let (link, closer) = ZenohLink::open(&cfg(0)).unwrap();
-            let mut e = Endpoint::new(place(0), Box::new(link), Duration::from_secs(10), None);
+            let mut e = Endpoint::new(place(0), Box::new(link), Duration::from_secs(10));
             for r in 0..3 {
                 e.exchange(Kind::States, &[r as f64]).unwrap();
             }
@@ -153,7 +153,7 @@ fn a_message_from_a_non_neighbour_is_refused_and_counted() {
         });
         let one = s.spawn(move || {
             let (link, closer) = ZenohLink::open(&cfg(1)).unwrap();
-            let mut e = Endpoint::new(place(1), Box::new(link), Duration::from_secs(10), None);
+            let mut e = Endpoint::new(place(1), Box::new(link), Duration::from_secs(10));
             // Start the rounds once the intruder has spoken.
             go_rx.recv_timeout(Duration::from_secs(10)).unwrap();
             for r in 0..3 {
@@ -285,7 +285,6 @@ fn an_endpoint_ignores_duplicates_and_stale_messages_and_refuses_strangers() {
         place,
         Box::new(Scripted(script.into())),
         Duration::from_secs(1),
-        None,
     );
     assert_eq!(
         e.exchange(Kind::States, &[1.0]).unwrap(),

@@ -9,7 +9,6 @@
 
 use super::message::{Kind, Message};
 use super::Traffic;
-use std::sync::{Arc, Condvar, Mutex};
 use std::time::{Duration, Instant};
 
 /// Why a round could not complete.
@@ -88,6 +87,14 @@ pub trait Link: Send {
     /// The next message for this robot, waiting at most until `deadline`; `Ok(None)` when
     /// the deadline passed.
     fn recv(&mut self, deadline: Instant) -> Result<Option<Message>, NetError>;
+    /// The messages there are once at least `want` have arrived (or an abort has, or
+    /// `deadline` passed: then whatever arrived, maybe none). A link that can wait for
+    /// several at once (in-process) wakes its robot once per round instead of once per
+    /// message; the default takes one.
+    fn recv_batch(&mut self, want: usize, deadline: Instant) -> Result<Vec<Message>, NetError> {
+        let _ = want;
+        Ok(self.recv(deadline)?.into_iter().collect())
+    }
 }
 
 /// Messages an endpoint dropped, by reason.
@@ -99,37 +106,6 @@ pub struct Dropped {
     pub duplicate: u64,
     /// From a robot that is not a neighbour, or addressed to another robot.
     pub refused: u64,
-}
-
-/// Limits how many robots of one process compute at the same time (the in-process
-/// driver's thread count): a robot holds a permit while it computes and gives it back
-/// while it waits for messages.
-pub struct Gate {
-    free: Mutex<usize>,
-    ready: Condvar,
-}
-
-impl Gate {
-    /// A gate with `permits` (at least 1) robots computing at once.
-    pub fn new(permits: usize) -> Arc<Gate> {
-        Arc::new(Gate {
-            free: Mutex::new(permits.max(1)),
-            ready: Condvar::new(),
-        })
-    }
-
-    fn acquire(&self) {
-        let mut free = self.free.lock().unwrap_or_else(|e| e.into_inner());
-        while *free == 0 {
-            free = self.ready.wait(free).unwrap_or_else(|e| e.into_inner());
-        }
-        *free -= 1;
-    }
-
-    fn release(&self) {
-        *self.free.lock().unwrap_or_else(|e| e.into_inner()) += 1;
-        self.ready.notify_one();
-    }
 }
 
 /// What an endpoint knows of the team without asking anyone: its robot, its neighbours,
@@ -156,7 +132,6 @@ pub struct Endpoint {
     timeout: Duration,
     traffic: Traffic,
     dropped: Dropped,
-    gate: Option<Arc<Gate>>,
     compute: Duration,
     waiting: Duration,
     since: Instant,
@@ -164,16 +139,7 @@ pub struct Endpoint {
 
 impl Endpoint {
     /// An endpoint at `place` over `link`; every wait for a round gives up after `timeout`.
-    /// With a gate, the robot computes only while it holds a permit (taken here).
-    pub fn new(
-        place: Place,
-        link: Box<dyn Link>,
-        timeout: Duration,
-        gate: Option<Arc<Gate>>,
-    ) -> Self {
-        if let Some(g) = &gate {
-            g.acquire();
-        }
+    pub fn new(place: Place, link: Box<dyn Link>, timeout: Duration) -> Self {
         Endpoint {
             place,
             link,
@@ -182,7 +148,6 @@ impl Endpoint {
             timeout,
             traffic: Traffic::default(),
             dropped: Dropped::default(),
-            gate,
             compute: Duration::ZERO,
             waiting: Duration::ZERO,
             since: Instant::now(),
@@ -352,15 +317,9 @@ impl Endpoint {
     fn pause(&mut self) {
         self.compute += self.since.elapsed();
         self.since = Instant::now();
-        if let Some(g) = &self.gate {
-            g.release();
-        }
     }
 
     fn resume(&mut self) {
-        if let Some(g) = &self.gate {
-            g.acquire();
-        }
         self.waiting += self.since.elapsed();
         self.since = Instant::now();
     }
@@ -382,23 +341,25 @@ impl Endpoint {
         while missing > 0 {
             // Wake up at least every 100 ms to notice a stop request.
             let slice = deadline.min(Instant::now() + Duration::from_millis(100));
-            match self.link.recv(slice)? {
-                Some(msg) => self.sort(msg, kind, round, &nbrs, &mut got, &mut missing)?,
-                None if crate::interrupt::requested() => return Err(NetError::Interrupted),
-                None if Instant::now() >= deadline => {
-                    let silent = nbrs
-                        .iter()
-                        .zip(&got)
-                        .find(|(_, g)| g.is_none())
-                        .map(|(&j, _)| j)
-                        .expect("a neighbour is missing");
-                    return Err(NetError::Lost {
-                        robot: silent,
-                        round,
-                        timeout_ms: self.timeout.as_millis() as u64,
-                    });
+            let batch = self.link.recv_batch(missing, slice)?;
+            if !batch.is_empty() {
+                for msg in batch {
+                    self.sort(msg, kind, round, &nbrs, &mut got, &mut missing)?;
                 }
-                None => {}
+            } else if crate::interrupt::requested() {
+                return Err(NetError::Interrupted);
+            } else if Instant::now() >= deadline {
+                let silent = nbrs
+                    .iter()
+                    .zip(&got)
+                    .find(|(_, g)| g.is_none())
+                    .map(|(&j, _)| j)
+                    .expect("a neighbour is missing");
+                return Err(NetError::Lost {
+                    robot: silent,
+                    round,
+                    timeout_ms: self.timeout.as_millis() as u64,
+                });
             }
         }
         Ok(got.into_iter().map(|g| g.expect("all arrived")).collect())
@@ -496,14 +457,6 @@ impl Endpoint {
                 kind: Kind::Abort,
                 data: vec![lost as f64, round as f64, by as f64],
             });
-        }
-    }
-}
-
-impl Drop for Endpoint {
-    fn drop(&mut self) {
-        if let Some(g) = self.gate.take() {
-            g.release();
         }
     }
 }

@@ -1,13 +1,15 @@
 //! The per-robot runtime: each robot's [`Endpoint`] (synchronous rounds of typed messages
-//! with its neighbours, consensus, deadlines), the in-process driver that runs a team of
-//! agents on threads ([`run_in_process`]), and the accounting of what crosses each edge.
+//! with its neighbours, consensus, deadlines), the in-process drivers that run a team of
+//! agents as fibers or on threads ([`run_in_process`]), and the accounting of what crosses
+//! each edge.
 
 mod endpoint;
+mod fibers;
 mod message;
 mod team;
 pub(crate) mod waves;
 
-pub use endpoint::{Dropped, Endpoint, Gate, Link, NetError, Place};
+pub use endpoint::{Dropped, Endpoint, Link, NetError, Place};
 pub use message::{Kind, Message, WireError};
 pub use team::{
     first_error, places, run_in_process, run_in_process_led, TeamRun, IN_PROCESS_TIMEOUT,
