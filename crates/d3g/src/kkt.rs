@@ -496,9 +496,11 @@ fn evaluate_robot_with(
         .map(|j| game.robots[j].radius())
         .collect();
     let kin_cache: Vec<KinCache> = vec![Cell::new(None); radii.len()];
+    let not_radial: Vec<Cell<bool>> = vec![Cell::new(false); robot.terms.len()];
     let ev = Eval {
         radii: &radii,
         kin_cache: &kin_cache,
+        not_radial: &not_radial,
         game,
         layout,
         i,
@@ -604,6 +606,9 @@ struct Eval<'a> {
     /// The last kinematics computed for robot i (first) and each neighbour, with their
     /// step: the terms of a step share them (a unicycle's costs a `tanh` and a `sin_cos`).
     kin_cache: &'a [KinCache],
+    /// Per term of robot i: found not to be radial in this evaluation (so that the
+    /// residual order's shortcut for radial terms is not tried again).
+    not_radial: &'a [Cell<bool>],
 }
 
 impl Eval<'_> {
@@ -715,7 +720,7 @@ impl Eval<'_> {
                 continue;
             }
             for group in &groups[ti] {
-                self.term_group(t, term, group, &ctx0, scratch, out);
+                self.term_group(t, ti, term, group, &ctx0, scratch, out);
             }
         }
     }
@@ -726,9 +731,11 @@ impl Eval<'_> {
     /// flipped with unrelated changes elsewhere and cost 15–20 % of a distributed learning
     /// iteration.)
     #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
     fn term_group(
         &self,
         t: usize,
+        ti: usize,
         term: &TermInstance,
         group: &[(usize, usize)],
         ctx0: &TermContext,
@@ -768,6 +775,17 @@ impl Eval<'_> {
                     .all(|&(_, j)| declares(game.robots[j].model.as_ref(), r))
         })
         .map(|(_, r)| r);
+        if let (Order::Residual, false, Some(Reduced::Position), 0, [(s, j)]) =
+            (self.order, self.ad_only, reduce, mu, group)
+        {
+            let tried = &self.not_radial[ti];
+            if !tried.get() {
+                if self.radial_residual(t, term, w_idx, *s, *j, scratch, out) {
+                    return;
+                }
+                tried.set(true);
+            }
+        }
         let me = self.slot(0, t, mi, self.xi(t), reduce);
         let partner = |&(s, j): &(usize, usize)| {
             let base = state(game, layout, j, &self.z[j], t);
@@ -794,6 +812,13 @@ impl Eval<'_> {
             mu,
             partners,
         };
+        if self.order == Order::Residual
+            && !self.ad_only
+            && call.reduced()
+            && self.gauss_newton_residual(t, term, w_idx, &call, out)
+        {
+            return;
+        }
         self.term_inputs(t, term, w_idx, &call, group, scratch);
         self.differentiate_term(&call, term.params.len(), scratch, out);
     }
@@ -1037,6 +1062,147 @@ impl Eval<'_> {
             }
         }
         scatter_full(local, &scratch.targets, 2, self.size, out);
+        true
+    }
+
+    /// [`Eval::gauss_newton_term`]'s residual order on reduced slots with the variables
+    /// and their duals in stack arrays and the rows' targets computed, not listed: the
+    /// same operations in the same order (so the same bits) without the heap buffers of a
+    /// general term call. `false` (nothing written) if the term has no affine residuals
+    /// here or needs more variables than the arrays hold.
+    fn gauss_newton_residual(
+        &self,
+        t: usize,
+        term: &TermInstance,
+        w_idx: usize,
+        call: &TermCall,
+        out: &mut RobotKkt,
+    ) -> bool {
+        const MAX_VARS: usize = 16;
+        let mu = call.mu;
+        let rows = call.me.vars() + mu;
+        let nv = rows + call.partners.iter().map(Slot::vars).sum::<usize>() + 1 + term.params.len();
+        if nv > MAX_VARS {
+            return false;
+        }
+        // The variables in `term_inputs`' order: [me | u_i | partners… | w | params].
+        let mut at = [0.0; MAX_VARS];
+        let mut n = 0;
+        let mut put = |v: f64| {
+            at[n] = v;
+            n += 1;
+        };
+        let reduced = |slot: &Slot| slot.pos.map(|(ab, _)| ab);
+        let Some(ab) = reduced(&call.me) else {
+            return false;
+        };
+        ab.iter().for_each(|&k| put(call.me.base[k]));
+        self.ui(t)[..mu].iter().for_each(|&v| put(v));
+        for p in call.partners.iter() {
+            let Some(cd) = reduced(p) else {
+                return false;
+            };
+            cd.iter().for_each(|&k| put(p.base[k]));
+        }
+        put(self.theta[w_idx]);
+        term.params.iter().for_each(|&p| put(self.theta[p]));
+        let at = &at[..nv];
+        let w = at[nv - 1 - term.params.len()];
+        let mut r = [0.0; MAX_RESIDUALS];
+        let Some(k) = call.residuals::<f64>(at, &mut r) else {
+            return false;
+        };
+        let r = &r[..k];
+        let mut dual = [Dual64::from(0.0); MAX_VARS];
+        dual.iter_mut()
+            .zip(at)
+            .for_each(|(d, &v)| *d = Dual64::from(v));
+        let dual = &mut dual[..nv];
+        let mut grad = [0.0; MAX_VARS];
+        let mut rd = [Dual64::from(0.0); MAX_RESIDUALS];
+        for (b, g) in grad.iter_mut().enumerate().take(rows) {
+            dual[b].eps = 1.0;
+            let got = call.residuals::<Dual64>(dual, &mut rd);
+            dual[b].eps = 0.0;
+            if got != Some(k) {
+                return false;
+            }
+            let jtr = 2.0 * rd[..k].iter().zip(r).map(|(j, e)| j.eps * e).sum::<f64>();
+            *g = w * jtr;
+        }
+        out.cost += w * r.iter().map(|e| e * e).sum::<f64>();
+        // Robot i's rows: its position components (none at t = 0: x^0 is fixed), then
+        // its controls.
+        if t > 0 {
+            let row = self.layout.x(self.i, t);
+            for (&c, g) in ab.iter().zip(&grad) {
+                out.residual[row + c] += g;
+            }
+        }
+        if mu > 0 {
+            let row = self.layout.u(self.i, t);
+            for (c, g) in grad[2..rows].iter().enumerate() {
+                out.residual[row + c] += g;
+            }
+        }
+        true
+    }
+
+    /// [`Eval::radial_term`]'s residual order straight from the two states: `w φ(s)` into
+    /// the cost and `2wφ'(s)Δp` into robot i's position rows, with the same operations in
+    /// the same order (so the same bits) but none of a term call's set-up (slots, variable
+    /// and target lists), which is most of its cost. Collision terms are about a third of
+    /// a grid robot's residual evaluation, the evaluation most of a distributed forward
+    /// solve's time (docs/performance.md, twelfth pass). `false` (nothing written) if
+    /// the term is not radial.
+    #[allow(clippy::too_many_arguments)]
+    fn radial_residual(
+        &self,
+        t: usize,
+        term: &TermInstance,
+        w_idx: usize,
+        s: usize,
+        j: usize,
+        scratch: &mut Scratch,
+        out: &mut RobotKkt,
+    ) -> bool {
+        let (game, layout) = (self.game, self.layout);
+        let other = &game.robots[j];
+        let (Some([a, b]), Some([c, d])) = (
+            self.robot.model.position_indices(),
+            other.model.position_indices(),
+        ) else {
+            return false;
+        };
+        let (xi, xj) = (self.xi(t), state(game, layout, j, &self.z[j], t));
+        let dp = [xi[a] - xj[c], xi[b] - xj[d]];
+        let sq = dp[0] * dp[0] + dp[1] * dp[1];
+        let ctx = context(
+            game,
+            self.robot,
+            self.radii[0],
+            t,
+            Some((other, self.radii[s + 1])),
+        );
+        let params = &mut scratch.hyper;
+        params.clear();
+        params.extend(
+            term.params
+                .iter()
+                .map(|&p| HyperDual64::from(self.theta[p])),
+        );
+        let hs = HyperDual64::new(sq, 1.0, 1.0, 0.0);
+        let Some(f) = term.term.radial_hyper(&ctx, hs, params) else {
+            return false;
+        };
+        let w = self.theta[w_idx];
+        out.cost += w * f.re;
+        if t > 0 {
+            // (x^0 is fixed: no rows.)
+            let row = layout.x(self.i, t);
+            out.residual[row + a] += w * 2.0 * f.eps1 * dp[0];
+            out.residual[row + b] += w * 2.0 * f.eps1 * dp[1];
+        }
         true
     }
 

@@ -478,3 +478,48 @@ fn affine_residuals_square_to_the_feature_and_have_no_curvature() {
     check(&PayloadBalance, false, &mut rng);
     check(&PayloadHeight, false, &mut rng);
 }
+
+/// The residual order evaluates radial terms straight from the two states and affine
+/// sums of squares from stack arrays, without a general term call's set-up: the same
+/// operations as the Jacobian order's radial and Gauss–Newton paths, so the same bits
+/// (checked where the barriers are active: the robots are 0.35 m apart). Not
+/// `velocity_consensus`: its two orders already differed by 2 ulp before the shortcut.
+#[test]
+fn radial_and_affine_terms_give_the_same_bits_in_the_residual_and_jacobian_orders() {
+    let mut rng = StdRng::seed_from_u64(7);
+    for models in [
+        &["unicycle", "burger", "waffle"][..],
+        &["double_integrator", "planar_quadrotor", "double_integrator"][..],
+    ] {
+        let (mut game, _) = all_terms_game(models);
+        for r in &mut game.robots {
+            r.terms.retain(|t| {
+                matches!(
+                    t.term.name(),
+                    "collision"
+                        | "formation_distance"
+                        | "goal"
+                        | "control"
+                        | "formation"
+                        | "waypoint"
+                )
+            });
+        }
+        let layout = game.layout();
+        let z = random_z(&game, &mut rng);
+        let (mut residual, mut jacobian) = (Kkt::default(), Kkt::default());
+        residual.evaluate(&game, &layout, &z, Order::Residual);
+        jacobian.evaluate(&game, &layout, &z, Order::Jacobian);
+        for (i, (a, b)) in residual.robots.iter().zip(&jacobian.robots).enumerate() {
+            assert!(a.cost > 0.0, "{models:?} robot {i}: the terms are active");
+            assert_eq!(
+                a.cost.to_bits(),
+                b.cost.to_bits(),
+                "{models:?} robot {i} cost"
+            );
+            for (k, (x, y)) in a.residual.iter().zip(&b.residual).enumerate() {
+                assert_eq!(x.to_bits(), y.to_bits(), "{models:?} robot {i} row {k}");
+            }
+        }
+    }
+}

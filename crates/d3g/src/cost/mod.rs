@@ -128,7 +128,8 @@ pub trait CostTerm: Send + Sync + 'static {
     /// through their squared distance `s = ||p_i − p_j||²` (and the parameters): φ as that
     /// function of `s`, or `None` (the default). The library then takes the second
     /// derivatives of this one-variable function and applies the chain rule, instead of
-    /// differentiating φ pair by pair of position components.
+    /// differentiating φ pair by pair of position components. (A term gives either this
+    /// or [`CostTerm::affine_residuals`], not both.)
     fn radial<D: Scalar>(&self, _ctx: &TermContext, _s: D, _params: &[D]) -> Option<D> {
         None
     }
