@@ -62,19 +62,21 @@ impl<S> Waves<S> {
     /// Folds the neighbours' running maxima in (laid out as [`values`](Self::values)), one
     /// hop more for every wave.
     pub(crate) fn merge(&mut self, theirs: &[Vec<f64>]) {
-        let mut k = 0;
-        for w in &mut self.open {
-            for (c, slot) in w.max.iter_mut().enumerate() {
-                for t in theirs {
-                    let v = t.get(k + c).copied().unwrap_or(f64::NAN);
-                    *slot = if v.is_nan() || slot.is_nan() {
-                        f64::NAN
-                    } else {
-                        slot.max(v)
-                    };
-                }
+        // Neighbour by neighbour, each one's numbers in order (a maximum does not depend
+        // on the order it is taken in; at 1024 robots some 60 waves are open, and
+        // jumping between the neighbours' vectors per number was 8 % of an iteration).
+        for t in theirs {
+            let mut values = t.iter();
+            for slot in self.open.iter_mut().flat_map(|w| w.max.iter_mut()) {
+                let v = values.next().copied().unwrap_or(f64::NAN);
+                *slot = if v.is_nan() || slot.is_nan() {
+                    f64::NAN
+                } else {
+                    slot.max(v)
+                };
             }
-            k += w.max.len();
+        }
+        for w in &mut self.open {
             w.hops += 1;
         }
     }
