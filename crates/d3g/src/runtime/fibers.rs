@@ -15,8 +15,11 @@ use std::collections::VecDeque;
 use std::rc::Rc;
 use std::time::{Duration, Instant};
 
-/// A fiber's stack: as large as a thread's by default (2 MiB, reserved, touched on use).
+/// A robot's fiber stack: as large as a spawned thread's (2 MiB, reserved, touched on use).
 const FIBER_STACK: usize = 2 << 20;
+/// Robot 0's (the lead, which used to run on the calling thread): as large as a main
+/// thread's.
+const LEAD_STACK: usize = 8 << 20;
 
 /// What a robot's fiber returns: its result, traffic and compute seconds.
 pub(super) type Outcome<R> = (Result<R, NetError>, Traffic, f64);
@@ -116,9 +119,9 @@ impl Link for FiberLink {
 type Fiber<R> = Coroutine<(), (), Outcome<R>, DefaultStack>;
 
 /// Runs `lead` as robot 0 and `agent(i, ·)` as robots 1.. of a team at `places`, one fiber
-/// each on this thread; `run(i, endpoint, agent)` wraps an agent's call (panic guard,
-/// outcome). Returns every robot's outcome; a panic in a fiber is resumed here after the
-/// others have stopped (they are told by the panicking robot's abort messages).
+/// each on this thread (the caller wraps the agents: panic guard, outcome). Returns every
+/// robot's outcome; a panic in a fiber is resumed here after the others have stopped
+/// (they are told by the panicking robot's abort messages).
 pub(super) fn run<R>(
     places: Vec<Place>,
     timeout: Duration,
@@ -135,7 +138,12 @@ pub(super) fn run<R>(
     let mut lead = Some(lead);
     let mut fibers: Vec<Option<Fiber<R>>> = Vec::with_capacity(m);
     for place in places {
-        let stack = DefaultStack::new(FIBER_STACK)
+        let size = if place.robot == 0 {
+            LEAD_STACK
+        } else {
+            FIBER_STACK
+        };
+        let stack = DefaultStack::new(size)
             .map_err(|e| NetError::Transport(format!("cannot allocate a fiber's stack: {e}")))?;
         let post = post.clone();
         let lead = if place.robot == 0 { lead.take() } else { None };
