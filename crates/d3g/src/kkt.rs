@@ -1107,7 +1107,7 @@ impl Eval<'_> {
         put(self.theta[w_idx]);
         term.params.iter().for_each(|&p| put(self.theta[p]));
         let at = &at[..nv];
-        let w = at[nv - 1 - term.params.len()];
+        let w = self.theta[w_idx];
         let mut r = [0.0; MAX_RESIDUALS];
         let Some(k) = call.residuals::<f64>(at, &mut r) else {
             return false;

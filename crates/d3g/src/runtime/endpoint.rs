@@ -97,6 +97,12 @@ pub trait Link: Send {
     }
 }
 
+/// Whether `inbox` holds what a [`Link::recv_batch`] for `want` messages waits for: that
+/// many, or an abort (the in-process drivers' wake-up rule).
+pub(super) fn batch_complete(inbox: &[Message], want: usize) -> bool {
+    inbox.len() >= want || inbox.iter().any(|m| m.kind == Kind::Abort)
+}
+
 /// Messages an endpoint dropped, by reason.
 #[derive(Debug, Clone, Default, PartialEq, Eq, serde::Serialize)]
 pub struct Dropped {

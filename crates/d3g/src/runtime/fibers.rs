@@ -5,8 +5,8 @@
 //! thread per robot paid a thread switch (≈ 20–40 µs on a 2-core VM, measured: a third of
 //! a 1024-robot learning iteration; docs/performance.md, twelfth pass).
 
-use super::endpoint::{Endpoint, Link, NetError, Place};
-use super::message::{Kind, Message};
+use super::endpoint::{batch_complete, Endpoint, Link, NetError, Place};
+use super::message::Message;
 use super::Traffic;
 use corosensei::stack::DefaultStack;
 use corosensei::{Coroutine, CoroutineResult, Yielder};
@@ -37,8 +37,7 @@ struct Post {
 
 impl Post {
     fn has(&self, i: usize, want: usize) -> bool {
-        let inbox = &self.inbox[i];
-        inbox.len() >= want || inbox.iter().any(|m| m.kind == Kind::Abort)
+        batch_complete(&self.inbox[i], want)
     }
 }
 

@@ -4,9 +4,9 @@
 //! its own thread and at most `Execution`'s thread count of them compute at a time. Rounds
 //! are synchronous, so the results do not depend on the driver.
 
-use super::endpoint::{Endpoint, Link, NetError, Place};
+use super::endpoint::{batch_complete, Endpoint, Link, NetError, Place};
 use super::fibers::{self, Outcome};
-use super::message::{Kind, Message};
+use super::message::Message;
 use super::{agent_clock, Execution, Traffic};
 use crate::graph::Graph;
 use std::collections::VecDeque;
@@ -42,7 +42,7 @@ struct Seat {
 
 impl Seat {
     fn has(&self, want: usize) -> bool {
-        self.inbox.len() >= want || self.inbox.iter().any(|m| m.kind == Kind::Abort)
+        batch_complete(&self.inbox, want)
     }
 }
 
