@@ -1,7 +1,12 @@
 //! `block-jacobi`: `X_i ← B_ii⁻¹ (R_i − Σ_j B_ij X_j)` with neighbours' `X_j` from the last
-//! round. Converges iff the spectral radius of `D⁻¹(B − D)` is below 1; the contraction is
-//! estimated from the update norms at successive checks and a run that is not contracting
-//! stops and says so.
+//! round, computed as the correction `X_i − B_ii⁻¹ (B X − R)_i`. Converges iff the spectral
+//! radius of `D⁻¹(B − D)` is below 1; the contraction is estimated from the update norms at
+//! successive checks and a run that is not contracting stops and says so.
+//!
+//! A robot whose own rows' relative residual is at most `tol / 2` rests: it keeps `X_i`
+//! (and recomputes its residual only when a neighbour's block changes). Near the solution
+//! an update only moves `X_i` at the rounding level, and the `D` rounds between a check and
+//! its decision were mostly such updates (1024 robots: 60 of 100 rounds).
 //!
 //! Robot i's agent holds its rows ([`Rows`]), its factorisation of `A_ii` and its copies of
 //! its neighbours' blocks. What it sends, with `d` its degree and `D` the graph's diameter:
@@ -27,6 +32,10 @@ use super::{Problem, RobotBackward};
 use crate::forward::Status;
 use crate::runtime::waves::{Wave, Waves};
 use crate::runtime::{Endpoint, Kind, NetError};
+
+/// A robot rests while its own rows' relative residual is at most this fraction of `tol`;
+/// the margin keeps its neighbours' last updates from lifting it back above `tol`.
+const REST: f64 = 0.5;
 
 /// The failure flag of a round's consensus: robot i's `A_ii` could not be factored (stop
 /// before iterating, zero blocks) or a solve with it failed (stop where it is).
@@ -71,6 +80,12 @@ pub(super) fn agent(
     // The checks whose team maxima are still travelling on the Iterate messages.
     let mut waves: Waves<Vec<f64>> = Waves::new(ep.diameter());
     let mut decided: Option<(usize, Status)> = None;
+    // The own rows' residual `B X − R` with the blocks at hand and its size relative to
+    // `max(1, ||R_i||∞)`: recomputed only when a block it reads changed.
+    let mut res = Vec::new();
+    rows.residual_into(&x, &mut res);
+    let mut relative = relative_size(&rows, &res);
+    let mut step = Vec::new();
     let mut rounds = 0;
     while decided.is_none() {
         while let Some(w) = waves.pop_decided() {
@@ -94,23 +109,37 @@ pub(super) fn agent(
             continue;
         }
         rounds += 1;
-        // X_i ← B_ii⁻¹ (R_i − Σ_j B_ij X_j) with the X_j it last received.
-        let change = match factored.then(|| update(&rows, factor, p.side, &mut x)) {
-            None => {
-                flag = flag.max(NOT_FACTORED);
-                0.0
+        // X_i ← X_i − B_ii⁻¹ (B X − R)_i with the X_j it last received, unless its rows
+        // already meet the tolerance (then it rests: its update would only move X_i at the
+        // rounding level, and most rounds past the decided check would be such updates).
+        let mut moved = false;
+        let change = if !factored {
+            flag = flag.max(NOT_FACTORED);
+            0.0
+        } else if relative <= REST * s.tol {
+            0.0
+        } else {
+            match update(&res, factor, p.side, &mut x[i], &mut step) {
+                None => {
+                    flag = flag.max(SOLVE_FAILED);
+                    0.0
+                }
+                Some(change) => {
+                    moved = true;
+                    change
+                }
             }
-            Some(None) => {
-                flag = flag.max(SOLVE_FAILED);
-                0.0
-            }
-            Some(Some(change)) => change,
         };
-        let theirs = share_with(ep, &mut x, &waves.values(), |j| p.layout.size(j) * p.c)?;
+        let (theirs, changed) =
+            share_with(ep, &mut x, &waves.values(), |j| p.layout.size(j) * p.c)?;
         waves.merge(&theirs);
+        if moved || changed {
+            rows.residual_into(&x, &mut res);
+            relative = relative_size(&rows, &res);
+        }
         if rounds == 1 || rounds.is_multiple_of(s.check_every) {
             let change = if change.is_finite() { change } else { f64::NAN };
-            let own = vec![flag, change, local_residual(&rows, &x)];
+            let own = vec![flag, change, relative];
             waves.push(rounds, own, x[i].clone());
             flag = 0.0;
         }
@@ -161,30 +190,26 @@ fn decide(run: &mut Run, w: &Wave<Vec<f64>>, tol: f64) -> Option<Status> {
     }
 }
 
-/// Robot i's update with the neighbours' blocks it last received; returns `||ΔX_i||∞`, or
-/// `None` when the solve with `A_ii` failed (then `X_i` is kept).
-fn update(rows: &Rows, factor: &DiagonalFactor, side: Side, x: &mut [Vec<f64>]) -> Option<f64> {
-    let c = rows.c;
-    let mut r = rows.rhs.clone();
-    let mut coupling = vec![0.0; r.len()];
-    for (j, b) in &rows.off {
-        b.mul_add(&x[*j], c, &mut coupling, false);
-    }
-    r.iter_mut().zip(&coupling).for_each(|(a, b)| *a -= b);
-    factor.solve(&mut r, side == Side::Transposed).ok()?;
-    let own = &mut x[rows.robot];
-    let change = r
-        .iter()
-        .zip(own.iter())
-        .fold(0.0f64, |u, (p, q)| u.max((p - q).abs()));
-    *own = r;
-    Some(change)
+/// Robot i's update `X_i ← X_i − B_ii⁻¹ res` from its rows' residual `res = (B X − R)_i`
+/// (`step` is its buffer); returns `||ΔX_i||∞`, or `None` when the solve with `A_ii`
+/// failed (then `X_i` is kept).
+fn update(
+    res: &[f64],
+    factor: &DiagonalFactor,
+    side: Side,
+    own: &mut [f64],
+    step: &mut Vec<f64>,
+) -> Option<f64> {
+    step.clear();
+    step.extend_from_slice(res);
+    factor.solve(step, side == Side::Transposed).ok()?;
+    own.iter_mut().zip(step.iter()).for_each(|(v, d)| *v -= d);
+    Some(step.iter().fold(0.0f64, |u, d| u.max(d.abs())))
 }
 
-/// Robot i's rows' residual relative to `max(1, ||R_i||∞)`, with its neighbours' latest
-/// blocks.
-fn local_residual(rows: &Rows, x: &[Vec<f64>]) -> f64 {
-    rows.residual(x).iter().fold(0.0f64, |a, v| a.max(v.abs())) / rows.scale()
+/// `||res||∞` relative to `max(1, ||R_i||∞)`: robot i's part of the relative residual.
+fn relative_size(rows: &Rows, res: &[f64]) -> f64 {
+    res.iter().fold(0.0f64, |a, v| a.max(v.abs())) / rows.scale()
 }
 
 /// The residual check on the team's residual `r`: `Converged` at the tolerance;

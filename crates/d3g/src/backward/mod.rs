@@ -469,25 +469,32 @@ pub(crate) fn share(ep: &mut Endpoint, x: &mut [Vec<f64>]) -> Result<(), NetErro
 
 /// [`share`] with `extra` numbers riding on the `Iterate` message (e.g. the running maxima
 /// of a stopping rule); `len(j)` is robot j's block length. Returns each neighbour's extra
-/// numbers, in neighbour order.
+/// numbers, in neighbour order, and whether any neighbour's block differs from the copy it
+/// replaced (bit for bit; a robot whose inputs did not change need not recompute).
 pub(crate) fn share_with(
     ep: &mut Endpoint,
     x: &mut [Vec<f64>],
     extra: &[f64],
     len: impl Fn(usize) -> usize,
-) -> Result<Vec<Vec<f64>>, NetError> {
+) -> Result<(Vec<Vec<f64>>, bool), NetError> {
     let i = ep.robot();
     let mut payload = Vec::with_capacity(x[i].len() + extra.len());
     payload.extend_from_slice(&x[i]);
     payload.extend_from_slice(extra);
     let got = ep.exchange(Kind::Iterate, &payload)?;
     let mut extras = Vec::with_capacity(got.len());
+    let mut changed = false;
     for (&j, mut data) in ep.neighbours().iter().zip(got) {
         let n = len(j).min(data.len());
         extras.push(data.split_off(n));
+        changed |= x[j].len() != n
+            || x[j]
+                .iter()
+                .zip(&data)
+                .any(|(a, b)| a.to_bits() != b.to_bits());
         x[j] = data;
     }
-    Ok(extras)
+    Ok((extras, changed))
 }
 
 /// Element-wise max-consensus on a few numbers at once (`diameter` rounds of `Max`
