@@ -30,6 +30,9 @@ pub(crate) struct LocalNewton {
     /// the last share was evaluated, and a robot whose inputs did not change (its
     /// neighbours sent the same states) has the same residual: both are looked up.
     at: Vec<f64>,
+    /// A step's direction and the point it starts from (buffers kept between steps).
+    dz: Vec<f64>,
+    base: Vec<f64>,
 }
 
 impl LocalNewton {
@@ -41,6 +44,8 @@ impl LocalNewton {
             scratch: Scratch::default(),
             vals: Vec::new(),
             at: Vec::new(),
+            dz: Vec::new(),
+            base: Vec::new(),
         }
     }
 
@@ -140,15 +145,17 @@ impl LocalNewton {
         let lu = self.lu.as_mut().expect("analysed above");
         self.vals.clear();
         self.vals.extend_from_slice(&self.kkt.a_own.vals);
-        let mut dz: Vec<f64> = self.kkt.residual.iter().map(|k| -k).collect();
+        let (dz, base) = (&mut self.dz, &mut self.base);
+        dz.clear();
+        dz.extend(self.kkt.residual.iter().map(|k| -k));
         lu.factor(&self.vals).map_err(|_| Status::Singular)?;
-        lu.solve_in_place(&mut dz).map_err(|_| Status::Singular)?;
+        lu.solve_in_place(dz).map_err(|_| Status::Singular)?;
         let merit0: f64 = self.kkt.residual.iter().map(|k| k * k).sum();
-        let base = z[i].clone();
+        base.clone_from(&z[i]);
         let mut alpha = 1.0;
         for _ in 0..MAX_BACKTRACKS {
             for (k, v) in z[i].iter_mut().enumerate() {
-                *v = base[k] + alpha * dz[k];
+                *v = self.base[k] + alpha * self.dz[k];
             }
             evaluate_robot(
                 game,
@@ -166,7 +173,7 @@ impl LocalNewton {
             }
             alpha *= 0.5;
         }
-        z[i].copy_from_slice(&base);
+        z[i].copy_from_slice(&self.base);
         if merit0 == 0.0 {
             Ok(())
         } else {
@@ -188,13 +195,15 @@ impl LocalNewton {
         if !merit0.is_finite() || merit0 == 0.0 {
             return false;
         }
-        let mut dz: Vec<f64> = self.kkt.residual.iter().map(|k| -k).collect();
+        let (dz, base) = (&mut self.dz, &mut self.base);
+        dz.clear();
+        dz.extend(self.kkt.residual.iter().map(|k| -k));
         let lu = self.lu.as_ref().expect("factored above");
-        if lu.solve_in_place(&mut dz).is_err() {
+        if lu.solve_in_place(dz).is_err() {
             return false;
         }
-        let base = z[i].clone();
-        for (v, d) in z[i].iter_mut().zip(&dz) {
+        base.clone_from(&z[i]);
+        for (v, d) in z[i].iter_mut().zip(dz.iter()) {
             *v += d;
         }
         let (scratch, trial) = (&mut self.scratch, &mut self.trial);
@@ -204,7 +213,7 @@ impl LocalNewton {
             self.accept_trial(game, i, z);
             true
         } else {
-            z[i].copy_from_slice(&base);
+            z[i].copy_from_slice(&self.base);
             false
         }
     }
@@ -319,6 +328,18 @@ struct Agent<'a> {
     /// `(‖K_i‖∞, J_i)` at the point the run ends at, once known (see
     /// [`RobotSolution::own_rows`]).
     rows: Option<(f64, f64)>,
+    /// Buffers of decided rounds' snapshots, for the next rounds' (about `2 × diameter`
+    /// trajectories are held at any time; at 1024 robots allocating them afresh every
+    /// round was a tenth of the forward solve).
+    spare: Vec<Vec<f64>>,
+}
+
+/// A copy of `v` in a buffer from `spare` (or a new one).
+fn copy_into_spare(spare: &mut Vec<Vec<f64>>, v: &[f64]) -> Vec<f64> {
+    let mut out = spare.pop().unwrap_or_default();
+    out.clear();
+    out.extend_from_slice(v);
+    out
 }
 
 /// Below this own-row residual a robot takes Newton steps on its KKT rows (quadratic
@@ -376,6 +397,7 @@ pub(super) fn agent(
         residual: f64::INFINITY,
         previous: Vec::new(),
         rows: None,
+        spare: Vec::new(),
     };
     let (status, rounds) = match s.sweep {
         Sweep::Jacobi if !s.consensus_every_round => a.run_carried(ep)?,
@@ -471,7 +493,7 @@ impl Agent<'_> {
         let mut rounds = 0;
         loop {
             while let Some(w) = waves.pop_decided() {
-                match self.decide(w, ep)? {
+                match self.decide(&w, ep)? {
                     Decision::Stop(status, round) => return Ok((status, round)),
                     Decision::Resume(round) => {
                         rounds = round;
@@ -479,6 +501,8 @@ impl Agent<'_> {
                     }
                     Decision::Continue => {}
                 }
+                self.spare.push(w.snapshot.z);
+                self.spare.push(w.snapshot.before);
             }
             if rounds == self.s.max_iters {
                 // No more responses: the open rounds' maxima travel on alone.
@@ -487,7 +511,7 @@ impl Agent<'_> {
                 continue;
             }
             rounds += 1;
-            let before = self.z[i].clone();
+            let before = copy_into_spare(&mut self.spare, &self.z[i]);
             self.previous.clone_from(&before);
             let failure = self.respond();
             let theirs = share_states_with(ep, self.layout, &mut self.z, &waves.values())?;
@@ -499,7 +523,7 @@ impl Agent<'_> {
                 finite_flag(self.residual)
             };
             let snapshot = Snapshot {
-                z: self.z[i].clone(),
+                z: copy_into_spare(&mut self.spare, &self.z[i]),
                 before,
                 mu: self.ilqr.regularisation(),
                 rows: self.current_rows(),
@@ -535,7 +559,7 @@ impl Agent<'_> {
     /// What round `w`'s team maxima decide, exactly as the consensus after that round
     /// would: stop (singular, diverged, converged, the round limit), or damp the round's
     /// collided responses (back to it; the damping agrees by consensus, as it is rare).
-    fn decide(&mut self, w: Wave<Snapshot>, ep: &mut Endpoint) -> Result<Decision, NetError> {
+    fn decide(&mut self, w: &Wave<Snapshot>, ep: &mut Endpoint) -> Result<Decision, NetError> {
         let s = self.s;
         if w.max[0] >= SINGULAR {
             self.go_back(&w);
