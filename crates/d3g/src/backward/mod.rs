@@ -487,11 +487,7 @@ pub(crate) fn share_with(
     for (&j, mut data) in ep.neighbours().iter().zip(got) {
         let n = len(j).min(data.len());
         extras.push(data.split_off(n));
-        changed |= x[j].len() != n
-            || x[j]
-                .iter()
-                .zip(&data)
-                .any(|(a, b)| a.to_bits() != b.to_bits());
+        changed |= !crate::linalg::same_bits(&x[j], &data);
         x[j] = data;
     }
     Ok((extras, changed))

@@ -14,9 +14,10 @@ use super::{ForwardSolver, ForwardWorkspace, RobotSolution, Solution, SolverKind
 use crate::error::GameError;
 use crate::game::{Game, Layout};
 use crate::kkt::{evaluate_robot, Order, RobotKkt, Scratch};
-use crate::linalg::SparseLu;
+use crate::linalg::{same_bits, SparseLu};
 use crate::runtime::waves::{Wave, Waves};
 use crate::runtime::{Endpoint, Execution, Kind, NetError};
+use std::rc::Rc;
 
 /// One robot's agent state: its factorisation (pattern analysed once) and buffers.
 pub(crate) struct LocalNewton {
@@ -33,6 +34,11 @@ pub(crate) struct LocalNewton {
     /// A step's direction and the point it starts from (buffers kept between steps).
     dz: Vec<f64>,
     base: Vec<f64>,
+    /// Whether the next chord step may skip its trial evaluation (see
+    /// [`LocalNewton::chord_step`]).
+    trusted: bool,
+    /// `Σ K_i²` where the last chord step started.
+    last_merit0: f64,
 }
 
 impl LocalNewton {
@@ -46,6 +52,8 @@ impl LocalNewton {
             at: Vec::new(),
             dz: Vec::new(),
             base: Vec::new(),
+            trusted: false,
+            last_merit0: f64::INFINITY,
         }
     }
 
@@ -90,7 +98,7 @@ impl LocalNewton {
             let Some(seen) = self.at.get(k..k + v.len()) else {
                 return false;
             };
-            if !seen.iter().zip(v).all(|(a, b)| a.to_bits() == b.to_bits()) {
+            if !same_bits(seen, v) {
                 return false;
             }
             k += v.len();
@@ -186,6 +194,12 @@ impl LocalNewton {
     /// [`RESPONSE_CHORD_CONTRACTION`]; otherwise `z[i]` is restored and `false` returned.
     /// Between Jacobi rounds near the equilibrium the neighbours move little, so the old
     /// factors are nearly exact.
+    ///
+    /// Deep in Newton's zone a step is taken without its trial evaluation (half of a warm
+    /// round's evaluations) while trusted: after a checked step that shrank `||K_i||₂` by
+    /// [`TRUSTED_CONTRACTION`] or more, from `||K_i||∞ ≤` [`TRUSTED_ZONE`], for as long as
+    /// the residual where each step starts keeps falling. The round's evaluation after the
+    /// states are shared then plays the trial's part.
     fn chord_step(&mut self, game: &Game, layout: &Layout, i: usize, z: &mut [Vec<f64>]) -> bool {
         if !self.lu.as_ref().is_some_and(|lu| lu.is_factored()) {
             return false;
@@ -195,6 +209,8 @@ impl LocalNewton {
         if !merit0.is_finite() || merit0 == 0.0 {
             return false;
         }
+        let trusted = self.trusted && merit0 < self.last_merit0;
+        self.last_merit0 = merit0;
         let (dz, base) = (&mut self.dz, &mut self.base);
         dz.clear();
         dz.extend(self.kkt.residual.iter().map(|k| -k));
@@ -206,13 +222,21 @@ impl LocalNewton {
         for (v, d) in z[i].iter_mut().zip(dz.iter()) {
             *v += d;
         }
+        if trusted {
+            // `kkt` no longer holds the rows at `z`.
+            self.at.clear();
+            return true;
+        }
         let (scratch, trial) = (&mut self.scratch, &mut self.trial);
         evaluate_robot(game, layout, i, z, Order::Residual, scratch, trial);
         let merit: f64 = trial.residual.iter().map(|k| k * k).sum();
         if merit.is_finite() && merit <= RESPONSE_CHORD_CONTRACTION.powi(2) * merit0 {
+            self.trusted = merit <= TRUSTED_CONTRACTION.powi(2) * merit0
+                && inf_norm(&self.kkt.residual) <= TRUSTED_ZONE;
             self.accept_trial(game, i, z);
             true
         } else {
+            self.trusted = false;
             z[i].copy_from_slice(&self.base);
             false
         }
@@ -223,6 +247,12 @@ impl LocalNewton {
 /// has to be nearly exact, or the Jacobi rounds around it converge more slowly (with 0.3,
 /// as newton uses, a quadrotor game's rounds stalled).
 const RESPONSE_CHORD_CONTRACTION: f64 = 0.01;
+
+/// A checked chord step that shrank the residual by this factor (ten times what
+/// [`RESPONSE_CHORD_CONTRACTION`] asks), from a residual below [`TRUSTED_ZONE`], lets the
+/// next ones skip their trial evaluation.
+const TRUSTED_CONTRACTION: f64 = 1e-3;
+const TRUSTED_ZONE: f64 = 1e-2;
 
 pub(crate) fn inf_norm(v: &[f64]) -> f64 {
     v.iter()
@@ -328,18 +358,10 @@ struct Agent<'a> {
     /// `(‖K_i‖∞, J_i)` at the point the run ends at, once known (see
     /// [`RobotSolution::own_rows`]).
     rows: Option<(f64, f64)>,
-    /// Buffers of decided rounds' snapshots, for the next rounds' (about `2 × diameter`
-    /// trajectories are held at any time; at 1024 robots allocating them afresh every
-    /// round was a tenth of the forward solve).
+    /// Buffers of decided rounds' snapshots, for the next rounds' (up to `diameter`
+    /// trajectories are held at any time, fewer when rounds do not move them; at 1024
+    /// robots allocating them afresh every round was a tenth of the forward solve).
     spare: Vec<Vec<f64>>,
-}
-
-/// A copy of `v` in a buffer from `spare` (or a new one).
-fn copy_into_spare(spare: &mut Vec<Vec<f64>>, v: &[f64]) -> Vec<f64> {
-    let mut out = spare.pop().unwrap_or_default();
-    out.clear();
-    out.extend_from_slice(v);
-    out
 }
 
 /// Below this own-row residual a robot takes Newton steps on its KKT rows (quadratic
@@ -421,8 +443,8 @@ pub(super) fn agent(
 /// What a robot needs to go back to a round: its unknowns after the round and before its
 /// response, and its iLQR regularisation.
 struct Snapshot {
-    z: Vec<f64>,
-    before: Vec<f64>,
+    z: Rc<Vec<f64>>,
+    before: Rc<Vec<f64>>,
     mu: f64,
     /// The own rows' `(‖K_i‖∞, J_i)` after the round.
     rows: (f64, f64),
@@ -489,6 +511,8 @@ impl Agent<'_> {
         self.update_residual();
         let mut waves = Waves::new(ep.diameter());
         let start = self.snapshot(self.z[i].clone());
+        // The unknowns of the last snapshot: a round that does not move them shares it.
+        let mut last = Rc::clone(&start.z);
         waves.push(0, vec![0.0, self.residual], start);
         let mut rounds = 0;
         loop {
@@ -501,8 +525,12 @@ impl Agent<'_> {
                     }
                     Decision::Continue => {}
                 }
-                self.spare.push(w.snapshot.z);
-                self.spare.push(w.snapshot.before);
+                let Snapshot { z, before, .. } = w.snapshot;
+                self.spare.extend(
+                    [z, before]
+                        .into_iter()
+                        .filter_map(|v| Rc::try_unwrap(v).ok()),
+                );
             }
             if rounds == self.s.max_iters {
                 // No more responses: the open rounds' maxima travel on alone.
@@ -511,7 +539,7 @@ impl Agent<'_> {
                 continue;
             }
             rounds += 1;
-            let before = copy_into_spare(&mut self.spare, &self.z[i]);
+            let before = self.shared_copy(&last);
             self.previous.clone_from(&before);
             let failure = self.respond();
             let theirs = share_states_with(ep, self.layout, &mut self.z, &waves.values())?;
@@ -522,8 +550,10 @@ impl Agent<'_> {
             } else {
                 finite_flag(self.residual)
             };
+            let z = self.shared_copy(&before);
+            last = Rc::clone(&z);
             let snapshot = Snapshot {
-                z: copy_into_spare(&mut self.spare, &self.z[i]),
+                z,
                 before,
                 mu: self.ilqr.regularisation(),
                 rows: self.current_rows(),
@@ -533,8 +563,9 @@ impl Agent<'_> {
     }
 
     fn snapshot(&self, z: Vec<f64>) -> Snapshot {
+        let z = Rc::new(z);
         Snapshot {
-            before: z.clone(),
+            before: Rc::clone(&z),
             z,
             mu: self.ilqr.regularisation(),
             rows: self.current_rows(),
@@ -543,6 +574,19 @@ impl Agent<'_> {
 
     /// The own rows' `(‖K_i‖∞, J_i)` at the current point (evaluated by the last
     /// [`Agent::update_residual`]).
+    /// Robot i's unknowns for a snapshot: `like` itself when they equal it bit for bit,
+    /// else a copy in a spare buffer.
+    fn shared_copy(&mut self, like: &Rc<Vec<f64>>) -> Rc<Vec<f64>> {
+        let zi = &self.z[self.i];
+        if same_bits(zi, like) {
+            return Rc::clone(like);
+        }
+        let mut out = self.spare.pop().unwrap_or_default();
+        out.clear();
+        out.extend_from_slice(zi);
+        Rc::new(out)
+    }
+
     fn current_rows(&self) -> (f64, f64) {
         (self.residual, self.newton.cost())
     }

@@ -15,8 +15,6 @@ pub(crate) struct Wave<S> {
     pub round: usize,
     /// The running maxima so far (NaN wins).
     pub max: Vec<f64>,
-    /// Hops made.
-    hops: usize,
     /// What the robot needs to go back to this round.
     pub snapshot: S,
 }
@@ -24,7 +22,18 @@ pub(crate) struct Wave<S> {
 /// The travelling rounds, oldest first.
 pub(crate) struct Waves<S> {
     diameter: usize,
-    open: VecDeque<Wave<S>>,
+    /// Per open wave: its round, hops, number of maxima and snapshot.
+    open: VecDeque<Open<S>>,
+    /// Every open wave's running maxima, flattened in wave order: what goes on the next
+    /// message, merged with the neighbours' in one pass over contiguous numbers.
+    max: VecDeque<f64>,
+}
+
+struct Open<S> {
+    round: usize,
+    hops: usize,
+    width: usize,
+    snapshot: S,
 }
 
 impl<S> Waves<S> {
@@ -32,6 +41,7 @@ impl<S> Waves<S> {
         Waves {
             diameter,
             open: VecDeque::new(),
+            max: VecDeque::new(),
         }
     }
 
@@ -42,33 +52,29 @@ impl<S> Waves<S> {
 
     /// Starts round `round`'s wave with this robot's own values.
     pub(crate) fn push(&mut self, round: usize, own: Vec<f64>, snapshot: S) {
-        self.open.push_back(Wave {
+        self.open.push_back(Open {
             round,
-            max: own,
             hops: 0,
+            width: own.len(),
             snapshot,
         });
+        self.max.extend(own);
     }
 
     /// The running maxima of every open wave, oldest first, flattened (what goes on the
-    /// next message); `width` numbers per wave.
+    /// next message).
     pub(crate) fn values(&self) -> Vec<f64> {
-        self.open
-            .iter()
-            .flat_map(|w| w.max.iter().copied())
-            .collect()
+        self.max.iter().copied().collect()
     }
 
     /// Folds the neighbours' running maxima in (laid out as [`values`](Self::values)), one
-    /// hop more for every wave.
+    /// hop more for every wave. A maximum does not depend on the order it is taken in;
+    /// NaN wins, and a missing number counts as NaN.
     pub(crate) fn merge(&mut self, theirs: &[Vec<f64>]) {
-        // Neighbour by neighbour, each one's numbers in order (a maximum does not depend
-        // on the order it is taken in; at 1024 robots some 60 waves are open, and
-        // jumping between the neighbours' vectors per number was 8 % of an iteration).
         for t in theirs {
-            let mut values = t.iter();
-            for slot in self.open.iter_mut().flat_map(|w| w.max.iter_mut()) {
-                let v = values.next().copied().unwrap_or(f64::NAN);
+            let (a, b) = self.max.as_mut_slices();
+            let mut values = t.iter().copied().chain(std::iter::repeat(f64::NAN));
+            for (slot, v) in a.iter_mut().chain(b.iter_mut()).zip(&mut values) {
                 *slot = if v.is_nan() || slot.is_nan() {
                     f64::NAN
                 } else {
@@ -84,15 +90,20 @@ impl<S> Waves<S> {
     /// The oldest wave, if it has crossed the diameter (every robot now holds its team
     /// maxima).
     pub(crate) fn pop_decided(&mut self) -> Option<Wave<S>> {
-        if self.open.front()?.hops >= self.diameter {
-            self.open.pop_front()
-        } else {
-            None
+        if self.open.front()?.hops < self.diameter {
+            return None;
         }
+        let w = self.open.pop_front()?;
+        Some(Wave {
+            round: w.round,
+            max: self.max.drain(..w.width).collect(),
+            snapshot: w.snapshot,
+        })
     }
 
     /// Forgets every open wave (after going back to a decided round).
     pub(crate) fn clear(&mut self) {
         self.open.clear();
+        self.max.clear();
     }
 }
