@@ -565,6 +565,28 @@ fn value_order(n: usize, rows: &[usize], cols: &[usize]) -> Vec<(usize, bool)> {
         .collect()
 }
 
+/// Whether `a` and `b` hold the same numbers bit for bit (NaNs and signed zeros included):
+/// a cache of results computed from `a` is then valid for `b`. Eight numbers at a time
+/// without an early exit inside a chunk, so that the comparison vectorises.
+pub(crate) fn same_bits(a: &[f64], b: &[f64]) -> bool {
+    if a.len() != b.len() {
+        return false;
+    }
+    let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
+    let tails_equal = ca
+        .remainder()
+        .iter()
+        .zip(cb.remainder())
+        .all(|(x, y)| x.to_bits() == y.to_bits());
+    tails_equal
+        && ca.zip(cb).all(|(x, y)| {
+            x.iter()
+                .zip(y)
+                .fold(0u64, |d, (p, q)| d | (p.to_bits() ^ q.to_bits()))
+                == 0
+        })
+}
+
 #[cfg(test)]
 mod tests {
     #[test]
@@ -760,26 +782,4 @@ mod tests {
         lu.solve_in_place(&mut b).unwrap();
         b.iter().for_each(|v| assert!((v - 1.0).abs() < 1e-12));
     }
-}
-
-/// Whether `a` and `b` hold the same numbers bit for bit (NaNs and signed zeros included):
-/// a cache of results computed from `a` is then valid for `b`. Eight numbers at a time
-/// without an early exit inside a chunk, so that the comparison vectorises.
-pub(crate) fn same_bits(a: &[f64], b: &[f64]) -> bool {
-    if a.len() != b.len() {
-        return false;
-    }
-    let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
-    let tails_equal = ca
-        .remainder()
-        .iter()
-        .zip(cb.remainder())
-        .all(|(x, y)| x.to_bits() == y.to_bits());
-    tails_equal
-        && ca.zip(cb).all(|(x, y)| {
-            x.iter()
-                .zip(y)
-                .fold(0u64, |d, (p, q)| d | (p.to_bits() ^ q.to_bits()))
-                == 0
-        })
 }

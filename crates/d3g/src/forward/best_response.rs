@@ -606,13 +606,13 @@ impl Agent<'_> {
     fn decide(&mut self, w: &Wave<Snapshot>, ep: &mut Endpoint) -> Result<Decision, NetError> {
         let s = self.s;
         if w.max[0] >= SINGULAR {
-            self.go_back(&w);
+            self.go_back(w);
             return Ok(Decision::Stop(Status::Singular, w.round));
         }
         let mut worst = w.max[1];
         let mut damped = false;
         if w.max[0] > 0.0 {
-            self.go_back(&w);
+            self.go_back(w);
             share_states(ep, self.layout, &mut self.z)?;
             self.update_residual();
             let mut team = w.max.clone();
@@ -644,7 +644,7 @@ impl Agent<'_> {
         match stop {
             Some(status) => {
                 if !damped {
-                    self.go_back(&w);
+                    self.go_back(w);
                 }
                 Ok(Decision::Stop(status, w.round))
             }
