@@ -1,12 +1,13 @@
 //! `block-jacobi`: `X_i ← B_ii⁻¹ (R_i − Σ_j B_ij X_j)` with neighbours' `X_j` from the last
-//! round, computed as the correction `X_i − B_ii⁻¹ (B X − R)_i`. Converges iff the spectral
-//! radius of `D⁻¹(B − D)` is below 1; the contraction is estimated from the update norms at
-//! successive checks and a run that is not contracting stops and says so.
+//! round. Converges iff the spectral radius of `D⁻¹(B − D)` is below 1; the contraction is
+//! estimated from the update norms at successive checks and a run that is not contracting
+//! stops and says so.
 //!
-//! A robot whose own rows' relative residual is at most `tol / 2` rests: it keeps `X_i`
-//! (and recomputes its residual only when a neighbour's block changes). Near the solution
-//! an update only moves `X_i` at the rounding level, and the `D` rounds between a check and
-//! its decision were mostly such updates (1024 robots: 60 of 100 rounds).
+//! A robot whose own rows' relative residual is at most `tol / 2` rests: it keeps `X_i`,
+//! and recomputes its right-hand side only when a neighbour's block changes. Near the
+//! solution an update only moves `X_i` at the rounding level, and the `D` rounds between a
+//! check and its decision were mostly such updates (1024 robots: 60 of 100 rounds). A robot
+//! that never rests computes the same iterates as without resting.
 //!
 //! Robot i's agent holds its rows ([`Rows`]), its factorisation of `A_ii` and its copies of
 //! its neighbours' blocks. What it sends, with `d` its degree and `D` the graph's diameter:
@@ -82,10 +83,7 @@ pub(super) fn agent(
     let mut decided: Option<(usize, Status)> = None;
     // The own rows' residual `B X − R` with the blocks at hand and its size relative to
     // `max(1, ||R_i||∞)`: recomputed only when a block it reads changed.
-    let mut res = Vec::new();
-    rows.residual_into(&x, &mut res);
-    let mut relative = relative_size(&rows, &res);
-    let mut step = Vec::new();
+    let mut own = OwnRhs::new(&rows);
     let mut rounds = 0;
     while decided.is_none() {
         while let Some(w) = waves.pop_decided() {
@@ -109,38 +107,31 @@ pub(super) fn agent(
             continue;
         }
         rounds += 1;
-        // X_i ← X_i − B_ii⁻¹ (B X − R)_i with the X_j it last received, unless its rows
-        // already meet the tolerance (then it rests: its update would only move X_i at the
-        // rounding level, and most rounds past the decided check would be such updates).
-        let mut moved = false;
+        // X_i ← B_ii⁻¹ (R_i − Σ_j B_ij X_j) with the X_j it last received, unless its rows
+        // already meet the tolerance (then it rests).
+        own.refresh(&rows, &x);
         let change = if !factored {
             flag = flag.max(NOT_FACTORED);
             0.0
-        } else if relative <= REST * s.tol {
+        } else if own.gap(&rows) <= REST * s.tol {
             0.0
         } else {
-            match update(&res, factor, p.side, &mut x[i], &mut step) {
+            match own.update(factor, p.side, &mut x[i]) {
                 None => {
                     flag = flag.max(SOLVE_FAILED);
                     0.0
                 }
-                Some(change) => {
-                    moved = true;
-                    change
-                }
+                Some(change) => change,
             }
         };
         let (theirs, changed) =
             share_with(ep, &mut x, &waves.values(), |j| p.layout.size(j) * p.c)?;
         waves.merge(&theirs);
-        if moved || changed {
-            rows.residual_into(&x, &mut res);
-            relative = relative_size(&rows, &res);
-        }
+        own.stale |= changed;
         if rounds == 1 || rounds.is_multiple_of(s.check_every) {
             let change = if change.is_finite() { change } else { f64::NAN };
-            let own = vec![flag, change, relative];
-            waves.push(rounds, own, x[i].clone());
+            let values = vec![flag, change, local_residual(&rows, &x)];
+            waves.push(rounds, values, x[i].clone());
             flag = 0.0;
         }
     }
@@ -190,26 +181,77 @@ fn decide(run: &mut Run, w: &Wave<Vec<f64>>, tol: f64) -> Option<Status> {
     }
 }
 
-/// Robot i's update `X_i ← X_i − B_ii⁻¹ res` from its rows' residual `res = (B X − R)_i`
-/// (`step` is its buffer); returns `||ΔX_i||∞`, or `None` when the solve with `A_ii`
-/// failed (then `X_i` is kept).
-fn update(
-    res: &[f64],
-    factor: &DiagonalFactor,
-    side: Side,
-    own: &mut [f64],
-    step: &mut Vec<f64>,
-) -> Option<f64> {
-    step.clear();
-    step.extend_from_slice(res);
-    factor.solve(step, side == Side::Transposed).ok()?;
-    own.iter_mut().zip(step.iter()).for_each(|(v, d)| *v -= d);
-    Some(step.iter().fold(0.0f64, |u, d| u.max(d.abs())))
+/// Robot i's right-hand side `r = R_i − Σ_j B_ij X_j` with the neighbours' blocks at hand
+/// (recomputed only when one of them changed), and the `r` its `X_i` solves: its rows'
+/// residual is `B_ii X_i − r = solved − r` up to the rounding of that solve, so whether
+/// they meet the tolerance costs no product with `B_ii`.
+struct OwnRhs {
+    r: Vec<f64>,
+    coupling: Vec<f64>,
+    solved: Vec<f64>,
+    /// A neighbour's block changed since `r` was computed.
+    stale: bool,
 }
 
-/// `||res||∞` relative to `max(1, ||R_i||∞)`: robot i's part of the relative residual.
-fn relative_size(rows: &Rows, res: &[f64]) -> f64 {
-    res.iter().fold(0.0f64, |a, v| a.max(v.abs())) / rows.scale()
+impl OwnRhs {
+    /// `X_i = 0` solves `r = 0`.
+    fn new(rows: &Rows) -> Self {
+        OwnRhs {
+            r: Vec::new(),
+            coupling: Vec::new(),
+            solved: vec![0.0; rows.rhs.len()],
+            stale: true,
+        }
+    }
+
+    fn refresh(&mut self, rows: &Rows, x: &[Vec<f64>]) {
+        if !self.stale {
+            return;
+        }
+        self.coupling.clear();
+        self.coupling.resize(rows.rhs.len(), 0.0);
+        for (j, b) in &rows.off {
+            b.mul_add(&x[*j], rows.c, &mut self.coupling, false);
+        }
+        self.r.clear();
+        self.r
+            .extend(rows.rhs.iter().zip(&self.coupling).map(|(a, b)| a - b));
+        self.stale = false;
+    }
+
+    /// `||r − solved||∞` relative to `max(1, ||R_i||∞)`: robot i's rows' relative residual
+    /// (NaN when it is not finite).
+    fn gap(&self, rows: &Rows) -> f64 {
+        let d = self.r.iter().zip(&self.solved).map(|(a, b)| a - b);
+        let worst = d.fold(0.0f64, |m, v| {
+            if v.is_nan() || m.is_nan() {
+                f64::NAN
+            } else {
+                m.max(v.abs())
+            }
+        });
+        worst / rows.scale()
+    }
+
+    /// `X_i ← B_ii⁻¹ r`; returns `||ΔX_i||∞`, or `None` when the solve with `A_ii` failed
+    /// (then `X_i` is kept).
+    fn update(&mut self, factor: &DiagonalFactor, side: Side, own: &mut Vec<f64>) -> Option<f64> {
+        let mut next = self.r.clone();
+        factor.solve(&mut next, side == Side::Transposed).ok()?;
+        let change = next
+            .iter()
+            .zip(own.iter())
+            .fold(0.0f64, |u, (p, q)| u.max((p - q).abs()));
+        *own = next;
+        self.solved.clone_from(&self.r);
+        Some(change)
+    }
+}
+
+/// Robot i's rows' residual relative to `max(1, ||R_i||∞)`, with its neighbours' latest
+/// blocks.
+fn local_residual(rows: &Rows, x: &[Vec<f64>]) -> f64 {
+    rows.residual(x).iter().fold(0.0f64, |a, v| a.max(v.abs())) / rows.scale()
 }
 
 /// The residual check on the team's residual `r`: `Converged` at the tolerance;
