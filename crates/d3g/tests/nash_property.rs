@@ -450,6 +450,63 @@ fn best_response_agrees_with_newton(sweep: Sweep) {
     );
 }
 
+/// A learner's next solve: the parameters moved 0.3 % and the solve starts from the last
+/// equilibrium. There best-response's chord steps contract far more than they must, so
+/// most skip their trial evaluation (trusted steps); it still reaches newton's equilibrium
+/// of the moved game.
+#[test]
+fn warm_best_response_with_trusted_chord_steps_agrees_with_newton() {
+    let mut game = lanes_game();
+    let before = newton_solution(&game);
+    assert_eq!(before.status, Status::Converged);
+    for p in game.robots.iter_mut().flat_map(|r| r.params.iter_mut()) {
+        p.value *= 1.003;
+    }
+    let newton = solve(
+        &game,
+        &ForwardSettings::for_solver(SolverKind::Newton),
+        Some(&before.z),
+    )
+    .unwrap();
+    assert_eq!(newton.status, Status::Converged);
+    let mut s = ForwardSettings::for_solver(SolverKind::BestResponse);
+    s.best_response.tol = 1e-10;
+    let br = solve(&game, &s, Some(&before.z)).unwrap();
+    assert_eq!(
+        br.status,
+        Status::Converged,
+        "after {} rounds",
+        br.iterations
+    );
+    assert!(br.residual <= 1e-10, "residual {:e}", br.residual);
+    let mut e: f64 = 0.0;
+    for i in 0..game.robots.len() {
+        for (a, b) in newton.states(&game, i).iter().zip(br.states(&game, i)) {
+            for (p, q) in a.iter().zip(&b) {
+                e = nan_max(e, (p - q).abs());
+            }
+        }
+    }
+    println!(
+        "warm best-response: {} rounds; vs newton max |Δx| = {e:.2e}",
+        br.iterations
+    );
+    assert!(e <= STATE_AGREE, "states differ by {e:e} > {STATE_AGREE:e}");
+    // The parameters did move the equilibrium (the comparison is not of two starts).
+    let mut moved: f64 = 0.0;
+    for i in 0..game.robots.len() {
+        for (a, b) in before.states(&game, i).iter().zip(newton.states(&game, i)) {
+            for (p, q) in a.iter().zip(&b) {
+                moved = nan_max(moved, (p - q).abs());
+            }
+        }
+    }
+    assert!(
+        moved > 100.0 * STATE_AGREE,
+        "equilibrium moved only {moved:e}"
+    );
+}
+
 #[test]
 fn gradient_play_agrees_with_newton_with_a_smaller_step() {
     let game = lanes_game();
