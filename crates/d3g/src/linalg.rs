@@ -589,6 +589,8 @@ pub(crate) fn same_bits(a: &[f64], b: &[f64]) -> bool {
 
 #[cfg(test)]
 mod tests {
+    use super::*;
+
     #[test]
     fn same_bits_tells_signed_zeros_and_nans_apart_at_every_position() {
         let a: Vec<f64> = (0..19).map(|k| k as f64 * 0.25).collect();
@@ -608,8 +610,6 @@ mod tests {
         let nan = [f64::NAN; 9];
         assert!(same_bits(&nan, &nan));
     }
-
-    use super::*;
 
     #[test]
     fn values_are_summed_as_by_faer_itself() {

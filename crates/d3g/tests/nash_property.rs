@@ -405,6 +405,19 @@ fn newton_equilibrium_is_a_nash_equilibrium() {
     }
 }
 
+/// `max |Δx|` over every robot's states of two solutions of `game` (NaN wins).
+fn max_state_difference(game: &Game, a: &Solution, b: &Solution) -> f64 {
+    let mut e: f64 = 0.0;
+    for i in 0..game.robots.len() {
+        for (x, y) in a.states(game, i).iter().zip(b.states(game, i)) {
+            for (p, q) in x.iter().zip(&y) {
+                e = nan_max(e, (p - q).abs());
+            }
+        }
+    }
+    e
+}
+
 #[test]
 fn best_response_solver_agrees_with_newton() {
     best_response_agrees_with_newton(Sweep::Jacobi);
@@ -435,14 +448,7 @@ fn best_response_agrees_with_newton(sweep: Sweep) {
         br.status,
         br.iterations
     );
-    let mut e: f64 = 0.0;
-    for i in 0..game.robots.len() {
-        for (a, b) in newton.states(&game, i).iter().zip(br.states(&game, i)) {
-            for (p, q) in a.iter().zip(&b) {
-                e = nan_max(e, (p - q).abs());
-            }
-        }
-    }
+    let e = max_state_difference(&game, &newton, &br);
     println!("best-response vs newton: max |Δx| = {e:.2e}");
     assert!(
         e <= STATE_AGREE,
@@ -479,28 +485,14 @@ fn warm_best_response_with_trusted_chord_steps_agrees_with_newton() {
         br.iterations
     );
     assert!(br.residual <= 1e-10, "residual {:e}", br.residual);
-    let mut e: f64 = 0.0;
-    for i in 0..game.robots.len() {
-        for (a, b) in newton.states(&game, i).iter().zip(br.states(&game, i)) {
-            for (p, q) in a.iter().zip(&b) {
-                e = nan_max(e, (p - q).abs());
-            }
-        }
-    }
+    let e = max_state_difference(&game, &newton, &br);
     println!(
         "warm best-response: {} rounds; vs newton max |Δx| = {e:.2e}",
         br.iterations
     );
     assert!(e <= STATE_AGREE, "states differ by {e:e} > {STATE_AGREE:e}");
     // The parameters did move the equilibrium (the comparison is not of two starts).
-    let mut moved: f64 = 0.0;
-    for i in 0..game.robots.len() {
-        for (a, b) in before.states(&game, i).iter().zip(newton.states(&game, i)) {
-            for (p, q) in a.iter().zip(&b) {
-                moved = nan_max(moved, (p - q).abs());
-            }
-        }
-    }
+    let moved = max_state_difference(&game, &before, &newton);
     assert!(
         moved > 100.0 * STATE_AGREE,
         "equilibrium moved only {moved:e}"

@@ -27,7 +27,7 @@
 //! first check, and every robot stops `Singular` (a failed solve later is reported at the
 //! next check; the robot keeps its block meanwhile).
 
-use super::blocks::{DiagonalFactor, Rows, Side};
+use super::blocks::{self, DiagonalFactor, Rows, Side};
 use super::{final_status, own_rows, share, share_with, team_residual, zero_copy};
 use super::{Problem, RobotBackward};
 use crate::forward::Status;
@@ -81,8 +81,7 @@ pub(super) fn agent(
     // The checks whose team maxima are still travelling on the Iterate messages.
     let mut waves: Waves<Vec<f64>> = Waves::new(ep.diameter());
     let mut decided: Option<(usize, Status)> = None;
-    // The own rows' residual `B X − R` with the blocks at hand and its size relative to
-    // `max(1, ||R_i||∞)`: recomputed only when a block it reads changed.
+    // The right-hand side of robot i's update and the one its X_i solves.
     let mut own = OwnRhs::new(&rows);
     let mut rounds = 0;
     while decided.is_none() {
@@ -189,6 +188,8 @@ struct OwnRhs {
     r: Vec<f64>,
     coupling: Vec<f64>,
     solved: Vec<f64>,
+    /// The next `X_i` (a buffer swapped with it).
+    next: Vec<f64>,
     /// A neighbour's block changed since `r` was computed.
     stale: bool,
 }
@@ -200,6 +201,7 @@ impl OwnRhs {
             r: Vec::new(),
             coupling: Vec::new(),
             solved: vec![0.0; rows.rhs.len()],
+            next: Vec::new(),
             stale: true,
         }
     }
@@ -223,26 +225,22 @@ impl OwnRhs {
     /// (NaN when it is not finite).
     fn gap(&self, rows: &Rows) -> f64 {
         let d = self.r.iter().zip(&self.solved).map(|(a, b)| a - b);
-        let worst = d.fold(0.0f64, |m, v| {
-            if v.is_nan() || m.is_nan() {
-                f64::NAN
-            } else {
-                m.max(v.abs())
-            }
-        });
-        worst / rows.scale()
+        blocks::inf_norm_of_or_nan(d) / rows.scale()
     }
 
     /// `X_i ← B_ii⁻¹ r`; returns `||ΔX_i||∞`, or `None` when the solve with `A_ii` failed
     /// (then `X_i` is kept).
     fn update(&mut self, factor: &DiagonalFactor, side: Side, own: &mut Vec<f64>) -> Option<f64> {
-        let mut next = self.r.clone();
-        factor.solve(&mut next, side == Side::Transposed).ok()?;
-        let change = next
+        self.next.clone_from(&self.r);
+        factor
+            .solve(&mut self.next, side == Side::Transposed)
+            .ok()?;
+        let change = self
+            .next
             .iter()
             .zip(own.iter())
             .fold(0.0f64, |u, (p, q)| u.max((p - q).abs()));
-        *own = next;
+        std::mem::swap(own, &mut self.next);
         self.solved.clone_from(&self.r);
         Some(change)
     }

@@ -345,19 +345,12 @@ impl Rows {
     /// These rows of `B X − R`, with `x[i]` this robot's block and `x[j]` its copies of the
     /// neighbours' (nothing else is read).
     pub fn residual(&self, x: &[Vec<f64>]) -> Vec<f64> {
-        let mut r = Vec::new();
-        self.residual_into(x, &mut r);
-        r
-    }
-
-    /// [`Rows::residual`] into `r` (its buffer reused).
-    pub fn residual_into(&self, x: &[Vec<f64>], r: &mut Vec<f64>) {
-        r.clear();
-        r.extend(self.rhs.iter().map(|v| -v));
-        self.diag.mul_add(&x[self.robot], self.c, r, false);
+        let mut r: Vec<f64> = self.rhs.iter().map(|v| -v).collect();
+        self.diag.mul_add(&x[self.robot], self.c, &mut r, false);
         for (j, b) in &self.off {
-            b.mul_add(&x[*j], self.c, r, false);
+            b.mul_add(&x[*j], self.c, &mut r, false);
         }
+        r
     }
 
     /// `||R_i||∞`, at least 1: the scale of this robot's part of the relative residual.
@@ -368,7 +361,12 @@ impl Rows {
 
 /// `||v||∞`, NaN when an entry is not finite.
 pub(crate) fn inf_norm_or_nan(v: &[f64]) -> f64 {
-    v.iter().fold(0.0f64, |m, x| {
+    inf_norm_of_or_nan(v.iter().copied())
+}
+
+/// [`inf_norm_or_nan`] of numbers computed on the fly.
+pub(crate) fn inf_norm_of_or_nan(v: impl Iterator<Item = f64>) -> f64 {
+    v.fold(0.0f64, |m, x| {
         if x.is_finite() && m.is_finite() {
             m.max(x.abs())
         } else {

@@ -572,8 +572,6 @@ impl Agent<'_> {
         }
     }
 
-    /// The own rows' `(‖K_i‖∞, J_i)` at the current point (evaluated by the last
-    /// [`Agent::update_residual`]).
     /// Robot i's unknowns for a snapshot: `like` itself when they equal it bit for bit,
     /// else a copy in a spare buffer.
     fn shared_copy(&mut self, like: &Rc<Vec<f64>>) -> Rc<Vec<f64>> {
@@ -587,6 +585,8 @@ impl Agent<'_> {
         Rc::new(out)
     }
 
+    /// The own rows' `(‖K_i‖∞, J_i)` at the current point (evaluated by the last
+    /// [`Agent::update_residual`]).
     fn current_rows(&self) -> (f64, f64) {
         (self.residual, self.newton.cost())
     }
