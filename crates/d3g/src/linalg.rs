@@ -11,6 +11,7 @@ use faer::sparse::linalg::qr;
 use faer::sparse::linalg::{SupernodalThreshold, SymbolicSupernodalParams};
 use faer::sparse::{Pair, SparseColMatRef, SymbolicSparseColMat};
 use faer::{Conj, MatMut, Par};
+use std::sync::Mutex;
 
 /// faer's supernode amalgamation thresholds `(columns, fraction of zeros)` for joint KKT
 /// matrices (see `SymbolicSupernodalParams::relax`), merging somewhat larger supernodes than faer's default
@@ -46,6 +47,11 @@ pub struct SparseLu {
     /// Numeric factorisations done so far.
     factorizations: usize,
     factor_scratch: MemBuffer,
+    /// The solves' scratch buffers, kept between solves (a fresh one per solve costs page
+    /// faults for many columns: quad6's 18 columns of 2 436 rows, 4 % of a learning
+    /// iteration), each with the column count it was made for: one per solve running at
+    /// once (threads solving groups of columns with the same factors).
+    solve_scratch: Mutex<Vec<(usize, MemBuffer)>>,
 }
 
 impl SparseLu {
@@ -84,6 +90,7 @@ impl SparseLu {
             factored: false,
             factorizations: 0,
             factor_scratch,
+            solve_scratch: empty_scratch(),
         })
     }
 
@@ -126,6 +133,7 @@ impl SparseLu {
             factored: false,
             factorizations: 0,
             factor_scratch,
+            solve_scratch: empty_scratch(),
         })
     }
 
@@ -280,6 +288,22 @@ impl SparseLu {
         }
     }
 
+    /// Scratch of a solve (either side) of `k` columns.
+    fn solve_scratch_req(&self, k: usize) -> StackReq {
+        match &self.engine {
+            Engine::Colamd(faer_lu) => StackReq::any_of(&[
+                faer_lu.0.solve_in_place_scratch::<f64>(k, Par::Seq),
+                faer_lu
+                    .0
+                    .solve_transpose_in_place_scratch::<f64>(k, Par::Seq),
+            ]),
+            Engine::Ordered(_) => StackReq::any_of(&[
+                supernodal::solve_in_place_scratch::<usize, f64>(self.n, k, Par::Seq),
+                supernodal::solve_transpose_in_place_scratch::<usize, f64>(self.n, k, Par::Seq),
+            ]),
+        }
+    }
+
     fn solve_impl(&self, rhs: &mut [f64], transpose: bool) -> Result<(), FactorError> {
         if !self.factored {
             return Err(FactorError::Singular);
@@ -289,11 +313,15 @@ impl SparseLu {
         }
         let (n, k) = (self.n, rhs.len() / self.n);
         let mat = MatMut::from_column_major_slice_mut(rhs, n, k);
+        let pool = || self.solve_scratch.lock().unwrap_or_else(|e| e.into_inner());
+        let mut kept = match pool().pop() {
+            Some(kept) if kept.0 >= k => kept,
+            _ => (k, scratch(self.solve_scratch_req(k))?),
+        };
+        let stack = MemStack::new(&mut kept.1);
         match &self.engine {
             Engine::Colamd(faer_lu) => {
                 let (symbolic, numeric) = &**faer_lu;
-                let mut buf = scratch(symbolic.solve_in_place_scratch::<f64>(k, Par::Seq))?;
-                let stack = MemStack::new(&mut buf);
                 let lu = LuRef::new_unchecked(symbolic, numeric);
                 if transpose {
                     lu.solve_transpose_in_place_with_conj(Conj::No, mat, Par::Seq, stack);
@@ -302,12 +330,6 @@ impl SparseLu {
                 }
             }
             Engine::Ordered(o) => {
-                let mut buf = scratch(supernodal::solve_in_place_scratch::<usize, f64>(
-                    n,
-                    k,
-                    Par::Seq,
-                ))?;
-                let stack = MemStack::new(&mut buf);
                 let (row, col) = (o.row_perm(), o.col_perm());
                 if transpose {
                     o.numeric.solve_transpose_in_place_with_conj(
@@ -324,7 +346,8 @@ impl SparseLu {
                 }
             }
         }
-        if rhs.iter().all(|v| v.is_finite()) {
+        pool().push(kept);
+        if all_finite(rhs) {
             Ok(())
         } else {
             Err(FactorError::Singular)
@@ -516,6 +539,26 @@ fn pattern(
     let (symbolic, _) =
         SymbolicSparseColMat::try_new_from_indices(n, n, &idx).map_err(pattern_error)?;
     Ok((symbolic, value_order(n, rows, cols)))
+}
+
+/// Whether every number is finite: `x · 0` is zero for a finite `x` and NaN otherwise, and
+/// a sum of them in eight lanes vectorises (a short-circuiting test does not).
+pub(crate) fn all_finite(v: &[f64]) -> bool {
+    let mut lanes = [0.0f64; 8];
+    let chunks = v.chunks_exact(8);
+    let tail = chunks.remainder();
+    for c in chunks {
+        for (s, x) in lanes.iter_mut().zip(c) {
+            *s += x * 0.0;
+        }
+    }
+    let tail_sum: f64 = tail.iter().map(|x| x * 0.0).sum();
+    (lanes.iter().sum::<f64>() + tail_sum).is_finite()
+}
+
+/// No solve scratch yet.
+fn empty_scratch() -> Mutex<Vec<(usize, MemBuffer)>> {
+    Mutex::new(Vec::new())
 }
 
 fn scratch(req: StackReq) -> Result<MemBuffer, FactorError> {

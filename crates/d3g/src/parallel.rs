@@ -1,10 +1,14 @@
-//! Data-parallel loops for the centralised parts (newton's KKT evaluations, robot by
-//! robot): independent pieces of work split into contiguous chunks over scoped threads. Each piece runs the same code as it would sequentially, on its own data, so
-//! the results do not depend on the number of threads.
+//! Data-parallel loops for the centralised parts (newton's KKT evaluations robot by robot,
+//! `direct`'s groups of columns): independent pieces of work split into contiguous chunks.
+//! Each piece runs the same code as it would sequentially, on its own data, so the results
+//! do not depend on the number of threads. The chunks run on rayon's kept pool: a scoped
+//! thread per call costs about 65 µs to start and join here, a pool's job about 20 µs, and
+//! a quad6 learning iteration makes four such calls.
 
 /// `f(k, &mut items[k])` for every item, in order, the items split into at most `threads`
-/// contiguous chunks of equal size (the calling thread runs the first). Sequential with
-/// one thread or one item. Returns the results in the items' order.
+/// contiguous chunks of equal size (the calling thread runs the first, the pool the
+/// others). Sequential with one thread or one item. Returns the results in the items'
+/// order.
 pub fn map_mut<T: Send, R: Send>(
     items: &mut [T],
     threads: usize,
@@ -23,18 +27,21 @@ pub fn map_mut<T: Send, R: Send>(
             .map(|(k, t)| f(first + k, t))
             .collect()
     };
-    std::thread::scope(|scope| {
-        let mut parts = items.chunks_mut(per).enumerate();
-        let (_, head) = parts.next().expect("at least two chunks");
-        let handles: Vec<_> = parts
-            .map(|(c, chunk)| scope.spawn(move || run(c * per, chunk)))
-            .collect();
-        let mut out = run(0, head);
-        for h in handles {
-            out.extend(h.join().unwrap_or_else(|e| std::panic::resume_unwind(e)));
+    let mut parts = items.chunks_mut(per);
+    let head = parts.next().expect("at least two chunks");
+    let mut rest: Vec<Vec<R>> = Vec::new();
+    rest.resize_with(parts.len(), Vec::new);
+    let mut out = Vec::new();
+    rayon::in_place_scope(|scope| {
+        for (c, (chunk, slot)) in parts.zip(rest.iter_mut()).enumerate() {
+            scope.spawn(move |_| *slot = run((c + 1) * per, chunk));
         }
-        out
-    })
+        out = run(0, head);
+    });
+    for part in rest {
+        out.extend(part);
+    }
+    out
 }
 
 #[cfg(test)]

@@ -359,9 +359,23 @@ impl Rows {
     }
 }
 
-/// `||v||∞`, NaN when an entry is not finite.
+/// `||v||∞`, NaN when an entry is not finite. Eight running maxima and a finiteness test
+/// apart (the same number as one fold, which the compiler cannot vectorise: the direct
+/// backward's 18 columns of 2 436 rows took 4 % of a quad6 learning iteration so).
 pub(crate) fn inf_norm_or_nan(v: &[f64]) -> f64 {
-    inf_norm_of_or_nan(v.iter().copied())
+    if !crate::linalg::all_finite(v) {
+        return f64::NAN;
+    }
+    let mut lanes = [0.0f64; 8];
+    let chunks = v.chunks_exact(8);
+    let tail = chunks.remainder();
+    for c in chunks {
+        for (m, x) in lanes.iter_mut().zip(c) {
+            *m = m.max(x.abs());
+        }
+    }
+    let m = lanes.iter().fold(0.0f64, |a, &b| a.max(b));
+    tail.iter().fold(m, |a, x| a.max(x.abs()))
 }
 
 /// [`inf_norm_or_nan`] of numbers computed on the fly.
@@ -469,6 +483,28 @@ impl DiagonalFactor {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_lane_wise_norm_equals_the_fold_and_finds_every_non_finite_entry() {
+        for len in 0..27 {
+            let v: Vec<f64> = (0..len)
+                .map(|k| ((k * 37) % 11) as f64 - 5.5 + 1e-3 * k as f64)
+                .collect();
+            let fold = inf_norm_of_or_nan(v.iter().copied());
+            assert_eq!(inf_norm_or_nan(&v).to_bits(), fold.to_bits(), "len {len}");
+            assert!(crate::linalg::all_finite(&v));
+            for at in 0..len {
+                for bad in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
+                    let mut w = v.clone();
+                    w[at] = bad;
+                    assert!(inf_norm_or_nan(&w).is_nan(), "len {len}, {bad} at {at}");
+                    assert!(!crate::linalg::all_finite(&w), "len {len}, {bad} at {at}");
+                }
+            }
+        }
+        assert_eq!(inf_norm_or_nan(&[-0.0, 0.0]), 0.0);
+        assert_eq!(inf_norm_or_nan(&[f64::MAX, -f64::MAX]), f64::MAX);
+    }
 
     fn triplets() -> Triplets {
         Triplets {

@@ -201,8 +201,9 @@ pub struct BackwardWorkspace {
     /// next refinement of the same system at nearby parameters (a learner's next iteration),
     /// whose residual is then of the order of the parameters' change.
     last: Option<(Side, usize, Vec<f64>)>,
-    /// [`SparseLu::residual_columns`]'s row-major copies of the solution and residuals.
-    residual_buf: (Vec<f64>, Vec<f64>),
+    /// [`SparseLu::residual_columns`]'s row-major copies of the solution and residuals,
+    /// one per group of columns ([`solve_and_check`]).
+    residual_bufs: Vec<(Vec<f64>, Vec<f64>)>,
 }
 
 /// What one robot ends a distributed backward solve with: its block of the solution and
@@ -254,7 +255,8 @@ pub fn solve(
     let (x, mut report) = if settings.solver.is_distributed() {
         in_process(game, kkt, side, rhs, c, settings, ws, &layout)
     } else {
-        let (x, status, residual) = direct(game, kkt, &layout, side, &rhs, c, ws);
+        let threads = settings.execution.threads();
+        let (x, status, residual) = direct(game, kkt, &layout, side, &rhs, c, threads, ws);
         let report = BackwardReport {
             solver: settings.solver.name(),
             status: final_status(status, residual),
@@ -540,6 +542,8 @@ pub(crate) fn final_status(status: Status, residual: f64) -> Status {
 /// `direct`: one sparse LU of the whole `A` (centralized). Returns every robot's block of
 /// the solution (zero when the factorisation fails), the status and the relative residual
 /// `‖A X − R‖∞ / max(1, ‖R‖∞)` (as [`RowSystem::relative_residual`], with `A` compressed).
+/// `threads`: for the groups of columns of [`solve_and_check`].
+#[allow(clippy::too_many_arguments)]
 fn direct(
     game: &Game,
     kkt: &Kkt,
@@ -547,6 +551,7 @@ fn direct(
     side: Side,
     rhs: &[Vec<f64>],
     c: usize,
+    threads: usize,
     ws: &mut BackwardWorkspace,
 ) -> (Vec<Vec<f64>>, Status, f64) {
     let n = layout.total;
@@ -609,28 +614,73 @@ fn direct(
     if refined {
         ws.last = Some((side, c, stacked.clone()));
     }
+    // Else solved with fresh factors, and the residual of every column computed
+    // (refinement's last check left it in `r`).
     if !refined {
         stacked.clone_from(b);
-        if lu.factor(vals).is_err() {
-            return zero(b);
-        }
-        let ok = match side {
-            Side::Forward => lu.solve_in_place(stacked),
-            Side::Transposed => lu.solve_transpose_in_place(stacked),
-        };
-        if ok.is_err() {
-            return zero(b);
-        }
-    }
-    // The relative residual of the solution, every column (refinement's last check left
-    // it in `r`).
-    if !refined {
         r.clone_from(b);
-        let transpose = side == Side::Transposed;
-        lu.residual_columns(compressed, stacked, r, c, transpose, &mut ws.residual_buf);
+        if lu.factor(vals).is_err()
+            || !solve_and_check(
+                lu,
+                compressed,
+                side,
+                stacked,
+                r,
+                threads,
+                &mut ws.residual_bufs,
+            )
+        {
+            return zero(b);
+        }
     }
     let residual = blocks::inf_norm_or_nan(r) / rhs_scale;
     (unstack(stacked), Status::Converged, residual)
+}
+
+/// From this many columns on, [`solve_and_check`] solves them in two groups.
+const SPLIT_COLUMNS: usize = 8;
+
+/// Solves `A X = B` (or `Aᵀ X = B`) with the factors `lu` in place of `x` (`B` on entry)
+/// and leaves `B − A X` in `r` (`B` on entry), `a` the compressed values of `A`. From
+/// [`SPLIT_COLUMNS`] columns on, in two fixed groups of columns, on two threads when
+/// `threads` allows: one solve of many columns costs less per column than several of few
+/// (quad6's 18 columns: 0.73 ms at once, 0.90 ms as 9 + 9 one after the other, 1.2 ms as
+/// groups of 4), so the groups are fixed rather than one per thread, and each column's
+/// numbers do not depend on the thread count. `false` if a solve failed (not finite).
+fn solve_and_check(
+    lu: &SparseLu,
+    a: &[f64],
+    side: Side,
+    x: &mut [f64],
+    r: &mut [f64],
+    threads: usize,
+    bufs: &mut Vec<(Vec<f64>, Vec<f64>)>,
+) -> bool {
+    let n = lu.dim();
+    if n == 0 || x.is_empty() {
+        return true;
+    }
+    let c = x.len() / n;
+    let per = if c >= SPLIT_COLUMNS { c.div_ceil(2) } else { c };
+    bufs.resize_with(c.div_ceil(per), Default::default);
+    let mut groups: Vec<_> = x
+        .chunks_mut(per * n)
+        .zip(r.chunks_mut(per * n))
+        .zip(bufs.iter_mut())
+        .collect();
+    let transpose = side == Side::Transposed;
+    let solved = crate::parallel::map_mut(&mut groups, threads, |_, ((x, r), buf)| {
+        let ok = match side {
+            Side::Forward => lu.solve_in_place(x),
+            Side::Transposed => lu.solve_transpose_in_place(x),
+        }
+        .is_ok();
+        if ok {
+            lu.residual_columns(a, x, r, x.len() / n, transpose, buf);
+        }
+        ok
+    });
+    solved.into_iter().all(|ok| ok)
 }
 
 /// Most right-hand sides solved by refinement: each refinement step costs a solve of every

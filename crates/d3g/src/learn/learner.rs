@@ -9,7 +9,7 @@ use super::loss::{loss_gradient, observed_weights};
 use super::record::{Evaluation, IterationRecord, LearnResult};
 use super::theta::Theta;
 use super::{GradientMode, LearnSettings, OptimizerKind};
-use crate::backward::{BackwardKind, BackwardReport, BackwardWorkspace};
+use crate::backward::{BackwardKind, BackwardReport, BackwardSettings, BackwardWorkspace};
 use crate::demo::Demo;
 use crate::error::GameError;
 use crate::forward::{self, Status};
@@ -596,11 +596,23 @@ impl DemoWork {
             self.kkt.evaluate(game, layout, z, Order::Full);
         }
         let lent = lend_lu(&mut self.forward_ws, &mut self.backward_ws, s.settings);
+        // `direct` gets this demonstration's threads (those of its forward solve), as the
+        // KKT evaluation above; the distributed solvers' agents keep the learner's.
+        let direct;
+        let settings = if s.settings.backward.solver == BackwardKind::Direct {
+            direct = BackwardSettings {
+                execution: s.forward.execution(),
+                ..s.settings.backward.clone()
+            };
+            &direct
+        } else {
+            &s.settings.backward
+        };
         let sys = System {
             game,
             layout,
             kkt: &self.kkt,
-            settings: &s.settings.backward,
+            settings,
             ws: &mut self.backward_ws,
         };
         let cols = s.initial.columns(s.theta, self.index);
