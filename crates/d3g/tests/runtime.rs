@@ -104,6 +104,68 @@ fn newton_on_threads_equals_sequential_bit_for_bit() {
 }
 
 #[test]
+fn direct_backward_in_groups_of_columns_on_threads_equals_sequential_bit_for_bit() {
+    // From 8 columns on, `direct` solves and checks two fixed groups of columns (on two
+    // threads when it has them): the same numbers on any number of threads, and each
+    // column the solution of its own system.
+    use d3g::backward::{self, BackwardSettings, BackwardWorkspace, Side};
+    use d3g::kkt::{Kkt, Order};
+    let game = common::lq_game(3, 6);
+    let sol = solve(&game, &ForwardSettings::default(), None).unwrap();
+    let layout = game.layout();
+    let mut kkt = Kkt::default();
+    kkt.evaluate(&game, &layout, &sol.z, Order::Full);
+    let c = 11;
+    let rhs: Vec<Vec<f64>> = (0..3)
+        .map(|i| {
+            (0..layout.size(i) * c)
+                .map(|k| (((k + 7 * i) * 7919) % 1013) as f64 / 1013.0 - 0.5)
+                .collect()
+        })
+        .collect();
+    for side in [Side::Forward, Side::Transposed] {
+        let run = |threads: usize, rhs: Vec<Vec<f64>>, c: usize| {
+            let s = BackwardSettings {
+                execution: Execution::with_threads(threads),
+                ..BackwardSettings::default()
+            };
+            let mut ws = BackwardWorkspace::default();
+            backward::solve(&game, &kkt, side, rhs, c, &s, &mut ws).unwrap()
+        };
+        let (seq, report) = run(1, rhs.clone(), c);
+        assert_eq!(report.status, Status::Converged);
+        assert!(report.residual <= 1e-12, "{side:?}: {}", report.residual);
+        for threads in [2, 3] {
+            let (par, par_report) = run(threads, rhs.clone(), c);
+            assert_eq!(seq, par, "{side:?}, {threads} threads");
+            assert_eq!(report.residual.to_bits(), par_report.residual.to_bits());
+        }
+        // Column by column (one right-hand side each, no groups): the same solutions to
+        // 1e-9 relative.
+        for col in [0, 5, 6, 10] {
+            let one: Vec<Vec<f64>> = (0..3)
+                .map(|i| {
+                    let s = layout.size(i);
+                    rhs[i][col * s..(col + 1) * s].to_vec()
+                })
+                .collect();
+            let (x, _) = run(1, one, 1);
+            for i in 0..3 {
+                let s = layout.size(i);
+                let grouped = &seq[i][col * s..(col + 1) * s];
+                let scale = x[i].iter().fold(1.0f64, |m, v| m.max(v.abs()));
+                for (a, b) in grouped.iter().zip(&x[i]) {
+                    assert!(
+                        (a - b).abs() <= 1e-9 * scale,
+                        "{side:?} column {col}: {a} vs {b}"
+                    );
+                }
+            }
+        }
+    }
+}
+
+#[test]
 fn backward_solve_refuses_check_every_zero_instead_of_dividing_by_it() {
     use d3g::backward::{self, BackwardKind, BackwardSettings, BackwardWorkspace, Side};
     use d3g::kkt::{Kkt, Order};
