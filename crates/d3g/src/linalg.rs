@@ -201,6 +201,12 @@ impl SparseLu {
         sum_in_order(&self.order, vals, out);
     }
 
+    /// The values of the matrix last given to [`SparseLu::factor`], as
+    /// [`SparseLu::compress`] gives them (what the residuals multiply with).
+    pub fn factored_values(&self) -> &[f64] {
+        &self.values
+    }
+
     /// `r ← r − M x` (or `r − Mᵀ x`) for the matrix `M` of this pattern with compressed
     /// values `m` ([`SparseLu::compress`]), and `scale ← scale + |M||x|` (the rounding
     /// scale of the product); one column of `n`.
@@ -675,6 +681,10 @@ mod tests {
         let mut lu = SparseLu::new(n, &rows, &cols).unwrap();
         let _ = lu.factor(&vals);
         assert_eq!(lu.values, faer_mat.val());
+        // What `direct` multiplies its residuals with: the same as compressing anew.
+        let mut compressed = Vec::new();
+        lu.compress(&vals, &mut compressed);
+        assert_eq!(lu.factored_values(), &compressed[..]);
     }
 
     #[test]

@@ -596,33 +596,36 @@ fn direct(
     }
     let lu = ws.global.as_mut().expect("set above");
     kkt.values(vals);
-    lu.compress(vals, compressed);
-    stacked.clone_from(b);
     // Factors of a nearby matrix (newton's last step, lent by the learner) solve this one
     // by iterative refinement to the rounding level when they are close enough; else
     // (or when refinement does not converge) `A` is factored anew.
-    let warm = match ws.last.take() {
-        Some((s, cc, x)) if s == side && cc == c && x.len() == b.len() => {
-            *stacked = x;
-            true
-        }
-        _ => false,
+    let last = ws.last.take();
+    let refined = c <= MAX_REFINE_COLUMNS && lu.is_factored() && {
+        lu.compress(vals, compressed);
+        let warm = match last {
+            Some((s, cc, x)) if s == side && cc == c && x.len() == b.len() => {
+                *stacked = x;
+                true
+            }
+            _ => {
+                stacked.clone_from(b);
+                false
+            }
+        };
+        refine(lu, compressed, side, b, stacked, r, c, warm)
     };
-    let refined = c <= MAX_REFINE_COLUMNS
-        && lu.is_factored()
-        && refine(lu, compressed, side, b, stacked, r, c, warm);
     if refined {
         ws.last = Some((side, c, stacked.clone()));
     }
-    // Else solved with fresh factors, and the residual of every column computed
-    // (refinement's last check left it in `r`).
+    // Else solved with fresh factors, and the residual of every column computed with the
+    // values the factorisation compressed (refinement's last check left it in `r`).
     if !refined {
         stacked.clone_from(b);
         r.clone_from(b);
         if lu.factor(vals).is_err()
             || !solve_and_check(
                 lu,
-                compressed,
+                lu.factored_values(),
                 side,
                 stacked,
                 r,
