@@ -255,19 +255,61 @@ impl SparseLu {
         transpose: bool,
         work: &mut (Vec<f64>, Vec<f64>),
     ) {
+        self.residual_columns_impl(m, x, r, None, c, transpose, work);
+    }
+
+    /// [`SparseLu::residual_columns`] that also adds `|M||X|` to `scale` (column-major, as
+    /// `R`), as [`SparseLu::residual`] does column by column (bit for bit).
+    #[allow(clippy::too_many_arguments)]
+    pub fn residual_columns_scaled(
+        &self,
+        m: &[f64],
+        x: &[f64],
+        r: &mut [f64],
+        scale: &mut [f64],
+        c: usize,
+        transpose: bool,
+        work: &mut (Vec<f64>, Vec<f64>),
+    ) {
+        self.residual_columns_impl(m, x, r, Some(scale), c, transpose, work);
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn residual_columns_impl(
+        &self,
+        m: &[f64],
+        x: &[f64],
+        r: &mut [f64],
+        mut scale: Option<&mut [f64]>,
+        c: usize,
+        transpose: bool,
+        work: &mut (Vec<f64>, Vec<f64>),
+    ) {
         let n = self.n;
+        // Row-major copies: X, then R and (with a scale) the scale interleaved per row
+        // (`2c` numbers per row: R's then the scale's).
+        let w = if scale.is_some() { 2 * c } else { c };
         let (xt, rt) = work;
-        for (buf, src) in [(&mut *xt, x), (&mut *rt, &*r)] {
-            buf.clear();
-            buf.resize(n * c, 0.0);
-            for col in 0..c {
-                for (k, &v) in src[col * n..(col + 1) * n].iter().enumerate() {
-                    buf[k * c + col] = v;
+        xt.clear();
+        xt.resize(n * c, 0.0);
+        rt.clear();
+        rt.resize(n * w, 0.0);
+        for col in 0..c {
+            for (k, &v) in x[col * n..(col + 1) * n].iter().enumerate() {
+                xt[k * c + col] = v;
+            }
+            for (k, &v) in r[col * n..(col + 1) * n].iter().enumerate() {
+                rt[k * w + col] = v;
+            }
+            if let Some(sc) = scale.as_deref() {
+                for (k, &v) in sc[col * n..(col + 1) * n].iter().enumerate() {
+                    rt[k * w + c + col] = v;
                 }
             }
         }
+        let scaled = scale.is_some();
         let (ptr, idx) = (self.symbolic.col_ptr(), self.symbolic.row_idx());
-        let mut acc = vec![0.0; c];
+        let mut acc = vec![0.0; w];
         for j in 0..n {
             let (start, end) = (ptr[j], ptr[j + 1]);
             let (rows, vals) = (&idx[start..end], &m[start..end]);
@@ -275,21 +317,46 @@ impl SparseLu {
                 acc.iter_mut().for_each(|a| *a = 0.0);
                 for (&i, &v) in rows.iter().zip(vals) {
                     let xi = &xt[i * c..(i + 1) * c];
-                    acc.iter_mut().zip(xi).for_each(|(a, &xv)| *a += v * xv);
+                    let (sum, abs) = acc.split_at_mut(c);
+                    if scaled {
+                        for ((a, s), &xv) in sum.iter_mut().zip(abs.iter_mut()).zip(xi) {
+                            let p = v * xv;
+                            *a += p;
+                            *s += p.abs();
+                        }
+                    } else {
+                        sum.iter_mut().zip(xi).for_each(|(a, &xv)| *a += v * xv);
+                    }
                 }
-                let rj = &mut rt[j * c..(j + 1) * c];
-                rj.iter_mut().zip(&acc).for_each(|(rv, a)| *rv -= a);
+                let rj = &mut rt[j * w..(j + 1) * w];
+                let (rv, sv) = rj.split_at_mut(c);
+                rv.iter_mut().zip(&acc[..c]).for_each(|(r, a)| *r -= a);
+                sv.iter_mut().zip(&acc[c..]).for_each(|(s, a)| *s += a);
             } else {
                 let xj = &xt[j * c..(j + 1) * c];
                 for (&i, &v) in rows.iter().zip(vals) {
-                    let ri = &mut rt[i * c..(i + 1) * c];
-                    ri.iter_mut().zip(xj).for_each(|(rv, &xv)| *rv -= v * xv);
+                    let ri = &mut rt[i * w..(i + 1) * w];
+                    let (rv, sv) = ri.split_at_mut(c);
+                    if scaled {
+                        for ((r, s), &xv) in rv.iter_mut().zip(sv.iter_mut()).zip(xj) {
+                            let p = v * xv;
+                            *r -= p;
+                            *s += p.abs();
+                        }
+                    } else {
+                        rv.iter_mut().zip(xj).for_each(|(r, &xv)| *r -= v * xv);
+                    }
                 }
             }
         }
         for col in 0..c {
             for (k, v) in r[col * n..(col + 1) * n].iter_mut().enumerate() {
-                *v = rt[k * c + col];
+                *v = rt[k * w + col];
+            }
+            if let Some(sc) = scale.as_deref_mut() {
+                for (k, v) in sc[col * n..(col + 1) * n].iter_mut().enumerate() {
+                    *v = rt[k * w + c + col];
+                }
             }
         }
     }
@@ -714,6 +781,19 @@ mod tests {
             lu.residual_columns(&m, &x, &mut all, c, transpose, &mut work);
             assert_eq!(one, all, "transpose = {transpose}");
             assert!(one.iter().zip(&b).any(|(r, b)| r != b));
+            // With the rounding scale, starting from |B| (as `refine`).
+            let mut one = b.clone();
+            let mut one_scale: Vec<f64> = b.iter().map(|v| v.abs()).collect();
+            for col in 0..c {
+                let span = col * n..(col + 1) * n;
+                let (r, sc) = (&mut one[span.clone()], &mut one_scale[span.clone()]);
+                lu.residual(&m, &x[span], r, sc, transpose);
+            }
+            let mut all = b.clone();
+            let mut all_scale: Vec<f64> = b.iter().map(|v| v.abs()).collect();
+            lu.residual_columns_scaled(&m, &x, &mut all, &mut all_scale, c, transpose, &mut work);
+            assert_eq!(one, all, "scaled, transpose = {transpose}");
+            assert_eq!(one_scale, all_scale, "scale, transpose = {transpose}");
         }
     }
 

@@ -97,11 +97,12 @@ fn refined_solves_with_nearby_factors_equal_fresh_ones() {
     }
 }
 
-/// With more right-hand sides than refinement pays for (the `local` gradient's one per
-/// parameter), even factors of a nearby matrix are replaced by a fresh factorisation, and
-/// the solution is the same.
+/// With more right-hand sides (the `local` gradient's one per parameter) refinement is
+/// tried only when the matrix moved little from the factored one (`1e-5` of its largest
+/// entry): factors of the matrix itself are refined, those of a matrix at a point moved
+/// by 1e-2 are replaced by a fresh factorisation; both give the fresh solution.
 #[test]
-fn many_right_hand_sides_are_solved_with_fresh_factors() {
+fn many_right_hand_sides_are_refined_only_with_factors_of_a_nearby_matrix() {
     let game = common::unicycle_game(12);
     let layout = game.layout();
     let sol = forward::solve(&game, &ForwardSettings::default(), None).unwrap();
@@ -109,7 +110,7 @@ fn many_right_hand_sides_are_solved_with_fresh_factors() {
     kkt.evaluate(&game, &layout, &sol.z, Order::Full);
     let settings = BackwardSettings::for_solver(BackwardKind::Direct);
     let mut rng = StdRng::seed_from_u64(5);
-    let c = 6;
+    let c = 9;
     let b: Vec<Vec<f64>> = (0..game.robots.len())
         .map(|i| {
             (0..layout.size(i) * c)
@@ -118,7 +119,7 @@ fn many_right_hand_sides_are_solved_with_fresh_factors() {
         })
         .collect();
     let mut fresh_ws = BackwardWorkspace::default();
-    let (x_ref, _) = backward::solve(
+    let (x_ref, rep_ref) = backward::solve(
         &game,
         &kkt,
         Side::Forward,
@@ -128,21 +129,44 @@ fn many_right_hand_sides_are_solved_with_fresh_factors() {
         &mut fresh_ws,
     )
     .unwrap();
-    // Factors of A itself (δ = 0): the nearest there can be.
-    let (rows, cols) = kkt.pattern(&game, &layout);
-    let mut lu = SparseLu::joint(layout.total, &rows, &cols, &layout.stage_order()).unwrap();
-    let mut vals = Vec::new();
-    kkt.values(&mut vals);
-    lu.factor(&vals).unwrap();
-    let mut ws = BackwardWorkspace::default();
-    ws.global = Some(lu);
-    let (x, rep) = backward::solve(&game, &kkt, Side::Forward, b, c, &settings, &mut ws).unwrap();
-    assert_eq!(rep.status, Status::Converged);
-    assert_eq!(
-        ws.global.as_ref().unwrap().factorizations(),
-        2,
-        "factored anew"
-    );
-    let d = max_rel_diff(&x, &x_ref);
-    assert!(d <= TOL, "differs from the fresh solve by {d:e}");
+    assert_eq!(rep_ref.status, Status::Converged);
+    for (delta, factorizations) in [(0.0, 1), (1e-2, 2)] {
+        let z: Vec<Vec<f64>> = sol
+            .z
+            .iter()
+            .map(|zi| {
+                zi.iter()
+                    .map(|v| v + delta * rng.gen_range(-1.0..1.0))
+                    .collect()
+            })
+            .collect();
+        let mut other = Kkt::default();
+        other.evaluate(&game, &layout, &z, Order::Jacobian);
+        let (rows, cols) = other.pattern(&game, &layout);
+        let mut lu = SparseLu::joint(layout.total, &rows, &cols, &layout.stage_order()).unwrap();
+        let mut vals = Vec::new();
+        other.values(&mut vals);
+        lu.factor(&vals).unwrap();
+        let mut ws = BackwardWorkspace::default();
+        ws.global = Some(lu);
+        let (x, rep) =
+            backward::solve(&game, &kkt, Side::Forward, b.clone(), c, &settings, &mut ws).unwrap();
+        assert_eq!(rep.status, Status::Converged, "δ = {delta}");
+        assert_eq!(
+            ws.global.as_ref().unwrap().factorizations(),
+            factorizations,
+            "δ = {delta}: refined (1) or factored anew (2)"
+        );
+        assert!(
+            rep.residual <= 10.0 * rep_ref.residual.max(1e-14),
+            "δ = {delta}: residual {:e} vs fresh {:e}",
+            rep.residual,
+            rep_ref.residual
+        );
+        let d = max_rel_diff(&x, &x_ref);
+        assert!(
+            d <= TOL,
+            "δ = {delta}: differs from the fresh solve by {d:e}"
+        );
+    }
 }

@@ -600,21 +600,28 @@ fn direct(
     // by iterative refinement to the rounding level when they are close enough; else
     // (or when refinement does not converge) `A` is factored anew.
     let last = ws.last.take();
-    let refined = c <= MAX_REFINE_COLUMNS && lu.is_factored() && {
-        lu.compress(vals, compressed);
-        let warm = match last {
-            Some((s, cc, x)) if s == side && cc == c && x.len() == b.len() => {
-                *stacked = x;
-                true
-            }
-            _ => {
-                stacked.clone_from(b);
-                false
-            }
+    let refined = lu.is_factored()
+        && {
+            lu.compress(vals, compressed);
+            c <= MAX_REFINE_COLUMNS || moved(compressed, lu.factored_values()) <= MANY_COLUMNS_MOVE
+        }
+        && {
+            let warm = match last {
+                Some((s, cc, x)) if s == side && cc == c && x.len() == b.len() => {
+                    *stacked = x;
+                    true
+                }
+                _ => {
+                    stacked.clone_from(b);
+                    false
+                }
+            };
+            let bufs = &mut ws.residual_bufs;
+            refine(lu, compressed, side, b, stacked, r, c, warm, threads, bufs)
         };
-        refine(lu, compressed, side, b, stacked, r, c, warm)
-    };
-    if refined {
+    // The next solve of as many columns starts from this solution: after a fresh
+    // factorisation only with many columns (few are solved again from `B`, one solve).
+    if refined || c > MAX_REFINE_COLUMNS {
         ws.last = Some((side, c, stacked.clone()));
     }
     // Else solved with fresh factors, and the residual of every column computed with the
@@ -633,6 +640,7 @@ fn direct(
                 &mut ws.residual_bufs,
             )
         {
+            ws.last = None;
             return zero(b);
         }
     }
@@ -664,7 +672,7 @@ fn solve_and_check(
         return true;
     }
     let c = x.len() / n;
-    let per = if c >= SPLIT_COLUMNS { c.div_ceil(2) } else { c };
+    let per = group_width(c);
     bufs.resize_with(c.div_ceil(per), Default::default);
     let mut groups: Vec<_> = x
         .chunks_mut(per * n)
@@ -686,20 +694,53 @@ fn solve_and_check(
     solved.into_iter().all(|ok| ok)
 }
 
-/// Most right-hand sides solved by refinement: each refinement step costs a solve of every
-/// column, so with many columns (the `local` gradient's one per parameter) a fresh
-/// factorisation and one solve per column is cheaper.
+/// Columns per group of [`solve_and_check`] and [`refine`]: all `c`, or half from
+/// [`SPLIT_COLUMNS`] on.
+fn group_width(c: usize) -> usize {
+    if c >= SPLIT_COLUMNS {
+        c.div_ceil(2)
+    } else {
+        c.max(1)
+    }
+}
+
+/// Most right-hand sides always tried by refinement. Each refinement step costs a solve
+/// of every column, so more columns (the `local` gradient's one per parameter) are
+/// refined only when the matrix moved at most [`MANY_COLUMNS_MOVE`] from the factored one
+/// (a learner's iterations near convergence): then one or two steps reach the rounding
+/// level, cheaper than a fresh factorisation (quad6: 2.3 ms for the factorisation,
+/// 0.7 ms per solve of its 18 columns).
 const MAX_REFINE_COLUMNS: usize = 2;
+
+/// The largest change `max |A − A₀| / max |A₀|` of the matrix `A` from the factored `A₀`
+/// at which more than [`MAX_REFINE_COLUMNS`] columns are refined.
+const MANY_COLUMNS_MOVE: f64 = 1e-5;
+
+/// `max |a − a₀| / max |a₀|` (infinite when `a₀` is zero or a number is not finite).
+fn moved(a: &[f64], a0: &[f64]) -> f64 {
+    let d = a
+        .iter()
+        .zip(a0)
+        .fold(0.0f64, |m, (x, y)| m.max((x - y).abs()));
+    let m = blocks::inf_norm_or_nan(a0);
+    if d.is_finite() && m > 0.0 {
+        d / m
+    } else {
+        f64::INFINITY
+    }
+}
 
 /// Most refinement steps with factors of another matrix.
 const MAX_REFINE: usize = 8;
 
 /// Solves `A x = b` (or `Aᵀ x = b`; `c` columns of `n`, column-major) into `x` with the
 /// factors `lu` of a matrix near `A`: `x ← x + LU⁻¹(b − A x)` until every column's residual
-/// is at the rounding level, `‖b − A x‖∞ ≤ 4ε ‖|A||x| + |b|‖∞`, or stops halving once it is
-/// below `64ε ‖|A||x| + |b|‖∞` (what a fresh factorisation's solve leaves). `false` if it
+/// is at the rounding level, `‖b − A x‖∞ ≤ 4ε ‖|A||x| + |b|‖∞` (`64ε` for more than
+/// [`MAX_REFINE_COLUMNS`] columns), or stops halving once it is below
+/// `64ε ‖|A||x| + |b|‖∞` (what a fresh factorisation's solve leaves). `false` if it
 /// does not get there (factors too far from `A`), `x` then undefined. `x` holds `b` on
 /// entry, or with `warm` a start (the solution of a nearby system).
+/// The solves and residuals go in the column groups of [`solve_and_check`] (`threads`).
 #[allow(clippy::too_many_arguments)]
 fn refine(
     lu: &SparseLu,
@@ -710,27 +751,46 @@ fn refine(
     r: &mut Vec<f64>,
     c: usize,
     warm: bool,
+    threads: usize,
+    bufs: &mut Vec<(Vec<f64>, Vec<f64>)>,
 ) -> bool {
-    let solve = |v: &mut [f64]| match side {
-        Side::Forward => lu.solve_in_place(v),
-        Side::Transposed => lu.solve_transpose_in_place(v),
+    let n = lu.dim();
+    if n == 0 {
+        return true;
+    }
+    let per = group_width(c) * n;
+    let solve = |v: &mut [f64]| {
+        let mut groups: Vec<&mut [f64]> = v.chunks_mut(per).collect();
+        crate::parallel::map_mut(&mut groups, threads, |_, g| match side {
+            Side::Forward => lu.solve_in_place(g),
+            Side::Transposed => lu.solve_transpose_in_place(g),
+        })
+        .into_iter()
+        .all(|ok| ok.is_ok())
     };
-    if !warm && solve(x).is_err() {
+    if !warm && !solve(x) {
         return false;
     }
-    let n = lu.dim();
+    let transpose = side == Side::Transposed;
+    // Where a step more is not worth it: with many columns (each step a solve of them all)
+    // at what a fresh factorisation's solve leaves.
+    let done = if c > MAX_REFINE_COLUMNS { 64.0 } else { 4.0 } * f64::EPSILON;
     let mut scale = vec![0.0; n * c];
     let mut prev = f64::INFINITY;
     for step in 0..MAX_REFINE {
         r.clear();
         r.extend_from_slice(b);
         scale.iter_mut().zip(b).for_each(|(s, v)| *s = v.abs());
-        for col in 0..c {
-            let span = col * n..(col + 1) * n;
-            let transpose = side == Side::Transposed;
-            let (rc, sc) = (&mut r[span.clone()], &mut scale[span.clone()]);
-            lu.residual(a, &x[span], rc, sc, transpose);
-        }
+        bufs.resize_with(c.div_ceil(per / n), Default::default);
+        let mut groups: Vec<_> = x
+            .chunks(per)
+            .zip(r.chunks_mut(per).zip(scale.chunks_mut(per)))
+            .zip(bufs.iter_mut())
+            .collect();
+        crate::parallel::map_mut(&mut groups, threads, |_, ((x, (r, scale)), buf)| {
+            let cols = x.len() / n;
+            lu.residual_columns_scaled(a, x, r, scale, cols, transpose, buf);
+        });
         // The worst column's residual relative to its rounding scale.
         let mut worst = 0.0f64;
         for col in 0..c {
@@ -746,7 +806,7 @@ fn refine(
         if !worst.is_finite() {
             return false;
         }
-        if worst <= 4.0 * f64::EPSILON || (worst <= 64.0 * f64::EPSILON && worst > 0.5 * prev) {
+        if worst <= done || (worst <= 64.0 * f64::EPSILON && worst > 0.5 * prev) {
             return true;
         }
         if worst > 0.5 * prev {
@@ -759,7 +819,7 @@ fn refine(
             return false;
         }
         prev = worst;
-        if solve(r).is_err() {
+        if !solve(r) {
             return false;
         }
         x.iter_mut().zip(r.iter()).for_each(|(a, d)| *a += d);
