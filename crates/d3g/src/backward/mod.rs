@@ -201,6 +201,8 @@ pub struct BackwardWorkspace {
     /// next refinement of the same system at nearby parameters (a learner's next iteration),
     /// whose residual is then of the order of the parameters' change.
     last: Option<(Side, usize, Vec<f64>)>,
+    /// `direct`'s refinement: the rounding scale `|A||x| + |b|` of its residuals.
+    refine_scale: Vec<f64>,
     /// [`SparseLu::residual_columns`]'s row-major copies of the solution and residuals,
     /// one per group of columns ([`solve_and_check`]).
     residual_bufs: Vec<(Vec<f64>, Vec<f64>)>,
@@ -599,16 +601,16 @@ fn direct(
     // Factors of a nearby matrix (newton's last step, lent by the learner) solve this one
     // by iterative refinement to the rounding level when they are close enough; else
     // (or when refinement does not converge) `A` is factored anew.
-    let last = ws.last.take();
+    let mut last = ws.last.take();
     let refined = lu.is_factored()
         && {
             lu.compress(vals, compressed);
             c <= MAX_REFINE_COLUMNS || moved(compressed, lu.factored_values()) <= MANY_COLUMNS_MOVE
         }
         && {
-            let warm = match last {
-                Some((s, cc, x)) if s == side && cc == c && x.len() == b.len() => {
-                    *stacked = x;
+            let warm = match &mut last {
+                Some((s, cc, x)) if *s == side && *cc == c && x.len() == b.len() => {
+                    std::mem::swap(stacked, x);
                     true
                 }
                 _ => {
@@ -616,14 +618,9 @@ fn direct(
                     false
                 }
             };
-            let bufs = &mut ws.residual_bufs;
+            let bufs = (&mut ws.refine_scale, &mut ws.residual_bufs);
             refine(lu, compressed, side, b, stacked, r, c, warm, threads, bufs)
         };
-    // The next solve of as many columns starts from this solution: after a fresh
-    // factorisation only with many columns (few are solved again from `B`, one solve).
-    if refined || c > MAX_REFINE_COLUMNS {
-        ws.last = Some((side, c, stacked.clone()));
-    }
     // Else solved with fresh factors, and the residual of every column computed with the
     // values the factorisation compressed (refinement's last check left it in `r`).
     if !refined {
@@ -640,9 +637,16 @@ fn direct(
                 &mut ws.residual_bufs,
             )
         {
-            ws.last = None;
             return zero(b);
         }
+    }
+    // The next solve of as many columns starts from this solution (in the last one's
+    // buffer): after a fresh factorisation only with many columns (few are solved again
+    // from `B`, one solve).
+    if refined || c > MAX_REFINE_COLUMNS {
+        let mut keep = last.map(|(_, _, x)| x).unwrap_or_default();
+        keep.clone_from(stacked);
+        ws.last = Some((side, c, keep));
     }
     let residual = blocks::inf_norm_or_nan(r) / rhs_scale;
     (unstack(stacked), Status::Converged, residual)
@@ -752,7 +756,7 @@ fn refine(
     c: usize,
     warm: bool,
     threads: usize,
-    bufs: &mut Vec<(Vec<f64>, Vec<f64>)>,
+    (scale, bufs): (&mut Vec<f64>, &mut Vec<(Vec<f64>, Vec<f64>)>),
 ) -> bool {
     let n = lu.dim();
     if n == 0 {
@@ -775,7 +779,8 @@ fn refine(
     // Where a step more is not worth it: with many columns (each step a solve of them all)
     // at what a fresh factorisation's solve leaves.
     let done = if c > MAX_REFINE_COLUMNS { 64.0 } else { 4.0 } * f64::EPSILON;
-    let mut scale = vec![0.0; n * c];
+    scale.clear();
+    scale.resize(n * c, 0.0);
     let mut prev = f64::INFINITY;
     for step in 0..MAX_REFINE {
         r.clear();
