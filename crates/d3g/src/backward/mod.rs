@@ -205,7 +205,7 @@ pub struct BackwardWorkspace {
     refine_scale: Vec<f64>,
     /// [`SparseLu::residual_columns`]'s row-major copies of the solution and residuals,
     /// one per group of columns ([`solve_and_check`]).
-    residual_bufs: Vec<(Vec<f64>, Vec<f64>)>,
+    residual_bufs: GroupBuffers,
 }
 
 /// What one robot ends a distributed backward solve with: its block of the solution and
@@ -652,6 +652,9 @@ fn direct(
     (unstack(stacked), Status::Converged, residual)
 }
 
+/// [`SparseLu::residual_columns`]'s work buffers, one per group of columns.
+type GroupBuffers = Vec<(Vec<f64>, Vec<f64>)>;
+
 /// From this many columns on, [`solve_and_check`] solves them in two groups.
 const SPLIT_COLUMNS: usize = 8;
 
@@ -669,7 +672,7 @@ fn solve_and_check(
     x: &mut [f64],
     r: &mut [f64],
     threads: usize,
-    bufs: &mut Vec<(Vec<f64>, Vec<f64>)>,
+    bufs: &mut GroupBuffers,
 ) -> bool {
     let n = lu.dim();
     if n == 0 || x.is_empty() {
@@ -756,7 +759,7 @@ fn refine(
     c: usize,
     warm: bool,
     threads: usize,
-    (scale, bufs): (&mut Vec<f64>, &mut Vec<(Vec<f64>, Vec<f64>)>),
+    (scale, bufs): (&mut Vec<f64>, &mut GroupBuffers),
 ) -> bool {
     let n = lu.dim();
     if n == 0 {
