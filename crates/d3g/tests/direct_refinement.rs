@@ -23,6 +23,46 @@ fn max_rel_diff(a: &[Vec<f64>], b: &[Vec<f64>]) -> f64 {
         / scale
 }
 
+/// A solve that converged with a residual as small as the fresh factorisation's own
+/// (rounding level) and the fresh solution to [`TOL`].
+fn assert_as_fresh(
+    label: &str,
+    (x, rep): (&[Vec<f64>], &backward::BackwardReport),
+    (x_ref, rep_ref): (&[Vec<f64>], &backward::BackwardReport),
+) {
+    assert_eq!(rep.status, Status::Converged, "{label}");
+    assert!(
+        rep.residual <= 10.0 * rep_ref.residual.max(1e-14),
+        "{label}: residual {:e} vs fresh {:e}",
+        rep.residual,
+        rep_ref.residual
+    );
+    let d = max_rel_diff(x, x_ref);
+    assert!(d <= TOL, "{label}: differs from the fresh solve by {d:e}");
+}
+
+/// The joint LU factored at `z` moved by up to `delta` in every entry (the factors a
+/// learner's `direct` finds at hand: those of a nearby point).
+fn factors_near(game: &d3g::Game, z: &[Vec<f64>], delta: f64, rng: &mut StdRng) -> SparseLu {
+    let layout = game.layout();
+    let moved: Vec<Vec<f64>> = z
+        .iter()
+        .map(|zi| {
+            zi.iter()
+                .map(|v| v + delta * rng.gen_range(-1.0..1.0))
+                .collect()
+        })
+        .collect();
+    let mut other = Kkt::default();
+    other.evaluate(game, &layout, &moved, Order::Jacobian);
+    let (rows, cols) = other.pattern(game, &layout);
+    let mut lu = SparseLu::joint(layout.total, &rows, &cols, &layout.stage_order()).unwrap();
+    let mut vals = Vec::new();
+    other.values(&mut vals);
+    lu.factor(&vals).unwrap();
+    lu
+}
+
 #[test]
 fn refined_solves_with_nearby_factors_equal_fresh_ones() {
     let game = common::unicycle_game(12);
@@ -52,23 +92,7 @@ fn refined_solves_with_nearby_factors_equal_fresh_ones() {
         assert_eq!(rep_ref.status, Status::Converged);
         // Factors of A at a perturbed point: near (as newton's last step) and far.
         for delta in [1e-7, 1e-4, 0.3] {
-            let z: Vec<Vec<f64>> = sol
-                .z
-                .iter()
-                .map(|zi| {
-                    zi.iter()
-                        .map(|v| v + delta * rng.gen_range(-1.0..1.0))
-                        .collect()
-                })
-                .collect();
-            let mut other = Kkt::default();
-            other.evaluate(&game, &layout, &z, Order::Jacobian);
-            let (rows, cols_p) = other.pattern(&game, &layout);
-            let mut lu =
-                SparseLu::joint(layout.total, &rows, &cols_p, &layout.stage_order()).unwrap();
-            let mut vals = Vec::new();
-            other.values(&mut vals);
-            lu.factor(&vals).unwrap();
+            let lu = factors_near(&game, &sol.z, delta, &mut rng);
             let mut ws = BackwardWorkspace::default();
             ws.global = Some(lu);
             let (x, rep) =
@@ -80,18 +104,10 @@ fn refined_solves_with_nearby_factors_equal_fresh_ones() {
             } else {
                 assert_eq!(factored, 2, "{side:?} δ = {delta}: refactored");
             }
-            assert_eq!(rep.status, Status::Converged, "{side:?} δ = {delta}");
-            // As small as the fresh factorisation's own residual (rounding level).
-            assert!(
-                rep.residual <= 10.0 * rep_ref.residual.max(1e-14),
-                "{side:?} δ = {delta}: residual {:e} vs fresh {:e}",
-                rep.residual,
-                rep_ref.residual
-            );
-            let d = max_rel_diff(&x, &x_ref);
-            assert!(
-                d <= TOL,
-                "{side:?} δ = {delta}: differs from the fresh solve by {d:e}"
+            assert_as_fresh(
+                &format!("{side:?} δ = {delta}"),
+                (&x, &rep),
+                (&x_ref, &rep_ref),
             );
         }
     }
@@ -131,42 +147,16 @@ fn many_right_hand_sides_are_refined_only_with_factors_of_a_nearby_matrix() {
     .unwrap();
     assert_eq!(rep_ref.status, Status::Converged);
     for (delta, factorizations) in [(0.0, 1), (1e-2, 2)] {
-        let z: Vec<Vec<f64>> = sol
-            .z
-            .iter()
-            .map(|zi| {
-                zi.iter()
-                    .map(|v| v + delta * rng.gen_range(-1.0..1.0))
-                    .collect()
-            })
-            .collect();
-        let mut other = Kkt::default();
-        other.evaluate(&game, &layout, &z, Order::Jacobian);
-        let (rows, cols) = other.pattern(&game, &layout);
-        let mut lu = SparseLu::joint(layout.total, &rows, &cols, &layout.stage_order()).unwrap();
-        let mut vals = Vec::new();
-        other.values(&mut vals);
-        lu.factor(&vals).unwrap();
+        let lu = factors_near(&game, &sol.z, delta, &mut rng);
         let mut ws = BackwardWorkspace::default();
         ws.global = Some(lu);
         let (x, rep) =
             backward::solve(&game, &kkt, Side::Forward, b.clone(), c, &settings, &mut ws).unwrap();
-        assert_eq!(rep.status, Status::Converged, "δ = {delta}");
         assert_eq!(
             ws.global.as_ref().unwrap().factorizations(),
             factorizations,
             "δ = {delta}: refined (1) or factored anew (2)"
         );
-        assert!(
-            rep.residual <= 10.0 * rep_ref.residual.max(1e-14),
-            "δ = {delta}: residual {:e} vs fresh {:e}",
-            rep.residual,
-            rep_ref.residual
-        );
-        let d = max_rel_diff(&x, &x_ref);
-        assert!(
-            d <= TOL,
-            "δ = {delta}: differs from the fresh solve by {d:e}"
-        );
+        assert_as_fresh(&format!("δ = {delta}"), (&x, &rep), (&x_ref, &rep_ref));
     }
 }
