@@ -142,6 +142,12 @@ impl SparseLu {
         self.n
     }
 
+    /// Entries of the pattern given to [`SparseLu::new`] (duplicates counted): how many
+    /// values [`SparseLu::factor`] and [`SparseLu::compress`] take.
+    pub fn entries(&self) -> usize {
+        self.order.len()
+    }
+
     /// Whether the last [`SparseLu::factor`] succeeded (its factors can be solved with).
     pub fn is_factored(&self) -> bool {
         self.factored
@@ -197,6 +203,7 @@ impl SparseLu {
     /// The values `vals` (in the order of the pattern given to [`SparseLu::new`]) of another
     /// matrix of this pattern, duplicates summed, in this solver's column order: what
     /// [`SparseLu::residual`] multiplies with.
+    /// Panics if `vals` has fewer than [`SparseLu::entries`] values.
     pub fn compress(&self, vals: &[f64], out: &mut Vec<f64>) {
         sum_in_order(&self.order, vals, out);
     }

@@ -160,3 +160,50 @@ fn many_right_hand_sides_are_refined_only_with_factors_of_a_nearby_matrix() {
         assert_as_fresh(&format!("δ = {delta}"), (&x, &rep), (&x_ref, &rep_ref));
     }
 }
+
+/// Factors of another pattern of the same size in the workspace (an identity's) are
+/// replaced by the system's own, not compared or refined with: the fresh solution.
+#[test]
+fn factors_of_another_pattern_are_replaced() {
+    let game = common::unicycle_game(12);
+    let layout = game.layout();
+    let sol = forward::solve(&game, &ForwardSettings::default(), None).unwrap();
+    let mut kkt = Kkt::default();
+    kkt.evaluate(&game, &layout, &sol.z, Order::Full);
+    let settings = BackwardSettings::for_solver(BackwardKind::Direct);
+    let mut rng = StdRng::seed_from_u64(7);
+    for c in [1, 9] {
+        let b: Vec<Vec<f64>> = (0..game.robots.len())
+            .map(|i| {
+                (0..layout.size(i) * c)
+                    .map(|_| rng.gen_range(-1.0..1.0))
+                    .collect()
+            })
+            .collect();
+        let mut fresh_ws = BackwardWorkspace::default();
+        let fresh = backward::solve(
+            &game,
+            &kkt,
+            Side::Forward,
+            b.clone(),
+            c,
+            &settings,
+            &mut fresh_ws,
+        )
+        .unwrap();
+        let n = layout.total;
+        let diagonal: Vec<usize> = (0..n).collect();
+        let mut identity = SparseLu::joint(n, &diagonal, &diagonal, &diagonal).unwrap();
+        identity.factor(&vec![1.0; n]).unwrap();
+        let mut ws = BackwardWorkspace::default();
+        ws.global = Some(identity);
+        let (x, rep) =
+            backward::solve(&game, &kkt, Side::Forward, b, c, &settings, &mut ws).unwrap();
+        assert_ne!(
+            ws.global.as_ref().unwrap().entries(),
+            n,
+            "{c} columns: replaced"
+        );
+        assert_as_fresh(&format!("{c} columns"), (&x, &rep), (&fresh.0, &fresh.1));
+    }
+}

@@ -589,7 +589,14 @@ fn direct(
             blocks::inf_norm_or_nan(b) / rhs_scale,
         )
     };
-    if ws.global.as_ref().is_none_or(|lu| lu.dim() != n) {
+    kkt.values(vals);
+    // An LU of another pattern (another size, or entries: one lent from elsewhere) is
+    // replaced; its values could not be compared, refined or factored with these.
+    if ws
+        .global
+        .as_ref()
+        .is_none_or(|lu| lu.dim() != n || lu.entries() != vals.len())
+    {
         let (rows, cols) = kkt.pattern(game, layout);
         match SparseLu::joint(n, &rows, &cols, &layout.stage_order()) {
             Ok(lu) => ws.global = Some(lu),
@@ -597,7 +604,6 @@ fn direct(
         }
     }
     let lu = ws.global.as_mut().expect("set above");
-    kkt.values(vals);
     // Factors of a nearby matrix (newton's last step, lent by the learner) solve this one
     // by iterative refinement to the rounding level when they are close enough; else
     // (or when refinement does not converge) `A` is factored anew.
