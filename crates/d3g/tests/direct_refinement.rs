@@ -23,6 +23,29 @@ fn max_rel_diff(a: &[Vec<f64>], b: &[Vec<f64>]) -> f64 {
         / scale
 }
 
+/// The 12-step unicycle game, its equilibrium (newton, converged) and the KKT blocks
+/// there: the system these tests solve.
+fn system() -> (d3g::Game, forward::Solution, Kkt) {
+    let game = common::unicycle_game(12);
+    let layout = game.layout();
+    let sol = forward::solve(&game, &ForwardSettings::default(), None).unwrap();
+    assert_eq!(sol.status, Status::Converged);
+    let mut kkt = Kkt::default();
+    kkt.evaluate(&game, &layout, &sol.z, Order::Full);
+    (game, sol, kkt)
+}
+
+/// `c` right-hand sides per robot, uniform in [−1, 1].
+fn random_rhs(layout: &d3g::Layout, c: usize, rng: &mut StdRng) -> Vec<Vec<f64>> {
+    (0..layout.n.len())
+        .map(|i| {
+            (0..layout.size(i) * c)
+                .map(|_| rng.gen_range(-1.0..1.0))
+                .collect()
+        })
+        .collect()
+}
+
 /// A solve that converged with a residual as small as the fresh factorisation's own
 /// (rounding level) and the fresh solution to [`TOL`].
 fn assert_as_fresh(
@@ -65,23 +88,14 @@ fn factors_near(game: &d3g::Game, z: &[Vec<f64>], delta: f64, rng: &mut StdRng) 
 
 #[test]
 fn refined_solves_with_nearby_factors_equal_fresh_ones() {
-    let game = common::unicycle_game(12);
+    let (game, sol, kkt) = system();
     let layout = game.layout();
-    let sol = forward::solve(&game, &ForwardSettings::default(), None).unwrap();
-    assert_eq!(sol.status, Status::Converged);
-    let mut kkt = Kkt::default();
-    kkt.evaluate(&game, &layout, &sol.z, Order::Full);
     let settings = BackwardSettings::for_solver(BackwardKind::Direct);
     let mut rng = StdRng::seed_from_u64(3);
-    // Refinement is used up to 2 right-hand sides (more are factored anew: see below).
+    // Refinement is always tried up to 2 right-hand sides (more only with factors of a
+    // nearby matrix: see below).
     let c = 2;
-    let rhs: Vec<Vec<f64>> = (0..game.robots.len())
-        .map(|i| {
-            (0..layout.size(i) * c)
-                .map(|_| rng.gen_range(-1.0..1.0))
-                .collect()
-        })
-        .collect();
+    let rhs = random_rhs(&layout, c, &mut rng);
     let rhs1: Vec<Vec<f64>> = rhs.iter().map(|r| r[..r.len() / c].to_vec()).collect();
     for (side, b, cols) in [(Side::Forward, &rhs, c), (Side::Transposed, &rhs1, 1)] {
         let fresh = || {
@@ -119,21 +133,12 @@ fn refined_solves_with_nearby_factors_equal_fresh_ones() {
 /// by 1e-2 are replaced by a fresh factorisation; both give the fresh solution.
 #[test]
 fn many_right_hand_sides_are_refined_only_with_factors_of_a_nearby_matrix() {
-    let game = common::unicycle_game(12);
+    let (game, sol, kkt) = system();
     let layout = game.layout();
-    let sol = forward::solve(&game, &ForwardSettings::default(), None).unwrap();
-    let mut kkt = Kkt::default();
-    kkt.evaluate(&game, &layout, &sol.z, Order::Full);
     let settings = BackwardSettings::for_solver(BackwardKind::Direct);
     let mut rng = StdRng::seed_from_u64(5);
     let c = 9;
-    let b: Vec<Vec<f64>> = (0..game.robots.len())
-        .map(|i| {
-            (0..layout.size(i) * c)
-                .map(|_| rng.gen_range(-1.0..1.0))
-                .collect()
-        })
-        .collect();
+    let b = random_rhs(&layout, c, &mut rng);
     let mut fresh_ws = BackwardWorkspace::default();
     let (x_ref, rep_ref) = backward::solve(
         &game,
@@ -165,21 +170,12 @@ fn many_right_hand_sides_are_refined_only_with_factors_of_a_nearby_matrix() {
 /// replaced by the system's own, not compared or refined with: the fresh solution.
 #[test]
 fn factors_of_another_pattern_are_replaced() {
-    let game = common::unicycle_game(12);
+    let (game, _, kkt) = system();
     let layout = game.layout();
-    let sol = forward::solve(&game, &ForwardSettings::default(), None).unwrap();
-    let mut kkt = Kkt::default();
-    kkt.evaluate(&game, &layout, &sol.z, Order::Full);
     let settings = BackwardSettings::for_solver(BackwardKind::Direct);
     let mut rng = StdRng::seed_from_u64(7);
     for c in [1, 9] {
-        let b: Vec<Vec<f64>> = (0..game.robots.len())
-            .map(|i| {
-                (0..layout.size(i) * c)
-                    .map(|_| rng.gen_range(-1.0..1.0))
-                    .collect()
-            })
-            .collect();
+        let b = random_rhs(&layout, c, &mut rng);
         let mut fresh_ws = BackwardWorkspace::default();
         let fresh = backward::solve(
             &game,

@@ -694,17 +694,22 @@ fn solve_and_check(
         .collect();
     let transpose = side == Side::Transposed;
     let solved = crate::parallel::map_mut(&mut groups, threads, |_, ((x, r), buf)| {
-        let ok = match side {
-            Side::Forward => lu.solve_in_place(x),
-            Side::Transposed => lu.solve_transpose_in_place(x),
-        }
-        .is_ok();
+        let ok = solve_side(lu, side, x);
         if ok {
             lu.residual_columns(a, x, r, x.len() / n, transpose, buf);
         }
         ok
     });
     solved.into_iter().all(|ok| ok)
+}
+
+/// `A x = b` (or `Aᵀ x = b`) in place with the factors `lu`; `false` if not finite.
+fn solve_side(lu: &SparseLu, side: Side, v: &mut [f64]) -> bool {
+    match side {
+        Side::Forward => lu.solve_in_place(v),
+        Side::Transposed => lu.solve_transpose_in_place(v),
+    }
+    .is_ok()
 }
 
 /// Columns per group of [`solve_and_check`] and [`refine`]: all `c`, or half from
@@ -731,10 +736,7 @@ const MANY_COLUMNS_MOVE: f64 = 1e-5;
 
 /// `max |a − a₀| / max |a₀|` (infinite when `a₀` is zero or a number is not finite).
 fn moved(a: &[f64], a0: &[f64]) -> f64 {
-    let d = a
-        .iter()
-        .zip(a0)
-        .fold(0.0f64, |m, (x, y)| m.max((x - y).abs()));
+    let d = blocks::inf_norm_of_or_nan(a.iter().zip(a0).map(|(x, y)| x - y));
     let m = blocks::inf_norm_or_nan(a0);
     if d.is_finite() && m > 0.0 {
         d / m
@@ -771,15 +773,14 @@ fn refine(
     if n == 0 {
         return true;
     }
-    let per = group_width(c) * n;
+    let width = group_width(c);
+    let per = width * n;
+    bufs.resize_with(c.div_ceil(width), Default::default);
     let solve = |v: &mut [f64]| {
         let mut groups: Vec<&mut [f64]> = v.chunks_mut(per).collect();
-        crate::parallel::map_mut(&mut groups, threads, |_, g| match side {
-            Side::Forward => lu.solve_in_place(g),
-            Side::Transposed => lu.solve_transpose_in_place(g),
-        })
-        .into_iter()
-        .all(|ok| ok.is_ok())
+        crate::parallel::map_mut(&mut groups, threads, |_, g| solve_side(lu, side, g))
+            .into_iter()
+            .all(|ok| ok)
     };
     if !warm && !solve(x) {
         return false;
@@ -795,7 +796,6 @@ fn refine(
         r.clear();
         r.extend_from_slice(b);
         scale.iter_mut().zip(b).for_each(|(s, v)| *s = v.abs());
-        bufs.resize_with(c.div_ceil(per / n), Default::default);
         let mut groups: Vec<_> = x
             .chunks(per)
             .zip(r.chunks_mut(per).zip(scale.chunks_mut(per)))
