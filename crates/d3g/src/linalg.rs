@@ -37,6 +37,10 @@ pub enum FactorError {
 pub struct SparseLu {
     n: usize,
     symbolic: SymbolicSparseColMat<usize>,
+    /// The pattern by rows, with each entry's position in `symbolic`'s column order: the
+    /// residuals `r − M x` sum each row's products before subtracting them, as `r − Mᵀ x`
+    /// does over columns (fewer stores, and the same loop for both sides).
+    by_rows: (SymbolicSparseColMat<usize>, Vec<usize>),
     /// Per stored entry in column order: the input entry and whether it is summed into
     /// the previous one (a duplicate).
     order: Vec<(usize, bool)>,
@@ -84,6 +88,7 @@ impl SparseLu {
         Ok(SparseLu {
             n,
             values: Vec::with_capacity(symbolic.row_idx().len()),
+            by_rows: transpose_pattern(&symbolic),
             symbolic,
             order,
             engine: Engine::Ordered(Box::new(ordered)),
@@ -127,6 +132,7 @@ impl SparseLu {
         Ok(SparseLu {
             n,
             values: Vec::with_capacity(symbolic.row_idx().len()),
+            by_rows: transpose_pattern(&symbolic),
             symbolic,
             order,
             engine: Engine::Colamd(Box::new((lu_symbolic, NumericLu::new()))),
@@ -225,34 +231,35 @@ impl SparseLu {
         scale: &mut [f64],
         transpose: bool,
     ) {
-        let (ptr, idx) = (self.symbolic.col_ptr(), self.symbolic.row_idx());
+        let (ptr, idx, at) = self.summed_by(transpose);
         for j in 0..self.n {
-            let (start, end) = (ptr[j], ptr[j + 1]);
-            let (rows, vals) = (&idx[start..end], &m[start..end]);
-            if transpose {
-                let (mut acc, mut abs) = (0.0, 0.0);
-                for (&i, &v) in rows.iter().zip(vals) {
-                    let p = v * x[i];
-                    acc += p;
-                    abs += p.abs();
-                }
-                r[j] -= acc;
-                scale[j] += abs;
-            } else {
-                let xj = x[j];
-                for (&i, &v) in rows.iter().zip(vals) {
-                    let p = v * xj;
-                    r[i] -= p;
-                    scale[i] += p.abs();
-                }
+            let (mut acc, mut abs) = (0.0, 0.0);
+            for k in ptr[j]..ptr[j + 1] {
+                let p = m[at(k)] * x[idx[k]];
+                acc += p;
+                abs += p.abs();
             }
+            r[j] -= acc;
+            scale[j] += abs;
         }
+    }
+
+    /// The pattern that sums `M x`'s (or `Mᵀ x`'s) entries: for entry `j` of the product,
+    /// `k` in `ptr[j]..ptr[j + 1]` multiplies `m[at(k)]` by `x[idx[k]]`.
+    fn summed_by(&self, transpose: bool) -> (&[usize], &[usize], impl Fn(usize) -> usize + '_) {
+        let (pattern, from) = if transpose {
+            (&self.symbolic, None)
+        } else {
+            (&self.by_rows.0, Some(&self.by_rows.1))
+        };
+        let at = move |k: usize| from.map_or(k, |f| f[k]);
+        (pattern.col_ptr(), pattern.row_idx(), at)
     }
 
     /// `R ← R − M X` (or `R − Mᵀ X`) for `c` columns of `n` (column-major), as
     /// [`SparseLu::residual`] column by column (the same sums in the same order) but in
-    /// one pass over `M`, with `X` and `R` held row-major in `work` (each entry of `M`
-    /// then updates `c` adjacent numbers); no rounding scale.
+    /// one pass over `M`, with `X` held row-major in `work` (each entry of `M` then
+    /// updates `c` adjacent sums); no rounding scale.
     pub fn residual_columns(
         &self,
         m: &[f64],
@@ -293,78 +300,34 @@ impl SparseLu {
         work: &mut (Vec<f64>, Vec<f64>),
     ) {
         let n = self.n;
-        // Row-major copies: X, then R and (with a scale) the scale interleaved per row
-        // (`2c` numbers per row: R's then the scale's).
-        let w = if scale.is_some() { 2 * c } else { c };
-        let (xt, rt) = work;
-        xt.clear();
-        xt.resize(n * c, 0.0);
-        rt.clear();
-        rt.resize(n * w, 0.0);
-        for col in 0..c {
-            for (k, &v) in x[col * n..(col + 1) * n].iter().enumerate() {
-                xt[k * c + col] = v;
-            }
-            for (k, &v) in r[col * n..(col + 1) * n].iter().enumerate() {
-                rt[k * w + col] = v;
-            }
-            if let Some(sc) = scale.as_deref() {
-                for (k, &v) in sc[col * n..(col + 1) * n].iter().enumerate() {
-                    rt[k * w + c + col] = v;
+        let (ptr, idx, at) = self.summed_by(transpose);
+        let xt = &mut work.0;
+        // Up to `MAX_LANES` columns at once, their rows of X adjacent (row-major), so that
+        // each row's sums stay in registers.
+        for c0 in (0..c).step_by(MAX_LANES) {
+            let w = (c - c0).min(MAX_LANES);
+            xt.clear();
+            xt.resize(n * w, 0.0);
+            for l in 0..w {
+                let col = &x[(c0 + l) * n..(c0 + l + 1) * n];
+                for (k, &v) in col.iter().enumerate() {
+                    xt[k * w + l] = v;
                 }
             }
-        }
-        let scaled = scale.is_some();
-        let (ptr, idx) = (self.symbolic.col_ptr(), self.symbolic.row_idx());
-        let mut acc = vec![0.0; w];
-        for j in 0..n {
-            let (start, end) = (ptr[j], ptr[j + 1]);
-            let (rows, vals) = (&idx[start..end], &m[start..end]);
-            if transpose {
-                acc.iter_mut().for_each(|a| *a = 0.0);
-                for (&i, &v) in rows.iter().zip(vals) {
-                    let xi = &xt[i * c..(i + 1) * c];
-                    let (sum, abs) = acc.split_at_mut(c);
-                    if scaled {
-                        for ((a, s), &xv) in sum.iter_mut().zip(abs.iter_mut()).zip(xi) {
-                            let p = v * xv;
-                            *a += p;
-                            *s += p.abs();
-                        }
-                    } else {
-                        sum.iter_mut().zip(xi).for_each(|(a, &xv)| *a += v * xv);
+            let out = Columns {
+                r: &mut r[c0 * n..(c0 + w) * n],
+                scale: scale.as_deref_mut().map(|s| &mut s[c0 * n..(c0 + w) * n]),
+                n,
+            };
+            macro_rules! lanes {
+                ($($w:literal)*) => {
+                    match w {
+                        $($w => subtract_products_fastest::<$w>(ptr, idx, &at, m, xt, out),)*
+                        _ => unreachable!("at most MAX_LANES columns"),
                     }
-                }
-                let rj = &mut rt[j * w..(j + 1) * w];
-                let (rv, sv) = rj.split_at_mut(c);
-                rv.iter_mut().zip(&acc[..c]).for_each(|(r, a)| *r -= a);
-                sv.iter_mut().zip(&acc[c..]).for_each(|(s, a)| *s += a);
-            } else {
-                let xj = &xt[j * c..(j + 1) * c];
-                for (&i, &v) in rows.iter().zip(vals) {
-                    let ri = &mut rt[i * w..(i + 1) * w];
-                    let (rv, sv) = ri.split_at_mut(c);
-                    if scaled {
-                        for ((r, s), &xv) in rv.iter_mut().zip(sv.iter_mut()).zip(xj) {
-                            let p = v * xv;
-                            *r -= p;
-                            *s += p.abs();
-                        }
-                    } else {
-                        rv.iter_mut().zip(xj).for_each(|(r, &xv)| *r -= v * xv);
-                    }
-                }
+                };
             }
-        }
-        for col in 0..c {
-            for (k, v) in r[col * n..(col + 1) * n].iter_mut().enumerate() {
-                *v = rt[k * w + col];
-            }
-            if let Some(sc) = scale.as_deref_mut() {
-                for (k, v) in sc[col * n..(col + 1) * n].iter_mut().enumerate() {
-                    *v = rt[k * w + c + col];
-                }
-            }
+            lanes!(1 2 3 4 5 6 7 8 9 10 11 12 13 14 15 16);
         }
     }
 
@@ -567,6 +530,95 @@ impl Ordered {
 
 /// The pattern of `Aᵀ` (rows sorted in each column) and, per stored entry of it, the
 /// position of the same entry in `A`'s stored values.
+/// Most columns of [`SparseLu::residual_columns`] summed in one pass over the matrix.
+const MAX_LANES: usize = 16;
+
+/// The `W` columns of `R` (and of its rounding scale) a pass of
+/// [`SparseLu::residual_columns`] updates, column-major with `n` rows.
+struct Columns<'a> {
+    r: &'a mut [f64],
+    scale: Option<&'a mut [f64]>,
+    n: usize,
+}
+
+/// [`subtract_products`] with the widest vectors this processor has (AVX's four numbers
+/// instead of SSE2's two; no fused multiply-adds, so the same bits).
+fn subtract_products_fastest<const W: usize>(
+    ptr: &[usize],
+    idx: &[usize],
+    at: &impl Fn(usize) -> usize,
+    m: &[f64],
+    xt: &[f64],
+    out: Columns<'_>,
+) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx") {
+        #[target_feature(enable = "avx")]
+        fn with_avx<const W: usize>(
+            ptr: &[usize],
+            idx: &[usize],
+            at: &impl Fn(usize) -> usize,
+            m: &[f64],
+            xt: &[f64],
+            out: Columns<'_>,
+        ) {
+            subtract_products::<W>(ptr, idx, at, m, xt, out)
+        }
+        // SAFETY: the processor has AVX (checked above).
+        return unsafe { with_avx::<W>(ptr, idx, at, m, xt, out) };
+    }
+    subtract_products::<W>(ptr, idx, at, m, xt, out)
+}
+
+/// `R ← R − M X` and `scale ← scale + |M||X|` for `W` columns, `X` row-major in `xt`:
+/// entry `j` sums `m[at(k)] · X[idx[k]]` over `k` in `ptr[j]..ptr[j + 1]` (in that order,
+/// from zero), then is subtracted, as [`SparseLu::residual`] does one column at a time.
+#[inline(always)]
+fn subtract_products<const W: usize>(
+    ptr: &[usize],
+    idx: &[usize],
+    at: &impl Fn(usize) -> usize,
+    m: &[f64],
+    xt: &[f64],
+    out: Columns<'_>,
+) {
+    let (rows, _) = xt.as_chunks::<W>();
+    let n = out.n;
+    match out.scale {
+        Some(scale) => {
+            for j in 0..n {
+                let (mut sum, mut abs) = ([0.0; W], [0.0; W]);
+                for k in ptr[j]..ptr[j + 1] {
+                    let (v, x) = (m[at(k)], &rows[idx[k]]);
+                    for l in 0..W {
+                        let p = v * x[l];
+                        sum[l] += p;
+                        abs[l] += p.abs();
+                    }
+                }
+                for l in 0..W {
+                    out.r[l * n + j] -= sum[l];
+                    scale[l * n + j] += abs[l];
+                }
+            }
+        }
+        None => {
+            for j in 0..n {
+                let mut sum = [0.0; W];
+                for k in ptr[j]..ptr[j + 1] {
+                    let (v, x) = (m[at(k)], &rows[idx[k]]);
+                    for l in 0..W {
+                        sum[l] += v * x[l];
+                    }
+                }
+                for l in 0..W {
+                    out.r[l * n + j] -= sum[l];
+                }
+            }
+        }
+    }
+}
+
 fn transpose_pattern(a: &SymbolicSparseColMat<usize>) -> (SymbolicSparseColMat<usize>, Vec<usize>) {
     let (m, n) = (a.nrows(), a.ncols());
     let (ptr, idx) = (a.col_ptr(), a.row_idx());
@@ -773,10 +825,13 @@ mod tests {
         let lu = SparseLu::new(n, &rows, &cols).unwrap();
         let mut m = Vec::new();
         lu.compress(&vals, &mut m);
-        let c = 4;
-        let x: Vec<f64> = (0..n * c).map(|k| (k as f64 * 0.91).cos()).collect();
-        let b: Vec<f64> = (0..n * c).map(|k| (k as f64 * 0.53).sin()).collect();
-        for transpose in [false, true] {
+        // One column, several, and more than one pass takes (`MAX_LANES`).
+        for (c, transpose) in [1, 4, 9, 17]
+            .into_iter()
+            .flat_map(|c| [(c, false), (c, true)])
+        {
+            let x: Vec<f64> = (0..n * c).map(|k| (k as f64 * 0.91).cos()).collect();
+            let b: Vec<f64> = (0..n * c).map(|k| (k as f64 * 0.53).sin()).collect();
             let mut one = b.clone();
             let mut scale = vec![0.0; n];
             for col in 0..c {
@@ -786,7 +841,7 @@ mod tests {
             let mut all = b.clone();
             let mut work = (Vec::new(), Vec::new());
             lu.residual_columns(&m, &x, &mut all, c, transpose, &mut work);
-            assert_eq!(one, all, "transpose = {transpose}");
+            assert_eq!(one, all, "c = {c}, transpose = {transpose}");
             assert!(one.iter().zip(&b).any(|(r, b)| r != b));
             // With the rounding scale, starting from |B| (as `refine`).
             let mut one = b.clone();
@@ -799,8 +854,11 @@ mod tests {
             let mut all = b.clone();
             let mut all_scale: Vec<f64> = b.iter().map(|v| v.abs()).collect();
             lu.residual_columns_scaled(&m, &x, &mut all, &mut all_scale, c, transpose, &mut work);
-            assert_eq!(one, all, "scaled, transpose = {transpose}");
-            assert_eq!(one_scale, all_scale, "scale, transpose = {transpose}");
+            assert_eq!(one, all, "scaled, c = {c}, transpose = {transpose}");
+            assert_eq!(
+                one_scale, all_scale,
+                "scale, c = {c}, transpose = {transpose}"
+            );
         }
     }
 
