@@ -244,6 +244,18 @@ impl SparseLu {
         }
     }
 
+    /// `‖M‖∞` (or `‖Mᵀ‖∞`), the largest absolute row sum, for the matrix `M` of this
+    /// pattern with compressed values `m`.
+    pub fn inf_norm(&self, m: &[f64], transpose: bool) -> f64 {
+        let (ptr, _, at) = self.summed_by(transpose);
+        (0..self.n)
+            .map(|j| (ptr[j]..ptr[j + 1]).map(|k| m[at(k)].abs()).sum::<f64>())
+            .fold(
+                0.0,
+                |a: f64, s| if s.is_nan() { f64::NAN } else { a.max(s) },
+            )
+    }
+
     /// The pattern that sums `M x`'s (or `Mᵀ x`'s) entries: for entry `j` of the product,
     /// `k` in `ptr[j]..ptr[j + 1]` multiplies `m[at(k)]` by `x[idx[k]]`.
     fn summed_by(&self, transpose: bool) -> (&[usize], &[usize], impl Fn(usize) -> usize + '_) {

@@ -203,3 +203,63 @@ fn factors_of_another_pattern_are_replaced() {
         assert_as_fresh(&format!("{c} columns"), (&x, &rep), (&fresh.0, &fresh.1));
     }
 }
+
+/// Refinement of many right-hand sides stops at the backward's tolerance (the relative
+/// residual the iterative solvers stop at): with `tol = 1e-6` it stops earlier, within
+/// that tolerance; with the default (`1e-12`) it gives the fresh solution. Both keep the
+/// factors of the nearby matrix.
+#[test]
+fn many_right_hand_sides_are_refined_to_the_backward_tolerance() {
+    let (game, sol, kkt) = system();
+    let layout = game.layout();
+    let mut rng = StdRng::seed_from_u64(11);
+    let c = 9;
+    let b = random_rhs(&layout, c, &mut rng);
+    let settings = BackwardSettings::for_solver(BackwardKind::Direct);
+    let mut fresh_ws = BackwardWorkspace::default();
+    let fresh = backward::solve(
+        &game,
+        &kkt,
+        Side::Forward,
+        b.clone(),
+        c,
+        &settings,
+        &mut fresh_ws,
+    )
+    .unwrap();
+    let mut residuals = Vec::new();
+    for tol in [1e-6, 1e-12] {
+        let mut ws = BackwardWorkspace::default();
+        // The same nearby factors for both tolerances.
+        let near = factors_near(&game, &sol.z, 1e-6, &mut StdRng::seed_from_u64(13));
+        ws.global = Some(near);
+        let settings = BackwardSettings {
+            tol,
+            ..BackwardSettings::for_solver(BackwardKind::Direct)
+        };
+        let (x, rep) =
+            backward::solve(&game, &kkt, Side::Forward, b.clone(), c, &settings, &mut ws).unwrap();
+        assert_eq!(rep.status, Status::Converged);
+        assert_eq!(
+            ws.global.as_ref().unwrap().factorizations(),
+            1,
+            "tol {tol}: refined"
+        );
+        assert!(
+            rep.residual <= tol.max(1e-13),
+            "tol {tol}: residual {:e}",
+            rep.residual
+        );
+        let d = max_rel_diff(&x, &fresh.0);
+        residuals.push((rep.residual, d));
+    }
+    assert!(
+        residuals[1].1 <= TOL,
+        "tol 1e-12 differs from fresh by {:e}",
+        residuals[1].1
+    );
+    assert!(
+        residuals[0].0 > residuals[1].0,
+        "tol 1e-6 stopped earlier: {residuals:?}"
+    );
+}

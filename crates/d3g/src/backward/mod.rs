@@ -258,7 +258,8 @@ pub fn solve(
         in_process(game, kkt, side, rhs, c, settings, ws, &layout)
     } else {
         let threads = settings.execution.threads();
-        let (x, status, residual) = direct(game, kkt, &layout, side, &rhs, c, threads, ws);
+        let (x, status, residual) =
+            direct(game, kkt, &layout, side, &rhs, c, threads, settings.tol, ws);
         let report = BackwardReport {
             solver: settings.solver.name(),
             status: final_status(status, residual),
@@ -544,7 +545,8 @@ pub(crate) fn final_status(status: Status, residual: f64) -> Status {
 /// `direct`: one sparse LU of the whole `A` (centralized). Returns every robot's block of
 /// the solution (zero when the factorisation fails), the status and the relative residual
 /// `‖A X − R‖∞ / max(1, ‖R‖∞)` (as [`RowSystem::relative_residual`], with `A` compressed).
-/// `threads`: for the groups of columns of [`solve_and_check`].
+/// `threads`: for the groups of columns of [`solve_and_check`]; `tol`: where refinement of
+/// many columns may stop ([`refine`]).
 #[allow(clippy::too_many_arguments)]
 fn direct(
     game: &Game,
@@ -554,6 +556,7 @@ fn direct(
     rhs: &[Vec<f64>],
     c: usize,
     threads: usize,
+    tol: f64,
     ws: &mut BackwardWorkspace,
 ) -> (Vec<Vec<f64>>, Status, f64) {
     let n = layout.total;
@@ -625,7 +628,23 @@ fn direct(
                 }
             };
             let bufs = (&mut ws.refine_scale, &mut ws.residual_bufs);
-            refine(lu, compressed, side, b, stacked, r, c, warm, threads, bufs)
+            // Few columns are refined to the rounding level (each step is cheap).
+            let accept = if c > MAX_REFINE_COLUMNS {
+                tol * rhs_scale
+            } else {
+                0.0
+            };
+            refine(
+                lu,
+                compressed,
+                side,
+                b,
+                stacked,
+                r,
+                (warm, accept),
+                threads,
+                bufs,
+            )
         };
     // Else solved with fresh factors, and the residual of every column computed with the
     // values the factorisation compressed (refinement's last check left it in `r`).
@@ -725,14 +744,16 @@ fn group_width(c: usize) -> usize {
 /// Most right-hand sides always tried by refinement. Each refinement step costs a solve
 /// of every column, so more columns (the `local` gradient's one per parameter) are
 /// refined only when the matrix moved at most [`MANY_COLUMNS_MOVE`] from the factored one
-/// (a learner's iterations near convergence): then one or two steps reach the rounding
-/// level, cheaper than a fresh factorisation (quad6: 2.3 ms for the factorisation,
-/// 0.7 ms per solve of its 18 columns).
+/// (a learner's iterations near convergence), and only to the backward's `tol`: then one
+/// or two steps get there, cheaper than a fresh factorisation (quad6: 3–4.5 ms for the
+/// factorisation, 0.8 ms per solve of its 18 columns in two groups, 0.25 ms per residual).
 const MAX_REFINE_COLUMNS: usize = 2;
 
 /// The largest change `max |A − A₀| / max |A₀|` of the matrix `A` from the factored `A₀`
-/// at which more than [`MAX_REFINE_COLUMNS`] columns are refined.
-const MANY_COLUMNS_MOVE: f64 = 1e-5;
+/// at which more than [`MAX_REFINE_COLUMNS`] columns are refined. quad6's 201 learning
+/// iterations: 130 refined in 204 steps at `1e-4` (113 in 168 at `1e-5`, 146 in 387 at
+/// `1e-3`, where the fresh factorisations saved no longer pay for the steps).
+const MANY_COLUMNS_MOVE: f64 = 1e-4;
 
 /// `max |a − a₀| / max |a₀|` (infinite when `a₀` is zero or a number is not finite).
 fn moved(a: &[f64], a0: &[f64]) -> f64 {
@@ -749,13 +770,16 @@ fn moved(a: &[f64], a0: &[f64]) -> f64 {
 const MAX_REFINE: usize = 8;
 
 /// Solves `A x = b` (or `Aᵀ x = b`; `c` columns of `n`, column-major) into `x` with the
-/// factors `lu` of a matrix near `A`: `x ← x + LU⁻¹(b − A x)` until every column's residual
-/// is at the rounding level, `‖b − A x‖∞ ≤ 4ε ‖|A||x| + |b|‖∞` (`64ε` for more than
-/// [`MAX_REFINE_COLUMNS`] columns), or stops halving once it is below
-/// `64ε ‖|A||x| + |b|‖∞` (what a fresh factorisation's solve leaves). `false` if it
-/// does not get there (factors too far from `A`), `x` then undefined. `x` holds `b` on
-/// entry, or with `warm` a start (the solution of a nearby system).
-/// The solves and residuals go in the column groups of [`solve_and_check`] (`threads`).
+/// factors `lu` of a matrix near `A`: `x ← x + LU⁻¹(b − A x)` until the residual is as
+/// small as asked (below). `false` if it does not get there (factors too far from `A`),
+/// `x` then undefined. `x` holds `b` on entry, or with `warm` a start (the solution of a
+/// nearby system). The solves and residuals go in the column groups of
+/// [`solve_and_check`] (`threads`). Where it stops:
+/// - up to [`MAX_REFINE_COLUMNS`] columns (cheap steps): at the rounding level, every
+///   column's `‖b − A x‖∞ ≤ 4ε ‖|A||x| + |b|‖∞`, or `64ε` once the residual stops halving;
+/// - more columns (each step a solve of them all): at `‖b − A x‖∞ ≤ accept` over all
+///   columns (`direct` passes the backward's `tol` times `max(1, ‖b‖∞)`, the residual the
+///   iterative solvers stop at), or when it stops halving below `64ε (‖A‖∞‖x‖∞ + ‖b‖∞)`.
 #[allow(clippy::too_many_arguments)]
 fn refine(
     lu: &SparseLu,
@@ -764,8 +788,7 @@ fn refine(
     b: &[f64],
     x: &mut [f64],
     r: &mut Vec<f64>,
-    c: usize,
-    warm: bool,
+    (warm, accept): (bool, f64),
     threads: usize,
     (scale, bufs): (&mut Vec<f64>, &mut GroupBuffers),
 ) -> bool {
@@ -773,6 +796,7 @@ fn refine(
     if n == 0 {
         return true;
     }
+    let c = b.len() / n;
     let width = group_width(c);
     let per = width * n;
     bufs.resize_with(c.div_ceil(width), Default::default);
@@ -786,53 +810,79 @@ fn refine(
         return false;
     }
     let transpose = side == Side::Transposed;
-    // Where a step more is not worth it: with many columns (each step a solve of them all)
-    // at what a fresh factorisation's solve leaves.
-    let done = if c > MAX_REFINE_COLUMNS { 64.0 } else { 4.0 } * f64::EPSILON;
-    scale.clear();
-    scale.resize(n * c, 0.0);
+    let componentwise = c <= MAX_REFINE_COLUMNS;
+    // Normwise, the rounding level of `b − A x` (what a fresh solve leaves).
+    let (a_norm, b_norm) = if componentwise {
+        (0.0, 0.0)
+    } else {
+        (lu.inf_norm(a, transpose), blocks::inf_norm_or_nan(b))
+    };
+    if componentwise {
+        scale.clear();
+        scale.resize(n * c, 0.0);
+    }
     let mut prev = f64::INFINITY;
     for step in 0..MAX_REFINE {
         r.clear();
         r.extend_from_slice(b);
-        scale.iter_mut().zip(b).for_each(|(s, v)| *s = v.abs());
-        let mut groups: Vec<_> = x
-            .chunks(per)
-            .zip(r.chunks_mut(per).zip(scale.chunks_mut(per)))
-            .zip(bufs.iter_mut())
-            .collect();
-        crate::parallel::map_mut(&mut groups, threads, |_, ((x, (r, scale)), buf)| {
-            let cols = x.len() / n;
-            lu.residual_columns_scaled(a, x, r, scale, cols, transpose, buf);
-        });
-        // The worst column's residual relative to its rounding scale.
-        let mut worst = 0.0f64;
-        for col in 0..c {
-            let rn = blocks::inf_norm_or_nan(&r[col * n..(col + 1) * n]);
-            let sn = blocks::inf_norm_or_nan(&scale[col * n..(col + 1) * n]);
-            let rel = if sn > 0.0 { rn / sn } else { rn };
-            worst = if rel.is_finite() {
-                worst.max(rel)
-            } else {
-                f64::NAN
-            };
-        }
-        if !worst.is_finite() {
+        // `err`: the worst column's residual relative to its rounding scale, or all
+        // columns' largest residual; `floor`: the rounding level in its units; `goal`:
+        // where it is done.
+        let (err, floor, goal) = if componentwise {
+            scale.iter_mut().zip(b).for_each(|(s, v)| *s = v.abs());
+            let mut groups: Vec<_> = x
+                .chunks(per)
+                .zip(r.chunks_mut(per).zip(scale.chunks_mut(per)))
+                .zip(bufs.iter_mut())
+                .collect();
+            crate::parallel::map_mut(&mut groups, threads, |_, ((x, (r, scale)), buf)| {
+                let cols = x.len() / n;
+                lu.residual_columns_scaled(a, x, r, scale, cols, transpose, buf);
+            });
+            let mut worst = 0.0f64;
+            for col in 0..c {
+                let rn = blocks::inf_norm_or_nan(&r[col * n..(col + 1) * n]);
+                let sn = blocks::inf_norm_or_nan(&scale[col * n..(col + 1) * n]);
+                let rel = if sn > 0.0 { rn / sn } else { rn };
+                worst = if rel.is_finite() {
+                    worst.max(rel)
+                } else {
+                    f64::NAN
+                };
+            }
+            (worst, 64.0 * f64::EPSILON, 4.0 * f64::EPSILON)
+        } else {
+            let mut groups: Vec<_> = x
+                .chunks(per)
+                .zip(r.chunks_mut(per))
+                .zip(bufs.iter_mut())
+                .collect();
+            crate::parallel::map_mut(&mut groups, threads, |_, ((x, r), buf)| {
+                lu.residual_columns(a, x, r, x.len() / n, transpose, buf);
+            });
+            let level = a_norm * blocks::inf_norm_or_nan(x) + b_norm;
+            (
+                blocks::inf_norm_or_nan(r),
+                64.0 * f64::EPSILON * level,
+                accept,
+            )
+        };
+        if !err.is_finite() {
             return false;
         }
-        if worst <= done || (worst <= 64.0 * f64::EPSILON && worst > 0.5 * prev) {
+        if err <= goal || (err <= floor && err > 0.5 * prev) {
             return true;
         }
-        if worst > 0.5 * prev {
+        if err > 0.5 * prev {
             return false;
         }
-        // At this step's rate the steps left cannot reach the rounding level: factor anew
-        // now rather than after spending them (old factors converge slowly).
+        // At this step's rate the steps left cannot reach the goal (or the rounding level):
+        // factor anew now rather than after spending them (old factors converge slowly).
         let left = (MAX_REFINE - step - 1) as i32;
-        if prev.is_finite() && worst * (worst / prev).powi(left) > 64.0 * f64::EPSILON {
+        if prev.is_finite() && err * (err / prev).powi(left) > goal.max(floor) {
             return false;
         }
-        prev = worst;
+        prev = err;
         if !solve(r) {
             return false;
         }
