@@ -263,3 +263,63 @@ fn many_right_hand_sides_are_refined_to_the_backward_tolerance() {
         "tol 1e-6 stopped earlier: {residuals:?}"
     );
 }
+
+/// A column already at the tolerance takes no refinement step: solved again with the same
+/// matrix and the same columns but for the last four, the first five keep their bits (the
+/// last solution is their start) and the four new ones are the fresh solution, from the
+/// factors at hand.
+#[test]
+fn columns_at_the_tolerance_take_no_refinement_step() {
+    let (game, _, kkt) = system();
+    let layout = game.layout();
+    let settings = BackwardSettings::for_solver(BackwardKind::Direct);
+    let mut rng = StdRng::seed_from_u64(17);
+    let c = 9;
+    let b = random_rhs(&layout, c, &mut rng);
+    let mut ws = BackwardWorkspace::default();
+    let (x, _) =
+        backward::solve(&game, &kkt, Side::Forward, b.clone(), c, &settings, &mut ws).unwrap();
+    // The same right-hand sides but for columns 5..9.
+    let new = random_rhs(&layout, c, &mut rng);
+    let b2: Vec<Vec<f64>> = b
+        .iter()
+        .zip(&new)
+        .enumerate()
+        .map(|(i, (old, new))| {
+            let s = layout.size(i);
+            let mut v = old[..5 * s].to_vec();
+            v.extend_from_slice(&new[5 * s..]);
+            v
+        })
+        .collect();
+    let (x2, rep) = backward::solve(
+        &game,
+        &kkt,
+        Side::Forward,
+        b2.clone(),
+        c,
+        &settings,
+        &mut ws,
+    )
+    .unwrap();
+    assert_eq!(rep.status, Status::Converged);
+    assert!(rep.residual <= settings.tol, "residual {:e}", rep.residual);
+    assert_eq!(ws.global.as_ref().unwrap().factorizations(), 1, "refined");
+    let fresh = backward::solve(
+        &game,
+        &kkt,
+        Side::Forward,
+        b2,
+        c,
+        &settings,
+        &mut BackwardWorkspace::default(),
+    )
+    .unwrap();
+    for i in 0..layout.n.len() {
+        let s = layout.size(i);
+        let changed = (0..5 * s).filter(|&k| x2[i][k] != x[i][k]).count();
+        assert_eq!(changed, 0, "robot {i}: entries of the kept columns changed");
+    }
+    let d = max_rel_diff(&x2, &fresh.0);
+    assert!(d <= TOL, "differs from the fresh solve by {d:e}");
+}

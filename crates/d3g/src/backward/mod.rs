@@ -201,8 +201,9 @@ pub struct BackwardWorkspace {
     /// next refinement of the same system at nearby parameters (a learner's next iteration),
     /// whose residual is then of the order of the parameters' change.
     last: Option<(Side, usize, Vec<f64>)>,
-    /// `direct`'s refinement: the rounding scale `|A||x| + |b|` of its residuals.
-    refine_scale: Vec<f64>,
+    /// `direct`'s refinement: the rounding scale `|A||x| + |b|` of its residuals (few
+    /// columns), or the columns not yet refined to the tolerance, packed (many).
+    refine_columns: (Vec<f64>, Vec<f64>),
     /// [`SparseLu::residual_columns`]'s row-major copies of the solution and residuals,
     /// one per group of columns ([`solve_and_check`]).
     residual_bufs: GroupBuffers,
@@ -627,24 +628,21 @@ fn direct(
                     false
                 }
             };
-            let bufs = (&mut ws.refine_scale, &mut ws.residual_bufs);
-            // Few columns are refined to the rounding level (each step is cheap).
-            let accept = if c > MAX_REFINE_COLUMNS {
-                tol * rhs_scale
+            let bufs = &mut ws.residual_bufs;
+            if c > MAX_REFINE_COLUMNS {
+                let many = Many {
+                    accept: tol * rhs_scale,
+                    columns: &mut ws.refine_columns,
+                };
+                refine_many(
+                    lu, compressed, side, b, stacked, r, warm, threads, many, bufs,
+                )
             } else {
-                0.0
-            };
-            refine(
-                lu,
-                compressed,
-                side,
-                b,
-                stacked,
-                r,
-                (warm, accept),
-                threads,
-                bufs,
-            )
+                let scale = &mut ws.refine_columns.0;
+                refine(
+                    lu, compressed, side, b, stacked, r, warm, threads, scale, bufs,
+                )
+            }
         };
     // Else solved with fresh factors, and the residual of every column computed with the
     // values the factorisation compressed (refinement's last check left it in `r`).
@@ -751,8 +749,9 @@ const MAX_REFINE_COLUMNS: usize = 2;
 
 /// The largest change `max |A − A₀| / max |A₀|` of the matrix `A` from the factored `A₀`
 /// at which more than [`MAX_REFINE_COLUMNS`] columns are refined. quad6's 201 learning
-/// iterations: 130 refined in 204 steps at `1e-4` (113 in 168 at `1e-5`, 146 in 387 at
-/// `1e-3`, where the fresh factorisations saved no longer pay for the steps).
+/// iterations: 130 refined at `1e-4`, in 240 steps solving 2 939 columns (113 in 168
+/// steps and 2 066 columns at `1e-5`, 146 in 387 and 4 623 at `1e-3`, where the fresh
+/// factorisations saved no longer pay for the steps).
 const MANY_COLUMNS_MOVE: f64 = 1e-4;
 
 /// `max |a − a₀| / max |a₀|` (infinite when `a₀` is zero or a number is not finite).
@@ -769,17 +768,24 @@ fn moved(a: &[f64], a0: &[f64]) -> f64 {
 /// Most refinement steps with factors of another matrix.
 const MAX_REFINE: usize = 8;
 
-/// Solves `A x = b` (or `Aᵀ x = b`; `c` columns of `n`, column-major) into `x` with the
-/// factors `lu` of a matrix near `A`: `x ← x + LU⁻¹(b − A x)` until the residual is as
-/// small as asked (below). `false` if it does not get there (factors too far from `A`),
-/// `x` then undefined. `x` holds `b` on entry, or with `warm` a start (the solution of a
-/// nearby system). The solves and residuals go in the column groups of
-/// [`solve_and_check`] (`threads`). Where it stops:
-/// - up to [`MAX_REFINE_COLUMNS`] columns (cheap steps): at the rounding level, every
-///   column's `‖b − A x‖∞ ≤ 4ε ‖|A||x| + |b|‖∞`, or `64ε` once the residual stops halving;
-/// - more columns (each step a solve of them all): at `‖b − A x‖∞ ≤ accept` over all
-///   columns (`direct` passes the backward's `tol` times `max(1, ‖b‖∞)`, the residual the
-///   iterative solvers stop at), or when it stops halving below `64ε (‖A‖∞‖x‖∞ + ‖b‖∞)`.
+/// `v`'s `c` columns (of `n`) solved in place with `lu` in the groups of
+/// [`solve_and_check`] (`threads`); `false` if a solve failed.
+fn solve_groups(lu: &SparseLu, side: Side, v: &mut [f64], threads: usize) -> bool {
+    let n = lu.dim();
+    let per = group_width(v.len() / n.max(1)) * n;
+    let mut groups: Vec<&mut [f64]> = v.chunks_mut(per.max(1)).collect();
+    crate::parallel::map_mut(&mut groups, threads, |_, g| solve_side(lu, side, g))
+        .into_iter()
+        .all(|ok| ok)
+}
+
+/// Solves `A x = b` (or `Aᵀ x = b`; at most [`MAX_REFINE_COLUMNS`] columns of `n`,
+/// column-major) into `x` with the factors `lu` of a matrix near `A`:
+/// `x ← x + LU⁻¹(b − A x)` until every column's residual is at the rounding level,
+/// `‖b − A x‖∞ ≤ 4ε ‖|A||x| + |b|‖∞`, or stops halving once it is below
+/// `64ε ‖|A||x| + |b|‖∞` (what a fresh factorisation's solve leaves). `false` if it does
+/// not get there (factors too far from `A`), `x` then undefined. `x` holds `b` on entry,
+/// or with `warm` a start (the solution of a nearby system). `scale`, `bufs`: work space.
 #[allow(clippy::too_many_arguments)]
 fn refine(
     lu: &SparseLu,
@@ -788,107 +794,189 @@ fn refine(
     b: &[f64],
     x: &mut [f64],
     r: &mut Vec<f64>,
-    (warm, accept): (bool, f64),
+    warm: bool,
     threads: usize,
-    (scale, bufs): (&mut Vec<f64>, &mut GroupBuffers),
+    scale: &mut Vec<f64>,
+    bufs: &mut GroupBuffers,
 ) -> bool {
     let n = lu.dim();
     if n == 0 {
         return true;
     }
     let c = b.len() / n;
-    let width = group_width(c);
-    let per = width * n;
-    bufs.resize_with(c.div_ceil(width), Default::default);
-    let solve = |v: &mut [f64]| {
-        let mut groups: Vec<&mut [f64]> = v.chunks_mut(per).collect();
-        crate::parallel::map_mut(&mut groups, threads, |_, g| solve_side(lu, side, g))
-            .into_iter()
-            .all(|ok| ok)
-    };
-    if !warm && !solve(x) {
+    let per = group_width(c) * n;
+    bufs.resize_with(c.div_ceil(group_width(c)), Default::default);
+    if !warm && !solve_groups(lu, side, x, threads) {
         return false;
     }
     let transpose = side == Side::Transposed;
-    let componentwise = c <= MAX_REFINE_COLUMNS;
-    // Normwise, the rounding level of `b − A x` (what a fresh solve leaves).
-    let (a_norm, b_norm) = if componentwise {
-        (0.0, 0.0)
-    } else {
-        (lu.inf_norm(a, transpose), blocks::inf_norm_or_nan(b))
-    };
-    if componentwise {
-        scale.clear();
-        scale.resize(n * c, 0.0);
-    }
+    scale.clear();
+    scale.resize(n * c, 0.0);
     let mut prev = f64::INFINITY;
     for step in 0..MAX_REFINE {
         r.clear();
         r.extend_from_slice(b);
-        // `err`: the worst column's residual relative to its rounding scale, or all
-        // columns' largest residual; `floor`: the rounding level in its units; `goal`:
-        // where it is done.
-        let (err, floor, goal) = if componentwise {
-            scale.iter_mut().zip(b).for_each(|(s, v)| *s = v.abs());
-            let mut groups: Vec<_> = x
-                .chunks(per)
-                .zip(r.chunks_mut(per).zip(scale.chunks_mut(per)))
-                .zip(bufs.iter_mut())
-                .collect();
-            crate::parallel::map_mut(&mut groups, threads, |_, ((x, (r, scale)), buf)| {
-                let cols = x.len() / n;
-                lu.residual_columns_scaled(a, x, r, scale, cols, transpose, buf);
-            });
-            let mut worst = 0.0f64;
-            for col in 0..c {
-                let rn = blocks::inf_norm_or_nan(&r[col * n..(col + 1) * n]);
-                let sn = blocks::inf_norm_or_nan(&scale[col * n..(col + 1) * n]);
-                let rel = if sn > 0.0 { rn / sn } else { rn };
-                worst = if rel.is_finite() {
-                    worst.max(rel)
-                } else {
-                    f64::NAN
-                };
-            }
-            (worst, 64.0 * f64::EPSILON, 4.0 * f64::EPSILON)
-        } else {
-            let mut groups: Vec<_> = x
-                .chunks(per)
-                .zip(r.chunks_mut(per))
-                .zip(bufs.iter_mut())
-                .collect();
-            crate::parallel::map_mut(&mut groups, threads, |_, ((x, r), buf)| {
-                lu.residual_columns(a, x, r, x.len() / n, transpose, buf);
-            });
-            let level = a_norm * blocks::inf_norm_or_nan(x) + b_norm;
-            (
-                blocks::inf_norm_or_nan(r),
-                64.0 * f64::EPSILON * level,
-                accept,
-            )
-        };
-        if !err.is_finite() {
-            return false;
+        scale.iter_mut().zip(b).for_each(|(s, v)| *s = v.abs());
+        let mut groups: Vec<_> = x
+            .chunks(per)
+            .zip(r.chunks_mut(per).zip(scale.chunks_mut(per)))
+            .zip(bufs.iter_mut())
+            .collect();
+        crate::parallel::map_mut(&mut groups, threads, |_, ((x, (r, scale)), buf)| {
+            let cols = x.len() / n;
+            lu.residual_columns_scaled(a, x, r, scale, cols, transpose, buf);
+        });
+        // The worst column's residual relative to its rounding scale.
+        let mut worst = 0.0f64;
+        for col in 0..c {
+            let rn = blocks::inf_norm_or_nan(&r[col * n..(col + 1) * n]);
+            let sn = blocks::inf_norm_or_nan(&scale[col * n..(col + 1) * n]);
+            let rel = if sn > 0.0 { rn / sn } else { rn };
+            worst = if rel.is_finite() {
+                worst.max(rel)
+            } else {
+                f64::NAN
+            };
         }
-        if err <= goal || (err <= floor && err > 0.5 * prev) {
-            return true;
+        match next_step(worst, 4.0 * f64::EPSILON, 64.0 * f64::EPSILON, prev, step) {
+            Step::Done => return true,
+            Step::GiveUp => return false,
+            Step::Again => prev = worst,
         }
-        if err > 0.5 * prev {
-            return false;
-        }
-        // At this step's rate the steps left cannot reach the goal (or the rounding level):
-        // factor anew now rather than after spending them (old factors converge slowly).
-        let left = (MAX_REFINE - step - 1) as i32;
-        if prev.is_finite() && err * (err / prev).powi(left) > goal.max(floor) {
-            return false;
-        }
-        prev = err;
-        if !solve(r) {
+        if !solve_groups(lu, side, r, threads) {
             return false;
         }
         x.iter_mut().zip(r.iter()).for_each(|(a, d)| *a += d);
     }
     false
+}
+
+/// What refinement does after a residual: stop (done), stop and factor anew, or step.
+enum Step {
+    Done,
+    GiveUp,
+    Again,
+}
+
+/// Refinement's decision at step `step` with the residual `err` (the last step's `prev`):
+/// done at `goal`, or at the rounding level `floor` once it stops halving; it gives up
+/// when it stops halving above `floor`, or when this step's rate cannot reach
+/// `max(goal, floor)` in the steps left (old factors converge slowly: factoring anew now
+/// is cheaper than spending them).
+fn next_step(err: f64, goal: f64, floor: f64, prev: f64, step: usize) -> Step {
+    if !err.is_finite() {
+        return Step::GiveUp;
+    }
+    if err <= goal || (err <= floor && err > 0.5 * prev) {
+        return Step::Done;
+    }
+    if err > 0.5 * prev {
+        return Step::GiveUp;
+    }
+    let left = (MAX_REFINE - step - 1) as i32;
+    if prev.is_finite() && err * (err / prev).powi(left) > goal.max(floor) {
+        return Step::GiveUp;
+    }
+    Step::Again
+}
+
+/// What [`refine_many`] takes besides the system: the residual it accepts and its packed
+/// columns' buffers.
+struct Many<'a> {
+    accept: f64,
+    columns: &'a mut (Vec<f64>, Vec<f64>),
+}
+
+/// [`refine`] for more than [`MAX_REFINE_COLUMNS`] columns, where each step costs a solve
+/// of every column it takes: it stops at `‖b − A x‖∞ ≤ accept` over all columns
+/// (`direct` passes the backward's `tol` times `max(1, ‖b‖∞)`, the residual the iterative
+/// solvers stop at), or once it stops halving below the normwise rounding level
+/// `64ε (‖A‖∞‖x‖∞ + ‖b‖∞)`. A column whose residual is at `accept` takes no more steps:
+/// the others are packed and solved without it (quad6's 18 columns: 4 are there from the
+/// learner's last solution, a third to all after one step).
+#[allow(clippy::too_many_arguments)]
+fn refine_many(
+    lu: &SparseLu,
+    a: &[f64],
+    side: Side,
+    b: &[f64],
+    x: &mut [f64],
+    r: &mut Vec<f64>,
+    warm: bool,
+    threads: usize,
+    Many { accept, columns }: Many<'_>,
+    bufs: &mut GroupBuffers,
+) -> bool {
+    let n = lu.dim();
+    if n == 0 {
+        return true;
+    }
+    let c = b.len() / n;
+    if !warm && !solve_groups(lu, side, x, threads) {
+        return false;
+    }
+    let transpose = side == Side::Transposed;
+    let (a_norm, b_norm) = (lu.inf_norm(a, transpose), blocks::inf_norm_or_nan(b));
+    let (xs, rs) = columns;
+    r.clear();
+    r.extend_from_slice(b);
+    let mut active: Vec<usize> = (0..c).collect();
+    let mut prev = f64::INFINITY;
+    for step in 0..MAX_REFINE {
+        // The residuals of the columns still refined, packed.
+        pack(x, &active, n, xs);
+        pack(b, &active, n, rs);
+        let k = active.len();
+        let per = group_width(k) * n;
+        bufs.resize_with(k.div_ceil(group_width(k)), Default::default);
+        let mut groups: Vec<_> = xs
+            .chunks(per)
+            .zip(rs.chunks_mut(per))
+            .zip(bufs.iter_mut())
+            .collect();
+        crate::parallel::map_mut(&mut groups, threads, |_, ((x, r), buf)| {
+            lu.residual_columns(a, x, r, x.len() / n, transpose, buf);
+        });
+        let mut err = 0.0f64;
+        for (q, &col) in active.iter().enumerate() {
+            let rq = &rs[q * n..(q + 1) * n];
+            r[col * n..(col + 1) * n].copy_from_slice(rq);
+            let norm = blocks::inf_norm_or_nan(rq);
+            err = if norm.is_nan() {
+                f64::NAN
+            } else {
+                err.max(norm)
+            };
+        }
+        let floor = 64.0 * f64::EPSILON * (a_norm * blocks::inf_norm_or_nan(x) + b_norm);
+        match next_step(err, accept, floor, prev, step) {
+            Step::Done => return true,
+            Step::GiveUp => return false,
+            Step::Again => prev = err,
+        }
+        // The columns at the tolerance are done; the others take a step.
+        active.retain(|&col| blocks::inf_norm_or_nan(&r[col * n..(col + 1) * n]) > accept);
+        pack(r, &active, n, rs);
+        if !solve_groups(lu, side, rs, threads) {
+            return false;
+        }
+        for (q, &col) in active.iter().enumerate() {
+            let d = &rs[q * n..(q + 1) * n];
+            x[col * n..(col + 1) * n]
+                .iter_mut()
+                .zip(d)
+                .for_each(|(v, d)| *v += d);
+        }
+    }
+    false
+}
+
+/// The columns `cols` (of `n` numbers) of `from`, one after the other, into `to`.
+fn pack(from: &[f64], cols: &[usize], n: usize, to: &mut Vec<f64>) {
+    to.clear();
+    for &col in cols {
+        to.extend_from_slice(&from[col * n..(col + 1) * n]);
+    }
 }
 
 #[cfg(test)]
