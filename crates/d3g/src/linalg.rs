@@ -326,15 +326,27 @@ impl SparseLu {
                     xt[k * w + l] = v;
                 }
             }
-            let out = Columns {
-                r: &mut r[c0 * n..(c0 + w) * n],
-                scale: scale.as_deref_mut().map(|s| &mut s[c0 * n..(c0 + w) * n]),
-                n,
+            let product = Product {
+                ptr,
+                idx,
+                at: &at,
+                m,
+                xt,
             };
+            let r = &mut r[c0 * n..(c0 + w) * n];
             macro_rules! lanes {
                 ($($w:literal)*) => {
-                    match w {
-                        $($w => subtract_products_fastest::<$w>(ptr, idx, &at, m, xt, out),)*
+                    match (w, scale.as_deref_mut()) {
+                        $(
+                            ($w, Some(s)) => {
+                                let scale = &mut s[c0 * n..(c0 + w) * n];
+                                subtract_products_fastest::<$w, true, _>(&product, Columns { r, scale, n })
+                            }
+                            ($w, None) => {
+                                let scale = &mut [];
+                                subtract_products_fastest::<$w, false, _>(&product, Columns { r, scale, n })
+                            }
+                        )*
                         _ => unreachable!("at most MAX_LANES columns"),
                     }
                 };
@@ -540,97 +552,81 @@ impl Ordered {
     }
 }
 
-/// The pattern of `Aᵀ` (rows sorted in each column) and, per stored entry of it, the
-/// position of the same entry in `A`'s stored values.
 /// Most columns of [`SparseLu::residual_columns`] summed in one pass over the matrix.
 const MAX_LANES: usize = 16;
 
-/// The `W` columns of `R` (and of its rounding scale) a pass of
-/// [`SparseLu::residual_columns`] updates, column-major with `n` rows.
+/// What a pass of [`SparseLu::residual_columns`] multiplies: entry `j` of the product sums
+/// `m[at(k)] · X[idx[k]]` over `k` in `ptr[j]..ptr[j + 1]`, `X` row-major in `xt`.
+struct Product<'a, F: Fn(usize) -> usize> {
+    ptr: &'a [usize],
+    idx: &'a [usize],
+    at: &'a F,
+    m: &'a [f64],
+    xt: &'a [f64],
+}
+
+/// The columns of `R` a pass updates (column-major, `n` rows) and of its rounding scale
+/// (empty without one).
 struct Columns<'a> {
     r: &'a mut [f64],
-    scale: Option<&'a mut [f64]>,
+    scale: &'a mut [f64],
     n: usize,
 }
 
 /// [`subtract_products`] with the widest vectors this processor has (AVX's four numbers
 /// instead of SSE2's two; no fused multiply-adds, so the same bits).
-fn subtract_products_fastest<const W: usize>(
-    ptr: &[usize],
-    idx: &[usize],
-    at: &impl Fn(usize) -> usize,
-    m: &[f64],
-    xt: &[f64],
+fn subtract_products_fastest<const W: usize, const SCALED: bool, F: Fn(usize) -> usize>(
+    p: &Product<'_, F>,
     out: Columns<'_>,
 ) {
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx") {
         #[target_feature(enable = "avx")]
-        fn with_avx<const W: usize>(
-            ptr: &[usize],
-            idx: &[usize],
-            at: &impl Fn(usize) -> usize,
-            m: &[f64],
-            xt: &[f64],
+        fn with_avx<const W: usize, const SCALED: bool, F: Fn(usize) -> usize>(
+            p: &Product<'_, F>,
             out: Columns<'_>,
         ) {
-            subtract_products::<W>(ptr, idx, at, m, xt, out)
+            subtract_products::<W, SCALED, F>(p, out)
         }
         // SAFETY: the processor has AVX (checked above).
-        return unsafe { with_avx::<W>(ptr, idx, at, m, xt, out) };
+        return unsafe { with_avx::<W, SCALED, F>(p, out) };
     }
-    subtract_products::<W>(ptr, idx, at, m, xt, out)
+    subtract_products::<W, SCALED, F>(p, out)
 }
 
-/// `R ← R − M X` and `scale ← scale + |M||X|` for `W` columns, `X` row-major in `xt`:
-/// entry `j` sums `m[at(k)] · X[idx[k]]` over `k` in `ptr[j]..ptr[j + 1]` (in that order,
-/// from zero), then is subtracted, as [`SparseLu::residual`] does one column at a time.
+/// `R ← R − M X` (and with `SCALED`, `scale ← scale + |M||X|`) for `W` columns: each
+/// entry of the product summed from zero in the order of `p`, then subtracted, as
+/// [`SparseLu::residual`] does one column at a time.
 #[inline(always)]
-fn subtract_products<const W: usize>(
-    ptr: &[usize],
-    idx: &[usize],
-    at: &impl Fn(usize) -> usize,
-    m: &[f64],
-    xt: &[f64],
+fn subtract_products<const W: usize, const SCALED: bool, F: Fn(usize) -> usize>(
+    p: &Product<'_, F>,
     out: Columns<'_>,
 ) {
-    let (rows, _) = xt.as_chunks::<W>();
+    let (rows, _) = p.xt.as_chunks::<W>();
     let n = out.n;
-    match out.scale {
-        Some(scale) => {
-            for j in 0..n {
-                let (mut sum, mut abs) = ([0.0; W], [0.0; W]);
-                for k in ptr[j]..ptr[j + 1] {
-                    let (v, x) = (m[at(k)], &rows[idx[k]]);
-                    for l in 0..W {
-                        let p = v * x[l];
-                        sum[l] += p;
-                        abs[l] += p.abs();
-                    }
-                }
-                for l in 0..W {
-                    out.r[l * n + j] -= sum[l];
-                    scale[l * n + j] += abs[l];
+    for j in 0..n {
+        let (mut sum, mut abs) = ([0.0; W], [0.0; W]);
+        for k in p.ptr[j]..p.ptr[j + 1] {
+            let (v, x) = (p.m[(p.at)(k)], &rows[p.idx[k]]);
+            for l in 0..W {
+                let product = v * x[l];
+                sum[l] += product;
+                if SCALED {
+                    abs[l] += product.abs();
                 }
             }
         }
-        None => {
-            for j in 0..n {
-                let mut sum = [0.0; W];
-                for k in ptr[j]..ptr[j + 1] {
-                    let (v, x) = (m[at(k)], &rows[idx[k]]);
-                    for l in 0..W {
-                        sum[l] += v * x[l];
-                    }
-                }
-                for l in 0..W {
-                    out.r[l * n + j] -= sum[l];
-                }
+        for l in 0..W {
+            out.r[l * n + j] -= sum[l];
+            if SCALED {
+                out.scale[l * n + j] += abs[l];
             }
         }
     }
 }
 
+/// The pattern of `Aᵀ` (rows sorted in each column) and, per stored entry of it, the
+/// position of the same entry in `A`'s stored values.
 fn transpose_pattern(a: &SymbolicSparseColMat<usize>) -> (SymbolicSparseColMat<usize>, Vec<usize>) {
     let (m, n) = (a.nrows(), a.ncols());
     let (ptr, idx) = (a.col_ptr(), a.row_idx());

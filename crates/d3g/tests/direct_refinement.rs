@@ -46,6 +46,18 @@ fn random_rhs(layout: &d3g::Layout, c: usize, rng: &mut StdRng) -> Vec<Vec<f64>>
         .collect()
 }
 
+/// `A X = B` for the `c` columns `b` with the default `direct` settings and the
+/// workspace `ws` (a new one: a fresh factorisation).
+fn solve_forward(
+    (game, kkt): (&d3g::Game, &Kkt),
+    b: &[Vec<f64>],
+    c: usize,
+    settings: &BackwardSettings,
+    ws: &mut BackwardWorkspace,
+) -> (Vec<Vec<f64>>, backward::BackwardReport) {
+    backward::solve(game, kkt, Side::Forward, b.to_vec(), c, settings, ws).unwrap()
+}
+
 /// A solve that converged with a residual as small as the fresh factorisation's own
 /// (rounding level) and the fresh solution to [`TOL`].
 fn assert_as_fresh(
@@ -139,24 +151,19 @@ fn many_right_hand_sides_are_refined_only_with_factors_of_a_nearby_matrix() {
     let mut rng = StdRng::seed_from_u64(5);
     let c = 9;
     let b = random_rhs(&layout, c, &mut rng);
-    let mut fresh_ws = BackwardWorkspace::default();
-    let (x_ref, rep_ref) = backward::solve(
-        &game,
-        &kkt,
-        Side::Forward,
-        b.clone(),
+    let (x_ref, rep_ref) = solve_forward(
+        (&game, &kkt),
+        &b,
         c,
         &settings,
-        &mut fresh_ws,
-    )
-    .unwrap();
+        &mut BackwardWorkspace::default(),
+    );
     assert_eq!(rep_ref.status, Status::Converged);
     for (delta, factorizations) in [(0.0, 1), (1e-2, 2)] {
         let lu = factors_near(&game, &sol.z, delta, &mut rng);
         let mut ws = BackwardWorkspace::default();
         ws.global = Some(lu);
-        let (x, rep) =
-            backward::solve(&game, &kkt, Side::Forward, b.clone(), c, &settings, &mut ws).unwrap();
+        let (x, rep) = solve_forward((&game, &kkt), &b, c, &settings, &mut ws);
         assert_eq!(
             ws.global.as_ref().unwrap().factorizations(),
             factorizations,
@@ -176,17 +183,13 @@ fn factors_of_another_pattern_are_replaced() {
     let mut rng = StdRng::seed_from_u64(7);
     for c in [1, 9] {
         let b = random_rhs(&layout, c, &mut rng);
-        let mut fresh_ws = BackwardWorkspace::default();
-        let fresh = backward::solve(
-            &game,
-            &kkt,
-            Side::Forward,
-            b.clone(),
+        let fresh = solve_forward(
+            (&game, &kkt),
+            &b,
             c,
             &settings,
-            &mut fresh_ws,
-        )
-        .unwrap();
+            &mut BackwardWorkspace::default(),
+        );
         let n = layout.total;
         let diagonal: Vec<usize> = (0..n).collect();
         let mut identity = SparseLu::joint(n, &diagonal, &diagonal, &diagonal).unwrap();
@@ -216,17 +219,13 @@ fn many_right_hand_sides_are_refined_to_the_backward_tolerance() {
     let c = 9;
     let b = random_rhs(&layout, c, &mut rng);
     let settings = BackwardSettings::for_solver(BackwardKind::Direct);
-    let mut fresh_ws = BackwardWorkspace::default();
-    let fresh = backward::solve(
-        &game,
-        &kkt,
-        Side::Forward,
-        b.clone(),
+    let fresh = solve_forward(
+        (&game, &kkt),
+        &b,
         c,
         &settings,
-        &mut fresh_ws,
-    )
-    .unwrap();
+        &mut BackwardWorkspace::default(),
+    );
     let mut residuals = Vec::new();
     for tol in [1e-6, 1e-12] {
         let mut ws = BackwardWorkspace::default();
@@ -237,8 +236,7 @@ fn many_right_hand_sides_are_refined_to_the_backward_tolerance() {
             tol,
             ..BackwardSettings::for_solver(BackwardKind::Direct)
         };
-        let (x, rep) =
-            backward::solve(&game, &kkt, Side::Forward, b.clone(), c, &settings, &mut ws).unwrap();
+        let (x, rep) = solve_forward((&game, &kkt), &b, c, &settings, &mut ws);
         assert_eq!(rep.status, Status::Converged);
         assert_eq!(
             ws.global.as_ref().unwrap().factorizations(),
@@ -277,8 +275,7 @@ fn columns_at_the_tolerance_take_no_refinement_step() {
     let c = 9;
     let b = random_rhs(&layout, c, &mut rng);
     let mut ws = BackwardWorkspace::default();
-    let (x, _) =
-        backward::solve(&game, &kkt, Side::Forward, b.clone(), c, &settings, &mut ws).unwrap();
+    let (x, _) = solve_forward((&game, &kkt), &b, c, &settings, &mut ws);
     // The same right-hand sides but for columns 5..9.
     let new = random_rhs(&layout, c, &mut rng);
     let b2: Vec<Vec<f64>> = b

@@ -629,19 +629,20 @@ fn direct(
                 }
             };
             let bufs = &mut ws.residual_bufs;
+            let near = Near {
+                lu,
+                a: compressed,
+                side,
+            };
             if c > MAX_REFINE_COLUMNS {
                 let many = Many {
                     accept: tol * rhs_scale,
                     columns: &mut ws.refine_columns,
                 };
-                refine_many(
-                    lu, compressed, side, b, stacked, r, warm, threads, many, bufs,
-                )
+                refine_many(near, b, stacked, r, warm, threads, many, bufs)
             } else {
                 let scale = &mut ws.refine_columns.0;
-                refine(
-                    lu, compressed, side, b, stacked, r, warm, threads, scale, bufs,
-                )
+                refine(near, b, stacked, r, warm, threads, scale, bufs)
             }
         };
     // Else solved with fresh factors, and the residual of every column computed with the
@@ -779,6 +780,14 @@ fn solve_groups(lu: &SparseLu, side: Side, v: &mut [f64], threads: usize) -> boo
         .all(|ok| ok)
 }
 
+/// What refinement solves with: the factors `lu` of a matrix near `A`, `A`'s values
+/// compressed to their pattern (`a`), and the side.
+struct Near<'a> {
+    lu: &'a SparseLu,
+    a: &'a [f64],
+    side: Side,
+}
+
 /// Solves `A x = b` (or `Aᵀ x = b`; at most [`MAX_REFINE_COLUMNS`] columns of `n`,
 /// column-major) into `x` with the factors `lu` of a matrix near `A`:
 /// `x ← x + LU⁻¹(b − A x)` until every column's residual is at the rounding level,
@@ -788,9 +797,7 @@ fn solve_groups(lu: &SparseLu, side: Side, v: &mut [f64], threads: usize) -> boo
 /// or with `warm` a start (the solution of a nearby system). `scale`, `bufs`: work space.
 #[allow(clippy::too_many_arguments)]
 fn refine(
-    lu: &SparseLu,
-    a: &[f64],
-    side: Side,
+    Near { lu, a, side }: Near<'_>,
     b: &[f64],
     x: &mut [f64],
     r: &mut Vec<f64>,
@@ -896,9 +903,7 @@ struct Many<'a> {
 /// learner's last solution, a third to all after one step).
 #[allow(clippy::too_many_arguments)]
 fn refine_many(
-    lu: &SparseLu,
-    a: &[f64],
-    side: Side,
+    Near { lu, a, side }: Near<'_>,
     b: &[f64],
     x: &mut [f64],
     r: &mut Vec<f64>,
