@@ -947,7 +947,8 @@ fn refine_many(
             let rq = &rs[q * n..(q + 1) * n];
             r[col * n..(col + 1) * n].copy_from_slice(rq);
             let norm = blocks::inf_norm_or_nan(rq);
-            err = if norm.is_nan() {
+            // NaN-aware: a column that is not finite makes refinement give up.
+            err = if norm.is_nan() || err.is_nan() {
                 f64::NAN
             } else {
                 err.max(norm)
