@@ -839,7 +839,7 @@ fn refine(
             let rn = blocks::inf_norm_or_nan(&r[col * n..(col + 1) * n]);
             let sn = blocks::inf_norm_or_nan(&scale[col * n..(col + 1) * n]);
             let rel = if sn > 0.0 { rn / sn } else { rn };
-            worst = if rel.is_finite() {
+            worst = if rel.is_finite() && !worst.is_nan() {
                 worst.max(rel)
             } else {
                 f64::NAN
