@@ -250,10 +250,14 @@ impl SparseLu {
         let (ptr, _, at) = self.summed_by(transpose);
         (0..self.n)
             .map(|j| (ptr[j]..ptr[j + 1]).map(|k| m[at(k)].abs()).sum::<f64>())
-            .fold(
-                0.0,
-                |a: f64, s| if s.is_nan() { f64::NAN } else { a.max(s) },
-            )
+            .fold(0.0, |a: f64, s| {
+                // NaN-aware (`f64::max` would drop a NaN met earlier).
+                if a.is_nan() || s.is_nan() {
+                    f64::NAN
+                } else {
+                    a.max(s)
+                }
+            })
     }
 
     /// The pattern that sums `M x`'s (or `Mᵀ x`'s) entries: for entry `j` of the product,
@@ -279,7 +283,7 @@ impl SparseLu {
         r: &mut [f64],
         c: usize,
         transpose: bool,
-        work: &mut (Vec<f64>, Vec<f64>),
+        work: &mut Vec<f64>,
     ) {
         self.residual_columns_impl(m, x, r, None, c, transpose, work);
     }
@@ -295,7 +299,7 @@ impl SparseLu {
         scale: &mut [f64],
         c: usize,
         transpose: bool,
-        work: &mut (Vec<f64>, Vec<f64>),
+        work: &mut Vec<f64>,
     ) {
         self.residual_columns_impl(m, x, r, Some(scale), c, transpose, work);
     }
@@ -309,11 +313,11 @@ impl SparseLu {
         mut scale: Option<&mut [f64]>,
         c: usize,
         transpose: bool,
-        work: &mut (Vec<f64>, Vec<f64>),
+        work: &mut Vec<f64>,
     ) {
         let n = self.n;
         let (ptr, idx, at) = self.summed_by(transpose);
-        let xt = &mut work.0;
+        let xt = work;
         // Up to `MAX_LANES` columns at once, their rows of X adjacent (row-major), so that
         // each row's sums stay in registers.
         for c0 in (0..c).step_by(MAX_LANES) {
@@ -847,7 +851,7 @@ mod tests {
                 lu.residual(&m, &x[span.clone()], &mut one[span], &mut scale, transpose);
             }
             let mut all = b.clone();
-            let mut work = (Vec::new(), Vec::new());
+            let mut work = Vec::new();
             lu.residual_columns(&m, &x, &mut all, c, transpose, &mut work);
             assert_eq!(one, all, "c = {c}, transpose = {transpose}");
             assert!(one.iter().zip(&b).any(|(r, b)| r != b));

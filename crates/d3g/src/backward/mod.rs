@@ -204,8 +204,8 @@ pub struct BackwardWorkspace {
     /// `direct`'s refinement: the rounding scale `|A||x| + |b|` of its residuals (few
     /// columns), or the columns not yet refined to the tolerance, packed (many).
     refine_columns: (Vec<f64>, Vec<f64>),
-    /// [`SparseLu::residual_columns`]'s row-major copies of the solution and residuals,
-    /// one per group of columns ([`solve_and_check`]).
+    /// [`SparseLu::residual_columns`]'s row-major copies of the solution, one per group
+    /// of columns ([`solve_and_check`]).
     residual_bufs: GroupBuffers,
 }
 
@@ -677,7 +677,7 @@ fn direct(
 }
 
 /// [`SparseLu::residual_columns`]'s work buffers, one per group of columns.
-type GroupBuffers = Vec<(Vec<f64>, Vec<f64>)>;
+type GroupBuffers = Vec<Vec<f64>>;
 
 /// From this many columns on, [`solve_and_check`] solves them in two groups.
 const SPLIT_COLUMNS: usize = 8;
@@ -942,18 +942,20 @@ fn refine_many(
         crate::parallel::map_mut(&mut groups, threads, |_, ((x, r), buf)| {
             lu.residual_columns(a, x, r, x.len() / n, transpose, buf);
         });
-        let mut err = 0.0f64;
+        let mut norms = Vec::with_capacity(active.len());
         for (q, &col) in active.iter().enumerate() {
             let rq = &rs[q * n..(q + 1) * n];
             r[col * n..(col + 1) * n].copy_from_slice(rq);
-            let norm = blocks::inf_norm_or_nan(rq);
-            // NaN-aware: a column that is not finite makes refinement give up.
-            err = if norm.is_nan() || err.is_nan() {
+            norms.push(blocks::inf_norm_or_nan(rq));
+        }
+        // NaN-aware: a column that is not finite makes refinement give up.
+        let err = norms.iter().fold(0.0f64, |e, &v| {
+            if e.is_nan() || v.is_nan() {
                 f64::NAN
             } else {
-                err.max(norm)
-            };
-        }
+                e.max(v)
+            }
+        });
         let floor = 64.0 * f64::EPSILON * (a_norm * blocks::inf_norm_or_nan(x) + b_norm);
         match next_step(err, accept, floor, prev, step) {
             Step::Done => return true,
@@ -961,7 +963,8 @@ fn refine_many(
             Step::Again => prev = err,
         }
         // The columns at the tolerance are done; the others take a step.
-        active.retain(|&col| blocks::inf_norm_or_nan(&r[col * n..(col + 1) * n]) > accept);
+        let mut still = norms.iter().map(|&v| v > accept);
+        active.retain(|_| still.next().unwrap_or(true));
         pack(r, &active, n, rs);
         if !solve_groups(lu, side, rs, threads) {
             return false;
