@@ -244,33 +244,6 @@ impl SparseLu {
         }
     }
 
-    /// `R ← R − M X` (or `R − Mᵀ X`) on the rows `rows` only: for each column of `X` (`n`
-    /// numbers, column-major), `R` holds `rows.len()` numbers, in the order of `rows`.
-    pub fn residual_rows(
-        &self,
-        m: &[f64],
-        x: &[f64],
-        rows: &[usize],
-        r: &mut [f64],
-        transpose: bool,
-    ) {
-        let (ptr, idx, at) = self.summed_by(transpose);
-        if self.n == 0 || rows.is_empty() {
-            return;
-        }
-        let (n, s) = (self.n, rows.len());
-        let c = x.len() / n;
-        // Row by row, each entry's value and column looked up once for every column of X.
-        for (q, &j) in rows.iter().enumerate() {
-            for k in ptr[j]..ptr[j + 1] {
-                let (v, i) = (m[at(k)], idx[k]);
-                for col in 0..c {
-                    r[col * s + q] -= v * x[col * n + i];
-                }
-            }
-        }
-    }
-
     /// `‖M‖∞` (or `‖Mᵀ‖∞`), the largest absolute row sum, for the matrix `M` of this
     /// pattern with compressed values `m`.
     pub fn inf_norm(&self, m: &[f64], transpose: bool) -> f64 {
@@ -349,11 +322,13 @@ impl SparseLu {
         // each row's sums stay in registers.
         for c0 in (0..c).step_by(MAX_LANES) {
             let w = (c - c0).min(MAX_LANES);
-            // Filled row by row (no zeroing pass first: quad6's iterations spent 1 % of
-            // their instructions clearing this buffer).
             xt.clear();
-            for k in 0..n {
-                xt.extend((c0..c0 + w).map(|col| x[col * n + k]));
+            xt.resize(n * w, 0.0);
+            for l in 0..w {
+                let col = &x[(c0 + l) * n..(c0 + l + 1) * n];
+                for (k, &v) in col.iter().enumerate() {
+                    xt[k * w + l] = v;
+                }
             }
             let product = Product {
                 ptr,
@@ -880,21 +855,6 @@ mod tests {
             lu.residual_columns(&m, &x, &mut all, c, transpose, &mut work);
             assert_eq!(one, all, "c = {c}, transpose = {transpose}");
             assert!(one.iter().zip(&b).any(|(r, b)| r != b));
-            // On some rows only (the recycled starts' sketch): those rows of the residual,
-            // to rounding (the products are summed in another order).
-            let picked = [0, 3, 8];
-            let wanted: Vec<usize> = (0..c)
-                .flat_map(|col| picked.iter().map(move |&i| col * n + i))
-                .collect();
-            let mut some: Vec<f64> = wanted.iter().map(|&q| b[q]).collect();
-            lu.residual_rows(&m, &x, &picked, &mut some, transpose);
-            for (got, &q) in some.iter().zip(&wanted) {
-                assert!(
-                    (got - one[q]).abs() <= 1e-14,
-                    "row {q}: {got} vs {}",
-                    one[q]
-                );
-            }
             // With the rounding scale, starting from |B| (as `refine`).
             let mut one = b.clone();
             let mut one_scale: Vec<f64> = b.iter().map(|v| v.abs()).collect();

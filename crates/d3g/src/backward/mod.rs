@@ -19,7 +19,6 @@
 mod block_jacobi;
 pub mod blocks;
 mod network_flow;
-mod recycle;
 
 pub use blocks::{Block, DiagonalFactor, RowSystem, Rows, Side};
 
@@ -208,9 +207,6 @@ pub struct BackwardWorkspace {
     /// [`SparseLu::residual_columns`]'s row-major copies of the solution, one per group
     /// of columns ([`solve_and_check`]).
     residual_bufs: GroupBuffers,
-    /// `direct`'s last changes of a solution of many columns: the starts of their next
-    /// refinements ([`recycle`]).
-    recycled: recycle::Recycled,
 }
 
 /// What one robot ends a distributed backward solve with: its block of the solution and
@@ -616,19 +612,6 @@ fn direct(
     // by iterative refinement to the rounding level when they are close enough; else
     // (or when refinement does not converge) `A` is factored anew.
     let mut last = ws.last.take();
-    // The last solution of as many columns (the start of their refinement, and the point
-    // the recycled changes go on from).
-    let prev = last
-        .as_ref()
-        .filter(|(s, cc, x)| *s == side && *cc == c && x.len() == b.len())
-        .is_some();
-    let many = c > MAX_REFINE_COLUMNS;
-    let shape = (side == Side::Transposed, c, n);
-    let accept = tol * rhs_scale;
-    let recycled = &mut ws.recycled;
-    if !prev {
-        recycled.clear();
-    }
     let refined = lu.is_factored()
         && {
             lu.compress(vals, compressed);
@@ -636,7 +619,7 @@ fn direct(
         }
         && {
             let warm = match &mut last {
-                Some((_, _, x)) if prev => {
+                Some((s, cc, x)) if *s == side && *cc == c && x.len() == b.len() => {
                     std::mem::swap(stacked, x);
                     true
                 }
@@ -651,17 +634,9 @@ fn direct(
                 a: compressed,
                 side,
             };
-            if many {
-                // From the last solution moved along the path of the ones before.
-                if warm {
-                    let rows = recycled.rows_for(shape);
-                    sketch_residual(&near, rows, b, stacked, r);
-                    recycled.begin(stacked, r);
-                    recycled.extrapolate(stacked, accept);
-                }
-
+            if c > MAX_REFINE_COLUMNS {
                 let many = Many {
-                    accept,
+                    accept: tol * rhs_scale,
                     columns: &mut ws.refine_columns,
                 };
                 refine_many(near, b, stacked, r, warm, threads, many, bufs)
@@ -673,38 +648,21 @@ fn direct(
     // Else solved with fresh factors, and the residual of every column computed with the
     // values the factorisation compressed (refinement's last check left it in `r`).
     if !refined {
-        if lu.factor(vals).is_err() {
-            recycled.clear();
-            return zero(b);
-        }
-        // The change from the last solution still goes on the recycled path.
-        if let Some((_, _, x)) = last.as_ref().filter(|_| many && prev && !recycled.begun()) {
-            let near = Near {
-                lu,
-                a: lu.factored_values(),
-                side,
-            };
-            let rows = recycled.rows_for(shape);
-            sketch_residual(&near, rows, b, x, r);
-            recycled.begin(x, r);
-        }
         stacked.clone_from(b);
         r.clone_from(b);
-        if !solve_and_check(
-            lu,
-            lu.factored_values(),
-            side,
-            stacked,
-            r,
-            threads,
-            &mut ws.residual_bufs,
-        ) {
-            recycled.clear();
+        if lu.factor(vals).is_err()
+            || !solve_and_check(
+                lu,
+                lu.factored_values(),
+                side,
+                stacked,
+                r,
+                threads,
+                &mut ws.residual_bufs,
+            )
+        {
             return zero(b);
         }
-    }
-    if many {
-        recycled.finish(stacked, r);
     }
     // The next solve of as many columns starts from this solution (in the last one's
     // buffer): after a fresh factorisation only with many columns (few are solved again
@@ -945,7 +903,7 @@ struct Many<'a> {
 /// learner's last solution, a third to all after one step).
 #[allow(clippy::too_many_arguments)]
 fn refine_many(
-    near: Near<'_>,
+    Near { lu, a, side }: Near<'_>,
     b: &[f64],
     x: &mut [f64],
     r: &mut Vec<f64>,
@@ -954,7 +912,6 @@ fn refine_many(
     Many { accept, columns }: Many<'_>,
     bufs: &mut GroupBuffers,
 ) -> bool {
-    let Near { lu, a, side } = near;
     let n = lu.dim();
     if n == 0 {
         return true;
@@ -974,7 +931,17 @@ fn refine_many(
         // The residuals of the columns still refined, packed.
         pack(x, &active, n, xs);
         pack(b, &active, n, rs);
-        residuals(&near, xs, rs, threads, bufs);
+        let k = active.len();
+        let per = group_width(k) * n;
+        bufs.resize_with(k.div_ceil(group_width(k)), Default::default);
+        let mut groups: Vec<_> = xs
+            .chunks(per)
+            .zip(rs.chunks_mut(per))
+            .zip(bufs.iter_mut())
+            .collect();
+        crate::parallel::map_mut(&mut groups, threads, |_, ((x, r), buf)| {
+            lu.residual_columns(a, x, r, x.len() / n, transpose, buf);
+        });
         let mut norms = Vec::with_capacity(active.len());
         for (q, &col) in active.iter().enumerate() {
             let rq = &rs[q * n..(q + 1) * n];
@@ -1011,39 +978,6 @@ fn refine_many(
         }
     }
     false
-}
-
-/// `r ← B − A x` (or `B − Aᵀ x`) on the rows `rows` only (`rows.len()` per column).
-fn sketch_residual(near: &Near<'_>, rows: &[usize], b: &[f64], x: &[f64], r: &mut Vec<f64>) {
-    let n = near.lu.dim();
-    r.clear();
-    for bc in b.chunks(n.max(1)) {
-        r.extend(rows.iter().map(|&i| bc[i]));
-    }
-    let transpose = near.side == Side::Transposed;
-    near.lu.residual_rows(near.a, x, rows, r, transpose);
-}
-
-/// `r ← r − A x` (or `r − Aᵀ x`) for the columns of `x` with `near`'s matrix, in the
-/// groups of [`solve_and_check`] (`threads`).
-fn residuals(near: &Near<'_>, x: &[f64], r: &mut [f64], threads: usize, bufs: &mut GroupBuffers) {
-    let n = near.lu.dim();
-    if n == 0 {
-        return;
-    }
-    let k = x.len() / n;
-    let per = group_width(k) * n;
-    bufs.resize_with(k.div_ceil(group_width(k)), Default::default);
-    let transpose = near.side == Side::Transposed;
-    let mut groups: Vec<_> = x
-        .chunks(per)
-        .zip(r.chunks_mut(per))
-        .zip(bufs.iter_mut())
-        .collect();
-    crate::parallel::map_mut(&mut groups, threads, |_, ((x, r), buf)| {
-        near.lu
-            .residual_columns(near.a, x, r, x.len() / n, transpose, buf);
-    });
 }
 
 /// The columns `cols` (of `n` numbers) of `from`, one after the other, into `to`.
