@@ -359,23 +359,52 @@ impl Rows {
     }
 }
 
-/// `||v||∞`, NaN when an entry is not finite. Eight running maxima and a finiteness test
-/// apart (the same number as one fold, which the compiler cannot vectorise: the direct
-/// backward's 18 columns of 2 436 rows took 4 % of a quad6 learning iteration so).
+/// `||v||∞`, NaN when an entry is not finite. Eight running maxima, and beside them
+/// eight sums of `x · 0`, which stay zero unless an entry is not finite (the same number
+/// as one fold, which the compiler cannot vectorise: the direct backward's 18 columns of
+/// 2 436 rows took 4 % of a quad6 learning iteration so); one pass over `v`.
 pub(crate) fn inf_norm_or_nan(v: &[f64]) -> f64 {
-    if !crate::linalg::all_finite(v) {
-        return f64::NAN;
-    }
-    let mut lanes = [0.0f64; 8];
+    let (mut lanes, mut finite) = ([0.0f64; 8], [0.0f64; 8]);
     let chunks = v.chunks_exact(8);
     let tail = chunks.remainder();
     for c in chunks {
-        for (m, x) in lanes.iter_mut().zip(c) {
+        for ((m, s), x) in lanes.iter_mut().zip(finite.iter_mut()).zip(c) {
             *m = m.max(x.abs());
+            *s += x * 0.0;
         }
+    }
+    let zero = finite.iter().sum::<f64>() + tail.iter().map(|x| x * 0.0).sum::<f64>();
+    if !zero.is_finite() {
+        return f64::NAN;
     }
     let m = lanes.iter().fold(0.0f64, |a, &b| a.max(b));
     tail.iter().fold(m, |a, x| a.max(x.abs()))
+}
+
+/// `||a − b||∞` (over the common length), NaN when a difference is not finite: as
+/// [`inf_norm_or_nan`] of the differences, in one vectorised pass without storing them
+/// (`direct`'s test of how far the matrix moved from the factored one, 40 548 values on
+/// quad6).
+pub(crate) fn inf_norm_of_difference_or_nan(a: &[f64], b: &[f64]) -> f64 {
+    let len = a.len().min(b.len());
+    let (a, b) = (&a[..len], &b[..len]);
+    let (mut lanes, mut finite) = ([0.0f64; 8], [0.0f64; 8]);
+    let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
+    let (ra, rb) = (ca.remainder(), cb.remainder());
+    let tail = || ra.iter().zip(rb).map(|(x, y)| x - y);
+    for (x, y) in ca.zip(cb) {
+        for k in 0..8 {
+            let d = x[k] - y[k];
+            lanes[k] = lanes[k].max(d.abs());
+            finite[k] += d * 0.0;
+        }
+    }
+    let zero = finite.iter().sum::<f64>() + tail().map(|d| d * 0.0).sum::<f64>();
+    if !zero.is_finite() {
+        return f64::NAN;
+    }
+    let m = lanes.iter().fold(0.0f64, |m, &v| m.max(v));
+    tail().fold(m, |m, d| m.max(d.abs()))
 }
 
 /// [`inf_norm_or_nan`] of numbers computed on the fly.
@@ -503,6 +532,22 @@ mod tests {
             }
         }
         assert_eq!(inf_norm_or_nan(&[-0.0, 0.0]), 0.0);
+        // Of differences: the same as of the stored differences, NaN for any bad one.
+        for len in [0, 3, 8, 21] {
+            let a: Vec<f64> = (0..len).map(|k| (k as f64 * 0.7).sin()).collect();
+            let b: Vec<f64> = (0..len).map(|k| (k as f64 * 0.3).cos()).collect();
+            let d: Vec<f64> = a.iter().zip(&b).map(|(x, y)| x - y).collect();
+            let got = inf_norm_of_difference_or_nan(&a, &b);
+            assert_eq!(got.to_bits(), inf_norm_or_nan(&d).to_bits(), "len {len}");
+            for at in 0..len {
+                let mut w = a.clone();
+                w[at] = f64::INFINITY;
+                assert!(
+                    inf_norm_of_difference_or_nan(&w, &b).is_nan(),
+                    "len {len}, at {at}"
+                );
+            }
+        }
         assert_eq!(inf_norm_or_nan(&[f64::MAX, -f64::MAX]), f64::MAX);
     }
 

@@ -757,7 +757,7 @@ const MANY_COLUMNS_MOVE: f64 = 1e-4;
 
 /// `max |a − a₀| / max |a₀|` (infinite when `a₀` is zero or a number is not finite).
 fn moved(a: &[f64], a0: &[f64]) -> f64 {
-    let d = blocks::inf_norm_of_or_nan(a.iter().zip(a0).map(|(x, y)| x - y));
+    let d = blocks::inf_norm_of_difference_or_nan(a, a0);
     let m = blocks::inf_norm_or_nan(a0);
     if d.is_finite() && m > 0.0 {
         d / m
