@@ -501,6 +501,11 @@ pub struct ForwardWorkspace {
     /// Set by the last newton solve: `kkt[0]` holds the `Order::Full` evaluation at the
     /// returned point (taken by the learner; cleared when it is).
     pub(crate) final_full: bool,
+    /// Set by the last newton solve: it converged at its (warm) start, without a step.
+    /// With `full_at_end`, the next one then evaluates its start in full: a learner whose
+    /// predicted starts meet the tolerance keeps doing so for many iterations (quad6: the
+    /// last 100 of 201), and each such start so needs one evaluation instead of two.
+    pub(crate) converged_at_start: bool,
 }
 
 /// [`solve`] reusing a workspace across solves of the same game (parameters may change;
@@ -750,6 +755,53 @@ mod tests {
                     }
                 }
             }
+        }
+    }
+
+    #[test]
+    fn a_start_evaluated_in_full_is_the_backwards_system_at_the_solution() {
+        let text = crate::scenario::builtins()
+            .into_iter()
+            .find(|(name, _)| *name == "lq-formation")
+            .expect("a built-in")
+            .1;
+        let game = crate::scenario::parse(text, "lq-formation").unwrap().game;
+        let layout = game.layout();
+        let settings = ForwardSettings::for_solver(SolverKind::Newton);
+        // The backward's own assembly at `z`, bit for bit.
+        let assert_full_at = |ws: &ForwardWorkspace, z: &[Vec<f64>], label: &str| {
+            let mut fresh = Kkt::default();
+            fresh.evaluate(&game, &layout, z, Order::Full);
+            let (mut want, mut got) = (Vec::new(), Vec::new());
+            fresh.values(&mut want);
+            ws.kkt[0].values(&mut got);
+            assert!(crate::linalg::same_bits(&want, &got), "{label}: A");
+            let (want, got) = (fresh.residual(), ws.kkt[0].residual());
+            assert!(crate::linalg::same_bits(&want, &got), "{label}: K");
+        };
+        let mut ws = ForwardWorkspace {
+            full_at_end: true,
+            ..Default::default()
+        };
+        let first = solve_with(&game, &settings, None, &mut ws).unwrap();
+        assert!(!ws.converged_at_start, "the cold solve steps");
+        // From its own solution it converges at the start, evaluated for its residual.
+        let again = solve_with(&game, &settings, Some(&first.z), &mut ws).unwrap();
+        assert!(ws.converged_at_start);
+        assert!(!ws.final_full);
+        // So the next start is evaluated in full: the backward's system at the solution.
+        let third = solve_with(&game, &settings, Some(&again.z), &mut ws).unwrap();
+        assert_eq!((third.status, third.iterations), (Status::Converged, 0));
+        assert!(ws.converged_at_start && ws.final_full);
+        assert_full_at(&ws, &third.z, "at the start");
+        // A start off the solution steps: a full evaluation it reports is at its end.
+        let mut moved = third.z.clone();
+        moved.iter_mut().flatten().for_each(|v| *v += 1e-3);
+        let fourth = solve_with(&game, &settings, Some(&moved), &mut ws).unwrap();
+        assert_eq!(fourth.status, Status::Converged);
+        assert!(fourth.iterations > 0 && !ws.converged_at_start);
+        if ws.final_full {
+            assert_full_at(&ws, &fourth.z, "after steps");
         }
     }
 

@@ -140,6 +140,7 @@ fn solve(
     let start = z.clone();
     let mut w = Work::new(ws.lu.take(), std::mem::take(&mut ws.kkt));
     w.full_at_end = ws.full_at_end;
+    w.start_full = ws.full_at_end && ws.converged_at_start;
     let threads = s.warm_up.execution.threads();
     w.kkt.set_threads(threads);
     w.trial.set_threads(threads);
@@ -186,6 +187,7 @@ fn solve(
     let iters = w.iters;
     ws.lu = w.take_cache(layout);
     ws.final_full = kkt_at_z && w.kkt_full && status == Status::Converged;
+    ws.converged_at_start = w.converged_at_start && status == Status::Converged;
     let sol = if kkt_at_z {
         finish_evaluated(&w.kkt, SolverKind::Newton, status, iters, traffic, z)
     } else {
@@ -250,6 +252,11 @@ struct Work {
     full_at_end: bool,
     /// Whether `kkt` holds an `Order::Full` evaluation (at the current point).
     kkt_full: bool,
+    /// Evaluate a plain solve's start with `Order::Full` when it has factors to try (see
+    /// [`super::ForwardWorkspace::converged_at_start`]).
+    start_full: bool,
+    /// Whether the last plain solve converged at its start, without a step.
+    converged_at_start: bool,
     /// The last step phase 1 took (`α Δz`, flattened): where it was heading when it
     /// stalled, which orients the continuation ([`Work::follow_path`]).
     last_step: Vec<f64>,
@@ -270,6 +277,8 @@ impl Work {
             stall_on_creep: false,
             full_at_end: false,
             kkt_full: false,
+            start_full: false,
+            converged_at_start: false,
             last_step: Vec::new(),
         }
     }
@@ -635,14 +644,18 @@ impl Work {
         // Without factors to try, the start is evaluated with its Jacobian: a solve that has
         // to iterate steps from there, and one evaluation is cheaper than a residual and then
         // the Jacobian.
-        let order = if chord {
-            Order::Residual
-        } else {
-            Order::Jacobian
+        // With factors to try, the start is evaluated for its residual only, or in full
+        // when the last solve converged at its start (this one likely does too, and its
+        // gradient then needs no second evaluation; if not, the Jacobian is at hand).
+        let order = match (chord, self.start_full && prox.is_none()) {
+            (true, false) => Order::Residual,
+            (true, true) => Order::Full,
+            (false, _) => Order::Jacobian,
         };
         self.kkt.evaluate(game, layout, &z, order);
-        self.kkt_full = false;
-        let mut jacobian_at_z = !chord;
+        self.kkt_full = order == Order::Full;
+        self.converged_at_start = false;
+        let mut jacobian_at_z = order != Order::Residual;
         let mut k = 0;
         let (mut scale, mut prev) = (1.0f64, f64::INFINITY);
         // ‖A‖_max of the last Jacobian evaluated (that of the step to `z`): the trial points
@@ -671,6 +684,7 @@ impl Work {
             }
             // At the rounding floor and no longer halving: nothing more to gain.
             if r <= tol || (r > 0.5 * prev && r <= rounding_floor(a_max, &z)) {
+                self.converged_at_start = k == 0 && prox.is_none();
                 return (z, Status::Converged);
             }
             // A requested stop (Ctrl-C from Python, a signal handler): checked once per
