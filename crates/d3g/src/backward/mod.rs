@@ -576,9 +576,9 @@ fn direct(
         (0..rhs.len())
             .map(|i| {
                 let (o, s) = (layout.offset[i], layout.size(i));
-                let mut xi = vec![0.0; s * c];
+                let mut xi = Vec::with_capacity(s * c);
                 for col in 0..c {
-                    xi[col * s..(col + 1) * s].copy_from_slice(&x[col * n + o..col * n + o + s]);
+                    xi.extend_from_slice(&x[col * n + o..col * n + o + s]);
                 }
                 xi
             })

@@ -177,15 +177,15 @@ pub(crate) fn minus_c(
     let c = cols.len();
     (0..layout.n.len())
         .map(|l| {
+            // Column by column, without zeroing the whole block first.
             let size = layout.size(l);
-            let mut r = vec![0.0; size * c];
-            for (col, &(_, _, column)) in cols.iter().enumerate() {
+            let mut r = Vec::with_capacity(size * c);
+            for &(_, _, column) in cols {
+                let start = r.len();
                 if let Some(ck) = column.rows(kkt, game, l) {
-                    r[col * size..(col + 1) * size]
-                        .iter_mut()
-                        .zip(ck)
-                        .for_each(|(a, b)| *a = -b);
+                    r.extend(ck.iter().take(size).map(|b| -b));
                 }
+                r.resize(start + size, 0.0);
             }
             r
         })
