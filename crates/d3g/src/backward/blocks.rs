@@ -359,52 +359,53 @@ impl Rows {
     }
 }
 
-/// `||v||∞`, NaN when an entry is not finite. Eight running maxima, and beside them
-/// eight sums of `x · 0`, which stay zero unless an entry is not finite (the same number
-/// as one fold, which the compiler cannot vectorise: the direct backward's 18 columns of
-/// 2 436 rows took 4 % of a quad6 learning iteration so); one pass over `v`.
+/// `||v||∞`, NaN when an entry is not finite, in one vectorised pass ([`lanes_max_abs`];
+/// a plain fold cannot be vectorised: the direct backward's 18 columns of 2 436 rows took
+/// 4 % of a quad6 learning iteration so).
 pub(crate) fn inf_norm_or_nan(v: &[f64]) -> f64 {
-    let (mut lanes, mut finite) = ([0.0f64; 8], [0.0f64; 8]);
     let chunks = v.chunks_exact(8);
     let tail = chunks.remainder();
-    for c in chunks {
-        for ((m, s), x) in lanes.iter_mut().zip(finite.iter_mut()).zip(c) {
-            *m = m.max(x.abs());
-            *s += x * 0.0;
-        }
-    }
-    let zero = finite.iter().sum::<f64>() + tail.iter().map(|x| x * 0.0).sum::<f64>();
-    if !zero.is_finite() {
-        return f64::NAN;
-    }
-    let m = lanes.iter().fold(0.0f64, |a, &b| a.max(b));
-    tail.iter().fold(m, |a, x| a.max(x.abs()))
+    let eights = chunks.map(|c| std::array::from_fn(|k| c[k]));
+    lanes_max_abs(eights, tail.iter().copied())
 }
 
 /// `||a − b||∞` (over the common length), NaN when a difference is not finite: as
-/// [`inf_norm_or_nan`] of the differences, in one vectorised pass without storing them
-/// (`direct`'s test of how far the matrix moved from the factored one, 40 548 values on
-/// quad6).
+/// [`inf_norm_or_nan`] of the differences, without storing them (`direct`'s test of how
+/// far the matrix moved from the factored one, 40 548 values on quad6).
 pub(crate) fn inf_norm_of_difference_or_nan(a: &[f64], b: &[f64]) -> f64 {
     let len = a.len().min(b.len());
-    let (a, b) = (&a[..len], &b[..len]);
+    let (ca, cb) = (a[..len].chunks_exact(8), b[..len].chunks_exact(8));
+    let tail = ca
+        .remainder()
+        .iter()
+        .zip(cb.remainder())
+        .map(|(x, y)| x - y);
+    let eights = ca
+        .zip(cb)
+        .map(|(x, y)| std::array::from_fn(|k| x[k] - y[k]));
+    lanes_max_abs(eights, tail)
+}
+
+/// The largest `|x|` over `eights` (then `tail`), NaN when an `x` is not finite: eight
+/// running maxima and beside them eight sums of `x · 0`, which stay zero unless an `x` is
+/// not finite (the same number as one fold, with no branch in the loop).
+fn lanes_max_abs(
+    eights: impl Iterator<Item = [f64; 8]>,
+    tail: impl Iterator<Item = f64> + Clone,
+) -> f64 {
     let (mut lanes, mut finite) = ([0.0f64; 8], [0.0f64; 8]);
-    let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
-    let (ra, rb) = (ca.remainder(), cb.remainder());
-    let tail = || ra.iter().zip(rb).map(|(x, y)| x - y);
-    for (x, y) in ca.zip(cb) {
+    for x in eights {
         for k in 0..8 {
-            let d = x[k] - y[k];
-            lanes[k] = lanes[k].max(d.abs());
-            finite[k] += d * 0.0;
+            lanes[k] = lanes[k].max(x[k].abs());
+            finite[k] += x[k] * 0.0;
         }
     }
-    let zero = finite.iter().sum::<f64>() + tail().map(|d| d * 0.0).sum::<f64>();
+    let zero = finite.iter().sum::<f64>() + tail.clone().map(|x| x * 0.0).sum::<f64>();
     if !zero.is_finite() {
         return f64::NAN;
     }
     let m = lanes.iter().fold(0.0f64, |m, &v| m.max(v));
-    tail().fold(m, |m, d| m.max(d.abs()))
+    tail.fold(m, |m, x| m.max(x.abs()))
 }
 
 /// [`inf_norm_or_nan`] of numbers computed on the fly.
