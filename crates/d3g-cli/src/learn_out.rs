@@ -266,5 +266,15 @@ fn summary(loaded: &Loaded, learned: &Learned, what: &str, out: &Path, fit: FitF
             rec.iterations
         ));
     }
+    for p in rec.parameters.iter().filter(|p| p.zero_gradient) {
+        warnings.push(format!(
+            "warning: {origin}: robot {} {}: its gradient was exactly 0 in all {} evaluations: the loss does not depend on it (it cancels out of the robot's equilibrium conditions), so the demonstrations cannot determine it (initial {}, learned {})",
+            p.robot,
+            p.name,
+            learned.result.history.len(),
+            fmt_value(p.init),
+            fmt_value(p.learned)
+        ));
+    }
     Summary { log, warnings }
 }

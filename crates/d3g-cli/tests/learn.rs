@@ -436,3 +436,37 @@ fn bad_learning_options_exit_with_1() {
         );
     }
 }
+
+/// A parameter whose gradient is exactly 0 throughout (quad6: the formation scales of the
+/// ring's robots 1–4 cancel out of their equilibrium conditions) gets a warning on stderr
+/// and `zero_gradient: true` in learn.json; the others are not flagged.
+#[test]
+fn run_names_parameters_the_loss_does_not_depend_on() {
+    let dir = scratch("learn-zero-gradient");
+    let scenario = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../bench/quad6.toml");
+    let out = d3g(
+        &[
+            "run",
+            scenario.to_str().unwrap(),
+            "--iters",
+            "3",
+            "--out",
+            "res",
+        ],
+        &dir,
+    );
+    ok(&out, "d3g run bench/quad6.toml");
+    let stderr = text(&out.stderr);
+    for i in 0..6 {
+        let named = stderr.contains(&format!(
+            "robot {i} formation.scale: its gradient was exactly 0 in all 4 evaluations"
+        ));
+        assert_eq!(named, (1..=4).contains(&i), "robot {i}: {stderr}");
+    }
+    let j = json(&dir.join("res/learn.json"));
+    for p in j["parameters"].as_array().unwrap() {
+        let robot = p["robot"].as_u64().unwrap();
+        let expected = p["name"] == "formation.scale" && (1..=4).contains(&robot);
+        assert_eq!(p["zero_gradient"].as_bool(), Some(expected), "{p}");
+    }
+}

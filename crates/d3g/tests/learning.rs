@@ -223,3 +223,82 @@ fn parameter_change_stop_ends_on_a_record_at_the_returned_parameters() {
     assert_eq!(res.params, res.history[1].params);
     assert_ne!(res.params, init);
 }
+
+/// A parameter that cancels out of its robot's equilibrium conditions is named, not
+/// silently left at its initial value. On quad6's ring, robots 1–4 have one neighbour at
+/// slot offset +1 and one at −1, so the `scale` parts of their two formation residuals
+/// cancel in the gradient with respect to their own positions: the equilibrium, hence the
+/// loss, does not depend on their `formation.scale` (checked here by solving with it
+/// moved), and its gradient is exactly 0 in every iteration. Robots 0 and 5 (neighbours 1
+/// and 5 slots away) and every other parameter are not flagged.
+#[test]
+fn a_parameter_the_equilibrium_does_not_depend_on_is_flagged() {
+    use d3g::pipeline::{self, DemoOptions, DemoSource, LearnOptions};
+    let text = include_str!("../../../bench/quad6.toml");
+    let sc = d3g::scenario::parse(text, "bench/quad6.toml").unwrap();
+    let scale = |game: &Game, i: usize| game.robots[i].param_index("formation.scale").unwrap();
+
+    // The equilibrium with robot 2's scale moved by 50 %: the same to the solver's tolerance.
+    let settings = ForwardSettings::default();
+    let base = d3g::forward::solve(&sc.game, &settings, None).unwrap();
+    let mut moved = sc.game.clone();
+    let k = scale(&moved, 2);
+    moved.robots[2].params[k].value *= 1.5;
+    let other = d3g::forward::solve(&moved, &settings, None).unwrap();
+    assert!(base.status.is_converged() && other.status.is_converged());
+    let diff = base
+        .z
+        .iter()
+        .flatten()
+        .zip(other.z.iter().flatten())
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0_f64, f64::max);
+    assert!(
+        diff <= 1e-8,
+        "robot 2's scale moved the equilibrium by {diff:.2e}"
+    );
+    // Robot 0's scale does move it.
+    let mut moved0 = sc.game.clone();
+    let k0 = scale(&moved0, 0);
+    moved0.robots[0].params[k0].value *= 1.5;
+    let other0 = d3g::forward::solve(&moved0, &settings, None).unwrap();
+    let diff0 = base
+        .z
+        .iter()
+        .flatten()
+        .zip(other0.z.iter().flatten())
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0_f64, f64::max);
+    assert!(
+        diff0 >= 1e-2,
+        "robot 0's scale moved the equilibrium by only {diff0:.2e}"
+    );
+
+    let demos = pipeline::generate_demos(&sc, &DemoOptions::default().spec(&sc)).unwrap();
+    let settings = LearnOptions {
+        iters: Some(5),
+        ..Default::default()
+    }
+    .settings(&sc);
+    let learned = pipeline::learn(
+        &sc,
+        "bench/quad6.toml",
+        demos,
+        DemoSource::default(),
+        &settings,
+        &mut |_| true,
+    )
+    .unwrap();
+    let flagged: Vec<(usize, &str)> = learned
+        .record
+        .parameters
+        .iter()
+        .filter(|p| p.zero_gradient)
+        .map(|p| (p.robot, p.name.as_str()))
+        .collect();
+    let expected: Vec<(usize, &str)> = (1..=4).map(|i| (i, "formation.scale")).collect();
+    assert_eq!(flagged, expected);
+    for p in learned.record.parameters.iter().filter(|p| p.zero_gradient) {
+        assert_eq!(p.learned, p.init, "robot {} {} moved", p.robot, p.name);
+    }
+}

@@ -325,7 +325,7 @@ fn record(
 ) -> LearnRecord {
     let h = &res.history;
     let (first, last) = (&h[0], &h[h.len() - 1]);
-    let parameters = param_records(&sc.game, &sc.init, &res.params);
+    let parameters = param_records(&sc.game, &sc.init, &res.params, h);
     let count = |bad: fn(&IterationRecord) -> bool| h.iter().filter(|r| bad(r)).count();
     LearnRecord {
         scenario: sc.name.clone(),

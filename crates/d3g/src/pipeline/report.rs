@@ -2,7 +2,7 @@
 //! the Python package returns them as dicts). Field names are the JSON keys.
 
 use crate::forward::Status;
-use crate::learn::StopReason;
+use crate::learn::{IterationRecord, StopReason};
 use crate::metrics::{
     closest_pair, formation_error, obstacle_clearance, order_swaps, payload_low, ClosestPair,
     FormationError, ObstacleClearance, PayloadLow,
@@ -74,6 +74,11 @@ pub struct ParamRecord {
     pub lower: f64,
     /// Upper bound.
     pub upper: f64,
+    /// Its gradient was exactly 0 at every evaluation of learning: the loss does not
+    /// depend on it (it cancels out of its robot's equilibrium conditions, e.g. a
+    /// formation scale whose neighbours' slots are symmetric about the robot's own), so the
+    /// demonstrations cannot determine it and it keeps its initial value.
+    pub zero_gradient: bool,
 }
 
 /// Relative error of a learned value against the truth (absolute where the truth is 0).
@@ -87,12 +92,21 @@ pub fn relative_error(learned: f64, truth: f64) -> f64 {
 }
 
 /// Every learnable parameter of `game` (whose values are the truth) with its initial and
-/// learned value.
-pub fn param_records(game: &Game, init: &[Vec<f64>], learned: &[Vec<f64>]) -> Vec<ParamRecord> {
+/// learned value, and whether its gradient was exactly 0 in every record of `history`.
+pub fn param_records(
+    game: &Game,
+    init: &[Vec<f64>],
+    learned: &[Vec<f64>],
+    history: &[IterationRecord],
+) -> Vec<ParamRecord> {
     let mut out = Vec::new();
     for (i, r) in game.robots.iter().enumerate() {
         for (k, p) in r.params.iter().enumerate() {
             if p.learnable {
+                let zero_gradient = !history.is_empty()
+                    && history
+                        .iter()
+                        .all(|h| h.grads.get(i).and_then(|g| g.get(k)) == Some(&0.0));
                 out.push(ParamRecord {
                     robot: i,
                     name: p.name.clone(),
@@ -102,6 +116,7 @@ pub fn param_records(game: &Game, init: &[Vec<f64>], learned: &[Vec<f64>]) -> Ve
                     relative_error: relative_error(learned[i][k], p.value),
                     lower: p.lower,
                     upper: p.upper,
+                    zero_gradient,
                 });
             }
         }
