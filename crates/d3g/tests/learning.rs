@@ -238,40 +238,33 @@ fn a_parameter_the_equilibrium_does_not_depend_on_is_flagged() {
     let sc = d3g::scenario::parse(text, "bench/quad6.toml").unwrap();
     let scale = |game: &Game, i: usize| game.robots[i].param_index("formation.scale").unwrap();
 
-    // The equilibrium with robot 2's scale moved by 50 %: the same to the solver's tolerance.
+    // How far the equilibrium moves when robot i's scale is moved by 50 %.
     let settings = ForwardSettings::default();
     let base = d3g::forward::solve(&sc.game, &settings, None).unwrap();
-    let mut moved = sc.game.clone();
-    let k = scale(&moved, 2);
-    moved.robots[2].params[k].value *= 1.5;
-    let other = d3g::forward::solve(&moved, &settings, None).unwrap();
-    assert!(base.status.is_converged() && other.status.is_converged());
-    let diff = base
-        .z
-        .iter()
-        .flatten()
-        .zip(other.z.iter().flatten())
-        .map(|(a, b)| (a - b).abs())
-        .fold(0.0_f64, f64::max);
+    assert!(base.status.is_converged());
+    let move_scale = |i: usize| {
+        let mut moved = sc.game.clone();
+        let k = scale(&moved, i);
+        moved.robots[i].params[k].value *= 1.5;
+        let other = d3g::forward::solve(&moved, &settings, None).unwrap();
+        assert!(other.status.is_converged());
+        base.z
+            .iter()
+            .flatten()
+            .zip(other.z.iter().flatten())
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0_f64, f64::max)
+    };
+    // Robot 2's: not at all, to the solver's tolerance; robot 0's: visibly.
+    let diff = move_scale(2);
     assert!(
         diff <= 1e-8,
         "robot 2's scale moved the equilibrium by {diff:.2e}"
     );
-    // Robot 0's scale does move it.
-    let mut moved0 = sc.game.clone();
-    let k0 = scale(&moved0, 0);
-    moved0.robots[0].params[k0].value *= 1.5;
-    let other0 = d3g::forward::solve(&moved0, &settings, None).unwrap();
-    let diff0 = base
-        .z
-        .iter()
-        .flatten()
-        .zip(other0.z.iter().flatten())
-        .map(|(a, b)| (a - b).abs())
-        .fold(0.0_f64, f64::max);
+    let diff = move_scale(0);
     assert!(
-        diff0 >= 1e-2,
-        "robot 0's scale moved the equilibrium by only {diff0:.2e}"
+        diff >= 1e-2,
+        "robot 0's scale moved the equilibrium by only {diff:.2e}"
     );
 
     let demos = pipeline::generate_demos(&sc, &DemoOptions::default().spec(&sc)).unwrap();
