@@ -103,10 +103,7 @@ pub fn param_records(
     for (i, r) in game.robots.iter().enumerate() {
         for (k, p) in r.params.iter().enumerate() {
             if p.learnable {
-                let zero_gradient = !history.is_empty()
-                    && history
-                        .iter()
-                        .all(|h| h.grads.get(i).and_then(|g| g.get(k)) == Some(&0.0));
+                let zero_gradient = gradient_always_zero(history, i, k);
                 out.push(ParamRecord {
                     robot: i,
                     name: p.name.clone(),
@@ -122,6 +119,19 @@ pub fn param_records(
         }
     }
     out
+}
+
+/// Whether robot `i`'s parameter `k` had a gradient of exactly 0 in every record while
+/// some gradient of the team was not 0 in some record (a loss that is flat in every
+/// direction, e.g. exactly 0 throughout, says nothing about one parameter).
+fn gradient_always_zero(history: &[IterationRecord], i: usize, k: usize) -> bool {
+    let informative = history
+        .iter()
+        .any(|h| h.grads.iter().flatten().any(|&g| g != 0.0));
+    informative
+        && history
+            .iter()
+            .all(|h| h.grads.get(i).and_then(|g| g.get(k)) == Some(&0.0))
 }
 
 /// The learning settings used.
@@ -405,4 +415,51 @@ pub struct Report {
     pub converged: bool,
     /// Files written.
     pub files: Vec<String>,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn record(grads: Vec<Vec<f64>>) -> IterationRecord {
+        IterationRecord {
+            iter: 0,
+            total: 1.0,
+            losses: vec![1.0; grads.len()],
+            params: grads.iter().map(|g| vec![1.0; g.len()]).collect(),
+            grads,
+            forward_seconds: 0.0,
+            backward_seconds: 0.0,
+            forward_iterations: 1,
+            messages: 0,
+            bytes: 0,
+            forward_status: Status::Converged,
+            backward_status: Status::Converged,
+        }
+    }
+
+    #[test]
+    fn only_a_gradient_that_is_zero_in_every_record_of_an_informative_history_is_flagged() {
+        let h = vec![
+            record(vec![vec![0.5, 0.0], vec![0.0]]),
+            record(vec![vec![0.0, -0.0], vec![1e-300]]),
+        ];
+        assert!(
+            !gradient_always_zero(&h, 0, 0),
+            "non-zero in the first record"
+        );
+        assert!(gradient_always_zero(&h, 0, 1), "0 and -0 throughout");
+        assert!(
+            !gradient_always_zero(&h, 1, 0),
+            "non-zero in the second record"
+        );
+        // A NaN or a missing entry is not a zero.
+        let nan = vec![record(vec![vec![1.0, f64::NAN], vec![]])];
+        assert!(!gradient_always_zero(&nan, 0, 1));
+        assert!(!gradient_always_zero(&nan, 1, 0));
+        // A loss flat in every direction (all gradients 0) flags nothing; nor does no history.
+        let flat = vec![record(vec![vec![0.0, 0.0], vec![0.0]])];
+        assert!(!gradient_always_zero(&flat, 0, 0));
+        assert!(!gradient_always_zero(&[], 0, 0));
+    }
 }
