@@ -11,7 +11,7 @@ use faer::sparse::linalg::qr;
 use faer::sparse::linalg::{SupernodalThreshold, SymbolicSupernodalParams};
 use faer::sparse::{Pair, SparseColMatRef, SymbolicSparseColMat};
 use faer::{Conj, MatMut, Par};
-use std::sync::Mutex;
+use std::sync::{Mutex, OnceLock};
 
 /// faer's supernode amalgamation thresholds `(columns, fraction of zeros)` for joint KKT
 /// matrices (see `SymbolicSupernodalParams::relax`), merging somewhat larger supernodes than faer's default
@@ -39,8 +39,10 @@ pub struct SparseLu {
     symbolic: SymbolicSparseColMat<usize>,
     /// The pattern by rows, with each entry's position in `symbolic`'s column order: the
     /// residuals `r − M x` sum each row's products before subtracting them, as `r − Mᵀ x`
-    /// does over columns (fewer stores, and the same loop for both sides).
-    by_rows: (SymbolicSparseColMat<usize>, Vec<usize>),
+    /// does over columns (fewer stores, and the same loop for both sides). Made at the
+    /// first such residual: most LUs (a robot's own blocks) never take one, and at 1024
+    /// robots the copies were 9 % of the peak heap.
+    by_rows: OnceLock<(SymbolicSparseColMat<usize>, Vec<usize>)>,
     /// Per stored entry in column order: the input entry and whether it is summed into
     /// the previous one (a duplicate).
     order: Vec<(usize, bool)>,
@@ -88,7 +90,7 @@ impl SparseLu {
         Ok(SparseLu {
             n,
             values: Vec::with_capacity(symbolic.row_idx().len()),
-            by_rows: transpose_pattern(&symbolic),
+            by_rows: OnceLock::new(),
             symbolic,
             order,
             engine: Engine::Ordered(Box::new(ordered)),
@@ -132,7 +134,7 @@ impl SparseLu {
         Ok(SparseLu {
             n,
             values: Vec::with_capacity(symbolic.row_idx().len()),
-            by_rows: transpose_pattern(&symbolic),
+            by_rows: OnceLock::new(),
             symbolic,
             order,
             engine: Engine::Colamd(Box::new((lu_symbolic, NumericLu::new()))),
@@ -266,7 +268,10 @@ impl SparseLu {
         let (pattern, from) = if transpose {
             (&self.symbolic, None)
         } else {
-            (&self.by_rows.0, Some(&self.by_rows.1))
+            let (pattern, from) = self
+                .by_rows
+                .get_or_init(|| transpose_pattern(&self.symbolic));
+            (pattern, Some(from))
         };
         let at = move |k: usize| from.map_or(k, |f| f[k]);
         (pattern.col_ptr(), pattern.row_idx(), at)
