@@ -99,11 +99,12 @@ pub fn param_records(
     learned: &[Vec<f64>],
     history: &[IterationRecord],
 ) -> Vec<ParamRecord> {
+    let informative = some_gradient_nonzero(history);
     let mut out = Vec::new();
     for (i, r) in game.robots.iter().enumerate() {
         for (k, p) in r.params.iter().enumerate() {
             if p.learnable {
-                let zero_gradient = gradient_always_zero(history, i, k);
+                let zero_gradient = informative && gradient_always_zero(history, i, k);
                 out.push(ParamRecord {
                     robot: i,
                     name: p.name.clone(),
@@ -121,14 +122,19 @@ pub fn param_records(
     out
 }
 
-/// Whether robot `i`'s parameter `k` had a gradient of exactly 0 in every record while
-/// some gradient of the team was not 0 in some record (a loss that is flat in every
-/// direction, e.g. exactly 0 throughout, says nothing about one parameter).
-fn gradient_always_zero(history: &[IterationRecord], i: usize, k: usize) -> bool {
-    let informative = history
+/// Whether some gradient of the team was not 0 in some record: only then does a zero
+/// gradient say something about one parameter (a loss flat in every direction, e.g.
+/// exactly 0 throughout, does not).
+fn some_gradient_nonzero(history: &[IterationRecord]) -> bool {
+    history
         .iter()
-        .any(|h| h.grads.iter().flatten().any(|&g| g != 0.0));
-    informative
+        .any(|h| h.grads.iter().flatten().any(|&g| g != 0.0))
+}
+
+/// Whether robot `i`'s parameter `k` had a gradient of exactly 0 in every record (false
+/// for no records, and for a NaN or a missing entry).
+fn gradient_always_zero(history: &[IterationRecord], i: usize, k: usize) -> bool {
+    !history.is_empty()
         && history
             .iter()
             .all(|h| h.grads.get(i).and_then(|g| g.get(k)) == Some(&0.0))
@@ -438,28 +444,27 @@ mod tests {
         }
     }
 
+    /// The decision [`param_records`] makes for robot `i`'s parameter `k`.
+    fn flagged(history: &[IterationRecord], i: usize, k: usize) -> bool {
+        some_gradient_nonzero(history) && gradient_always_zero(history, i, k)
+    }
+
     #[test]
     fn only_a_gradient_that_is_zero_in_every_record_of_an_informative_history_is_flagged() {
         let h = vec![
             record(vec![vec![0.5, 0.0], vec![0.0]]),
             record(vec![vec![0.0, -0.0], vec![1e-300]]),
         ];
-        assert!(
-            !gradient_always_zero(&h, 0, 0),
-            "non-zero in the first record"
-        );
-        assert!(gradient_always_zero(&h, 0, 1), "0 and -0 throughout");
-        assert!(
-            !gradient_always_zero(&h, 1, 0),
-            "non-zero in the second record"
-        );
+        assert!(!flagged(&h, 0, 0), "non-zero in the first record");
+        assert!(flagged(&h, 0, 1), "0 and -0 throughout");
+        assert!(!flagged(&h, 1, 0), "non-zero in the second record");
         // A NaN or a missing entry is not a zero.
         let nan = vec![record(vec![vec![1.0, f64::NAN], vec![]])];
-        assert!(!gradient_always_zero(&nan, 0, 1));
-        assert!(!gradient_always_zero(&nan, 1, 0));
+        assert!(!flagged(&nan, 0, 1));
+        assert!(!flagged(&nan, 1, 0));
         // A loss flat in every direction (all gradients 0) flags nothing; nor does no history.
         let flat = vec![record(vec![vec![0.0, 0.0], vec![0.0]])];
-        assert!(!gradient_always_zero(&flat, 0, 0));
-        assert!(!gradient_always_zero(&[], 0, 0));
+        assert!(!flagged(&flat, 0, 0));
+        assert!(!flagged(&[], 0, 0));
     }
 }
