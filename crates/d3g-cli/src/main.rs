@@ -9,6 +9,7 @@
 mod agent;
 mod bench;
 mod demo_io;
+mod drive_cmd;
 mod experiment;
 mod figures;
 mod gif_palette;
@@ -59,6 +60,10 @@ enum Command {
     /// into out/<scenario>. `d3g run all` runs the five experiments and writes
     /// out/summary.md.
     Run(learn_cmd::RunArgs),
+    /// Drive the team closed loop with its (learned) game: every robot re-plans from its
+    /// measured state with its neighbours at every control step, in the built-in plant
+    /// (noise, mismatch, lost robots); writes executed.csv, drive.json, drive.png, drive.gif.
+    Drive(drive_cmd::DriveArgs),
     /// Benchmarks: forward-solve and learning-iteration time against the number of robots.
     Bench(bench::BenchArgs),
     /// Real pedestrian tracks (ETH/UCY format): learn shared cost parameters from track
@@ -128,6 +133,11 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             Verdict::NotConverged
         }
         .code()),
+        Command::Drive(args) => Ok(if drive_cmd::run(&args)? {
+            ExitCode::SUCCESS
+        } else {
+            ExitCode::from(NOT_CONVERGED)
+        }),
         Command::Bench(args) => {
             bench::run(&args)?;
             Ok(ExitCode::SUCCESS)

@@ -11,6 +11,7 @@ pub mod backward;
 pub mod baselines;
 pub mod cost;
 pub mod demo;
+pub mod drive;
 pub mod error;
 pub mod feasibility;
 pub mod forward;

@@ -357,6 +357,15 @@ impl CostTerm for Waypoint {
     fn active(&self, c: &TermContext) -> bool {
         self.points.iter().any(|(t, _)| *t == c.t)
     }
+    fn time_shifted(&self, steps: usize) -> Option<std::sync::Arc<dyn super::DynTerm>> {
+        let points = self
+            .points
+            .iter()
+            .filter(|(t, _)| *t >= steps)
+            .map(|&(t, q)| (t - steps, q))
+            .collect();
+        Some(std::sync::Arc::new(Waypoint { points }))
+    }
     fn feature<D: Scalar>(&self, c: &TermContext, me: &Agent<D>, _: &[Agent<D>], _: &[D]) -> D {
         self.points
             .iter()

@@ -13,6 +13,7 @@ pub use builtin::{
 
 use crate::model::Kinematics;
 use crate::scalar::{Dual64, HyperDual64, Scalar};
+use std::sync::Arc;
 
 /// A circular obstacle.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -142,6 +143,12 @@ pub trait CostTerm: Send + Sync + 'static {
     fn active(&self, _ctx: &TermContext) -> bool {
         true
     }
+    /// The same term for a game that starts `steps` steps later (a receding-horizon
+    /// re-plan: its step 0 is this game's step `steps`); `None` when the term does not
+    /// depend on the step (every built-in but `waypoint`).
+    fn time_shifted(&self, _steps: usize) -> Option<Arc<dyn DynTerm>> {
+        None
+    }
     /// The feature φ. `others` is empty for [`Coupling::Own`], the one neighbour for
     /// [`Coupling::Neighbours`] and all neighbours for [`Coupling::Group`].
     fn feature<D: Scalar>(
@@ -165,6 +172,7 @@ pub trait DynTerm: Send + Sync {
     fn velocity_only(&self) -> bool;
     fn has_terminal(&self) -> bool;
     fn active(&self, ctx: &TermContext) -> bool;
+    fn time_shifted(&self, steps: usize) -> Option<Arc<dyn DynTerm>>;
     fn feature_f64(
         &self,
         ctx: &TermContext,
@@ -237,6 +245,9 @@ impl<T: CostTerm> DynTerm for T {
     }
     fn active(&self, ctx: &TermContext) -> bool {
         CostTerm::active(self, ctx)
+    }
+    fn time_shifted(&self, steps: usize) -> Option<Arc<dyn DynTerm>> {
+        CostTerm::time_shifted(self, steps)
     }
     fn feature_f64(
         &self,
