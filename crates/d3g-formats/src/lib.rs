@@ -6,6 +6,7 @@
 //! control dimensions, finiteness, duplicate and missing rows) and refuses it with one message
 //! that names the file, the place in it (CSV line and column, JSON path, NumPy array and
 //! element) and what was expected; then it runs [`Demo::check`]. Layouts: `docs/cli.md`.
+//! Output folders that never lose a file d3g did not write: [`outdir`].
 
 #![warn(missing_docs)]
 
@@ -13,6 +14,7 @@ mod csv_file;
 mod fsio;
 mod json_file;
 mod numpy;
+pub mod outdir;
 pub mod records;
 pub mod table;
 pub mod tracks;
