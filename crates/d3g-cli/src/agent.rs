@@ -8,7 +8,7 @@
 use crate::io::{write_csv, write_json};
 use crate::learn_cmd::{BackwardArg, GradArg, OptimizerArg};
 use crate::load::load;
-use crate::outdir::OutputDir;
+use crate::outdir::{input, scenario_input, OutputDir};
 use crate::output::{trajectory_table, Trajectory};
 use crate::solve::{positive_finite, SolverOptions};
 use anyhow::{anyhow, bail, Context, Result};
@@ -54,6 +54,10 @@ pub struct AgentArgs {
     /// Output directory (this robot's files only).
     #[arg(short = 'o', long = "out", value_name = "DIR")]
     pub out: PathBuf,
+    /// Write into an output folder that holds files d3g did not write (they are never
+    /// removed or replaced).
+    #[arg(long, help = crate::outdir::FORCE_HELP)]
+    pub force: bool,
     /// Learn instead of solving: this robot's part of the learning loop, from its own rows
     /// of the demonstrations in FILE (.csv, .json, .npy, .npz; the other robots' rows are
     /// not used), starting from the scenario's `init` values.
@@ -457,7 +461,15 @@ pub fn run(args: &AgentArgs) -> Result<()> {
     let z0 = cold_start(game);
     check_control_convexity(game, &z0).map_err(|e| anyhow!("{}: {e}", sc.origin))?;
     let zi = z0.into_iter().nth(i).expect("robot in range");
-    let out = OutputDir::begin(&args.out)?;
+    let inputs: Vec<_> = scenario_input(&args.scenario)
+        .into_iter()
+        .chain(
+            args.demos
+                .as_deref()
+                .map(|d| input(d, "demonstration file")),
+        )
+        .collect();
+    let out = OutputDir::begin(&args.out, &inputs, args.force)?;
 
     let t0 = Instant::now();
     let cfg = LinkConfig {

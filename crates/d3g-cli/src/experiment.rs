@@ -9,11 +9,11 @@
 
 use crate::demo_io;
 use crate::figures::{motion_frames, payload_track};
-use crate::io::{ensure_dir, write_atomic, write_json};
+use crate::io::{write_atomic, write_json};
 use crate::learn_cmd::{generate_demos, learn, logln, out_dir, preflight, RunArgs};
 use crate::learn_out::{write_learning, FitFigure, Summary};
 use crate::load::{load, Loaded};
-use crate::outdir::{check_dir_path, interrupted, OutputDir};
+use crate::outdir::{interrupted, scenario_input, OutputDir};
 use crate::output::solution_scene;
 use crate::plot::{animate, plot_trajectories};
 use crate::Verdict;
@@ -54,7 +54,8 @@ fn run_one(
 ) -> Result<(Report, Summary)> {
     let t_total = Instant::now();
     let loaded = &args.learn.with_overrides(loaded)?;
-    let dir = OutputDir::begin(target)?;
+    let inputs: Vec<_> = scenario_input(&args.scenario).into_iter().collect();
+    let dir = OutputDir::begin(target, &inputs, args.force)?;
     preflight(loaded)?;
     let out = dir.path();
     let sc = &loaded.scenario;
@@ -170,7 +171,8 @@ fn draw_generalization(name: &str, g: &Generalized, out: &Path) -> Result<()> {
 /// into out/<name>/ (or DIR/<name>/ with --out DIR); then DIR/summary.md.
 fn run_all(args: &RunArgs) -> Result<Verdict> {
     let root = args.out.clone().unwrap_or_else(|| PathBuf::from("out"));
-    check_dir_path(&root)?;
+    // summary.md is a set of its own kind in the root, beside the experiments' folders.
+    let summary_dir = OutputDir::begin_kind(&root, &[], "summary", args.force)?;
     let t0 = Instant::now();
     let next = Mutex::new(0usize);
     let results: Mutex<Vec<(usize, Result<Report>)>> = Mutex::new(Vec::new());
@@ -215,9 +217,9 @@ fn run_all(args: &RunArgs) -> Result<Verdict> {
     results.sort_by_key(|(k, _)| *k);
     let seconds = t0.elapsed().as_secs_f64();
     let summary = summary_markdown(&results, seconds);
-    ensure_dir(&root)?;
+    write_atomic(&summary_dir.path().join("summary.md"), summary.as_bytes())?;
+    summary_dir.commit()?;
     let path = root.join("summary.md");
-    write_atomic(&path, summary.as_bytes())?;
     if !args.quiet {
         println!(
             "all {} experiments in {seconds:.1} s (wall clock, {workers} at a time); wrote {}",

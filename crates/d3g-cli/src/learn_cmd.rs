@@ -4,7 +4,7 @@
 use crate::demo_io;
 use crate::learn_out::{write_learning, FitFigure};
 use crate::load::{load, Loaded};
-use crate::outdir::{interrupted, safe_name, OutputDir};
+use crate::outdir::{input, interrupted, safe_name, scenario_input, OutputDir};
 use crate::solve::{at_least_one, positive_finite, SolverArg, TransportArg};
 use crate::Verdict;
 use anyhow::{anyhow, Result};
@@ -279,10 +279,14 @@ pub struct LearnArgs {
     pub demos: PathBuf,
     #[command(flatten)]
     pub learn: LearnOpts,
-    /// Output directory [default: out/<scenario name>]. Written as a set: it holds the
-    /// earlier run's files until this run has written all of its own.
+    /// Output directory [default: out/<scenario name>]. d3g replaces only its own files
+    /// there (the previous run's, named in `.d3g-manifest`), after writing all new ones.
     #[arg(short = 'o', long = "out", value_name = "DIR")]
     pub out: Option<PathBuf>,
+    /// Write into an output folder that holds files d3g did not write (they are never
+    /// removed or replaced).
+    #[arg(long, help = crate::outdir::FORCE_HELP)]
+    pub force: bool,
     /// No progress and no summary on the terminal (warnings and errors still go to stderr).
     #[arg(short, long)]
     pub quiet: bool,
@@ -299,10 +303,14 @@ pub struct RunArgs {
     pub generate: GenerateOpts,
     #[command(flatten)]
     pub learn: LearnOpts,
-    /// Output directory [default: out/<scenario name>]. Written as a set: it holds the
-    /// earlier run's files until this run has written all of its own.
+    /// Output directory [default: out/<scenario name>]. d3g replaces only its own files
+    /// there (the previous run's, named in `.d3g-manifest`), after writing all new ones.
     #[arg(short = 'o', long = "out", value_name = "DIR")]
     pub out: Option<PathBuf>,
+    /// Write into an output folder that holds files d3g did not write (they are never
+    /// removed or replaced).
+    #[arg(long, help = crate::outdir::FORCE_HELP)]
+    pub force: bool,
     /// No progress and no summary on the terminal (warnings and errors still go to stderr).
     #[arg(short, long)]
     pub quiet: bool,
@@ -348,7 +356,11 @@ pub fn run_demo(args: &DemoArgs) -> Result<()> {
 /// Runs `d3g learn`.
 pub fn run_learn(args: &LearnArgs) -> Result<Verdict> {
     let loaded = args.learn.with_overrides(&load(&args.scenario)?)?;
-    let out = OutputDir::begin(&out_dir(&args.out, &loaded))?;
+    let inputs: Vec<_> = scenario_input(&args.scenario)
+        .into_iter()
+        .chain([input(&args.demos, "demonstration file")])
+        .collect();
+    let out = OutputDir::begin(&out_dir(&args.out, &loaded), &inputs, args.force)?;
     preflight(&loaded)?;
     let demos = demo_io::read(&args.demos, &loaded.scenario.game)?;
     let source = DemoSource {

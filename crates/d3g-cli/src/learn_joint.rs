@@ -4,7 +4,7 @@
 use crate::io::{cell, write_csv, write_json};
 use crate::learn_cmd::LearnOpts;
 use crate::load::{load, Loaded};
-use crate::outdir::{interrupted, safe_name, OutputDir};
+use crate::outdir::{input, interrupted, safe_name, scenario_input, OutputDir};
 use crate::solve::TransportArg;
 use crate::Verdict;
 use anyhow::{anyhow, bail, Context, Result};
@@ -24,9 +24,14 @@ pub struct JointArgs {
     pub study: PathBuf,
     #[command(flatten)]
     pub learn: LearnOpts,
-    /// Output directory [default: out/<study file name>].
+    /// Output directory [default: out/<study file name>]; d3g replaces only its own files
+    /// there.
     #[arg(short = 'o', long = "out", value_name = "DIR")]
     pub out: Option<PathBuf>,
+    /// Write into an output folder that holds files d3g did not write (they are never
+    /// removed or replaced).
+    #[arg(long, help = crate::outdir::FORCE_HELP)]
+    pub force: bool,
     /// No summary on the terminal.
     #[arg(short, long)]
     pub quiet: bool,
@@ -38,6 +43,8 @@ struct Game {
     loaded: Loaded,
     demos: Vec<Demo>,
     demo_text: String,
+    /// The demonstration file, when the study names one.
+    demo_file: Option<PathBuf>,
 }
 
 /// A shared value in `shared.csv` and `joint.json`.
@@ -96,12 +103,14 @@ pub fn run(args: &JointArgs) -> Result<Verdict> {
         .study
         .file_stem()
         .map_or("study".to_string(), |s| s.to_string_lossy().into_owned());
-    let out = OutputDir::begin(
-        &args
-            .out
-            .clone()
-            .unwrap_or_else(|| PathBuf::from("out").join(safe_name(&stem))),
-    )?;
+    let mut inputs = vec![input(&args.study, "study file")];
+    for g in &games {
+        inputs.extend(scenario_input(&g.loaded.spec));
+        if let Some(d) = &g.demo_file {
+            inputs.push(input(d, "demonstration file"));
+        }
+    }
+    let out = OutputDir::begin(&out_target(args, &stem), &inputs, args.force)?;
     // The settings: the study's [learning] (else the first game's) under the flags.
     let mut first = games[0].loaded.scenario.clone();
     if let Some(l) = &study.learning {
@@ -176,11 +185,11 @@ fn load_game(base: &Path, g: usize, sg: &d3g::scenario::StudyGame) -> Result<Gam
     };
     let loaded = load(&spec).with_context(|| format!("game[{g}]"))?;
     crate::learn_cmd::preflight(&loaded)?;
-    let (demos, demo_text) = match &sg.demos {
+    let (demos, demo_text, demo_file) = match &sg.demos {
         Some(file) => {
             let path = base.join(file);
             let demos = crate::demo_io::read(&path, &loaded.scenario.game)?;
-            (demos, path.display().to_string())
+            (demos, path.display().to_string(), Some(path))
         }
         None => {
             let spec = d3g::pipeline::DemoOptions::default().spec(&loaded.scenario);
@@ -188,6 +197,7 @@ fn load_game(base: &Path, g: usize, sg: &d3g::scenario::StudyGame) -> Result<Gam
             (
                 demos,
                 format!("generated ({})", crate::learn_cmd::spec_text(&spec)),
+                None,
             )
         }
     };
@@ -200,6 +210,7 @@ fn load_game(base: &Path, g: usize, sg: &d3g::scenario::StudyGame) -> Result<Gam
         loaded,
         demos,
         demo_text,
+        demo_file,
     })
 }
 

@@ -2,7 +2,7 @@
 
 use crate::io::{write_csv, write_json};
 use crate::load::load;
-use crate::outdir::{FileSet, SOLVE_FILES as FILES};
+use crate::outdir::{scenario_input, OutputDir, SOLVE_FILES as FILES};
 use crate::output::{solution_scene, trajectories, trajectory_table, SolutionRecord};
 use crate::plot::plot_trajectories;
 use anyhow::{anyhow, Context, Result};
@@ -129,6 +129,10 @@ pub struct SolveArgs {
     /// Output directory [default: out/<scenario name>].
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
+    /// Write into an output folder that holds files d3g did not write (they are never
+    /// removed or replaced).
+    #[arg(long, help = crate::outdir::FORCE_HELP)]
+    pub force: bool,
     /// `in-process` (robots in this process: fibers with `--threads 1`, else threads) or
     /// `zenoh` (one `d3g agent` process per robot on this machine, loopback TCP;
     /// distributed solvers only).
@@ -166,8 +170,10 @@ pub fn run(args: &SolveArgs) -> Result<bool> {
         .out
         .clone()
         .unwrap_or_else(|| PathBuf::from("out").join(crate::outdir::safe_name(&sc.name)));
-    // Checked and locked before any work; the files are written as a set at the end.
-    let mut set = FileSet::begin(&out)?;
+    // Checked and locked before any work; the files are put in place at the end, as a set
+    // of their own beside a learning run's.
+    let inputs: Vec<_> = scenario_input(&args.scenario).into_iter().collect();
+    let set = OutputDir::begin_kind(&out, &inputs, "solve", args.force)?;
     let sol = match args.transport {
         TransportArg::InProcess => {
             solve(game, &settings, None).map_err(|e| anyhow!("{origin}: {e}"))?
@@ -180,7 +186,7 @@ pub fn run(args: &SolveArgs) -> Result<bool> {
         )?,
     };
 
-    let staging = set.stage()?;
+    let staging = set.path();
     let trajs = trajectories(game, &sol);
     let (header, rows) = trajectory_table(game, &trajs);
     write_csv(&staging.join(FILES[0]), &header, &rows)?;
@@ -194,7 +200,7 @@ pub fn run(args: &SolveArgs) -> Result<bool> {
         plot_trajectories(&staging.join(name), &scene)
             .with_context(|| format!("plotting {}", out.join(name).display()))?;
     }
-    set.commit(&FILES)?;
+    set.commit()?;
     let files: Vec<PathBuf> = FILES.iter().map(|n| out.join(n)).collect();
 
     print_summary(&sc.name, origin, &settings, &sol, &files, &out);

@@ -4,7 +4,7 @@
 //! and the settings that turn windows into games.
 
 use crate::io::{write_csv, write_json};
-use crate::outdir::OutputDir;
+use crate::outdir::{input, OutputDir};
 use crate::plot::{self, LineKind, Scene, Track};
 use anyhow::{anyhow, bail, Context, Result};
 use clap::{Args, Subcommand};
@@ -43,9 +43,13 @@ struct LearnArgs {
     /// Track files (`frame person x y` per line, 0.4 s between annotated frames).
     #[arg(required = true)]
     files: Vec<PathBuf>,
-    /// Output folder.
+    /// Output folder; d3g replaces only its own files there (not inputs, not others).
     #[arg(short, long)]
     out: PathBuf,
+    /// Write into an output folder that holds files d3g did not write (they are never
+    /// removed or replaced).
+    #[arg(long, help = crate::outdir::FORCE_HELP)]
+    force: bool,
     /// Training windows per file, evenly spaced over the scene (windows one frame apart
     /// overlap in 19 of their 20 frames).
     #[arg(long, default_value_t = 30)]
@@ -79,9 +83,13 @@ struct PredictArgs {
     /// The model: learned.toml written by `d3g tracks learn`.
     #[arg(long)]
     model: PathBuf,
-    /// Output folder.
+    /// Output folder; d3g replaces only its own files there (not inputs, not others).
     #[arg(short, long)]
     out: PathBuf,
+    /// Write into an output folder that holds files d3g did not write (they are never
+    /// removed or replaced).
+    #[arg(long, help = crate::outdir::FORCE_HELP)]
+    force: bool,
     /// Windows drawn in windows.png.
     #[arg(long, default_value_t = 4)]
     figure_windows: usize,
@@ -177,7 +185,8 @@ fn learn(a: &LearnArgs) -> Result<()> {
     if !(a.lr.is_finite() && a.lr > 0.0) {
         bail!("--lr must be positive, got {}", a.lr);
     }
-    let out = OutputDir::begin(&a.out)?;
+    let inputs: Vec<_> = a.files.iter().map(|f| input(f, "track file")).collect();
+    let out = OutputDir::begin(&a.out, &inputs, a.force)?;
     let mut train = Vec::new();
     let mut files = Vec::new();
     for f in &a.files {
@@ -357,7 +366,8 @@ fn predict(a: &PredictArgs) -> Result<()> {
             spec.observed + spec.predicted
         );
     }
-    let out = OutputDir::begin(&a.out)?;
+    let inputs = [input(&a.file, "track file"), input(&a.model, "model file")];
+    let out = OutputDir::begin(&a.out, &inputs, a.force)?;
     let forward = ForwardSettings::default();
     let t0 = Instant::now();
     let (mut game, mut cv) = (Displacement::default(), Displacement::default());

@@ -380,13 +380,20 @@ fn sigkill_during_run_leaves_the_earlier_set_or_the_new_one() {
         }
         let _ = child.kill();
         let _ = child.wait();
+        // Killed within the renames (each file is replaced by one rename): the staging
+        // folder holds its manifest, and the next writer finishes the set first.
+        let mid_commit = staging(&dir).is_some_and(|s| s.join(".d3g-manifest").exists());
+        if mid_commit {
+            let out = run_cmd(&dir, "0.002", "0").output().unwrap();
+            assert_eq!(out.status.code(), Some(0), "{}", text(&out.stderr));
+        }
         let now = consistent_set(&dir.join("out")).expect("a complete set");
         assert!(
             now == before || now.starts_with("0.002"),
             "neither the old set nor the new one: {now} vs {before}"
         );
         let before_after = now;
-        // A later run cleans the dead run's staging folder and lock.
+        // A later run finishes or cleans the dead run's staging folder.
         let out = run_cmd(&dir, "0.001", "2").output().unwrap();
         assert_eq!(out.status.code(), Some(0), "{}", text(&out.stderr));
         assert!(
@@ -452,11 +459,12 @@ fn solve_set_of(dir: &Path, refs: &[(&str, std::path::PathBuf)]) -> String {
     name
 }
 
+/// Hidden entries other than d3g's manifests (which stay: they name d3g's files).
 fn hidden_entries(dir: &Path) -> Vec<String> {
     std::fs::read_dir(dir)
         .unwrap()
         .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
-        .filter(|n| n.starts_with('.'))
+        .filter(|n| n.starts_with('.') && !n.starts_with(".d3g-manifest"))
         .collect()
 }
 
@@ -477,14 +485,21 @@ fn a_solve_that_fails_while_writing_leaves_the_earlier_solves_files() {
     let refs = references(&dir);
     let solve = |s: &str| d3g(&["solve", s, "--out", "o"], &dir);
     assert_eq!(code(&solve("lq-formation")), Some(0));
-    // A folder where a plot goes: the new set cannot be put in place.
+    // A folder where a plot goes (the user's: d3g did not make it): refused before any
+    // work; with --force the new set cannot be put in place, and nothing moves.
     std::fs::remove_file(dir.join("o/trajectories.png")).unwrap();
     std::fs::create_dir(dir.join("o/trajectories.png")).unwrap();
     let out = solve("swap");
     assert_eq!(code(&out), Some(1), "{}", streams(&out));
     assert!(
-        text(&out.stderr)
-            .contains("o/trajectories.png`: it is a folder (nothing in `o` was changed)"),
+        text(&out.stderr).contains("holds files d3g did not write (`trajectories.png`)"),
+        "{}",
+        streams(&out)
+    );
+    let out = d3g(&["solve", "swap", "--out", "o", "--force"], &dir);
+    assert_eq!(code(&out), Some(1), "{}", streams(&out));
+    assert!(
+        text(&out.stderr).contains("`o/trajectories.png` is a folder; nothing in `o` was changed"),
         "{}",
         streams(&out)
     );
@@ -549,7 +564,7 @@ fn two_solves_into_one_folder_never_mix_and_keep_a_runs_files() {
         let mut child = spawn(other);
         if wait_for_staging {
             poll(Duration::from_secs(60), || {
-                !hidden_entries(&dir.join("o")).is_empty() || child.try_wait().unwrap().is_some()
+                staging(&dir).is_some() || child.try_wait().unwrap().is_some()
             });
         }
         let _ = child.kill();
