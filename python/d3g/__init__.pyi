@@ -218,10 +218,14 @@ def run(
     solver: Optional[str] = None,
     observe: Optional[Union[str, Dict[str, Any]]] = None,
     unknown_x0: Optional[List[str]] = None,
+    force: bool = False,
 ) -> Dict[str, Any]:
     """The d3g run experiment; returns report.json as a dict.
 
     Every keyword left at None takes the scenario's [learning] value, as `d3g run` does.
     With out: writes demos.csv, learned.toml, history.csv, learn.json and report.json
-    there, as `d3g run` does (its figures come from the command-line tool only).
+    there, as `d3g run` does (its figures come from the command-line tool only). out
+    follows the rules of `-o`: ValueError before any work if it holds the scenario file,
+    is the working directory or a parent of it, or holds files d3g did not write (unless
+    force=True, which writes beside them and never removes or replaces them).
     """

@@ -328,6 +328,31 @@ def test_run_matches_learn_and_writes_files_only_with_out(lq, tmp_path):
     assert len(history) == 1 + 6  # the header, iterations 0..5
 
 
+def test_run_out_never_removes_files_d3g_did_not_write(tmp_path, monkeypatch):
+    # out= follows -o's rules: the user's files are never removed or replaced.
+    out = tmp_path / "mine"
+    out.mkdir()
+    (out / "notes.md").write_text("my notes")
+    with pytest.raises(ValueError, match=r"holds files d3g did not write \(`notes.md`\).*force=True"):
+        d3g.run("lq-formation", out=str(out), iters=1)
+    assert sorted(p.name for p in out.iterdir()) == ["notes.md"]
+    d3g.run("lq-formation", out=str(out), iters=1, force=True)
+    assert (out / "notes.md").read_text() == "my notes" and (out / "learned.toml").is_file()
+    (out / "notes.md").unlink()
+    d3g.run("lq-formation", out=str(out), iters=1)  # a folder d3g wrote alone: no force
+    # The working directory (or a parent of it) and the scenario's own folder: refused.
+    monkeypatch.chdir(out)
+    for o in [".", "..", str(tmp_path)]:
+        with pytest.raises(ValueError, match="working directory"):
+            d3g.run("lq-formation", out=o, iters=1, force=True)
+    scen = tmp_path / "sc"
+    scen.mkdir()
+    (scen / "lq.toml").write_text(d3g.Scenario.load("lq-formation").to_toml())
+    with pytest.raises(ValueError, match="holds the scenario file"):
+        d3g.run(str(scen / "lq.toml"), out=str(scen), iters=1, force=True)
+    assert sorted(p.name for p in scen.iterdir()) == ["lq.toml"]
+
+
 def test_learned_toml_is_the_libraries(lq, tmp_path):
     # d3g.run(out) writes learned.toml through the library (Learned::learned_toml, as the
     # command line does); LearnResult.learned is the same text for the same run.

@@ -92,12 +92,33 @@ fn solve_writes_trajectory_solution_and_plots() {
     assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
     let svg = std::fs::read_to_string(out_dir.join("trajectories.svg")).unwrap();
     assert!(svg.contains("<svg") && svg.contains("robot 3"));
-    // Atomic writes leave no temporary files behind.
-    let names: Vec<String> = std::fs::read_dir(&out_dir)
+    // Atomic writes leave no temporary files behind; the manifest names the four files.
+    let mut names: Vec<String> = std::fs::read_dir(&out_dir)
         .unwrap()
         .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
         .collect();
-    assert_eq!(names.len(), 4, "{names:?}");
+    names.sort();
+    assert_eq!(
+        names,
+        [
+            ".d3g-manifest-solve",
+            "solution.json",
+            "trajectories.png",
+            "trajectories.svg",
+            "trajectory.csv"
+        ]
+    );
+    let manifest = std::fs::read_to_string(out_dir.join(".d3g-manifest-solve")).unwrap();
+    let listed: Vec<&str> = manifest.lines().filter(|l| !l.starts_with('#')).collect();
+    assert_eq!(
+        listed,
+        [
+            "solution.json",
+            "trajectories.png",
+            "trajectories.svg",
+            "trajectory.csv"
+        ]
+    );
 }
 
 #[test]

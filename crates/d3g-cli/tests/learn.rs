@@ -29,6 +29,7 @@ fn run_writes_every_file_and_recovers_the_parameters() {
     assert_eq!(
         names,
         [
+            ".d3g-manifest",
             "demos.csv",
             "history.csv",
             "learn.json",

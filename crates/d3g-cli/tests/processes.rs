@@ -268,11 +268,13 @@ fn an_unreachable_neighbour_at_start_up_is_a_clear_error() {
         err.contains(&format!("cannot reach robot 0 at {}", ep(ports[1]))),
         "{err}"
     );
-    let files: Vec<String> = std::fs::read_dir(dir.join("robot1"))
+    let mut files: Vec<String> = std::fs::read_dir(dir.join("robot1"))
         .unwrap()
         .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
         .collect();
-    assert_eq!(files, vec!["failure.json".to_string()]);
+    files.sort();
+    // The lone failure record, and the manifest that names it as d3g's.
+    assert_eq!(files, [".d3g-manifest", "failure.json"]);
     let report = json(&dir.join("robot1/failure.json"));
     assert_eq!(report["lost"], 0);
     // A wrong peer list is refused before any networking.

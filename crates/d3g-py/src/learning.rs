@@ -10,6 +10,7 @@ use d3g::learn::IterationRecord;
 use d3g::pipeline::report::stop_name;
 use d3g::pipeline::{self, DemoOptions, LearnOptions, Learned};
 use d3g::scenario::{self, Scenario};
+use d3g_formats::outdir::{Input, OutDirError, OutDirErrorKind, OutFolder, Rules};
 use pyo3::prelude::*;
 use pyo3::types::{PyBool, PyDict, PyList};
 use std::path::{Path, PathBuf};
@@ -314,11 +315,14 @@ impl PyLearnResult {
 /// does. Runs on a worker thread with the GIL released; Ctrl-C raises
 /// ``KeyboardInterrupt`` within one iteration (and writes nothing). ``observe`` and
 /// ``unknown_x0`` as in ``d3g.learn`` (the generated demonstrations get the observation's
-/// mask and noise).
+/// mask and noise). ``out`` follows the rules of the command line's ``-o``: ValueError,
+/// before any work, when it holds the scenario file, is the working directory or a parent
+/// of it, or holds files d3g did not write (``force=True`` writes beside them; d3g never
+/// removes or replaces them); d3g's own earlier files there are replaced.
 #[pyfunction]
 #[pyo3(signature = (name_or_path, out = None, count = None, noise = None, seed = None,
     perturbation = None, grad = None, optimizer = None, iters = None, lr = None,
-    backward = "direct", solver = None, observe = None, unknown_x0 = None))]
+    backward = "direct", solver = None, observe = None, unknown_x0 = None, force = false))]
 #[allow(clippy::too_many_arguments)]
 pub fn run<'py>(
     py: Python<'py>,
@@ -336,6 +340,7 @@ pub fn run<'py>(
     solver: Option<&str>,
     observe: Option<Bound<'py, PyAny>>,
     unknown_x0: Option<Vec<String>>,
+    force: bool,
 ) -> PyResult<Bound<'py, PyAny>> {
     let (sc, origin) = load(name_or_path)?;
     let sc = with_imperfect(sc, observe.as_ref(), unknown_x0)?;
@@ -347,16 +352,51 @@ pub fn run<'py>(
     }
     .spec(&sc);
     let settings = options(grad, optimizer, iters, lr, backward, solver, 0.0, 0.0)?.settings(&sc);
+    // The folder is checked (and locked) before any work, by the command line's rules.
+    let folder = match &out {
+        Some(dir) => Some(begin_out(dir, name_or_path, force)?),
+        None => None,
+    };
     let exp = worker::run(py, None, |observer| {
         pipeline::experiment(&sc, &origin, &spec, &settings, observer)
     })?
     .map_err(solver_error)?;
-    let Some(dir) = out else {
+    let Some(folder) = folder else {
         return record(py, &exp.report(&origin, Vec::new()));
     };
     let mut exp = exp;
-    let files = write_run(&sc, &origin, &mut exp, &dir)?;
+    let files = write_run(&sc, &origin, &mut exp, &folder)?;
+    folder.commit().map_err(out_dir_error)?;
     record(py, &exp.report(&origin, files))
+}
+
+/// Opens `out=` as the command line opens `-o`: refused (ValueError) when it holds the
+/// scenario file, is the working directory or a parent of it, or holds files d3g did not
+/// write without `force=True`; d3g's earlier files there are replaced, no others.
+fn begin_out(dir: &Path, scenario: &str, force: bool) -> PyResult<OutFolder> {
+    let path = Path::new(scenario);
+    let inputs: Vec<Input> = path
+        .is_file()
+        .then_some(Input {
+            path,
+            what: "scenario file",
+        })
+        .into_iter()
+        .collect();
+    let rules = Rules {
+        kind: "",
+        force,
+        force_hint: "force=True",
+    };
+    OutFolder::begin(dir, &inputs, rules).map_err(out_dir_error)
+}
+
+/// An output-folder error: a refusal is a `ValueError`, anything else an `OSError`.
+fn out_dir_error(e: OutDirError) -> PyErr {
+    match e.kind {
+        OutDirErrorKind::Refused => value_error(e.message),
+        _ => pyo3::exceptions::PyOSError::new_err(e.message),
+    }
 }
 
 /// The data files of ``d3g run``, in the order its records list them (the figures between
@@ -375,17 +415,18 @@ fn write_run(
     sc: &Scenario,
     origin: &str,
     exp: &mut pipeline::Experiment,
-    dir: &Path,
+    folder: &OutFolder,
 ) -> PyResult<Vec<String>> {
     let fail = |what: &str, e: String| solver_error(format!("cannot write `{what}`: {e}"));
-    std::fs::create_dir_all(dir).map_err(|e| fail(&dir.display().to_string(), e.to_string()))?;
+    let dir = folder.path();
     let write = |name: &str, bytes: &[u8]| {
         d3g_formats::write_atomic(&dir.join(name), bytes).map_err(format_error)
     };
-    let demo_file = dir.join(RUN_FILES[0]);
     let learned = &mut exp.learned;
-    d3g_formats::write(&demo_file, &sc.name, &sc.game, &learned.demos).map_err(format_error)?;
+    d3g_formats::write(&dir.join(RUN_FILES[0]), &sc.name, &sc.game, &learned.demos)
+        .map_err(format_error)?;
     // As `d3g run`: the record says where the generated demonstrations were written.
+    let demo_file = folder.target().join(RUN_FILES[0]);
     learned.record.demos.file = Some(demo_file.display().to_string());
     write(RUN_FILES[1], learned.learned_toml(sc).as_bytes())?;
     let csv = d3g_formats::records::history_csv(&sc.game, &learned.result.history)
