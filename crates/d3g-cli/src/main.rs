@@ -73,9 +73,6 @@ enum Command {
 /// Exit code when a solver stopped without converging.
 const NOT_CONVERGED: u8 = 2;
 
-/// Exit code when Ctrl-C ended learning (the results reached are written).
-const INTERRUPTED: u8 = 130;
-
 /// How a learning command ended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Verdict {
@@ -114,7 +111,7 @@ impl Verdict {
         match self {
             Verdict::Converged => ExitCode::SUCCESS,
             Verdict::NotConverged => ExitCode::from(NOT_CONVERGED),
-            Verdict::Interrupted => ExitCode::from(INTERRUPTED),
+            Verdict::Interrupted => outdir::interrupted_exit(),
         }
     }
 }
@@ -155,7 +152,12 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Tracks(args) => {
             outdir::catch_ctrl_c();
             tracks::run(&args)?;
-            Ok(ExitCode::SUCCESS)
+            // Stopped by Ctrl-C or SIGTERM (results written): not a plain success.
+            Ok(if outdir::interrupted() {
+                outdir::interrupted_exit()
+            } else {
+                ExitCode::SUCCESS
+            })
         }
         Command::Scenarios => {
             list_scenarios();

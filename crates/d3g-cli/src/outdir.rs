@@ -137,27 +137,49 @@ fn with_signals_deferred<T>(f: impl FnOnce() -> T) -> T {
 }
 
 static INTERRUPTED: AtomicBool = AtomicBool::new(false);
+/// The signal that set [`INTERRUPTED`] (SIGINT or SIGTERM), for the exit code.
+static SIGNAL: std::sync::atomic::AtomicI32 = std::sync::atomic::AtomicI32::new(0);
 
-/// Whether Ctrl-C (SIGINT) was pressed: learning then stops after the current iteration.
+/// Whether Ctrl-C (SIGINT) or SIGTERM arrived: learning then stops after the current
+/// iteration.
 pub fn interrupted() -> bool {
     INTERRUPTED.load(Ordering::Relaxed)
 }
 
-/// Installs the SIGINT handler: the first Ctrl-C sets [`interrupted`]; a second one exits
-/// at once with 130 (the staging folder is left for the next run to remove; the target
-/// folder is untouched).
+/// The exit code of a run that a signal stopped: 128 + the signal, as a shell reports a
+/// process the signal ended (130 Ctrl-C, 143 SIGTERM); after SIGTERM, which a terminal
+/// does not show, a line on stderr says what happened.
+pub fn interrupted_exit() -> std::process::ExitCode {
+    let sig = SIGNAL.load(Ordering::SeqCst);
+    #[cfg(unix)]
+    if sig == libc::SIGTERM {
+        eprintln!(
+            "d3g: stopped by SIGTERM after the iteration it was in; the results reached are written"
+        );
+    }
+    let code = if sig > 0 { 128 + sig } else { 130 };
+    std::process::ExitCode::from(u8::try_from(code).unwrap_or(130))
+}
+
+/// Installs the SIGINT and SIGTERM handler: the first signal sets [`interrupted`] (a
+/// SIGTERM from a service manager or `kill` then ends learning as Ctrl-C does, with the
+/// results written); a second one exits at once with 128 + the signal (the staging folder
+/// is left for the next run to remove; the target folder is untouched).
 pub fn catch_ctrl_c() {
     #[cfg(unix)]
     {
-        extern "C" fn on_sigint(_: libc::c_int) {
+        extern "C" fn on_signal(sig: libc::c_int) {
+            let _ = SIGNAL.compare_exchange(0, sig, Ordering::SeqCst, Ordering::SeqCst);
             if INTERRUPTED.swap(true, Ordering::SeqCst) {
                 // SAFETY: _exit is async-signal-safe.
-                unsafe { libc::_exit(130) };
+                unsafe { libc::_exit(128 + sig) };
             }
         }
-        // SAFETY: the handler only touches an atomic and calls _exit.
+        // SAFETY: the handler only touches atomics and calls _exit.
         unsafe {
-            libc::signal(libc::SIGINT, on_sigint as *const () as libc::sighandler_t);
+            for sig in [libc::SIGINT, libc::SIGTERM] {
+                libc::signal(sig, on_signal as *const () as libc::sighandler_t);
+            }
         }
     }
 }

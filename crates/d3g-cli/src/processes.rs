@@ -145,6 +145,7 @@ pub fn run_team<R: serde::de::DeserializeOwned>(l: &Launch) -> Result<TeamOutput
             .stdin(Stdio::null())
             .stdout(Stdio::null())
             .stderr(Stdio::piped());
+        die_with_launcher(&mut cmd);
         let mut child = cmd
             .spawn()
             .with_context(|| format!("cannot start robot {i}'s process"))?;
@@ -233,6 +234,33 @@ pub fn run_team<R: serde::de::DeserializeOwned>(l: &Launch) -> Result<TeamOutput
         });
     }
     Err(failure(&team, &stderr, &stragglers).into())
+}
+
+/// Makes the child die with the launcher however the launcher ends (SIGKILL included,
+/// where no handler or guard of ours runs): Linux sends it SIGKILL when the launching
+/// thread exits. A launcher that died before the child set this is caught by the parent
+/// check.
+fn die_with_launcher(cmd: &mut Command) {
+    #[cfg(target_os = "linux")]
+    {
+        use std::os::unix::process::CommandExt;
+        // SAFETY: getpid before the fork; in the child only prctl, getppid and _exit run,
+        // all async-signal-safe.
+        let launcher = unsafe { libc::getpid() };
+        unsafe {
+            cmd.pre_exec(move || {
+                if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL) != 0 {
+                    return Err(std::io::Error::last_os_error());
+                }
+                if libc::getppid() != launcher {
+                    libc::_exit(137);
+                }
+                Ok(())
+            });
+        }
+    }
+    #[cfg(not(target_os = "linux"))]
+    let _ = cmd;
 }
 
 /// Sends SIGINT to every child still running.

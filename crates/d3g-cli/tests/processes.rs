@@ -619,3 +619,144 @@ fn ctrl_c_ends_learning_as_processes_after_the_iteration_with_results() {
         "header + 0..=n"
     );
 }
+
+/// The live processes whose command line holds `needle` (zombies, already dead and only
+/// waiting to be reaped, left out).
+fn processes_with(needle: &str) -> Vec<u32> {
+    let mut found = Vec::new();
+    for e in std::fs::read_dir("/proc").unwrap().flatten() {
+        let Ok(pid) = e.file_name().to_string_lossy().parse::<u32>() else {
+            continue;
+        };
+        let Ok(cmd) = std::fs::read(e.path().join("cmdline")) else {
+            continue;
+        };
+        if !String::from_utf8_lossy(&cmd)
+            .replace('\0', " ")
+            .contains(needle)
+        {
+            continue;
+        }
+        // The state is the first field after the command name in parentheses.
+        let stat = std::fs::read_to_string(e.path().join("stat")).unwrap_or_default();
+        let zombie = stat
+            .rsplit(')')
+            .next()
+            .is_some_and(|rest| matches!(rest.trim_start().chars().next(), Some('Z' | 'X')));
+        if !zombie {
+            found.push(pid);
+        }
+    }
+    found
+}
+
+#[cfg(target_os = "linux")]
+#[test]
+fn robots_die_with_their_launcher_however_it_is_killed() {
+    let dir = scratch("proc-orphans");
+    for signal in ["-KILL", "-TERM", "-INT"] {
+        // The probe's command: a gradient-play solve of some 20 s, 4 robot processes.
+        let mut launcher = Command::new(env!("CARGO_BIN_EXE_d3g"))
+            .args(["solve", "lq-formation", "--solver", "gradient-play"])
+            .args(["--transport", "zenoh", "--out", "o"])
+            .current_dir(&dir)
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        let lines = lines_of(&mut launcher);
+        // The robots carry the launcher's run id (`p<pid>x…`) on their command lines.
+        let needle = format!("--run-id p{}x", launcher.id());
+        // Wait until every robot runs its rounds (quiet then: a robot that prints dies on
+        // its closed stderr pipe anyway, which is not what this checks).
+        let deadline = Instant::now() + Duration::from_secs(60);
+        let mut running = 0;
+        while running < 4 {
+            let line = lines
+                .recv_timeout(deadline.saturating_duration_since(Instant::now()))
+                .unwrap_or_else(|_| panic!("{signal}: the robots did not start"));
+            running += usize::from(line.contains(": connected to "));
+        }
+        assert_eq!(processes_with(&needle).len(), 4, "{signal}");
+        let pid = launcher.id().to_string();
+        assert!(Command::new("kill")
+            .args([signal, &pid])
+            .status()
+            .unwrap()
+            .success());
+        let status = launcher.wait().unwrap();
+        assert!(!status.success(), "{signal}: {status:?}");
+        let t = Instant::now();
+        while !processes_with(&needle).is_empty() && t.elapsed() < Duration::from_secs(5) {
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        let left = processes_with(&needle);
+        for pid in &left {
+            // Not to leave them behind when this fails.
+            let _ = Command::new("kill")
+                .args(["-KILL", &pid.to_string()])
+                .status();
+        }
+        assert!(
+            left.is_empty(),
+            "{signal}: robots {left:?} left running 5 s after their launcher"
+        );
+    }
+}
+
+#[cfg(unix)]
+#[test]
+fn sigterm_ends_learning_as_ctrl_c_does_with_143_and_a_message() {
+    let dir = scratch("proc-learn-sigterm");
+    common::run_ok(
+        &["demo", "lq-formation", "--count", "1", "-o", "demos.csv"],
+        &dir,
+    );
+    let mut launcher = Command::new(env!("CARGO_BIN_EXE_d3g"))
+        .args([
+            "learn",
+            "lq-formation",
+            "--demos",
+            "demos.csv",
+            "--iters",
+            "1000000",
+        ])
+        .args(["-o", "out"])
+        .current_dir(&dir)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let lines = lines_of(&mut launcher);
+    // Wait for a progress line: learning runs.
+    let line = loop {
+        let line = lines
+            .recv_timeout(Duration::from_secs(60))
+            .expect("no progress");
+        if line.contains("iteration") {
+            break line;
+        }
+    };
+    let pid = launcher.id().to_string();
+    assert!(Command::new("kill")
+        .args(["-TERM", &pid])
+        .status()
+        .unwrap()
+        .success());
+    let t = Instant::now();
+    let status = loop {
+        if let Some(s) = launcher.try_wait().unwrap() {
+            break s;
+        }
+        if t.elapsed() > Duration::from_secs(30) {
+            let _ = launcher.kill();
+            panic!("learning did not stop on SIGTERM");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    std::thread::sleep(Duration::from_millis(50));
+    let all: Vec<String> = std::iter::once(line).chain(lines.try_iter()).collect();
+    assert_eq!(status.code(), Some(143), "{all:#?}");
+    assert!(all.iter().any(|l| l.contains("SIGTERM")), "{all:#?}");
+    assert_eq!(json(&dir.join("out/learn.json"))["stop"], "interrupted");
+}
