@@ -4,7 +4,7 @@
 use crate::figures::motion_frames;
 use crate::io::{write_csv, write_json};
 use crate::load::load;
-use crate::outdir::FileSet;
+use crate::outdir::{input, scenario_input, OutputDir, FORCE_HELP};
 use crate::plot::{animate, plot_trajectories, LineKind, Track};
 use crate::solve::{at_least_one, positive_finite};
 use anyhow::{anyhow, Context, Result};
@@ -102,6 +102,8 @@ pub struct DriveArgs {
     /// Output directory [default: out/<scenario>/drive].
     #[arg(short = 'o', long, value_name = "DIR")]
     pub out: Option<PathBuf>,
+    #[arg(long, help = FORCE_HELP)]
+    pub force: bool,
 }
 
 fn parse_horizon(s: &str) -> Result<HorizonRule, String> {
@@ -176,7 +178,11 @@ pub fn run(args: &DriveArgs) -> Result<bool> {
             .join(crate::outdir::safe_name(&sc.name))
             .join("drive")
     });
-    let mut set = FileSet::begin(&out)?;
+    let mut inputs: Vec<_> = scenario_input(&args.scenario).into_iter().collect();
+    if let Some(l) = &args.learned {
+        inputs.push(input(l, "learned game"));
+    }
+    let set = OutputDir::begin_kind(&out, &inputs, "drive", args.force)?;
     eprintln!(
         "driving {} ({} robots, {} re-planning, horizon {}) ...",
         sc.name,
@@ -185,9 +191,8 @@ pub fn run(args: &DriveArgs) -> Result<bool> {
         args.horizon_name()
     );
     let run = drive::drive(&game, &options).map_err(|e| anyhow!("{}: {e}", loaded.origin))?;
-    let staging = set.stage()?;
-    write_files(&staging, &sc.name, &game, &run)?;
-    set.commit(&DRIVE_FILES)?;
+    write_files(set.path(), &sc.name, &game, &run)?;
+    set.commit()?;
     print_summary(&run, &out);
     Ok(run.metrics.all_goals_reached)
 }

@@ -542,7 +542,8 @@ fn replan(
 type RobotOutcome = (Vec<f64>, Status, f64, usize);
 
 /// The step-0 plan: solved like `d3g solve` from a cold start (the chosen replanner's
-/// kind, with a newton polish if it does not converge). Not held to the budget: it is
+/// kind, with a newton polish if it does not converge, and newton from the cold start if
+/// that failed too). Not held to the budget: it is
 /// computed before the robots move.
 fn initial_plan(sub: &Game, options: &DriveOptions) -> Result<Vec<RobotOutcome>, DriveError> {
     let kind = match options.replanner {
@@ -550,8 +551,14 @@ fn initial_plan(sub: &Game, options: &DriveOptions) -> Result<Vec<RobotOutcome>,
         _ => forward::SolverKind::BestResponse,
     };
     let start = Instant::now();
-    let sol = crate::pipeline::cold_solve(sub, kind, forward::Sweep::Colored)
-        .map_err(|e| DriveError(format!("the initial plan: {e}")))?;
+    let fail = |e: crate::error::GameError| DriveError(format!("the initial plan: {e}"));
+    let mut sol = crate::pipeline::cold_solve(sub, kind, forward::Sweep::Colored).map_err(fail)?;
+    if !sol.status.is_converged() && kind != forward::SolverKind::Newton {
+        // Best-response from a cold start can diverge where newton does not (payload).
+        sol =
+            crate::pipeline::cold_solve(sub, forward::SolverKind::Newton, forward::Sweep::Colored)
+                .map_err(fail)?;
+    }
     let ms = start.elapsed().as_secs_f64() * 1e3;
     if !sol.status.is_converged() {
         return Err(DriveError(format!(
