@@ -292,3 +292,100 @@ fn bad_options_exit_with_1() {
     }
     assert_eq!(d3g(&["--help"], &dir).status.code(), Some(0));
 }
+
+#[test]
+fn drive_writes_its_files_and_a_lost_robot_is_recorded() {
+    let dir = scratch("cli-drive");
+    let stdout = common::run_ok(
+        &[
+            "drive",
+            "swap",
+            "--horizon",
+            "30",
+            "--noise",
+            "0.01",
+            "--seed",
+            "1",
+            "--kill",
+            "2@20",
+            "-o",
+            "d",
+        ],
+        &dir,
+    );
+    assert!(stdout.contains("robot 2 lost at step 20"), "{stdout}");
+    for f in [
+        "executed.csv",
+        "drive.json",
+        "drive.png",
+        "drive.svg",
+        "drive.gif",
+    ] {
+        common::assert_nonempty(&dir.join("d").join(f));
+    }
+    let m = json(&dir.join("d/drive.json"));
+    assert_eq!(m["lost"][0]["robot"], 2);
+    assert_eq!(m["lost"][0]["step"], 20);
+    assert_eq!(m["collisions"], 0);
+    assert_eq!(m["all_goals_reached"], true);
+    for key in [
+        "open_loop",
+        "min_clearance",
+        "messages_per_step",
+        "solve_ms",
+    ] {
+        assert!(!m[key].is_null(), "{key} missing");
+    }
+    let r = &m["robots"][0];
+    for key in [
+        "goal_reached",
+        "final_goal_error",
+        "time_to_goal",
+        "misses",
+        "solve_ms",
+    ] {
+        assert!(!r[key].is_null(), "robots[0].{key} missing");
+    }
+    let (header, rows) = common::read_csv(&dir.join("d/executed.csv"));
+    for c in [
+        "robot", "t", "px", "py", "heading", "v", "a", "omega", "true_px", "solve_ms", "status",
+    ] {
+        assert!(header.iter().any(|h| h == c), "{c} not in {header:?}");
+    }
+    let status = common::column(&header, &rows, "status");
+    let robot = common::column(&header, &rows, "robot");
+    assert!(status
+        .iter()
+        .zip(&robot)
+        .any(|(s, r)| *s == "lost" && *r == "2"));
+}
+
+#[test]
+fn drive_refuses_bad_options_and_a_learned_game_of_another_scenario_without_files() {
+    let dir = scratch("cli-drive-bad");
+    let other = dir.join("other.toml");
+    let lq = d3g::scenario::builtin("lq-formation").unwrap().unwrap();
+    std::fs::write(&other, lq.text()).unwrap();
+    let cases: [(&[&str], &str); 6] = [
+        (&["--horizon", "500"], "longer than the scenario's horizon"),
+        (&["--horizon", "0"], "--horizon"),
+        (&["--budget-ms", "0"], "--budget-ms"),
+        (&["--kill", "0@999"], "--kill 0@999"),
+        (&["--kill", "7@1"], "robots 0..5"),
+        (&["--learned", "other.toml"], "another scenario"),
+    ];
+    for (extra, expect) in cases {
+        let mut args = vec!["drive", "swap", "-o", "bad"];
+        args.extend_from_slice(extra);
+        let out = d3g(&args, &dir);
+        assert_eq!(
+            out.status.code(),
+            Some(1),
+            "{extra:?}: {}",
+            text(&out.stderr)
+        );
+        let err = text(&out.stderr);
+        assert!(err.contains(expect), "{extra:?}: {err}");
+        assert!(!dir.join("bad").exists(), "{extra:?} left files");
+    }
+}
