@@ -194,7 +194,7 @@ pub fn run(args: &DriveArgs) -> Result<bool> {
     write_files(set.path(), &sc.name, &game, &run)?;
     set.commit()?;
     print_summary(&run, &out);
-    Ok(run.metrics.all_goals_reached)
+    Ok(run.metrics.executed.all_goals_reached)
 }
 
 impl DriveArgs {
@@ -262,30 +262,17 @@ fn drive_scene(game: &Game, run: &DriveRun, name: &str) -> crate::plot::Scene {
 
 fn print_summary(run: &DriveRun, out: &Path) {
     let m = &run.metrics;
-    let live = |r: &&d3g::drive::RobotMetrics| !m.lost.iter().any(|l| l.robot == r.robot);
-    let worst = m
-        .robots
-        .iter()
-        .filter(live)
-        .map(|r| r.final_goal_error)
-        .fold(0.0, f64::max);
-    let open = m
-        .open_loop
-        .robots
-        .iter()
-        .filter(live)
-        .map(|r| r.final_goal_error)
-        .fold(0.0, f64::max);
+    let (worst, open) = m.worst_final_errors();
     println!(
         "  {} steps ({:.1} s): goals {}, worst final error {:.3} m (open loop {:.3} m), {} collisions",
         m.steps,
         m.duration,
-        if m.all_goals_reached { "reached" } else { "NOT all reached" },
+        if m.executed.all_goals_reached { "reached" } else { "NOT all reached" },
         worst,
         open,
-        m.collisions
+        m.executed.collisions
     );
-    if let Some(c) = m.min_clearance {
+    if let Some(c) = m.executed.min_clearance {
         println!("  closest approach beyond the footprints: {c:.3} m");
     }
     println!(

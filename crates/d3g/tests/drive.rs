@@ -84,8 +84,8 @@ fn re_planning_rejects_noise_and_mismatch_that_the_open_loop_plan_does_not() {
         .iter()
         .map(|r| r.final_goal_error)
         .fold(0.0, f64::max);
-    assert!(m.all_goals_reached, "{:?}", m.robots);
-    assert_eq!(m.collisions, 0);
+    assert!(m.executed.all_goals_reached, "{:?}", m.executed.robots);
+    assert_eq!(m.executed.collisions, 0);
     assert!(worst <= 0.05, "worst final error {worst}");
     assert!(
         open >= 3.0 * worst,
@@ -118,8 +118,12 @@ fn a_killed_robot_is_an_obstacle_the_others_go_around() {
         .records
         .iter()
         .any(|r| r.robot == 2 && r.status == "lost"));
-    assert_eq!(m.collisions, 0, "min clearance {:?}", m.min_clearance);
-    for r in &m.robots {
+    assert_eq!(
+        m.executed.collisions, 0,
+        "min clearance {:?}",
+        m.executed.min_clearance
+    );
+    for r in &m.executed.robots {
         if r.robot != 2 {
             assert!(
                 r.goal_reached,
@@ -128,7 +132,7 @@ fn a_killed_robot_is_an_obstacle_the_others_go_around() {
             );
         }
     }
-    assert!(m.all_goals_reached);
+    assert!(m.executed.all_goals_reached);
 }
 
 #[test]

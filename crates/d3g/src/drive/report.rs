@@ -96,18 +96,9 @@ pub struct DriveMetrics {
     pub replanner: String,
     /// The horizon rule (`shrinking` or the number of steps).
     pub horizon: String,
-    /// Per robot.
-    pub robots: Vec<RobotMetrics>,
-    /// See [`MotionMetrics::collisions`].
-    pub collisions: usize,
-    /// See [`MotionMetrics::min_clearance`].
-    pub min_clearance: Option<f64>,
-    /// See [`MotionMetrics::obstacle_clearance`].
-    pub obstacle_clearance: Option<f64>,
-    /// See [`MotionMetrics::formation_error`].
-    pub formation_error: Option<f64>,
-    /// Every robot that is not lost reached its goal.
-    pub all_goals_reached: bool,
+    /// The executed motion's figures (their keys at the top level of drive.json).
+    #[serde(flatten)]
+    pub executed: MotionMetrics,
     /// Robots lost, and when.
     pub lost: Vec<super::Lost>,
     /// Mean messages between neighbours per re-plan step (the whole team).
@@ -120,6 +111,21 @@ pub struct DriveMetrics {
     pub misses: usize,
     /// The step-0 plan played open loop against the same plant.
     pub open_loop: MotionMetrics,
+}
+
+impl DriveMetrics {
+    /// The largest final goal error of the robots that were not lost: of the executed
+    /// motion, and of the open-loop play.
+    pub fn worst_final_errors(&self) -> (f64, f64) {
+        let worst = |m: &MotionMetrics| {
+            m.robots
+                .iter()
+                .filter(|r| !self.lost.iter().any(|l| l.robot == r.robot))
+                .map(|r| r.final_goal_error)
+                .fold(0.0, f64::max)
+        };
+        (worst(&self.executed), worst(&self.open_loop))
+    }
 }
 
 /// The figures of a drive.
@@ -158,12 +164,7 @@ pub(super) fn metrics(
             super::HorizonRule::Fixed(h) => h.to_string(),
         },
         misses: exec.robots.iter().map(|r| r.misses).sum(),
-        robots: exec.robots,
-        collisions: exec.collisions,
-        min_clearance: exec.min_clearance,
-        obstacle_clearance: exec.obstacle_clearance,
-        formation_error: exec.formation_error,
-        all_goals_reached: exec.all_goals_reached,
+        executed: exec,
         lost: lost.to_vec(),
         messages_per_step: mean(&messages.iter().map(|&m| m as f64).collect::<Vec<_>>()),
         rounds_per_step: mean(&rounds.iter().map(|&r| r as f64).collect::<Vec<_>>()),
