@@ -162,7 +162,9 @@ class LearnResult:
         """The learned scenario; learned.to_toml() is the CLI's learned.toml, byte for byte."""
     @property
     def status(self) -> str:
-        """max_iterations, loss_tolerance, parameter_change, interrupted, solver_failure."""
+        """max_iterations, loss_tolerance, parameter_change, loss_stagnation, interrupted,
+        solver_failure, or (the safe step rule refused even the shortest step)
+        forward_not_converged, backward_not_converged, loss_increase."""
     @property
     def converged(self) -> bool: ...
     @property
@@ -185,7 +187,9 @@ def learn(
     solver: Optional[str] = "newton",
     callback: Optional[Callable[[Dict[str, Any]], Optional[bool]]] = None,
     loss_tol: float = 0.0,
-    param_tol: float = 0.0,
+    param_tol: float = 1e-6,
+    loss_stall: float = 1e-9,
+    step_rule: Optional[str] = None,
     observe: Optional[Union[str, Dict[str, Any]]] = None,
     unknown_x0: Optional[List[str]] = None,
 ) -> LearnResult:
@@ -200,7 +204,12 @@ def learn(
     observe (a dict or inline TOML table with the keys of [learning] observe: states,
     controls, noise, weights, missing, until, seed) replaces the scenario's observation
     model; unknown_x0 (state names, e.g. ["v", "heading"]) are learned per demonstration.
-    Bad names raise ScenarioError naming the key.
+    Bad names raise ScenarioError naming the key. param_tol (a step moving no parameter by
+    more than it, relative to max(1, |θ|)) and loss_stall (the total loss falling by at
+    most that fraction over 10 steps) stop a converged run; 0 turns either off.
+    step_rule "safe" (None: the scenario's [learning] step_rule, else safe: a step is
+    taken only where the forward and backward solves converge and the total loss rises
+    by at most 0.1 %, else halved back) or "plain" (the paper's, unsafe).
     """
 
 def run(
@@ -218,6 +227,7 @@ def run(
     solver: Optional[str] = None,
     observe: Optional[Union[str, Dict[str, Any]]] = None,
     unknown_x0: Optional[List[str]] = None,
+    step_rule: Optional[str] = None,
 ) -> Dict[str, Any]:
     """The d3g run experiment; returns report.json as a dict.
 

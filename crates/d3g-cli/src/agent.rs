@@ -87,8 +87,15 @@ pub struct AgentLearnOpts {
     #[arg(long, value_name = "X", default_value_t = 0.0)]
     pub loss_tol: f64,
     /// Stop when no parameter moves by more than this (relative to max(1, |θ|)).
-    #[arg(long, value_name = "X", default_value_t = 0.0)]
+    #[arg(long, value_name = "X", default_value_t = d3g::learn::DEFAULT_PARAM_TOL)]
     pub param_tol: f64,
+    /// Stop when the total loss fell by at most this fraction of itself over the last 10
+    /// steps.
+    #[arg(long, value_name = "X", default_value_t = d3g::learn::DEFAULT_LOSS_STALL)]
+    pub loss_stall: f64,
+    /// Step rule: safe or plain [default: learning.step_rule, else safe].
+    #[arg(long, value_name = "RULE")]
+    pub step_rule: Option<d3g::learn::StepRule>,
     /// Round limit of every iterative backward solve while learning [default: as `d3g
     /// learn`].
     #[arg(long, value_name = "N", value_parser = crate::solve::at_least_one)]
@@ -140,6 +147,9 @@ pub struct LearnAgentRecord {
     pub iterations: usize,
     /// Evaluations the team rejected (failed steps taken back).
     pub rejected: usize,
+    /// Why each of them was rejected (the step rule's test), in order.
+    #[serde(default)]
+    pub rejections: Vec<d3g::learn::Rejection>,
     /// The team's record per iteration as this robot received it (every robot's loss and
     /// parameters, from the gathers).
     pub history: Vec<d3g::learn::IterationRecord>,
@@ -604,6 +614,8 @@ fn learn_setup(args: &AgentArgs, path: &std::path::Path, i: usize) -> Result<Lea
         solver: Some(args.solver.solver.into()),
         loss_tol: l.loss_tol,
         param_tol: l.param_tol,
+        loss_stall: l.loss_stall,
+        step_rule: l.step_rule,
         threads: Some(1),
         // `--max-iters` limits every forward solve while learning, as in `d3g learn`.
         max_iters: args.solver.max_iters,
@@ -709,6 +721,7 @@ fn learn_run(
         stop: learned.result.stop,
         iterations: learned.result.history.len().saturating_sub(1),
         rejected: learned.rejected,
+        rejections: learned.result.rejections,
         history: learned.result.history,
         net,
         initial_states: learned.initial_states,

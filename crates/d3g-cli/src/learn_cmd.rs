@@ -169,9 +169,20 @@ pub struct LearnOpts {
     /// Stop when the total loss is at most this.
     #[arg(long, value_name = "X", value_parser = nonnegative, default_value_t = 0.0, allow_negative_numbers = true)]
     pub loss_tol: f64,
-    /// Stop when no parameter moves by more than this (relative to max(1, |θ|)).
-    #[arg(long, value_name = "X", value_parser = nonnegative, default_value_t = 0.0, allow_negative_numbers = true)]
+    /// Stop when no parameter moves by more than this over a step (relative to
+    /// max(1, |θ|)); 0: never.
+    #[arg(long, value_name = "X", value_parser = nonnegative, default_value_t = d3g::learn::DEFAULT_PARAM_TOL, allow_negative_numbers = true)]
     pub param_tol: f64,
+    /// Stop when the total loss fell by at most this fraction of itself over the last 10
+    /// steps; 0: never.
+    #[arg(long, value_name = "X", value_parser = nonnegative, default_value_t = d3g::learn::DEFAULT_LOSS_STALL, allow_negative_numbers = true)]
+    pub loss_stall: f64,
+    /// Which steps are taken: `safe` (only where the forward and backward solves converge
+    /// and the total loss rises by at most 0.1 %; else halved back) or `plain` (the
+    /// paper's, unsafe: every step unless the forward solve broke) [default:
+    /// learning.step_rule, else safe].
+    #[arg(long, value_name = "RULE")]
+    pub step_rule: Option<d3g::learn::StepRule>,
     /// Robots computing at once: the distributed solvers' agents, newton's KKT evaluations
     /// split by robot, and (newton with `direct`) the demonstrations solved at once (the
     /// results do not depend on it) [default: the machine's cores].
@@ -241,6 +252,8 @@ impl LearnOpts {
             solver,
             loss_tol: self.loss_tol,
             param_tol: self.param_tol,
+            loss_stall: self.loss_stall,
+            step_rule: self.step_rule,
             threads: self.threads,
             max_iters: self.max_iters,
             max_rounds: self.max_rounds,

@@ -179,13 +179,14 @@ fn summary(loaded: &Loaded, learned: &Learned, what: &str, out: &Path, fit: FitF
     logln!(log, "{} ({origin}): learned from {what}", sc.name);
     logln!(
         log,
-        "  settings: grad {}, optimizer {}, lr {}, {} iterations, backward {}, forward {}",
+        "  settings: grad {}, optimizer {}, lr {}, {} iterations, backward {}, forward {}, steps {}",
         settings.mode,
         settings.optimizer,
         short(settings.lr),
         settings.max_iters,
         settings.backward.solver,
-        settings.forward.solver
+        settings.forward.solver,
+        settings.step_rule
     );
     param_table(&rec.parameters, &mut log);
     logln!(
@@ -226,7 +227,20 @@ fn summary(loaded: &Loaded, learned: &Learned, what: &str, out: &Path, fit: FitF
         warnings.push(format!(
             "warning: {origin}: learning stopped after iteration {}: every step from there broke the forward solve (halved {} times; {} rejected steps in all); the files hold the last good parameters",
             rec.iterations,
-            d3g::learn::driver::MAX_HALVINGS,
+            d3g::learn::driver::halvings(settings.step_rule),
+            learned.rejected()
+        ));
+    } else if matches!(
+        learned.result.stop,
+        StopReason::ForwardNotConverged
+            | StopReason::BackwardNotConverged
+            | StopReason::LossIncrease
+    ) {
+        warnings.push(format!(
+            "warning: {origin}: learning stopped after iteration {}: the safe step rule refused every step from there ({}; halved {} times; {} rejected steps in all); the files hold the last good parameters",
+            rec.iterations,
+            stop_name(learned.result.stop),
+            d3g::learn::driver::halvings(settings.step_rule),
             learned.rejected()
         ));
     } else if learned.result.stop == StopReason::SolverFailure && last.forward_status.is_converged()

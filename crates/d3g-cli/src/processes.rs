@@ -514,6 +514,8 @@ pub(crate) fn learn_args(demo_file: &Path, s: &d3g::learn::LearnSettings) -> Vec
     put("--max-rounds", s.backward.max_rounds.to_string());
     put("--loss-tol", format!("{:e}", s.loss_tol));
     put("--param-tol", format!("{:e}", s.param_tol));
+    put("--loss-stall", format!("{:e}", s.loss_stall));
+    put("--step-rule", s.step_rule.to_string());
     if !s.observe.is_complete() {
         put("--observe", d3g::scenario::observation_toml(&s.observe));
     }
@@ -573,6 +575,7 @@ fn team_outcome(
             params,
             history: first.history.clone(),
             stop: first.stop,
+            rejections: first.rejections.clone(),
         },
         rejected: first.rejected,
         failed_demos: Vec::new(),

@@ -173,10 +173,16 @@ fn a_step_that_breaks_the_solver_is_rejected_and_the_last_good_parameters_kept()
     );
     assert_eq!(code(&out), Some(2), "{}", streams(&out));
     let learn = json(&dir.join("o/learn.json"));
-    assert_eq!(learn["status"]["rejected_iterations"], 5, "{learn}");
+    // The first step and its 10 halvings (the safe rule's budget; 1e300 / 1024 still
+    // breaks the solve).
+    assert_eq!(learn["status"]["rejected_iterations"], 11, "{learn}");
+    assert_eq!(
+        learn["status"]["rejected_by"]["solver_failure"], 11,
+        "{learn}"
+    );
     assert_eq!(learn["stop"], "solver_failure");
     assert!(
-        text(&out.stdout).contains("rejected steps: 5"),
+        text(&out.stdout).contains("rejected steps: 11"),
         "{}",
         streams(&out)
     );

@@ -54,6 +54,8 @@ fn options(
     solver: Option<&str>,
     loss_tol: f64,
     param_tol: f64,
+    loss_stall: f64,
+    step_rule: Option<&str>,
 ) -> PyResult<LearnOptions> {
     let parse_err = |e: String| value_error(e);
     if lr.is_some_and(|v| !(v.is_finite() && v > 0.0)) {
@@ -68,6 +70,8 @@ fn options(
         solver: solver.map(solver_kind).transpose()?,
         loss_tol,
         param_tol,
+        loss_stall,
+        step_rule: step_rule.map(str::parse).transpose().map_err(parse_err)?,
         ..Default::default()
     })
 }
@@ -161,7 +165,9 @@ fn with_imperfect(
 #[pyfunction]
 #[pyo3(signature = (scenario, demos, grad = Some("local"), optimizer = Some("gauss-newton"),
     iters = None, lr = None, backward = "direct", solver = Some("newton"), callback = None,
-    loss_tol = 0.0, param_tol = 0.0, observe = None, unknown_x0 = None))]
+    loss_tol = 0.0, param_tol = d3g::learn::DEFAULT_PARAM_TOL,
+    loss_stall = d3g::learn::DEFAULT_LOSS_STALL, step_rule = None, observe = None,
+    unknown_x0 = None))]
 #[allow(clippy::too_many_arguments)]
 pub fn learn(
     py: Python<'_>,
@@ -176,11 +182,13 @@ pub fn learn(
     callback: Option<Py<PyAny>>,
     loss_tol: f64,
     param_tol: f64,
+    loss_stall: f64,
+    step_rule: Option<&str>,
     observe: Option<Bound<'_, PyAny>>,
     unknown_x0: Option<Vec<String>>,
 ) -> PyResult<PyLearnResult> {
     let opts = options(
-        grad, optimizer, iters, lr, backward, solver, loss_tol, param_tol,
+        grad, optimizer, iters, lr, backward, solver, loss_tol, param_tol, loss_stall, step_rule,
     )?;
     let sc = with_imperfect(scenario.inner.clone(), observe.as_ref(), unknown_x0)?;
     let mut settings = opts.settings(&sc);
@@ -258,7 +266,9 @@ impl PyLearnResult {
     }
 
     /// Why learning stopped: ``max_iterations``, ``loss_tolerance``, ``parameter_change``,
-    /// ``interrupted`` (the callback returned False) or ``solver_failure``.
+    /// ``loss_stagnation``, ``interrupted`` (the callback returned False),
+    /// ``solver_failure``, or (the safe step rule refused even the shortest step)
+    /// ``forward_not_converged``, ``backward_not_converged``, ``loss_increase``.
     #[getter]
     fn status(&self) -> String {
         stop_name(self.result.result.stop)
@@ -318,7 +328,8 @@ impl PyLearnResult {
 #[pyfunction]
 #[pyo3(signature = (name_or_path, out = None, count = None, noise = None, seed = None,
     perturbation = None, grad = None, optimizer = None, iters = None, lr = None,
-    backward = "direct", solver = None, observe = None, unknown_x0 = None))]
+    backward = "direct", solver = None, observe = None, unknown_x0 = None,
+    step_rule = None))]
 #[allow(clippy::too_many_arguments)]
 pub fn run<'py>(
     py: Python<'py>,
@@ -336,6 +347,7 @@ pub fn run<'py>(
     solver: Option<&str>,
     observe: Option<Bound<'py, PyAny>>,
     unknown_x0: Option<Vec<String>>,
+    step_rule: Option<&str>,
 ) -> PyResult<Bound<'py, PyAny>> {
     let (sc, origin) = load(name_or_path)?;
     let sc = with_imperfect(sc, observe.as_ref(), unknown_x0)?;
@@ -346,7 +358,19 @@ pub fn run<'py>(
         perturbation,
     }
     .spec(&sc);
-    let settings = options(grad, optimizer, iters, lr, backward, solver, 0.0, 0.0)?.settings(&sc);
+    let settings = options(
+        grad,
+        optimizer,
+        iters,
+        lr,
+        backward,
+        solver,
+        0.0,
+        d3g::learn::DEFAULT_PARAM_TOL,
+        d3g::learn::DEFAULT_LOSS_STALL,
+        step_rule,
+    )?
+    .settings(&sc);
     let exp = worker::run(py, None, |observer| {
         pipeline::experiment(&sc, &origin, &spec, &settings, observer)
     })?

@@ -131,6 +131,8 @@ pub struct LearningSpec {
     pub observe: crate::observe::Observation,
     /// Initial-state components learned per demonstration (`unknown_x0 = ["v"]`).
     pub unknown_x0: Vec<String>,
+    /// Which learning steps are taken (`step_rule = "plain"`: the paper's, unsafe).
+    pub step_rule: crate::learn::StepRule,
 }
 
 impl Default for LearningSpec {
@@ -154,6 +156,7 @@ impl Default for LearningSpec {
             ties: Vec::new(),
             observe: crate::observe::Observation::default(),
             unknown_x0: Vec::new(),
+            step_rule: crate::learn::StepRule::Safe,
         }
     }
 }
@@ -778,6 +781,7 @@ fn parse_learning(ctx: &Ctx, v: &Value) -> Res<LearningSpec> {
             "tie",
             "observe",
             "unknown_x0",
+            "step_rule",
         ],
         " in [learning]",
     )?;
@@ -812,6 +816,7 @@ fn parse_learning(ctx: &Ctx, v: &Value) -> Res<LearningSpec> {
             .opt("observe", observe::parse_observe)?
             .unwrap_or_default(),
         unknown_x0: tab.opt("unknown_x0", observe::names)?.unwrap_or_default(),
+        step_rule: tab.opt("step_rule", parsed)?.unwrap_or(d.step_rule),
     })
 }
 

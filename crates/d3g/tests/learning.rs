@@ -26,12 +26,16 @@ fn init_off(truth: &Game, factor: f64) -> Vec<Vec<f64>> {
         .collect()
 }
 
+/// Adam with the safe step rule, running every iteration (no parameter-change or
+/// loss-stagnation stop: the tests below count the records).
 fn settings(mode: GradientMode, iters: usize) -> LearnSettings {
     LearnSettings {
         mode,
         optimizer: OptimizerKind::Adam,
         lr: 0.1,
         max_iters: iters,
+        param_tol: 0.0,
+        loss_stall: 0.0,
         ..Default::default()
     }
 }
@@ -57,18 +61,22 @@ fn recovers(mode: GradientMode) {
     let last = res.history.last().unwrap().total;
     assert!(
         first / last >= 1e6,
-        "{mode}: loss dropped only {:.2e}× ({first:.3e} → {last:.3e})",
-        first / last
+        "{mode}: loss dropped only {:.2e}× ({first:.3e} → {last:.3e}; stopped {:?} after {} iterations)",
+        first / last,
+        res.stop,
+        res.history.len() - 1
     );
     for (i, r) in truth.robots.iter().enumerate() {
         for (k, p) in r.params.iter().enumerate() {
             let err = (res.params[i][k] - p.value).abs() / p.value.abs();
             assert!(
                 err <= 1e-3,
-                "{mode}: robot {i} {} learned {} vs true {} (rel {err:.2e} > 1e-3)",
+                "{mode}: robot {i} {} learned {} vs true {} (rel {err:.2e} > 1e-3; stopped {:?} after {} iterations)",
                 p.name,
                 res.params[i][k],
-                p.value
+                p.value,
+                res.stop,
+                res.history.len() - 1
             );
         }
     }
@@ -119,7 +127,9 @@ fn noisy_demonstrations_reach_the_noise_floor() {
         let last = res.history.last().unwrap().total;
         assert!(
             last <= 1.01 * at_truth,
-            "{mode}: learned loss {last:.4e} above the true parameters' {at_truth:.4e}"
+            "{mode}: learned loss {last:.4e} above the true parameters' {at_truth:.4e} (stopped {:?} after {} iterations)",
+            res.stop,
+            res.history.len() - 1
         );
         assert!(
             (last - floor).abs() <= 0.3 * floor,

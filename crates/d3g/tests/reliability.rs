@@ -3,7 +3,7 @@
 
 use d3g::forward::{solve, ForwardSettings, Status};
 use d3g::learn::driver::{run_counted, LoopSettings, Objective, MAX_HALVINGS};
-use d3g::learn::{Evaluation, GradientDescent, Theta};
+use d3g::learn::{Evaluation, GradientDescent, Rejection, StepRule, Theta};
 use d3g::scenario::builtin;
 use d3g::GameError;
 
@@ -43,17 +43,48 @@ fn theta_at(v: f64) -> Theta {
 }
 
 fn settings(lr: f64, iters: usize) -> LoopSettings {
+    with_rule(lr, iters, StepRule::Safe)
+}
+
+fn with_rule(lr: f64, iters: usize, step_rule: StepRule) -> LoopSettings {
     LoopSettings {
         lr,
         max_iters: iters,
         loss_tol: 0.0,
         param_tol: 0.0,
+        loss_stall: 0.0,
+        step_rule,
     }
 }
 
 #[test]
 fn a_step_that_breaks_the_solver_is_halved_back() {
-    // From θ = 0.5 with lr 3: θ − 3·2(θ − 1) = 3.5 > limit 2 → rejected; halved: 2.0 ok.
+    // Plain rule. From θ = 0.5 with lr 3: θ − 3·2(θ − 1) = 3.5 > limit 2 → rejected;
+    // halved: 2.0 ok (its loss 1 per parameter, above 0.25 at 0.5, is taken).
+    let mut obj = Bowl {
+        limit: 2.0,
+        evaluations: Vec::new(),
+    };
+    let (res, rejected) = run_counted(
+        &mut obj,
+        theta_at(0.5),
+        &mut GradientDescent,
+        &with_rule(3.0, 1, StepRule::Plain),
+        &mut |_| true,
+    )
+    .unwrap();
+    assert_eq!(rejected, 1);
+    assert_eq!(res.rejections, vec![Rejection::SolverFailure]);
+    assert_eq!(res.history.len(), 2);
+    assert!(res.history.iter().all(|r| r.total.is_finite()));
+    assert_ne!(res.history[0].total, res.history[1].total);
+    assert!(res.params.iter().flatten().all(|v| *v <= 2.0));
+}
+
+#[test]
+fn the_safe_rule_also_halves_a_step_that_raises_the_loss() {
+    // As above, under the safe rule: 3.5 breaks the solve; 2.0 raises the loss from 0.25
+    // to 1 per parameter (refused); 1.25 lowers it to 0.0625 (taken).
     let mut obj = Bowl {
         limit: 2.0,
         evaluations: Vec::new(),
@@ -66,11 +97,19 @@ fn a_step_that_breaks_the_solver_is_halved_back() {
         &mut |_| true,
     )
     .unwrap();
-    assert_eq!(rejected, 1);
-    assert_eq!(res.history.len(), 2);
-    assert!(res.history.iter().all(|r| r.total.is_finite()));
-    assert_ne!(res.history[0].total, res.history[1].total);
-    assert!(res.params.iter().flatten().all(|v| *v <= 2.0));
+    assert_eq!(rejected, 2);
+    assert_eq!(
+        res.rejections,
+        vec![Rejection::SolverFailure, Rejection::LossIncrease]
+    );
+    assert_eq!(res.stop, d3g::learn::StopReason::MaxIterations);
+    assert!(res.history[1].total < res.history[0].total);
+    assert!(res
+        .params
+        .iter()
+        .flatten()
+        .zip(theta_at(1.25).values().iter().flatten())
+        .all(|(a, b)| a == b));
 }
 
 #[test]

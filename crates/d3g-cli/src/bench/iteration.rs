@@ -159,6 +159,9 @@ fn one(sc: &Scenario, args: &IterationArgs) -> Result<IterationRow> {
         backward: args.backward,
         iters: args.iters,
         threads: args.threads,
+        // Every requested iteration is timed: no stop for a converged run.
+        param_tol: 0.0,
+        loss_stall: 0.0,
         ..Default::default()
     }
     .settings(sc);

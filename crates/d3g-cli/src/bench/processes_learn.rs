@@ -92,6 +92,9 @@ fn settings(args: &ProcessesArgs, sc: &d3g::scenario::Scenario, threads: usize) 
         backward: BackwardKind::BlockJacobi,
         solver: Some(args.solver),
         threads: Some(threads),
+        // Every requested iteration is timed: no stop for a converged run.
+        param_tol: 0.0,
+        loss_stall: 0.0,
         ..Default::default()
     }
     .settings(sc)

@@ -190,11 +190,15 @@ pub fn learn_agent(
     let mut optimizer = s.optimizer.build(&theta);
     let mut history = Vec::new();
     let mut stop = StopReason::MaxIterations;
-    let mut rejected = 0;
+    let mut rejections = Vec::new();
+    let mut previous = None;
+    let mut scale = 1.0;
     let ls = s.loop_settings();
-    // The driver's loop (learn/driver.rs: `run_counted`), robot by robot: a step whose
-    // evaluation fails is halved towards the last good parameters, at most MAX_HALVINGS
-    // times; every decision is the team's (losses and statuses are gathered or agreed).
+    // The driver's loop (learn/driver.rs: `run_counted`), robot by robot: a step that the
+    // step rule refuses is halved towards the last good parameters (at most
+    // driver::halvings times; under the safe rule the next step starts from the scale the
+    // last one was accepted at, doubled); every decision is the team's (the total loss is the sum of the gathered
+    // losses in robot order, the statuses are the team's), so every robot decides alike.
     let (mut e, mut record) = me.evaluate_team(&mut theta, ep, 0)?;
     for iter in 0..=s.max_iters {
         // Records show θ; the learned initial states are kept apart.
@@ -206,11 +210,19 @@ pub fn learn_agent(
             stop = reason;
             break;
         }
+        if driver::stagnated(&history, ls.loss_stall) {
+            stop = StopReason::LossStagnation;
+            break;
+        }
         if iter == s.max_iters {
             break;
         }
         let mut trial = theta.clone();
-        let change = ep.max(optimizer.step(&mut trial, &e, s.lr))?;
+        optimizer.step(&mut trial, &e, s.lr);
+        // The team's largest change (robot i's own and linked parameters; the max is
+        // exact, so it equals the central learner's).
+        let change = ep.max(driver::relative_change(&theta, &trial))?;
+        driver::scale_towards(&mut trial, &theta, scale);
         // A stop request (Ctrl-C) ends learning with the iterations recorded so far; every
         // robot holds the same records.
         let mut evaluated = match me.evaluate_team(&mut trial, ep, iter + 1) {
@@ -220,25 +232,35 @@ pub fn learn_agent(
             }
             other => other?,
         };
+        let ceiling = driver::loss_ceiling(e.total(), history[0].total);
+        let mut refused = driver::judge(ls.step_rule, ceiling, &evaluated.0);
         let mut halvings = 0;
-        while driver::failed(&evaluated.0) && halvings < driver::MAX_HALVINGS {
-            rejected += 1;
+        while let Some(why) = refused.filter(|_| halvings < driver::halvings(ls.step_rule)) {
+            rejections.push(why);
             halvings += 1;
+            if ls.step_rule == driver::StepRule::Safe {
+                scale *= 0.5;
+            }
             driver::halve_towards(&mut trial, &theta);
             evaluated = me.evaluate_team(&mut trial, ep, iter + 1)?;
+            refused = driver::judge(ls.step_rule, ceiling, &evaluated.0);
         }
-        if driver::failed(&evaluated.0) {
-            rejected += 1;
-            stop = StopReason::SolverFailure;
+        if let Some(why) = refused {
+            rejections.push(why);
+            stop = why.stop();
             break;
+        }
+        if halvings == 0 {
+            scale = (2.0 * scale).min(1.0);
         }
         theta = trial;
         (e, record) = evaluated;
-        if change <= s.param_tol {
+        if driver::settled(change, previous, s.param_tol) {
             history.push(initial.without_states(&record));
             stop = StopReason::ParameterChange;
             break;
         }
+        previous = Some(change);
     }
     let mut params = history.last().map_or_else(
         || theta.values().to_vec(),
@@ -269,9 +291,10 @@ pub fn learn_agent(
             params,
             history,
             stop,
+            rejections: rejections.clone(),
         },
         z,
-        rejected,
+        rejected: rejections.len(),
         initial_states,
         team_initial_states: Vec::new(),
     })

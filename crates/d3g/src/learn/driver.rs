@@ -2,18 +2,29 @@
 //! baseline: evaluate at Θ, record, let the observer watch, check the stop rules, take one
 //! optimizer step.
 //!
-//! A step whose evaluation fails (a non-finite total loss or a diverged/singular forward
-//! solve) is rejected: the step is halved towards the last good parameters (a few times),
-//! and if that does not help the loop stops at the last good parameters
-//! ([`StopReason::SolverFailure`]); see [`run_counted`].
+//! **Step rule** ([`StepRule`], `docs/maths.md` §2 "Safe steps"). Under the default
+//! [`StepRule::Safe`] a step is taken only if the evaluation at the new parameters is
+//! sound: its forward solve converged, its backward solve converged, and its total loss is
+//! at most `(1 + LOSS_SLACK)` times the current one ([`LOSS_SLACK`]). Under
+//! [`StepRule::Plain`] (the paper's, unsafe) a step is taken back only if its total loss is
+//! not finite or its forward solve diverged or was singular. A step that is not taken is
+//! halved towards the last good parameters, at most [`MAX_HALVINGS`] times per
+//! iteration ([`PLAIN_HALVINGS`] under the plain rule); if even the shortest step is refused, the loop stops at the last good
+//! parameters with the stop reason of the rule that refused it ([`judge`],
+//! [`Rejection::stop`]). Under the safe rule the halving is remembered: the next iteration's step is scaled
+//! by the factor the last one was accepted at, doubled (at most 1), so an optimizer whose
+//! steps keep overshooting (Adam's momentum in a narrow valley) takes shorter ones
+//! instead of being refused every time.
 //!
 //! Stop rules, in this order after every evaluation: a failed evaluation of the initial
 //! parameters ([`StopReason::SolverFailure`]); the total loss at or
 //! below `loss_tol`; the observer returned `false` or a stop was requested through
 //! [`crate::interrupt`] ([`StopReason::Interrupted`]; the iteration is recorded first); the
-//! iteration limit. After a step
-//! whose largest relative change is at most `param_tol`, Θ is evaluated once more so that
-//! the last record is at the returned parameters ([`StopReason::ParameterChange`]).
+//! total loss did not fall by more than `loss_stall` (relative) over the last
+//! [`STALL_WINDOW`] steps ([`StopReason::LossStagnation`]); the iteration limit. After an
+//! accepted step whose parameters are within `param_tol` of where the steps are going
+//! ([`relative_change`], [`settled`]), the loop stops with that step's evaluation as the
+//! last record, at the returned parameters ([`StopReason::ParameterChange`]).
 
 use super::optimizer::Optimizer;
 use super::record::{Evaluation, IterationRecord, LearnResult, StopReason};
@@ -27,7 +38,7 @@ pub trait Objective {
     fn evaluate_at(&mut self, theta: &Theta) -> Result<Evaluation, GameError>;
 }
 
-/// The loop's settings: step size, limits and tolerances.
+/// The loop's settings: step size, limits, tolerances and the step rule.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct LoopSettings {
     /// Learning rate η.
@@ -36,8 +47,150 @@ pub struct LoopSettings {
     pub max_iters: usize,
     /// Stop when the total loss is at most this.
     pub loss_tol: f64,
-    /// Stop when no parameter changes by more than this (relative to max(1, |θ|)).
+    /// Stop when the parameters are within this of where their steps are going (relative,
+    /// [`settled`]; 0: only when a step moves nothing).
     pub param_tol: f64,
+    /// Stop when the total loss fell by at most this fraction of itself over the last
+    /// [`STALL_WINDOW`] steps (0: never).
+    pub loss_stall: f64,
+    /// Which steps are taken.
+    pub step_rule: StepRule,
+}
+
+/// Which steps the loop takes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum StepRule {
+    /// A step is taken only if the evaluation there is sound: forward and backward solves
+    /// converged and the total loss at most `(1 + LOSS_SLACK)` times the current one.
+    #[default]
+    Safe,
+    /// The paper's rule (unsafe): every step is taken unless its total loss is not finite
+    /// or its forward solve diverged or was singular; a step that raises the loss, or
+    /// whose forward or backward solve did not converge, is taken.
+    Plain,
+}
+
+impl std::str::FromStr for StepRule {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "safe" => Ok(StepRule::Safe),
+            "plain" => Ok(StepRule::Plain),
+            _ => Err(format!("unknown step rule `{s}`; expected safe or plain")),
+        }
+    }
+}
+
+impl std::fmt::Display for StepRule {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            StepRule::Safe => "safe",
+            StepRule::Plain => "plain",
+        })
+    }
+}
+
+/// The relative slack of the safe rule's loss test: a step is refused if its total loss
+/// exceeds the current one by more than this fraction of it (`L_new > (1 + 1e-3) L`; see
+/// [`loss_ceiling`]). The slack lets a loss that is flat to rounding through; over `n`
+/// accepted steps the loss can rise by at most a factor `(1 + 1e-3)^n`.
+pub const LOSS_SLACK: f64 = 1e-3;
+
+/// Below this fraction of the initial total loss a loss counts as rounding: the slack of
+/// [`loss_ceiling`] is at least `LOSS_SLACK · LOSS_FLOOR · L_0`, so that a noise-free fit
+/// whose loss reached its rounding level (e.g. 1e-25 from 1e2) is not stopped by a
+/// rounding-sized rise.
+pub const LOSS_FLOOR: f64 = 1e-12;
+
+/// The largest total loss the safe rule accepts after a step from the total loss
+/// `current`, in a run whose initial total loss was `initial`:
+/// `current + LOSS_SLACK · max(|current|, LOSS_FLOOR · |initial|)`.
+pub fn loss_ceiling(current: f64, initial: f64) -> f64 {
+    current + LOSS_SLACK * current.abs().max(LOSS_FLOOR * initial.abs())
+}
+
+/// The number of steps over which [`LoopSettings::loss_stall`] measures the fall of the
+/// total loss.
+pub const STALL_WINDOW: usize = 20;
+
+/// Why a step was not taken (one per rejected evaluation), in the order [`judge`] checks.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Rejection {
+    /// The total loss is not finite or the forward solve diverged or was singular (both
+    /// rules).
+    SolverFailure,
+    /// The forward solve did not converge (iteration limit, stalled line search): safe
+    /// rule only.
+    ForwardNotConverged,
+    /// The backward solve did not converge: safe rule only.
+    BackwardNotConverged,
+    /// The total loss rose by more than [`LOSS_SLACK`] (relative): safe rule only.
+    LossIncrease,
+}
+
+impl Rejection {
+    /// The stop reason when even the shortest step is refused by this rule.
+    pub fn stop(self) -> StopReason {
+        match self {
+            Rejection::SolverFailure => StopReason::SolverFailure,
+            Rejection::ForwardNotConverged => StopReason::ForwardNotConverged,
+            Rejection::BackwardNotConverged => StopReason::BackwardNotConverged,
+            Rejection::LossIncrease => StopReason::LossIncrease,
+        }
+    }
+
+    /// The snake-case name, as in learn.json.
+    pub fn name(self) -> &'static str {
+        match self {
+            Rejection::SolverFailure => "solver_failure",
+            Rejection::ForwardNotConverged => "forward_not_converged",
+            Rejection::BackwardNotConverged => "backward_not_converged",
+            Rejection::LossIncrease => "loss_increase",
+        }
+    }
+}
+
+/// Whether a step to the evaluation `trial` is refused under `rule`, and by which test;
+/// `ceiling` is the largest total loss accepted ([`loss_ceiling`] of the current and the
+/// initial total loss). A forward solve that was interrupted is not refused (the stop
+/// request ends the loop at the next record).
+pub fn judge(rule: StepRule, ceiling: f64, trial: &Evaluation) -> Option<Rejection> {
+    if failed(trial) {
+        return Some(Rejection::SolverFailure);
+    }
+    if rule == StepRule::Plain || trial.forward_status == Status::Interrupted {
+        return None;
+    }
+    if !trial.forward_status.is_converged() {
+        Some(Rejection::ForwardNotConverged)
+    } else if !trial.backward_status.is_converged() {
+        Some(Rejection::BackwardNotConverged)
+    } else if trial.total() > ceiling {
+        Some(Rejection::LossIncrease)
+    } else {
+        None
+    }
+}
+
+/// Whether the total loss stayed flat over the last [`STALL_WINDOW`] steps: the last
+/// `STALL_WINDOW + 1` records of `history` lie within a band `max − min ≤ loss_stall · min`
+/// (false with fewer records or `loss_stall` 0). A loss that oscillates (Adam's, say)
+/// spans a wider band and is not stopped.
+pub fn stagnated(history: &[IterationRecord], loss_stall: f64) -> bool {
+    let n = history.len();
+    if loss_stall <= 0.0 || n <= STALL_WINDOW {
+        return false;
+    }
+    let window = &history[n - 1 - STALL_WINDOW..];
+    let (lo, hi) = window
+        .iter()
+        .map(|r| r.total)
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| {
+            (a.min(v), b.max(v))
+        });
+    // NaN never stagnates (it fails the comparison).
+    hi - lo <= loss_stall * lo.abs()
 }
 
 /// Runs the loop from `theta`. The observer sees every record (except the extra one after
@@ -64,16 +217,29 @@ pub fn run_with_settings(
     run_counted(objective, theta, optimizer.as_mut(), &s, observer)
 }
 
-/// How many times a failed step is halved towards the last good parameters before the loop
-/// gives up (stopping with those parameters, [`StopReason::SolverFailure`]).
-pub const MAX_HALVINGS: usize = 4;
+/// How many times the safe rule halves a refused step towards the last good parameters
+/// (down to 1/1024 of it) before the loop gives up (stopping with those parameters; the
+/// stop reason is the last refusal's, [`Rejection::stop`]).
+pub const MAX_HALVINGS: usize = 10;
 
-/// [`run`], also returning the number of rejected evaluations: a step whose evaluation
-/// failed (a diverged or singular forward solve, or a non-finite loss) is not taken; the
-/// loop goes back to the last good parameters and halves the step (at most
-/// [`MAX_HALVINGS`] times), and if even the shortest step fails it stops there. So the
-/// history holds only good evaluations (after the first) and the returned parameters are
-/// the last good ones.
+/// How many times the plain rule halves a step that broke the solve (as before the safe
+/// rule).
+pub const PLAIN_HALVINGS: usize = 4;
+
+/// The halving budget of one iteration under `rule`.
+pub fn halvings(rule: StepRule) -> usize {
+    match rule {
+        StepRule::Safe => MAX_HALVINGS,
+        StepRule::Plain => PLAIN_HALVINGS,
+    }
+}
+
+/// [`run`], also returning the number of rejected evaluations: a step that the step rule
+/// refuses ([`judge`]) is not taken; the loop goes back to the last good parameters and
+/// halves the step (at most [`MAX_HALVINGS`] times), and if even the shortest step is
+/// refused it stops there. So the history holds only accepted evaluations (after the
+/// first) and the returned parameters are the last good ones. Every refusal's rule is in
+/// [`LearnResult::rejections`].
 pub fn run_counted(
     objective: &mut dyn Objective,
     mut theta: Theta,
@@ -83,7 +249,9 @@ pub fn run_counted(
 ) -> Result<(LearnResult, usize), GameError> {
     let mut history = Vec::new();
     let mut stop = StopReason::MaxIterations;
-    let mut rejected = 0;
+    let mut rejections = Vec::new();
+    let mut previous = None;
+    let mut scale = 1.0;
     let mut e = objective.evaluate_at(&theta)?;
     for iter in 0..=s.max_iters {
         let record = IterationRecord::new(iter, &e, &theta);
@@ -93,46 +261,109 @@ pub fn run_counted(
             stop = reason;
             break;
         }
+        if stagnated(&history, s.loss_stall) {
+            stop = StopReason::LossStagnation;
+            break;
+        }
         if iter == s.max_iters {
             break;
         }
         let mut trial = theta.clone();
-        let change = optimizer.step(&mut trial, &e, s.lr);
+        optimizer.step(&mut trial, &e, s.lr);
+        let change = relative_change(&theta, &trial);
+        scale_towards(&mut trial, &theta, scale);
         let mut te = objective.evaluate_at(&trial)?;
+        let ceiling = loss_ceiling(e.total(), history[0].total);
+        let mut refused = judge(s.step_rule, ceiling, &te);
         let mut halvings = 0;
-        while failed(&te) && halvings < MAX_HALVINGS {
-            rejected += 1;
+        while let Some(why) = refused.filter(|_| halvings < self::halvings(s.step_rule)) {
+            rejections.push(why);
             halvings += 1;
+            if s.step_rule == StepRule::Safe {
+                scale *= 0.5;
+            }
             halve_towards(&mut trial, &theta);
             te = objective.evaluate_at(&trial)?;
+            refused = judge(s.step_rule, ceiling, &te);
         }
-        if failed(&te) {
-            rejected += 1;
-            stop = StopReason::SolverFailure;
+        if let Some(why) = refused {
+            rejections.push(why);
+            stop = why.stop();
             break;
         }
+        if halvings == 0 {
+            scale = (2.0 * scale).min(1.0);
+        }
         (theta, e) = (trial, te);
-        if change <= s.param_tol {
+        if settled(change, previous, s.param_tol) {
             history.push(IterationRecord::new(iter + 1, &e, &theta));
             stop = StopReason::ParameterChange;
             break;
         }
+        previous = Some(change);
     }
     let params = match history.last() {
         Some(r) => r.params.clone(),
         None => theta.values().to_vec(),
     };
+    let rejected = rejections.len();
     let result = LearnResult {
         params,
         history,
         stop,
+        rejections,
     };
     Ok((result, rejected))
+}
+
+/// The largest relative change of a learnable parameter proposed by a step from `old` to
+/// `new`: `|Δθ| / s` with `s` = [`Theta::step_scale`] at `old` (`|θ|`, at least 1e-3; at
+/// least 1 for learned initial-state entries), the scale the Gauss–Newton step cap uses.
+pub fn relative_change(old: &Theta, new: &Theta) -> f64 {
+    old.columns()
+        .iter()
+        .map(|&(i, k)| (new.values()[i][k] - old.values()[i][k]).abs() / old.step_scale(i, k))
+        .fold(0.0, f64::max)
+}
+
+/// The parameter-change stop: whether the parameters, having moved by `change`
+/// ([`relative_change`]) in this step and by `previous` in the one before, are within
+/// `tol` of where they are going. With a contraction `ρ = change / previous < 1` the rest
+/// of a linearly converging path from the last point is at most `change / (1 − ρ)` (this
+/// step and all those after it); with `ρ ≥ 1` the run is not converging; on the first step
+/// (no `previous`) the step itself. So a slowly contracting run (ρ near 1, where every
+/// step is small but many remain) is not stopped early. A NaN change never stops.
+pub fn settled(change: f64, previous: Option<f64>, tol: f64) -> bool {
+    let remaining = match previous {
+        Some(p) if p > 0.0 => {
+            let rho = change / p;
+            if rho < 1.0 {
+                change / (1.0 - rho)
+            } else {
+                f64::INFINITY
+            }
+        }
+        _ => change,
+    };
+    remaining <= tol
 }
 
 /// Whether an evaluation failed: a non-finite total loss or a diverged/singular solve.
 pub(crate) fn failed(e: &Evaluation) -> bool {
     !e.total().is_finite() || matches!(e.forward_status, Status::Diverged | Status::Singular)
+}
+
+/// Moves every learnable parameter of `trial` to `good + s (trial − good)` (nothing for
+/// `s = 1`; inside the bounds, since both points are).
+pub(crate) fn scale_towards(trial: &mut Theta, good: &Theta, s: f64) {
+    if s == 1.0 {
+        return;
+    }
+    for c in 0..good.columns().len() {
+        let (i, k) = good.columns()[c];
+        let (g, t) = (good.values()[i][k], trial.values()[i][k]);
+        trial.update(i, k, g + s * (t - g));
+    }
 }
 
 /// Moves every learnable parameter of `trial` halfway back to `good` (inside the bounds,

@@ -27,7 +27,7 @@ pub mod record;
 pub mod theta;
 pub mod tie;
 
-pub use driver::{LoopSettings, Objective};
+pub use driver::{LoopSettings, Objective, Rejection, StepRule};
 pub use initial::InitialStates;
 pub use joint::{JointLearner, JointPart};
 pub use learner::{DemoFailure, Learner};
@@ -112,6 +112,15 @@ impl fmt::Display for OptimizerKind {
     }
 }
 
+/// The default parameter-change stop: learning ends once the parameters are within 1e-6
+/// (relative) of where their steps are going ([`driver::settled`],
+/// [`StopReason::ParameterChange`]).
+pub const DEFAULT_PARAM_TOL: f64 = 1e-6;
+
+/// The default loss-stagnation stop: a total loss that fell by at most 1e-9 of itself over
+/// the last [`driver::STALL_WINDOW`] steps ends learning ([`StopReason::LossStagnation`]).
+pub const DEFAULT_LOSS_STALL: f64 = 1e-9;
+
 /// Learning settings.
 #[derive(Debug, Clone, PartialEq)]
 pub struct LearnSettings {
@@ -129,8 +138,14 @@ pub struct LearnSettings {
     pub max_iters: usize,
     /// Stop when the total loss is at most this.
     pub loss_tol: f64,
-    /// Stop when no parameter changes by more than this (relative to max(1, |θ|)).
+    /// Stop when the parameters are within this of where their steps are going (relative,
+    /// [`driver::settled`]; 0: only when a step moves nothing).
     pub param_tol: f64,
+    /// Stop when the total loss fell by at most this fraction of itself over the last
+    /// [`driver::STALL_WINDOW`] steps (0: never).
+    pub loss_stall: f64,
+    /// Which steps are taken ([`StepRule::Safe`] unless the paper's plain rule is asked).
+    pub step_rule: StepRule,
     /// Loss weights.
     pub weights: LossWeights,
     /// Tied parameters: each tie's copies are one unknown (its gradient the sum of the
@@ -154,7 +169,9 @@ impl Default for LearnSettings {
             lr: 0.05,
             max_iters: 200,
             loss_tol: 0.0,
-            param_tol: 0.0,
+            param_tol: DEFAULT_PARAM_TOL,
+            loss_stall: DEFAULT_LOSS_STALL,
+            step_rule: StepRule::Safe,
             weights: LossWeights::default(),
             ties: Vec::new(),
             observe: crate::observe::Observation::default(),
@@ -171,6 +188,8 @@ impl LearnSettings {
             max_iters: self.max_iters,
             loss_tol: self.loss_tol,
             param_tol: self.param_tol,
+            loss_stall: self.loss_stall,
+            step_rule: self.step_rule,
         }
     }
 }

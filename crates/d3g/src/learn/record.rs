@@ -211,8 +211,22 @@ pub enum StopReason {
     ParameterChange,
     /// The observer asked to stop.
     Interrupted,
-    /// A forward solve failed or the loss is not finite (status in the last record).
+    /// A forward solve failed or the loss is not finite (status in the last record); or,
+    /// after a step, even the shortest step broke the forward solve (the last record is at
+    /// the last good parameters).
     SolverFailure,
+    /// The safe step rule refused even the shortest step: its forward solve did not
+    /// converge (the last record is at the last good parameters).
+    ForwardNotConverged,
+    /// The safe step rule refused even the shortest step: its backward solve did not
+    /// converge.
+    BackwardNotConverged,
+    /// The safe step rule refused even the shortest step: it raised the total loss by more
+    /// than the slack.
+    LossIncrease,
+    /// The total loss stopped falling (`loss_stall` over the last
+    /// [`STALL_WINDOW`](super::driver::STALL_WINDOW) steps).
+    LossStagnation,
 }
 
 /// Result of learning.
@@ -224,4 +238,7 @@ pub struct LearnResult {
     pub history: Vec<IterationRecord>,
     /// Why it stopped.
     pub stop: StopReason,
+    /// Why each rejected evaluation was rejected, in the order of the loop (its length is
+    /// the number of rejected evaluations).
+    pub rejections: Vec<super::driver::Rejection>,
 }

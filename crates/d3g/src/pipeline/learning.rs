@@ -3,7 +3,7 @@
 
 use super::report::{
     fmt_value, param_records, stop_name, DemoFailureRecord, DemoSource, InitialStateRecord,
-    LearnRecord, LossRecord, SettingsRecord, StatusRecord, TimingRecord,
+    LearnRecord, LossRecord, RejectedBy, SettingsRecord, StatusRecord, TimingRecord,
 };
 use super::strategy::{fit_solutions, Fit};
 use super::PipelineError;
@@ -341,6 +341,8 @@ fn record(
             solver: settings.forward.solver.name().to_string(),
             loss_tol: settings.loss_tol,
             param_tol: settings.param_tol,
+            loss_stall: settings.loss_stall,
+            step_rule: settings.step_rule.to_string(),
             forward_max_iters: settings.forward.max_iters(),
             backward_max_rounds: settings.backward.max_rounds,
         },
@@ -373,6 +375,7 @@ fn record(
             forward_not_converged_iterations: count(|r| !r.forward_status.is_converged()),
             backward_not_converged_iterations: count(|r| !r.backward_status.is_converged()),
             rejected_iterations: rejected,
+            rejected_by: RejectedBy::count(&res.rejections),
             failed_demos,
             fit: fits.iter().map(|f| f.status.name().to_string()).collect(),
         },

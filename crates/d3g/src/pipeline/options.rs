@@ -4,7 +4,7 @@
 use crate::backward::{BackwardKind, BackwardSettings};
 use crate::demo::DemoSpec;
 use crate::forward::{ForwardSettings, SolverKind};
-use crate::learn::{GradientMode, LearnSettings, OptimizerKind};
+use crate::learn::{GradientMode, LearnSettings, OptimizerKind, StepRule};
 use crate::runtime::Execution;
 use crate::scenario::Scenario;
 
@@ -51,8 +51,15 @@ pub struct LearnOptions {
     pub solver: Option<SolverKind>,
     /// Stop when the total loss is at most this.
     pub loss_tol: f64,
-    /// Stop when no parameter moves by more than this (relative to max(1, |θ|)).
+    /// Stop when no parameter moves by more than this (relative to max(1, |θ|));
+    /// default [`crate::learn::DEFAULT_PARAM_TOL`], 0: never.
     pub param_tol: f64,
+    /// Stop when the total loss fell by at most this fraction of itself over the last
+    /// [`crate::learn::driver::STALL_WINDOW`] steps; default
+    /// [`crate::learn::DEFAULT_LOSS_STALL`], 0: never.
+    pub loss_stall: f64,
+    /// Which steps are taken (`learning.step_rule`; default safe).
+    pub step_rule: Option<StepRule>,
     /// How many robots' agents compute at once in this process (distributed solvers);
     /// `None`: the machine's cores. The results do not depend on it.
     pub threads: Option<usize>,
@@ -95,7 +102,9 @@ impl Default for LearnOptions {
             backward: BackwardKind::Direct,
             solver: None,
             loss_tol: 0.0,
-            param_tol: 0.0,
+            param_tol: crate::learn::DEFAULT_PARAM_TOL,
+            loss_stall: crate::learn::DEFAULT_LOSS_STALL,
+            step_rule: None,
             threads: None,
             max_iters: None,
             max_rounds: None,
@@ -136,6 +145,8 @@ impl LearnOptions {
             max_iters: self.iters.unwrap_or(l.iters),
             loss_tol: self.loss_tol,
             param_tol: self.param_tol,
+            loss_stall: self.loss_stall,
+            step_rule: self.step_rule.unwrap_or(l.step_rule),
             ties: l.ties.clone(),
             observe: l.observe.clone(),
             unknown_x0: l.unknown_x0.clone(),

@@ -2,7 +2,7 @@
 //! the Python package returns them as dicts). Field names are the JSON keys.
 
 use crate::forward::Status;
-use crate::learn::{IterationRecord, StopReason};
+use crate::learn::{IterationRecord, Rejection, StopReason};
 use crate::metrics::{
     closest_pair, formation_error, obstacle_clearance, order_swaps, payload_low, ClosestPair,
     FormationError, ObstacleClearance, PayloadLow,
@@ -19,6 +19,10 @@ pub fn stop_name(s: StopReason) -> String {
         StopReason::ParameterChange => "parameter_change",
         StopReason::Interrupted => "interrupted",
         StopReason::SolverFailure => "solver_failure",
+        StopReason::ForwardNotConverged => "forward_not_converged",
+        StopReason::BackwardNotConverged => "backward_not_converged",
+        StopReason::LossIncrease => "loss_increase",
+        StopReason::LossStagnation => "loss_stagnation",
     }
     .to_string()
 }
@@ -159,6 +163,10 @@ pub struct SettingsRecord {
     pub loss_tol: f64,
     /// Parameter-change tolerance.
     pub param_tol: f64,
+    /// Loss-stagnation tolerance (relative fall over the stall window).
+    pub loss_stall: f64,
+    /// Step rule: `safe` or `plain`.
+    pub step_rule: String,
     /// Iteration or round limit of each forward solve (`--max-iters`).
     pub forward_max_iters: usize,
     /// Round limit of each iterative backward solve (`--max-rounds`).
@@ -207,15 +215,48 @@ pub struct StatusRecord {
     pub forward_not_converged_iterations: usize,
     /// Iterations whose backward solve did not converge.
     pub backward_not_converged_iterations: usize,
-    /// Rejected evaluations: steps whose forward solve failed (diverged, singular) or whose
-    /// loss was not finite, taken back and halved towards the last good parameters (not in
-    /// the history).
+    /// Rejected evaluations: steps the step rule refused (under `plain`: whose forward
+    /// solve failed or whose loss was not finite; under `safe` also whose forward or
+    /// backward solve did not converge or whose loss rose above the slack), taken back and
+    /// halved towards the last good parameters (not in the history).
     pub rejected_iterations: usize,
+    /// The rejected evaluations by the rule that refused them.
+    pub rejected_by: RejectedBy,
     /// Demonstrations whose forward solve failed or whose loss was not finite in some
     /// evaluation (empty when none did).
     pub failed_demos: Vec<DemoFailureRecord>,
     /// Statuses of the fit solves.
     pub fit: Vec<String>,
+}
+
+/// Rejected evaluations counted by the rule that refused them (see
+/// [`crate::learn::Rejection`]).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+pub struct RejectedBy {
+    /// Non-finite loss, or a diverged or singular forward solve.
+    pub solver_failure: usize,
+    /// Forward solve not converged (safe rule).
+    pub forward_not_converged: usize,
+    /// Backward solve not converged (safe rule).
+    pub backward_not_converged: usize,
+    /// Total loss above the slack (safe rule).
+    pub loss_increase: usize,
+}
+
+impl RejectedBy {
+    /// The counts of `rejections`.
+    pub fn count(rejections: &[Rejection]) -> Self {
+        let mut c = RejectedBy::default();
+        for r in rejections {
+            *match r {
+                Rejection::SolverFailure => &mut c.solver_failure,
+                Rejection::ForwardNotConverged => &mut c.forward_not_converged,
+                Rejection::BackwardNotConverged => &mut c.backward_not_converged,
+                Rejection::LossIncrease => &mut c.loss_increase,
+            } += 1;
+        }
+        c
+    }
 }
 
 /// A demonstration that failed in some evaluation of learning (see

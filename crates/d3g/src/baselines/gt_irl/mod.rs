@@ -143,6 +143,10 @@ impl GtIrlSettings {
             max_iters: self.max_iters,
             loss_tol: self.loss_tol,
             param_tol: self.param_tol,
+            // The baseline as published: every step taken unless it broke the solve, and
+            // no loss-stagnation stop (its results are those it had before the safe rule).
+            loss_stall: 0.0,
+            step_rule: crate::learn::StepRule::Plain,
         }
     }
 
