@@ -291,3 +291,87 @@ fn exact_lq_games_with_large_weights_converge() {
         );
     }
 }
+
+/// A loss that does not depend on θ, with a gradient that does not vanish: the parameters
+/// keep moving and the loss stays flat.
+struct Flat;
+
+impl Objective for Flat {
+    fn evaluate_at(&mut self, theta: &Theta) -> Result<Evaluation, GameError> {
+        let mut e = Evaluation::zero(theta);
+        for &(i, k) in theta.columns() {
+            e.losses[i] = 1.0;
+            e.grads[i][k] = 1e-3;
+        }
+        Ok(e)
+    }
+}
+
+#[test]
+fn a_converging_run_stops_by_the_default_parameter_change_rule() {
+    // gd with lr 0.25 on (θ − 1)²: θ − 1 halves every step (contraction ρ = 0.5), so the
+    // rest of the path after a step of c is c; the rule stops once 2c ≤ 1e-6.
+    let mut obj = Bowl {
+        limit: f64::INFINITY,
+        evaluations: Vec::new(),
+    };
+    let s = LoopSettings {
+        param_tol: d3g::learn::DEFAULT_PARAM_TOL,
+        loss_stall: d3g::learn::DEFAULT_LOSS_STALL,
+        ..settings(0.25, 200)
+    };
+    let (res, rejected) = run_counted(
+        &mut obj,
+        theta_at(0.5),
+        &mut GradientDescent,
+        &s,
+        &mut |_| true,
+    )
+    .unwrap();
+    assert_eq!(res.stop, d3g::learn::StopReason::ParameterChange);
+    assert_eq!(rejected, 0);
+    // 0.5 · 2^-n ≤ 1e-6 / 2 from n = 20 on (steps of 0.5 · 2^-n, relative to θ ≈ 1).
+    assert!(res.history.len() <= 23, "{} records", res.history.len());
+    assert!(res
+        .params
+        .iter()
+        .flatten()
+        .zip(theta_at(0.5).values().iter().flatten())
+        .all(|(&learned, &start)| start != 0.5 || (learned - 1.0).abs() <= 1e-6));
+}
+
+#[test]
+fn a_flat_loss_stops_by_the_loss_stagnation_rule() {
+    let s = LoopSettings {
+        loss_stall: d3g::learn::DEFAULT_LOSS_STALL,
+        ..settings(1.0, 200)
+    };
+    let (res, _) = run_counted(
+        &mut Flat,
+        theta_at(0.5),
+        &mut GradientDescent,
+        &s,
+        &mut |_| true,
+    )
+    .unwrap();
+    assert_eq!(res.stop, d3g::learn::StopReason::LossStagnation);
+    assert_eq!(res.history.len(), d3g::learn::driver::STALL_WINDOW + 1);
+}
+
+#[test]
+fn the_parameter_change_rule_waits_for_a_slow_contraction() {
+    use d3g::learn::driver::settled;
+    // First step: the step itself.
+    assert!(settled(5e-7, None, 1e-6));
+    // ρ = 0.5: the rest is 2c.
+    assert!(settled(4e-7, Some(8e-7), 1e-6));
+    assert!(!settled(6e-7, Some(1.2e-6), 1e-6));
+    // ρ = 0.99: small steps, but 100 of them still to come.
+    assert!(!settled(5e-7, Some(5.05e-7), 1e-6));
+    // Not contracting, or NaN: never.
+    assert!(!settled(5e-7, Some(5e-7), 1e-6));
+    assert!(!settled(f64::NAN, Some(1.0), 1e-6));
+    // Tolerance 0: only a step that moves nothing.
+    assert!(settled(0.0, Some(1e-3), 0.0));
+    assert!(!settled(1e-300, None, 0.0));
+}
