@@ -82,6 +82,17 @@ fn learner_agents_equal_the_central_learner(
     optimizer: d3g::learn::OptimizerKind,
     backward: d3g::backward::BackwardKind,
 ) {
+    agents_match_central(mode, optimizer, backward, 0.05);
+}
+
+/// [`learner_agents_equal_the_central_learner`] with learning rate `lr`; returns the
+/// central learner's rejected steps (the agents' are the same, checked).
+fn agents_match_central(
+    mode: d3g::learn::GradientMode,
+    optimizer: d3g::learn::OptimizerKind,
+    backward: d3g::backward::BackwardKind,
+    lr: f64,
+) -> Vec<d3g::learn::Rejection> {
     use d3g::backward::BackwardSettings;
     use d3g::demo::{generate, DemoSpec};
     use d3g::learn::{agent::learn_in_process, LearnSettings, Learner};
@@ -108,7 +119,7 @@ fn learner_agents_equal_the_central_learner(
         backward: BackwardSettings::for_solver(backward),
         mode,
         optimizer,
-        lr: 0.05,
+        lr,
         max_iters: 6,
         ..Default::default()
     };
@@ -130,7 +141,25 @@ fn learner_agents_equal_the_central_learner(
         assert_eq!(a.forward_iterations, b.forward_iterations);
     }
     assert_eq!(bits(&want.params), bits(&got.params));
+    assert_eq!(want.rejections, got.rejections);
+    want.rejections
 }
+
+#[test]
+fn learner_agents_equal_the_central_learner_through_refused_steps() {
+    // gd with a step too long for this game: the safe rule refuses loss increases and
+    // halves (its remembered scale included); every robot decides alike.
+    let refused = agents_match_central(
+        d3g::learn::GradientMode::Full,
+        d3g::learn::OptimizerKind::Gd,
+        d3g::backward::BackwardKind::BlockJacobi,
+        LR_TOO_LONG,
+    );
+    assert!(!refused.is_empty(), "no step was refused");
+}
+
+/// A gd learning rate at which the safe rule refuses steps of the game above.
+const LR_TOO_LONG: f64 = 0.5;
 
 #[test]
 fn learner_agents_equal_the_central_learner_local_gauss_newton() {

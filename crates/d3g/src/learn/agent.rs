@@ -233,7 +233,7 @@ pub fn learn_agent(
             other => other?,
         };
         let ceiling = driver::loss_ceiling(e.total(), history[0].total);
-        let mut refused = driver::judge(ls.step_rule, ceiling, &evaluated.0);
+        let mut refused = driver::judge(ls.step_rule, ceiling, &e, &evaluated.0);
         let mut halvings = 0;
         while let Some(why) = refused.filter(|_| halvings < driver::halvings(ls.step_rule)) {
             rejections.push(why);
@@ -243,7 +243,7 @@ pub fn learn_agent(
             }
             driver::halve_towards(&mut trial, &theta);
             evaluated = me.evaluate_team(&mut trial, ep, iter + 1)?;
-            refused = driver::judge(ls.step_rule, ceiling, &evaluated.0);
+            refused = driver::judge(ls.step_rule, ceiling, &e, &evaluated.0);
         }
         if let Some(why) = refused {
             rejections.push(why);

@@ -4,8 +4,9 @@
 //!
 //! **Step rule** ([`StepRule`], `docs/maths.md` §2 "Safe steps"). Under the default
 //! [`StepRule::Safe`] a step is taken only if the evaluation at the new parameters is
-//! sound: its forward solve converged, its backward solve converged, and its total loss is
-//! at most `(1 + LOSS_SLACK)` times the current one ([`LOSS_SLACK`]). Under
+//! sound: its forward solve converged, its backward solve converged (each where it did at
+//! the current parameters), and its total loss is at most `(1 + LOSS_SLACK)` times the
+//! current one ([`LOSS_SLACK`]). Under
 //! [`StepRule::Plain`] (the paper's, unsafe) a step is taken back only if its total loss is
 //! not finite or its forward solve diverged or was singular. A step that is not taken is
 //! halved towards the last good parameters, at most [`MAX_HALVINGS`] times per
@@ -61,7 +62,8 @@ pub struct LoopSettings {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum StepRule {
     /// A step is taken only if the evaluation there is sound: forward and backward solves
-    /// converged and the total loss at most `(1 + LOSS_SLACK)` times the current one.
+    /// converged (where they did at the current parameters) and the total loss at most
+    /// `(1 + LOSS_SLACK)` times the current one.
     #[default]
     Safe,
     /// The paper's rule (unsafe): every step is taken unless its total loss is not finite
@@ -151,20 +153,30 @@ impl Rejection {
     }
 }
 
-/// Whether a step to the evaluation `trial` is refused under `rule`, and by which test;
-/// `ceiling` is the largest total loss accepted ([`loss_ceiling`] of the current and the
-/// initial total loss). A forward solve that was interrupted is not refused (the stop
-/// request ends the loop at the next record).
-pub fn judge(rule: StepRule, ceiling: f64, trial: &Evaluation) -> Option<Rejection> {
+/// Whether a step from the evaluation `current` to the evaluation `trial` is refused
+/// under `rule`, and by which test; `ceiling` is the largest total loss accepted
+/// ([`loss_ceiling`] of the current and the initial total loss). A solve that did not
+/// converge refuses the step only if it converged at the current parameters: a step is
+/// refused for making the evaluation less sound, not for what was already so (a backward
+/// solve capped below the rounds it needs, say, which no step can mend; the warnings and
+/// `backward_not_converged_iterations` report it). A forward solve that was interrupted
+/// is not refused (the stop request ends the loop at the next record).
+pub fn judge(
+    rule: StepRule,
+    ceiling: f64,
+    current: &Evaluation,
+    trial: &Evaluation,
+) -> Option<Rejection> {
     if failed(trial) {
         return Some(Rejection::SolverFailure);
     }
     if rule == StepRule::Plain || trial.forward_status == Status::Interrupted {
         return None;
     }
-    if !trial.forward_status.is_converged() {
+    let worse = |now: Status, then: Status| !now.is_converged() && then.is_converged();
+    if worse(trial.forward_status, current.forward_status) {
         Some(Rejection::ForwardNotConverged)
-    } else if !trial.backward_status.is_converged() {
+    } else if worse(trial.backward_status, current.backward_status) {
         Some(Rejection::BackwardNotConverged)
     } else if trial.total() > ceiling {
         Some(Rejection::LossIncrease)
@@ -274,7 +286,7 @@ pub fn run_counted(
         scale_towards(&mut trial, &theta, scale);
         let mut te = objective.evaluate_at(&trial)?;
         let ceiling = loss_ceiling(e.total(), history[0].total);
-        let mut refused = judge(s.step_rule, ceiling, &te);
+        let mut refused = judge(s.step_rule, ceiling, &e, &te);
         let mut halvings = 0;
         while let Some(why) = refused.filter(|_| halvings < self::halvings(s.step_rule)) {
             rejections.push(why);
@@ -284,7 +296,7 @@ pub fn run_counted(
             }
             halve_towards(&mut trial, &theta);
             te = objective.evaluate_at(&trial)?;
-            refused = judge(s.step_rule, ceiling, &te);
+            refused = judge(s.step_rule, ceiling, &e, &te);
         }
         if let Some(why) = refused {
             rejections.push(why);
