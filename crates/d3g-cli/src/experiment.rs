@@ -111,6 +111,10 @@ fn run_one(
             g.report.motion.line()
         );
     }
+    if let (true, Some(g)) = (args.drive, &generalized) {
+        logln!(log, "  {}", drive_generalization(&sc.name, &g.game, out)?);
+        files.extend(crate::drive_cmd::DRIVE_FILES.map(String::from));
+    }
     files.push("report.json".into());
     let times = Times {
         demos: demo_seconds,
@@ -147,6 +151,34 @@ fn run_one(
         t.plots
     );
     Ok((report, summary))
+}
+
+/// `run --drive`: the generalisation scene driven with the learned game in a noisy,
+/// mismatched plant; the drive's files into `out`; returns the summary line.
+fn drive_generalization(name: &str, game: &d3g::Game, out: &Path) -> Result<String> {
+    let options = d3g::drive::DriveOptions {
+        horizon: d3g::drive::HorizonRule::Fixed(game.horizon),
+        plant: d3g::drive::PlantOptions {
+            noise: 0.01,
+            mismatch: 0.1,
+            seed: 1,
+            ..Default::default()
+        },
+        ..Default::default()
+    };
+    let run = d3g::drive::drive(game, &options).map_err(|e| anyhow!("{name}: drive: {e}"))?;
+    crate::drive_cmd::write_files(out, name, game, &run)?;
+    let m = &run.metrics;
+    let (worst, open) = m.worst_final_errors();
+    Ok(format!(
+        "drive ({} robots, horizon {}, 1 cm noise, 10 % mismatch): {} steps, goals {}, worst final error {worst:.3} m (open loop {open:.3} m), {} collisions, re-plan p99 {:.1} ms",
+        game.robots.len(),
+        m.horizon,
+        m.steps,
+        if m.executed.all_goals_reached { "reached" } else { "not all reached" },
+        m.executed.collisions,
+        m.solve_ms.p99
+    ))
 }
 
 /// generalize.png/.svg (the payload's path drawn where there is one) and motion.gif.

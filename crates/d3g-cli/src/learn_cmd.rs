@@ -327,6 +327,11 @@ pub struct RunArgs {
     /// No progress and no summary on the terminal (warnings and errors still go to stderr).
     #[arg(short, long)]
     pub quiet: bool,
+    /// After learning, drive the generalisation scene closed loop with the learned game
+    /// (horizon T, 1 cm process noise per step, 10 % model mismatch, seed 1; as
+    /// `d3g drive … --generalize`) and write executed.csv, drive.json, drive.png/.svg/.gif.
+    #[arg(long)]
+    pub drive: bool,
 }
 
 pub(crate) fn generate_demos(loaded: &Loaded, spec: &DemoSpec) -> Result<Vec<Demo>> {
