@@ -14,6 +14,7 @@ tool). Arrays are float64 numpy arrays; shapes are documented on each class.
 
 from ._d3g import (
     Demonstrations,
+    DriveResult,
     FormatError,
     LearnResult,
     Scenario,
@@ -22,12 +23,14 @@ from ._d3g import (
     SolverError,
     __version__,
     builtins,
+    drive,
     learn,
     run,
 )
 
 __all__ = [
     "Demonstrations",
+    "DriveResult",
     "FormatError",
     "LearnResult",
     "Scenario",
@@ -36,6 +39,7 @@ __all__ = [
     "SolverError",
     "__version__",
     "builtins",
+    "drive",
     "learn",
     "run",
 ]

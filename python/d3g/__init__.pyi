@@ -229,3 +229,57 @@ def run(
     is the working directory or a parent of it, or holds files d3g did not write (unless
     force=True, which writes beside them and never removes or replaces them).
     """
+
+class DriveResult:
+    """What drive returns: the executed motion, the step-0 plan, its open-loop play."""
+
+    @property
+    def executed(self) -> Tuple[Arrays, Arrays]:
+        """(states (m, steps+1, n), controls (m, steps, n_u)): true states, applied controls."""
+    @property
+    def plan(self) -> Tuple[Arrays, Arrays]:
+        """The step-0 plan: (states (m, H+1, n), controls (m, H, n_u))."""
+    @property
+    def open_loop(self) -> Tuple[Arrays, Arrays]:
+        """The step-0 plan's controls played open loop in the same plant, as executed."""
+    @property
+    def records(self) -> Dict[str, Any]:
+        """Columns, one row per robot and step: robot, step, rounds (int64 arrays), solve_ms
+        (float64 array), status (list of str: planned, played, miss: REASON, lost, parked)."""
+    @property
+    def metrics(self) -> Dict[str, Any]:
+        """drive.json of `d3g drive` (the same keys)."""
+    @property
+    def warnings(self) -> List[str]:
+        """Warnings about the drive (none yet)."""
+
+def drive(
+    scenario: Union[Scenario, str, "PathLike[str]"],
+    replanner: str = "best-response",
+    horizon: Union[str, int] = "shrinking",
+    steps: Optional[int] = None,
+    replan_every: int = 1,
+    budget_ms: Optional[float] = None,
+    noise: float = 0.0,
+    measurement_noise: float = 0.0,
+    mismatch: float = 0.0,
+    delay: int = 0,
+    substeps: int = 10,
+    seed: int = 0,
+    kill: Optional[Union[str, Tuple[int, int], Sequence[Union[str, Tuple[int, int]]]]] = None,
+    goal_tolerance: float = 0.05,
+    sweep: str = "colored",
+    max_rounds: int = 200,
+    park: bool = True,
+    learned: Optional[Union[Scenario, Path]] = None,
+    generalize: bool = False,
+) -> DriveResult:
+    """Drives the team closed loop with its game in the built-in plant, as `d3g drive`.
+
+    Keywords and defaults are the command line's flags: replanner "best-response" (or
+    "local", "newton"), horizon "shrinking" or a number of steps, kill [(robot, step), ...]
+    or ["2@20"], park=False is --no-park, learned a learned.toml path or a Scenario,
+    generalize drives the [generalize] scene. A bad value raises ValueError naming the
+    keyword; an initial plan that cannot be solved raises SolverError. Runs with the GIL
+    released; Ctrl-C raises KeyboardInterrupt.
+    """

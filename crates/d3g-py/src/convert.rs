@@ -51,9 +51,22 @@ pub fn motion_to_py<'py>(
     game: &Game,
     motion: &[Trajectory],
 ) -> PyResult<(Bound<'py, PyAny>, Bound<'py, PyAny>)> {
-    let t = game.horizon;
-    if homogeneous(game) && !game.robots.is_empty() {
+    trajectories_to_py(py, game, motion)
+}
+
+/// As [`motion_to_py`], with each trajectory's own length (a drive's `steps`, a plan's
+/// horizon) instead of the game's `T`; stacked only when every robot has the same
+/// dimensions and length.
+pub fn trajectories_to_py<'py>(
+    py: Python<'py>,
+    game: &Game,
+    motion: &[Trajectory],
+) -> PyResult<(Bound<'py, PyAny>, Bound<'py, PyAny>)> {
+    let steps = |tr: &Trajectory| tr.controls.len();
+    let same_length = motion.windows(2).all(|w| steps(&w[0]) == steps(&w[1]));
+    if homogeneous(game) && !game.robots.is_empty() && same_length {
         let (n, mu) = (game.robots[0].n(), game.robots[0].m());
+        let t = motion.first().map_or(0, steps);
         let (mut xs, mut us) = (Vec::new(), Vec::new());
         for tr in motion {
             push_rows(&tr.states, &mut xs);
@@ -70,8 +83,8 @@ pub fn motion_to_py<'py>(
         let (mut x, mut u) = (Vec::new(), Vec::new());
         push_rows(&tr.states, &mut x);
         push_rows(&tr.controls, &mut u);
-        xs.append(to_numpy(py, &[t + 1, r.n()], x)?)?;
-        us.append(to_numpy(py, &[t, r.m()], u)?)?;
+        xs.append(to_numpy(py, &[tr.states.len(), r.n()], x)?)?;
+        us.append(to_numpy(py, &[steps(tr), r.m()], u)?)?;
     }
     Ok((xs.into_any(), us.into_any()))
 }

@@ -5,6 +5,7 @@
 //! - [`scenario`]: `Scenario` (load, parameters, solve) and `Solution`;
 //! - [`demos`]: `Demonstrations` (generated, from numpy arrays, from files);
 //! - [`learning`]: `learn`, `LearnResult` and `run`;
+//! - [`drive`]: `drive` and `DriveResult` (the receding-horizon controller);
 //! - [`convert`]: numpy arrays ↔ trajectories, records → Python objects;
 //! - [`file_layout`]: what a demonstration file says of its game, for reading it without
 //!   a scenario;
@@ -15,6 +16,7 @@
 
 pub mod convert;
 pub mod demos;
+pub mod drive;
 pub mod errors;
 pub mod file_layout;
 pub mod learning;
@@ -36,6 +38,8 @@ fn _d3g(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<learning::PyLearnResult>()?;
     m.add_function(wrap_pyfunction!(learning::learn, m)?)?;
     m.add_function(wrap_pyfunction!(learning::run, m)?)?;
+    m.add_class::<drive::PyDriveResult>()?;
+    m.add_function(wrap_pyfunction!(drive::drive, m)?)?;
     m.add_function(wrap_pyfunction!(scenario::builtins, m)?)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
