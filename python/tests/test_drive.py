@@ -94,3 +94,18 @@ def test_bad_values_raise_value_error_naming_the_keyword(keywords, named):
     # unicycle-crossing has no [generalize] scene; every check runs before any driving.
     with pytest.raises(ValueError, match=named):
         d3g.drive("unicycle-crossing", **keywords)
+
+
+def test_learned_and_generalize_pick_the_game(tmp_path):
+    # The scenario's own TOML as the learned game: the same parameters, the same drive.
+    sc = d3g.Scenario.load("swap")
+    path = tmp_path / "learned.toml"
+    path.write_text(sc.to_toml())
+    base = d3g.drive(sc, horizon=30, steps=3)
+    for learned in (path, str(path), sc):
+        r = d3g.drive("swap", horizon=30, steps=3, learned=learned)
+        np.testing.assert_array_equal(r.executed[0], base.executed[0])
+    with pytest.raises(ValueError, match="learned"):
+        d3g.drive("swap", steps=3, learned=d3g.Scenario.load("unicycle-crossing"))
+    gen = d3g.drive("swap", horizon=30, steps=2, generalize=True)
+    assert gen.metrics["steps"] == 2
