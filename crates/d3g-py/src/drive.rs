@@ -406,8 +406,8 @@ impl PyDriveResult {
             m.steps,
             m.replanner,
             m.horizon,
-            if m.all_goals_reached { "True" } else { "False" },
-            m.collisions,
+            if m.executed.all_goals_reached { "True" } else { "False" },
+            m.executed.collisions,
             m.lost.len()
         )
     }

@@ -42,7 +42,7 @@ fn without_noise_a_shrinking_horizon_executes_the_open_loop_equilibrium() {
         assert_eq!(
             run.metrics.misses, 0,
             "{replanner}: {:?}",
-            run.metrics.robots
+            run.metrics.executed.robots
         );
         let gap = plan_gap(&run);
         assert!(
@@ -73,17 +73,7 @@ fn re_planning_rejects_noise_and_mismatch_that_the_open_loop_plan_does_not() {
     };
     let run = drive(&g, &opts).unwrap();
     let m = &run.metrics;
-    let worst = m
-        .robots
-        .iter()
-        .map(|r| r.final_goal_error)
-        .fold(0.0, f64::max);
-    let open = m
-        .open_loop
-        .robots
-        .iter()
-        .map(|r| r.final_goal_error)
-        .fold(0.0, f64::max);
+    let (worst, open) = m.worst_final_errors();
     assert!(m.executed.all_goals_reached, "{:?}", m.executed.robots);
     assert_eq!(m.executed.collisions, 0);
     assert!(worst <= 0.05, "worst final error {worst}");
