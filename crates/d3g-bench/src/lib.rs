@@ -4,6 +4,8 @@
 //!   formation, k-nearest-neighbour graph).
 //! - [`forward`] and [`learn`]: timed cold-start forward solves and timed learning
 //!   iterations on it.
+//! - [`drive`]: the closed-loop driving workloads and their timed drives (re-plan time
+//!   per control step, real-time factor).
 //! - [`scale`]: the scalability study: one learning iteration of D3G and of the baselines
 //!   (GT-IRL, IKKT) per [`scale::Case`] and [`scale::Method`].
 //! - [`sweep`]: running sizes in increasing order and skipping the larger ones once a size
@@ -15,6 +17,7 @@
 #![warn(missing_docs)]
 
 pub mod csv;
+pub mod drive;
 pub mod forward;
 pub mod game;
 pub mod learn;

@@ -17,6 +17,7 @@ use std::str::FromStr;
 
 mod alloc;
 mod cold;
+mod drive;
 mod forward;
 mod iteration;
 mod learn;
@@ -73,6 +74,11 @@ pub enum BenchCommand {
     /// 16-robot swap, payload), from zero controls and from the models' own start; median
     /// of repeated solves. Writes DIR/cold.csv, cold.json and cold.txt.
     Cold(cold::ColdArgs),
+    /// The receding-horizon controller: each robot's re-plan time per control step
+    /// (p50/p95/p99/max), messages, misses and the closed-loop real-time factor, for the
+    /// 6-robot swap at 10 Hz, the diametral 16-robot swap and a 64-robot grid, per
+    /// replanner. Writes DIR/drive.csv, drive.json and drive.txt.
+    Drive(drive::DriveBenchArgs),
 }
 
 /// Runs `d3g bench …`.
@@ -86,6 +92,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         BenchCommand::Processes(a) => processes::processes(a),
         BenchCommand::Iteration(a) => iteration::iteration(a),
         BenchCommand::Cold(a) => cold::cold(a),
+        BenchCommand::Drive(a) => drive::drive(a),
     }
 }
 

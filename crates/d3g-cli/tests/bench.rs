@@ -493,3 +493,58 @@ fn bench_cold_writes_csv_json_and_text() {
     check_json(&out.join("cold.json"), 2);
     assert_nonempty(&out.join("cold.txt"));
 }
+
+#[test]
+fn bench_drive_writes_csv_json_and_table() {
+    let dir = scratch("bench-drive");
+    let out = dir.join("bench");
+    let o = out.to_str().unwrap();
+    let stdout = run_ok(
+        &[
+            "bench",
+            "drive",
+            "--workloads",
+            "swap",
+            "--steps",
+            "3",
+            "--repeats",
+            "1",
+            "--replanners",
+            "local",
+            "-o",
+            o,
+        ],
+        &dir,
+    );
+    assert!(stdout.contains("swap"), "{stdout}");
+    let (header, rows) = read_csv(&out.join("drive.csv"));
+    assert_eq!(rows.len(), 1, "{rows:?}");
+    for col in [
+        "workload",
+        "replanner",
+        "steps",
+        "p50_ms",
+        "p95_ms",
+        "p99_ms",
+        "max_ms",
+        "messages_per_step",
+        "misses",
+        "real_time_factor",
+    ] {
+        assert!(header.iter().any(|h| h == col), "no {col} in {header:?}");
+    }
+    assert_eq!(column(&header, &rows, "workload"), ["swap"]);
+    assert_eq!(column(&header, &rows, "replanner"), ["local"]);
+    assert_eq!(column(&header, &rows, "steps"), ["3"]);
+    assert_eq!(column(&header, &rows, "robots"), ["6"]);
+    for c in ["p50_ms", "p99_ms", "real_time_factor"] {
+        let v: f64 = column(&header, &rows, c)[0].parse().unwrap();
+        assert!(v.is_finite() && v >= 0.0, "{c} = {v}");
+    }
+    check_json(&out.join("drive.json"), 1);
+    let table = std::fs::read_to_string(out.join("drive.txt")).unwrap();
+    assert!(
+        table.contains("local") && table.contains("machine:"),
+        "{table}"
+    );
+}
