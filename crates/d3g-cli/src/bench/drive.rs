@@ -180,6 +180,7 @@ fn table(rows: &[DriveRow], machine: &Machine, notes: &[String]) -> String {
         "goals"
     );
     for r in rows {
+        let target = format!("≤{}", r.target_p99_ms);
         s += &format!(
             "{:<8} {:>6} {:<13} {:>5} {:>8.2} {:>8.2} {:>8.2} {:>8.2} {:>7} {:>9.0} {:>7} {:>6.2} {:>6.2} {:>6}\n",
             r.workload,
@@ -190,7 +191,7 @@ fn table(rows: &[DriveRow], machine: &Machine, notes: &[String]) -> String {
             r.p95_ms,
             r.p99_ms,
             r.max_ms,
-            format!("≤{}", r.target_p99_ms),
+            target,
             r.messages_per_step,
             r.misses,
             r.real_time_factor,
