@@ -135,6 +135,7 @@ pub fn drive_once(game: &Game, options: &DriveOptions) -> Result<DriveSample, St
         / 1e3;
     let worst_robot_p99_ms = run
         .metrics
+        .executed
         .robots
         .iter()
         .map(|r| r.solve_ms.p99)
@@ -254,8 +255,12 @@ pub fn drive_row(
         loop_s: med(&|s| s.loop_s),
         real_time_factor: med(&|s| duration(s) / s.loop_s),
         parallel_real_time_factor: med(&|s| duration(s) / s.parallel_s),
-        all_goals_reached: runs.iter().all(|s| s.metrics.all_goals_reached),
-        collisions: runs.iter().map(|s| s.metrics.collisions).max().unwrap_or(0),
+        all_goals_reached: runs.iter().all(|s| s.metrics.executed.all_goals_reached),
+        collisions: runs
+            .iter()
+            .map(|s| s.metrics.executed.collisions)
+            .max()
+            .unwrap_or(0),
         runs: runs.len(),
     })
 }
