@@ -4,9 +4,8 @@
 //! `docs/driving.md` describes the loop, the plant and the records.
 //!
 //! [`drive`] runs the whole loop in this process: at each control step every live robot
-//! measures its state, the live robots of each connected part of the graph re-plan
-//! together ([`controller::replan_agent`], one fiber per robot, or centralised newton as
-//! the reference), each applies its plan's next control, and the plant integrates. The
+//! measures its state, the live robots re-plan together ([`controller::replan_agent`],
+//! one fiber per robot, or centralised newton as the reference), each applies its plan's next control, and the plant integrates. The
 //! step-0 plan is also played open loop against the same noise, so that the value of
 //! re-planning shows in the records.
 
@@ -282,32 +281,24 @@ pub fn drive(game: &Game, options: &DriveOptions) -> Result<DriveRun, DriveError
     let mut workspaces = HashMap::new();
     let mut first_plan: Option<Vec<Plan>> = None;
     let mut steps_run = 0;
+    let mut ended_early = false;
     for step in 0..limit {
         let measured = plant.measure();
-        for k in options.kills.iter().filter(|k| k.step == step) {
-            if alive[k.robot] {
-                alive[k.robot] = false;
-                plant.hold(k.robot);
-                lost.push(Lost {
-                    robot: k.robot,
-                    step,
-                });
-            }
-        }
-        if options.park && step > 0 {
-            for (i, r) in game.robots.iter().enumerate() {
-                if alive[i] && at_goal(r, &plant.states()[i], options.goal_tolerance) {
-                    alive[i] = false;
-                    plant.hold(i);
-                    parked.push(i);
-                }
-            }
-        }
+        stop_robots(
+            game,
+            options,
+            step,
+            &mut plant,
+            &mut alive,
+            &mut lost,
+            &mut parked,
+        );
         for i in 0..m {
             states[i].push(plant.states()[i].clone());
         }
         let open_ended = options.steps.is_none() && options.horizon != HorizonRule::Shrinking;
         if open_ended && step > 0 && all_at_goal(game, &plant, &alive, options) {
+            ended_early = true;
             break;
         }
         let replan_now = step % options.replan_every == 0;
@@ -328,31 +319,7 @@ pub fn drive(game: &Game, options: &DriveOptions) -> Result<DriveRun, DriveError
         } else {
             None
         };
-        let mut applied = Vec::with_capacity(m);
-        let mut notes = Vec::with_capacity(m);
-        for i in 0..m {
-            let (status, solve_ms, rnds) = if parked.contains(&i) {
-                ("parked".to_string(), 0.0, 0)
-            } else if !alive[i] {
-                ("lost".to_string(), 0.0, 0)
-            } else if let Some((outcome, ms, r)) = team.as_ref().and_then(|t| t.outcome.get(&i)) {
-                match outcome {
-                    Ok(plan) => {
-                        plans[i] = Some(plan.clone());
-                        ("planned".to_string(), *ms, *r)
-                    }
-                    Err(reason) => (format!("miss: {reason}"), *ms, *r),
-                }
-            } else {
-                ("played".to_string(), 0.0, 0)
-            };
-            let u = match (&plans[i], alive[i]) {
-                (Some(p), true) => p.control_at(step).map(<[f64]>::to_vec),
-                _ => None,
-            };
-            applied.push(u.unwrap_or_else(|| vec![0.0; game.robots[i].m()]));
-            notes.push((status, solve_ms, rnds));
-        }
+        let (applied, notes) = this_step(game, step, team.as_ref(), &alive, &parked, &mut plans);
         if step == 0 {
             first_plan = plans.iter().cloned().collect();
         }
@@ -372,7 +339,8 @@ pub fn drive(game: &Game, options: &DriveOptions) -> Result<DriveRun, DriveError
         }
         steps_run = step + 1;
     }
-    if states[0].len() == steps_run {
+    // A drive that stopped early recorded its last state already.
+    if !ended_early {
         for (i, s) in states.iter_mut().enumerate() {
             s.push(plant.states()[i].clone());
         }
@@ -403,6 +371,79 @@ pub fn drive(game: &Game, options: &DriveOptions) -> Result<DriveRun, DriveError
         open_loop,
         metrics,
     })
+}
+
+/// The robots that stop at `step`: those killed at it (lost) and, with parking, those at
+/// their goals; the plant holds them from now on.
+fn stop_robots(
+    game: &Game,
+    options: &DriveOptions,
+    step: usize,
+    plant: &mut Plant,
+    alive: &mut [bool],
+    lost: &mut Vec<Lost>,
+    parked: &mut Vec<usize>,
+) {
+    for k in options.kills.iter().filter(|k| k.step == step) {
+        if alive[k.robot] {
+            alive[k.robot] = false;
+            plant.hold(k.robot);
+            lost.push(Lost {
+                robot: k.robot,
+                step,
+            });
+        }
+    }
+    if options.park && step > 0 {
+        for (i, r) in game.robots.iter().enumerate() {
+            if alive[i] && at_goal(r, &plant.states()[i], options.goal_tolerance) {
+                alive[i] = false;
+                plant.hold(i);
+                parked.push(i);
+            }
+        }
+    }
+}
+
+/// What each robot does at `step`: keeps its new plan if the re-plan gave one, and
+/// applies its current plan's control (zero when held or past the plan's end). Returns
+/// the controls and each robot's `(status, solve ms, rounds)`.
+#[allow(clippy::type_complexity)]
+fn this_step(
+    game: &Game,
+    step: usize,
+    team: Option<&TeamReplan>,
+    alive: &[bool],
+    parked: &[usize],
+    plans: &mut [Option<Plan>],
+) -> (Vec<Vec<f64>>, Vec<(String, f64, usize)>) {
+    let m = game.robots.len();
+    let mut applied = Vec::with_capacity(m);
+    let mut notes = Vec::with_capacity(m);
+    for i in 0..m {
+        let note = if parked.contains(&i) {
+            ("parked".to_string(), 0.0, 0)
+        } else if !alive[i] {
+            ("lost".to_string(), 0.0, 0)
+        } else if let Some((outcome, ms, r)) = team.and_then(|t| t.outcome.get(&i)) {
+            match outcome {
+                Ok(plan) => {
+                    plans[i] = Some(plan.clone());
+                    ("planned".to_string(), *ms, *r)
+                }
+                Err(reason) => (format!("miss: {reason}"), *ms, *r),
+            }
+        } else {
+            ("played".to_string(), 0.0, 0)
+        };
+        let u = match (&plans[i], alive[i]) {
+            (Some(p), true) => p.control_at(step).map(<[f64]>::to_vec),
+            _ => None,
+        };
+        applied.push(u.unwrap_or_else(|| vec![0.0; game.robots[i].m()]));
+        notes.push(note);
+    }
+    (applied, notes)
 }
 
 /// What the team knows of every robot's state: the measurement of a live robot, the
@@ -474,7 +515,7 @@ fn play_open_loop(
     out
 }
 
-/// Every live robot's re-plan at `step`: part by connected part of the live graph.
+/// Every live robot's re-plan at `step`, in one scene with the held robots standing still.
 #[allow(clippy::too_many_arguments)]
 fn replan(
     game: &Game,
@@ -495,45 +536,41 @@ fn replan(
         return Ok(team);
     }
     let held: Vec<bool> = alive.iter().map(|a| !a).collect();
-    {
-        let members: Vec<usize> = (0..game.robots.len()).collect();
-        let sub = scene::scene(game, &members, measured, horizon, step, &held);
-        let layout = sub.layout();
-        let warm: Vec<Vec<f64>> = members
-            .iter()
-            .map(|&i| {
-                let plan = plans[i].as_ref().filter(|_| alive[i]);
-                let advance = plan.map_or(0, |p| step - p.made_at);
-                shifted_start(&sub, &layout, i, plan, advance)
-            })
-            .collect();
-        let results = if step == 0 && plans.iter().all(Option::is_none) {
-            initial_plan(&sub, options)?
-        } else {
-            match options.replanner {
-                Replanner::Newton => {
-                    let ws = workspaces.entry((held.clone(), horizon)).or_default();
-                    central(&sub, options, warm, ws)
-                }
-                _ => distributed(&sub, options, warm, &mut team),
+    let sub = scene::scene(game, measured, horizon, step, &held);
+    let layout = sub.layout();
+    let warm: Vec<Vec<f64>> = (0..game.robots.len())
+        .map(|i| {
+            let plan = plans[i].as_ref().filter(|_| alive[i]);
+            let advance = plan.map_or(0, |p| step - p.made_at);
+            shifted_start(&sub, &layout, i, plan, advance)
+        })
+        .collect();
+    let results = if step == 0 && plans.iter().all(Option::is_none) {
+        initial_plan(&sub, options)?
+    } else {
+        match options.replanner {
+            Replanner::Newton => {
+                let ws = workspaces.entry((held.clone(), horizon)).or_default();
+                central(&sub, options, warm, ws)
             }
-        };
-        for (i, (z, status, ms, rnds)) in results.into_iter().enumerate() {
-            if held[i] {
-                continue;
-            }
-            let outcome = if !status.is_converged() {
-                Err(format!("not converged ({status})"))
-            } else if options.budget_ms.is_some_and(|b| ms > b) && step > 0 {
-                Err(format!(
-                    "over budget ({ms:.1} ms > {:.1} ms)",
-                    options.budget_ms.unwrap_or(0.0)
-                ))
-            } else {
-                Ok(Plan::from_unknowns(&sub, i, z, step))
-            };
-            team.outcome.insert(i, (outcome, ms, rnds));
+            _ => distributed(&sub, options, warm, &mut team),
         }
+    };
+    for (i, (z, status, ms, rnds)) in results.into_iter().enumerate() {
+        if held[i] {
+            continue;
+        }
+        let outcome = if !status.is_converged() {
+            Err(format!("not converged ({status})"))
+        } else if options.budget_ms.is_some_and(|b| ms > b) && step > 0 {
+            Err(format!(
+                "over budget ({ms:.1} ms > {:.1} ms)",
+                options.budget_ms.unwrap_or(0.0)
+            ))
+        } else {
+            Ok(Plan::from_unknowns(&sub, i, z, step))
+        };
+        team.outcome.insert(i, (outcome, ms, rnds));
     }
     Ok(team)
 }

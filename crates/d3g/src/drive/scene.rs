@@ -1,31 +1,28 @@
-//! The game a team re-plans in at a control step: the robots of one connected part of the
-//! graph, at their measured states, over the step's horizon, with every lost (or parked)
-//! robot held where it was last seen: an obstacle the others keep clear of with the
-//! collision terms they had for it.
+//! The game a team re-plans in at a control step: every robot at its measured state,
+//! over the step's horizon, with every lost (or parked) robot held where it was last
+//! seen: an obstacle the others keep clear of with the collision terms they had for it.
 
 use crate::game::{Game, Robot};
-use crate::graph::Graph;
 use crate::model::{DynModel, Footprint, Kinematics, StepDerivatives};
 use crate::scalar::{Dual64, HyperDual64, Scalar};
 use std::sync::Arc;
 
-/// The scene of the robots `members` (full-team indices) at their `measured` states,
-/// over `horizon` steps starting `offset` steps into the scenario: time-dependent terms
-/// shifted by `offset`, the graph the members' edges. A member that is held (lost, or
+/// The team's scene at the `measured` states, over `horizon` steps starting `offset`
+/// steps into the scenario: time-dependent terms shifted by `offset`. A robot that is
+/// held (lost, or
 /// parked at its goal: `held[i]`) stays in the scene as a robot that cannot move
 /// ([`Held`]) at its last known state, with only a control cost of its own: its
 /// neighbours keep clear of it with the same collision terms as when it moved, and its
 /// own equilibrium is to stand still, so it needs no messages.
 pub fn scene(
     game: &Game,
-    members: &[usize],
     measured: &[Vec<f64>],
     horizon: usize,
     offset: usize,
     held: &[bool],
 ) -> Game {
-    let mut robots = Vec::with_capacity(members.len());
-    for &i in members {
+    let mut robots = Vec::with_capacity(game.robots.len());
+    for i in 0..game.robots.len() {
         let mut r = game.robots[i].clone();
         r.x0.clone_from(&measured[i]);
         if held[i] {
@@ -39,19 +36,11 @@ pub fn scene(
         }
         robots.push(r);
     }
-    let index = |j: usize| members.iter().position(|&m| m == j);
-    let edges: Vec<[usize; 2]> = game
-        .graph
-        .edges()
-        .into_iter()
-        .filter_map(|[a, b]| Some([index(a)?, index(b)?]))
-        .collect();
-    let graph = Graph::from_edges(members.len(), &edges).expect("a connected part's edges");
     Game {
         horizon,
         dt: game.dt,
         robots,
-        graph,
+        graph: game.graph.clone(),
         obstacles: game.obstacles.clone(),
     }
 }
