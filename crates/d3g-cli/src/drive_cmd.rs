@@ -155,7 +155,7 @@ pub fn run(args: &DriveArgs) -> Result<bool> {
     let loaded = load(&args.scenario)?;
     let sc = &loaded.scenario;
     let learned = match &args.learned {
-        Some(p) => Some(load(&p.to_string_lossy())?),
+        Some(p) => Some(load(&p.to_string_lossy()).context("--learned")?),
         None => None,
     };
     let scene = if args.generalize {
